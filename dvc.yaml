@@ -1,0 +1,53 @@
+# The pipeline. Every stage is a `python -m pipeline.stages.<name>` module with --help; its knobs are the
+# params.yaml sections it lists. Outputs persist: stages replace them atomically only when they succeed, so
+# a failed stage leaves the previous good output in place.
+stages:
+  acquire:
+    cmd: python -m pipeline.stages.acquire
+    deps:
+      - pipeline/stages/acquire.py
+      - pipeline/bench
+      - pipeline/contract.py
+    params:
+      - bench
+      - acquire
+    outs:
+      - data/raw/nylon:
+          persist: true
+      - data/bench_truth/nylon:
+          persist: true
+    metrics:
+      - metrics/acquire.json:
+          cache: false
+          persist: true
+
+  characterize:
+    cmd: python -m pipeline.stages.characterize
+    deps:
+      - pipeline/stages/characterize.py
+      - pipeline/bench
+    params:
+      - bench
+      - characterize
+    outs:
+      - plots/characterize:
+          persist: true
+    metrics:
+      - metrics/characterize.json:
+          cache: false
+          persist: true
+
+plots:
+  - Fig. 1A resistance during sample training:
+      template: linear
+      x: t_s
+      y:
+        plots/characterize/fig1a_resistance.csv: resistance_ohm
+  - Fig. 1B strain vs power loop:
+      template: scatter
+      x: power_w
+      y:
+        plots/characterize/fig1b_loop.csv: displacement_mm
+  - plots/characterize/fig1a_resistance.png
+  - plots/characterize/fig1b_loop.png
+  - plots/characterize/sources.png

@@ -1,0 +1,172 @@
+"""The rig's camera: renders the hanging load into a real video file through OpenCV.
+
+The scene is what a 30 fps camera beside the actuator sees: a textured backdrop with a ruler whose two
+fiducials are a calibration reference of known length, the actuator's thread, and the 100 g load carrying a
+bullseye marker that moves up as the actuator contracts. Each frame composites the moving parts with exact
+area coverage at sub-pixel positions (edges as linear ramps, softened by optical and motion blur), then
+applies illumination flicker, sensor read noise and the codec's compression.
+
+The video is written with ``cv2.VideoWriter`` (MPEG-4 Part 2, ``mp4v``: the encoder every OpenCV wheel
+ships); OpenCV exposes no bitrate control for it, and the static scene compresses to ~0.3 kB per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.bench.params import param
+
+
+@dataclass(frozen=True)
+class CameraParams:
+    """Camera, optics and scene layout (pixels are image coordinates, y down)."""
+
+    fps: float = param(30.0, "1/s", "paper: video at 30 frames per second")
+    width_px: int = param(240, "px", "portrait crop of the rig: the load moves vertically")
+    height_px: int = param(320, "px", "portrait crop of the rig")
+    px_per_mm: float = param(8.0, "px/mm", "40 mm field of view over 320 px (assumption)")
+    marker_x_px: float = param(140.0, "px", "horizontal position of the load")
+    rest_y_px: float = param(236.0, "px", "marker centre at zero contraction")
+    marker_radius_px: float = param(12.0, "px", "bullseye sticker radius (3 mm)")
+    dot_radius_px: float = param(4.0, "px", "bullseye centre dot radius")
+    load_half_width_px: float = param(22.0, "px", "half width of the 100 g brass weight")
+    load_half_height_px: float = param(26.0, "px", "half height of the weight")
+    reference_length_mm: float = param(25.0, "mm", "distance between the ruler's two fiducials")
+    reference_x_px: float = param(36.0, "px", "column of the ruler fiducials")
+    reference_top_y_px: float = param(40.0, "px", "row of the upper fiducial")
+    optical_blur_px: float = param(1.3, "px", "edge ramp width from defocus and lens blur")
+    exposure_s: float = param(1 / 120, "s", "exposure time; sets motion blur")
+    read_noise_dn: float = param(1.5, "DN", "sensor read noise std (8-bit)")
+    flicker: float = param(0.01, "1", "amplitude of the illumination beat")
+    flicker_hz: float = param(0.7, "Hz", "beat of mains lighting against the frame rate")
+    flicker_jitter: float = param(0.003, "1", "frame-to-frame illumination noise")
+    codec: str = param("mp4v", "fourcc", "MPEG-4 Part 2, available in every OpenCV build")
+
+    @property
+    def reference_points_px(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The two fiducials (x, y) whose distance is ``reference_length_mm``."""
+        y2 = self.reference_top_y_px + self.reference_length_mm * self.px_per_mm
+        return (self.reference_x_px, self.reference_top_y_px), (self.reference_x_px, y2)
+
+    def marker_y_px(self, displacement_mm: np.ndarray) -> np.ndarray:
+        """Marker centre row for a contraction (positive displacement moves the load up)."""
+        return self.rest_y_px - np.asarray(displacement_mm) * self.px_per_mm
+
+    def marker_roi_px(self, y_px: float) -> tuple[int, int, int, int]:
+        """Region (x, y, w, h) that holds the load and marker at marker row ``y_px``."""
+        hw, hh = self.load_half_width_px + 4, self.load_half_height_px + 4
+        return (int(round(self.marker_x_px - hw)), int(round(y_px - hh)), int(round(2 * hw)), int(round(2 * hh)))
+
+
+def _ramp(signed_inside: np.ndarray, blur: float) -> np.ndarray:
+    """Area coverage of an edge: 1 inside, 0 outside, a linear ramp ``blur`` px wide across it."""
+    return np.clip(signed_inside / blur + 0.5, 0.0, 1.0)
+
+
+class SceneRenderer:
+    """Pre-renders the static backdrop once and composites the moving load per frame."""
+
+    BACKDROP, THREAD, LOAD, MARKER, DOT = 128.0, 55.0, 196.0, 28.0, 235.0
+
+    def __init__(self, cam: CameraParams, rng: np.random.Generator, top_y_px: float) -> None:
+        self.cam = cam
+        h, w = cam.height_px, cam.width_px
+        texture = cv2.GaussianBlur(rng.normal(0, 6, (h, w)).astype(np.float32), (0, 0), 3.0)
+        rows = np.linspace(-8, 8, h, dtype=np.float32)[:, None]
+        bg = self.BACKDROP + texture + rows
+        self._draw_ruler(bg)
+        # The thread is drawn into the backdrop down to the highest row the load's window ever reaches;
+        # below that it is composited with the load so that it always ends at the weight.
+        self.thread_end = max(0, int(math.floor(top_y_px - cam.load_half_height_px - 3)))
+        x0 = cam.marker_x_px
+        cols = np.arange(w) - x0
+        thread = _ramp(1.0 - np.abs(cols), cam.optical_blur_px)
+        bg[: self.thread_end] = bg[: self.thread_end] * (1 - thread) + self.THREAD * thread
+        self.background = bg
+        self.x_lo = int(math.floor(x0 - cam.load_half_width_px - 4))
+        self.x_hi = int(math.ceil(x0 + cam.load_half_width_px + 4)) + 1
+        self.xs = (np.arange(self.x_lo, self.x_hi) - x0)[None, :]
+
+    def _draw_ruler(self, bg: np.ndarray) -> None:
+        cam = self.cam
+        x = int(cam.reference_x_px)
+        bg[:, x - 10: x + 10] = 215.0  # a white ruler strip
+        for mm in range(0, int(cam.height_px / cam.px_per_mm) + 1):  # millimetre ticks
+            y = int(round(mm * cam.px_per_mm + (cam.reference_top_y_px % cam.px_per_mm)))
+            if 0 <= y < cam.height_px:
+                bg[y, x + 4: x + 10] = 90.0 if mm % 5 else 60.0
+        (fx1, fy1), (fx2, fy2) = cam.reference_points_px
+        yy, xx = np.mgrid[0: cam.height_px, x - 10: x + 10]
+        for fx, fy in ((fx1, fy1), (fx2, fy2)):  # two dark fiducial dots on the ruler
+            dot = _ramp(3.0 - np.hypot(xx - fx, yy - fy), cam.optical_blur_px)
+            bg[:, x - 10: x + 10] = bg[:, x - 10: x + 10] * (1 - dot) + 20.0 * dot
+
+    def render(self, y_px: float, speed_px_s: float) -> np.ndarray:
+        """One noiseless float frame with the marker centre at (marker_x_px, ``y_px``)."""
+        cam = self.cam
+        blur = math.hypot(cam.optical_blur_px, speed_px_s * cam.exposure_s)
+        frame = self.background.copy()
+        y_lo = self.thread_end
+        y_hi = min(cam.height_px, int(math.ceil(y_px + cam.load_half_height_px + 3)))
+        win = frame[y_lo:y_hi, self.x_lo:self.x_hi]
+        ys = (np.arange(y_lo, y_hi) - y_px)[:, None]
+        xs = self.xs
+        thread = _ramp(1.0 - np.abs(xs), blur) * _ramp(-ys - cam.load_half_height_px, blur)
+        win += (self.THREAD - win) * thread
+        load = _ramp(cam.load_half_width_px - np.abs(xs), blur) * _ramp(cam.load_half_height_px - np.abs(ys), blur)
+        win += (self.LOAD - win) * load
+        radius = np.sqrt(xs * xs + ys * ys)
+        win += (self.MARKER - win) * _ramp(cam.marker_radius_px - radius, blur)
+        win += (self.DOT - win) * _ramp(cam.dot_radius_px - radius, blur)
+        return frame
+
+
+@dataclass
+class VideoInfo:
+    path: Path
+    frame_count: int
+    bytes: int
+
+
+def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.random.Generator,
+                progress: Callable[[int], None] | None = None) -> VideoInfo:
+    """Render and encode one frame per entry of ``marker_y_px``; ``progress(n)`` is told every 1000 frames."""
+    n = len(marker_y_px)
+    renderer = SceneRenderer(cam, rng, float(np.min(marker_y_px)) if n else cam.rest_y_px)
+    speed = np.abs(np.gradient(marker_y_px)) * cam.fps if n > 1 else np.zeros(n)
+    t = np.arange(n) / cam.fps
+    gain = 1.0 + cam.flicker * np.sin(2 * np.pi * cam.flicker_hz * t + rng.uniform(0, 2 * np.pi)) \
+        + cam.flicker_jitter * rng.standard_normal(n)
+    # Sensor noise: a bank of independent noise fields, one drawn at random per frame. Drawing 77k normals
+    # per frame would dominate the render; the bank keeps the noise white in space and unpredictable in time.
+    bank_size = 61
+    noise = rng.normal(0.0, cam.read_noise_dn, (bank_size, cam.height_px, cam.width_px))
+    noise_pos = np.clip(np.rint(noise), 0, 255).astype(np.uint8)
+    noise_neg = np.clip(np.rint(-noise), 0, 255).astype(np.uint8)
+    pick = rng.integers(0, bank_size, n)
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*cam.codec), cam.fps,
+                             (cam.width_px, cam.height_px), isColor=False)
+    if not writer.isOpened():
+        raise RuntimeError(f"OpenCV cannot open a '{cam.codec}' video writer for {path}")
+    try:
+        for k in range(n):
+            frame = renderer.render(float(marker_y_px[k]), float(speed[k]))
+            img = cv2.convertScaleAbs(frame, alpha=float(gain[k]))
+            cv2.add(img, noise_pos[pick[k]], dst=img)
+            cv2.subtract(img, noise_neg[pick[k]], dst=img)
+            writer.write(img)
+            if progress is not None and (k + 1) % 1000 == 0:
+                progress(1000)
+    finally:
+        writer.release()
+    if progress is not None and n % 1000:
+        progress(n % 1000)
+    return VideoInfo(path, n, path.stat().st_size)

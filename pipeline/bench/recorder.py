@@ -1,0 +1,91 @@
+"""Recording a session on the simulated bench: the same files a real rig writes (see :mod:`pipeline.contract`).
+
+The physics runs on the log clock; the camera starts a little after the power log (as a person pressing
+record does) and its frames sample the load's position at their own times. Ground truth goes to a separate
+folder that only tests and benchmarks read.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.bench.camera import CameraParams, write_video
+from pipeline.bench.nylon import NylonActuator
+from pipeline.bench.protocols import Schedule
+from pipeline.bench.simulate import simulate
+from pipeline.contract import METADATA_FILE, SCHEMA_VERSION
+from pipeline.io import atomic_dir, write_parquet
+
+VIDEO_FILE = "video.mp4"
+POWER_LOG_FILE = "power_log.csv"
+TRUTH_FILE = "truth.parquet"
+
+
+@dataclass(frozen=True)
+class Instrument:
+    """Read-back accuracy of the power platform's V and I measurement."""
+
+    log_rate_hz: float = 10.0
+    relative_noise: float = 5e-4
+
+
+@dataclass(frozen=True)
+class SessionResult:
+    name: str
+    folder: Path
+    frames: int
+    video_bytes: int
+    duration_s: float
+
+
+def record_session(name: str, material: str, actuator: NylonActuator, camera: CameraParams,
+                   schedule: Schedule, protocol: dict, seed: int, raw_folder: Path, truth_folder: Path,
+                   instrument: Instrument = Instrument(),
+                   progress: Callable[[int], None] | None = None) -> SessionResult:
+    """Simulate ``schedule`` and write one session folder (atomically) plus its ground truth."""
+    phys_rng, cam_rng, inst_rng, clock_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+    run = simulate(actuator, schedule, 1.0 / camera.fps, phys_rng)
+
+    video_start = float(np.round(clock_rng.uniform(0.5, 2.0), 4))
+    n_frames = int(np.floor((schedule.total_s - video_start - 0.5) * camera.fps))
+    t_frames = video_start + np.arange(n_frames) / camera.fps
+    displacement = np.interp(t_frames, run.t_s, run.displacement_mm)
+    marker_y = camera.marker_y_px(displacement)
+
+    t_log = np.arange(0.0, schedule.total_s, 1.0 / instrument.log_rate_hz)
+    idx = np.clip(np.searchsorted(run.t_s, t_log), 0, len(run.t_s) - 1)
+    noisy = lambda x: x[idx] * (1.0 + instrument.relative_noise * inst_rng.standard_normal(len(idx)))  # noqa: E731
+    volts, amps = noisy(run.voltage_v), noisy(run.current_a)
+    log = pd.DataFrame({"t_s": t_log, "set_power_w": schedule.at(t_log), "voltage_v": volts,
+                        "current_a": amps, "resistance_ohm": volts / amps})
+
+    (p1, p2) = camera.reference_points_px
+    meta = {
+        "schema_version": SCHEMA_VERSION, "session": name, "material": material,
+        "load_g": actuator.strain.load_g, "source": "bench", "fps": camera.fps, "frame_count": n_frames,
+        "resolution_px": [camera.width_px, camera.height_px], "video": VIDEO_FILE, "power_log": POWER_LOG_FILE,
+        "video_start_in_log_s": video_start,
+        "calibration": {"p1_px": list(p1), "p2_px": list(p2), "length_mm": camera.reference_length_mm},
+        "marker_roi_px": list(camera.marker_roi_px(float(marker_y[0]))), "contraction": "up",
+        "protocol": protocol, "seed": seed, "bench": {"camera": asdict(camera), "log_rate_hz": instrument.log_rate_hz},
+    }
+    with atomic_dir(raw_folder) as tmp:
+        log.to_csv(tmp / POWER_LOG_FILE, index=False, float_format="%.6g")
+        info = write_video(tmp / VIDEO_FILE, camera, marker_y, cam_rng, progress)
+        (tmp / METADATA_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+
+    truth = pd.DataFrame({
+        "frame": np.arange(n_frames), "t_video_s": t_frames - video_start, "t_log_s": t_frames,
+        "displacement_mm": displacement, "marker_x_px": np.full(n_frames, camera.marker_x_px), "marker_y_px": marker_y,
+        "temperature_c": np.interp(t_frames, run.t_s, run.temperature_c),
+        "power_w": np.interp(t_frames, run.t_s, run.power_w),
+        "resistance_ohm": np.interp(t_frames, run.t_s, run.resistance_ohm),
+    })
+    write_parquet(truth_folder / TRUTH_FILE, truth)
+    return SessionResult(name, raw_folder, info.frame_count, info.bytes, schedule.total_s)

@@ -1,0 +1,175 @@
+"""``params.yaml``: one section per stage, validated on load.
+
+Every stage reads its knobs through :func:`load_params`; a wrong type or an out-of-range value stops the
+stage before it does any work, with an error that names the key and the value. Profiles (``tiny`` for tests
+and a first try) are partial overrides merged onto the defaults: ``python -m pipeline.config profile tiny``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from pipeline.paths import PACKAGE_ROOT, PARAMS_FILE
+
+PROFILES_DIR = Path(__file__).parent / "profiles"
+
+
+class ConfigError(ValueError):
+    """``params.yaml`` is missing, malformed, or holds a bad value."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BenchSection(_Section):
+    """The simulated bench: material model and camera, with dotted overrides of their documented defaults."""
+
+    material: Literal["nylon"] = "nylon"
+    overrides: dict[str, Any] = Field(default_factory=dict)
+    camera: dict[str, Any] = Field(default_factory=dict)
+
+
+class LevelGrid(_Section):
+    min: float = Field(0.0, ge=0)
+    max: float = Field(4.0, gt=0, le=36 * 8)
+    step: float = Field(0.4, gt=0)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> LevelGrid:
+        if self.max <= self.min:
+            raise ValueError(f"max ({self.max}) must be above min ({self.min})")
+        return self
+
+
+class AcquireSection(_Section):
+    source: Literal["bench", "recorded"] = "bench"
+    recorded_dir: str = "data/recordings"
+    seed: int = Field(20240613, ge=0)
+    levels_w: LevelGrid = LevelGrid()
+    dwells_s: list[float] = Field(default_factory=lambda: [20.0, 30.0, 40.0], min_length=1)
+    precondition_s: float = Field(60.0, ge=0)
+    log_rate_hz: float = Field(10.0, gt=0, le=1000)
+    workers: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _positive_dwells(self) -> AcquireSection:
+        for i, d in enumerate(self.dwells_s):
+            if not d >= 2.0:
+                raise ValueError(f"dwells_s[{i}] = {d}: every dwell must be at least 2 s")
+        return self
+
+
+class TrainingProtocol(_Section):
+    base_w: float = Field(0.1, ge=0)
+    amplitudes_w: list[float] = Field(default_factory=lambda: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0], min_length=1)
+    step_s: float = Field(30.0, gt=0)
+
+
+class CycleProtocol(_Section):
+    max_w: float = Field(6.0, gt=0)
+    step_w: float = Field(0.5, gt=0)
+    dwell_s: float = Field(30.0, gt=0)
+    cycles: int = Field(2, ge=1, le=10)
+
+
+class CharacterizeSection(_Section):
+    seed: int = Field(7, ge=0)
+    training: TrainingProtocol = TrainingProtocol()
+    cycle: CycleProtocol = CycleProtocol()
+
+
+class Params(_Section):
+    """The whole ``params.yaml``."""
+
+    bench: BenchSection = BenchSection()
+    acquire: AcquireSection = AcquireSection()
+    characterize: CharacterizeSection = CharacterizeSection()
+
+
+def _format_errors(source: str, exc: ValidationError) -> str:
+    lines = []
+    for err in exc.errors():
+        key = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        if err["type"] == "extra_forbidden":
+            lines.append(f"{source}: unknown key '{key}'")
+        else:
+            lines.append(f"{source}: {key} = {err.get('input')!r}: {err['msg']}")
+    return "\n".join(lines)
+
+
+def parse_params(data: Any, source: str = str(PARAMS_FILE)) -> Params:
+    """Validate a parsed ``params.yaml`` mapping."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping of stage sections, got {type(data).__name__}")
+    try:
+        return Params.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(_format_errors(source, exc)) from None
+
+
+def load_params(path: str | Path = PARAMS_FILE) -> Params:
+    """Read and validate ``params.yaml`` (relative to the working directory, as DVC runs stages)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: not found (run stages from the repository root)")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    return parse_params(data, str(path))
+
+
+def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``override`` merged into a copy of ``base``; mappings merge key by key, anything else replaces."""
+    out = copy.deepcopy(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def profile(name: str, base: Path = PACKAGE_ROOT / PARAMS_FILE) -> dict[str, Any]:
+    """The default ``params.yaml`` with the named profile merged on top (validated)."""
+    path = PROFILES_DIR / f"{name}.yaml"
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in PROFILES_DIR.glob("*.yaml")))
+        raise ConfigError(f"unknown profile '{name}' (known: {known})")
+    merged = deep_merge(yaml.safe_load(base.read_text()) or {}, yaml.safe_load(path.read_text()) or {})
+    parse_params(merged, f"{path} merged onto {base}")
+    return merged
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m pipeline.config", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    check = sub.add_parser("check", help="validate a params file")
+    check.add_argument("path", nargs="?", default=str(PARAMS_FILE))
+    prof = sub.add_parser("profile", help="print params.yaml with a profile merged on top")
+    prof.add_argument("name")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "check":
+            load_params(args.path)
+            print(f"{args.path}: ok")
+        else:
+            yaml.safe_dump(profile(args.name), sys.stdout, sort_keys=False)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

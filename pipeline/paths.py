@@ -1,0 +1,26 @@
+"""Where things live. Stage outputs are relative to the working directory DVC runs the stage in."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+#: The repository this package was imported from (the DVC workspace for ``dvc repro``).
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+
+
+def repo_root() -> Path:
+    """The real repository root.
+
+    ``dvc exp run --queue`` runs stages in a temporary copy of the repository and exports ``DVC_ROOT``
+    pointing at the real one; anything that must outlive that copy (the MLflow store) is placed there.
+    """
+    dvc_root = os.environ.get("DVC_ROOT")
+    return Path(dvc_root).resolve() if dvc_root else PACKAGE_ROOT
+
+
+PARAMS_FILE = Path("params.yaml")
+RAW_DIR = Path("data/raw")
+TRUTH_DIR = Path("data/bench_truth")
+METRICS_DIR = Path("metrics")
+PLOTS_DIR = Path("plots")

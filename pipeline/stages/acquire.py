@@ -1,0 +1,133 @@
+"""acquire: record the training-data protocol (paper Fig. 2A) into ``data/raw/<material>/<session>/``.
+
+``source: bench`` runs protocol (c) on the simulated bench, one session per dwell time, sessions in parallel
+processes; ``source: recorded`` validates real sessions under ``recorded_dir`` against the raw data contract
+and copies them in (the originals are never modified). Either way the output is replaced only when
+complete.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.bench import build_bench, protocols
+from pipeline.bench.recorder import Instrument, SessionResult, record_session
+from pipeline.config import AcquireSection, BenchSection, Params
+from pipeline.contract import ContractError, load_session
+from pipeline.io import atomic_dir, write_json
+from pipeline.paths import METRICS_DIR, RAW_DIR, TRUTH_DIR
+from pipeline.stages._cli import StageError, run_stage
+
+
+def session_name(dwell_s: float) -> str:
+    return f"dwell{dwell_s:g}s"
+
+
+def _record_one(job: dict, queue: mp.Queue | None) -> SessionResult:
+    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"])
+    progress = (lambda n: queue.put(n)) if queue is not None else None
+    return record_session(job["name"], job["material"], actuator, camera, job["schedule"], job["protocol"],
+                          job["seed"], Path(job["raw"]), Path(job["truth"]),
+                          Instrument(log_rate_hz=job["log_rate_hz"]), progress)
+
+
+def simulate_sessions(bench: BenchSection, acq: AcquireSection, raw_root: Path, truth_root: Path,
+                      show_progress: bool = True) -> list[SessionResult]:
+    """Record one bench session per dwell into ``raw_root`` / ``truth_root`` (both already empty)."""
+    _, camera = build_bench(bench.material, bench.overrides, bench.camera)  # validate before forking
+    levels = protocols.power_levels(acq.levels_w.min, acq.levels_w.max, acq.levels_w.step)
+    jobs = []
+    for i, dwell in enumerate(acq.dwells_s):
+        name = session_name(dwell)
+        seed = int(np.random.SeedSequence([acq.seed, i]).generate_state(1)[0])
+        schedule = protocols.transitions(levels, dwell, seed, acq.precondition_s)
+        protocol = {"name": "transitions", "levels_w": levels.tolist(), "dwell_s": dwell,
+                    "precondition_s": acq.precondition_s, "sequence_w": schedule.levels.tolist()}
+        jobs.append({"name": name, "material": bench.material, "overrides": bench.overrides, "camera": bench.camera,
+                     "schedule": schedule, "protocol": protocol, "seed": seed, "log_rate_hz": acq.log_rate_hz,
+                     "raw": str(raw_root / name), "truth": str(truth_root / name)})
+    if len({j["name"] for j in jobs}) != len(jobs):
+        raise StageError(f"acquire.dwells_s has repeated values {acq.dwells_s}; each dwell is one session")
+    jobs.sort(key=lambda j: -j["schedule"].total_s)  # longest first balances the workers
+    total_frames = int(sum(j["schedule"].total_s for j in jobs) * camera.fps)
+    workers = min(len(jobs), acq.workers or os.cpu_count() or 1)
+    with mp.Manager() as manager, ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        queue = manager.Queue()
+        futures = [pool.submit(_record_one, job, queue) for job in jobs]
+        with tqdm(total=total_frames, unit="frame", desc="acquire", disable=not show_progress,
+                  mininterval=1.0) as bar:
+            while not all(f.done() for f in futures):
+                while not queue.empty():
+                    bar.update(queue.get())
+                time.sleep(0.2)
+            while not queue.empty():
+                bar.update(queue.get())
+            bar.total = bar.n  # the estimate did not know each camera's start offset
+            bar.refresh()
+        return [f.result() for f in futures]
+
+
+def copy_recorded(acq: AcquireSection, material: str, raw_root: Path, show_progress: bool = True) -> list[SessionResult]:
+    """Validate every session of ``recorded_dir/<material>/`` and copy it into ``raw_root``."""
+    source = Path(acq.recorded_dir) / material
+    # every sub-folder is a session: one without its metadata is reported, not skipped
+    folders = sorted(f for f in source.iterdir() if f.is_dir() and not f.name.startswith(".")) \
+        if source.is_dir() else []
+    if not folders:
+        raise ContractError(f"{source}: no session folders (expected {source}/<session>/session.json)")
+    results = []
+    for folder in tqdm(folders, desc="validate", unit="session", disable=not show_progress):
+        session = load_session(folder)
+        shutil.copytree(folder, raw_root / folder.name)
+        video_bytes = session.video_path.stat().st_size if session.video_path else 0
+        duration = float(session.power_log["t_s"].iloc[-1] - session.power_log["t_s"].iloc[0])
+        results.append(SessionResult(folder.name, raw_root / folder.name, session.meta.frame_count or 0,
+                                     video_bytes, duration))
+    return results
+
+
+def acquire(params: Params, show_progress: bool = True) -> dict:
+    """Run the stage; returns the metrics it writes to ``metrics/acquire.json``."""
+    acq, material = params.acquire, params.bench.material
+    start = time.perf_counter()
+    with atomic_dir(RAW_DIR / material) as raw_tmp, atomic_dir(TRUTH_DIR / material) as truth_tmp:
+        if acq.source == "bench":
+            results = simulate_sessions(params.bench, acq, raw_tmp, truth_tmp, show_progress)
+        else:
+            results = copy_recorded(acq, material, raw_tmp, show_progress)
+            (truth_tmp / "NO_GROUND_TRUTH.txt").write_text("recorded sessions carry no ground truth\n")
+        for r in results:  # the contract holds for what we wrote, too
+            load_session(raw_tmp / r.name, check_media=False)
+    elapsed = time.perf_counter() - start
+    metrics = {
+        "source": acq.source, "material": material, "sessions": len(results),
+        "frames": int(sum(r.frames for r in results)),
+        "video_mb": round(sum(r.video_bytes for r in results) / 1e6, 3),
+        "recorded_hours": round(sum(r.duration_s for r in results) / 3600, 4),
+        "elapsed_s": round(elapsed, 2),
+    }
+    write_json(METRICS_DIR / "acquire.json", metrics)
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> int:
+    def body(params: Params, args: argparse.Namespace) -> None:
+        m = acquire(params, show_progress=not args.quiet)
+        print(f"acquire: {m['sessions']} sessions, {m['frames']} frames, {m['video_mb']} MB video, "
+              f"{m['elapsed_s']} s")
+
+    return run_stage("acquire", __doc__.split("\n")[0], body, argv,
+                     lambda p: p.add_argument("--quiet", action="store_true", help="no progress bar"))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,55 @@
+"""Shared fixtures: the tiny profile, and one tiny bench recording made once per test session."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pipeline.config import Params, parse_params, profile
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+@contextlib.contextmanager
+def working_directory(path: Path) -> Iterator[Path]:
+    old = Path.cwd()
+    os.chdir(path)
+    try:
+        yield path
+    finally:
+        os.chdir(old)
+
+
+@pytest.fixture(scope="session")
+def tiny_params_dict() -> dict:
+    return profile("tiny")
+
+
+@pytest.fixture(scope="session")
+def tiny_params(tiny_params_dict: dict) -> Params:
+    return parse_params(tiny_params_dict)
+
+
+@pytest.fixture(scope="session")
+def tiny_workspace(tmp_path_factory: pytest.TempPathFactory, tiny_params_dict: dict) -> Path:
+    """A folder holding a tiny profile ``params.yaml`` and the acquire stage's outputs for it (read-only use)."""
+    from pipeline.stages.acquire import acquire
+
+    root = tmp_path_factory.mktemp("tiny")
+    (root / "params.yaml").write_text(yaml.safe_dump(tiny_params_dict, sort_keys=False))
+    with working_directory(root):
+        acquire(parse_params(tiny_params_dict), show_progress=False)
+    return root
+
+
+@pytest.fixture
+def in_tmp(tmp_path: Path) -> Iterator[Path]:
+    """Run the test inside an empty temporary working directory."""
+    with working_directory(tmp_path):
+        yield tmp_path
