@@ -37,6 +37,44 @@ stages:
           cache: false
           persist: true
 
+  track:
+    cmd: python -m pipeline.stages.track
+    deps:
+      - pipeline/stages/track.py
+      - pipeline/vision
+      - pipeline/contract.py
+      - data/raw/nylon
+    params:
+      - bench.material
+      - track
+    outs:
+      - data/interim/nylon/track:
+          persist: true
+    metrics:
+      - metrics/track.json:
+          cache: false
+          persist: true
+
+  resample:
+    cmd: python -m pipeline.stages.resample
+    deps:
+      - pipeline/stages/resample.py
+      - pipeline/resampling.py
+      - data/raw/nylon
+      - data/interim/nylon/track
+    params:
+      - bench.material
+      - resample
+    outs:
+      - data/interim/nylon/timeseries:
+          persist: true
+      - plots/resample:
+          persist: true
+    metrics:
+      - metrics/resample.json:
+          cache: false
+          persist: true
+
 plots:
   - Fig. 1A resistance during sample training:
       template: linear

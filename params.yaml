@@ -19,3 +19,16 @@ characterize:               # protocols (a) and (b): Fig. 1A and 1B
   seed: 7
   training: {base_w: 0.1, amplitudes_w: [1, 2, 3, 4, 5, 6], step_s: 30}
   cycle: {max_w: 6.0, step_w: 0.5, dwell_s: 30, cycles: 2}
+
+track:                      # marker tracking in every session's video (or Tracker import)
+  search_px: 12             # search window margin around the predicted position
+  min_score: 0.6            # NCC score below which the marker is re-acquired over the whole frame
+  subpixel: gaussian        # peak refinement: gaussian or parabolic
+  template_inset_px: 0      # shrink the template inside marker_roi_px
+  max_lost_fraction: 0.02   # the stage fails if more frames than this are lost in a session
+  prefer: video             # video or tracker, for sessions that carry both
+  workers: 0                # parallel sessions; 0 = one per core
+
+resample:                   # track + power log onto one uniform clock
+  rate_hz: 10
+  max_gap_s: 0.5            # never interpolate displacement across longer runs of lost frames

@@ -86,12 +86,29 @@ class CharacterizeSection(_Section):
     cycle: CycleProtocol = CycleProtocol()
 
 
+class TrackSection(_Section):
+    search_px: int = Field(12, ge=1, le=500)
+    min_score: float = Field(0.6, gt=0, lt=1)
+    subpixel: Literal["parabolic", "gaussian"] = "gaussian"
+    template_inset_px: int = Field(0, ge=0)
+    max_lost_fraction: float = Field(0.02, ge=0, le=1)
+    prefer: Literal["video", "tracker"] = "video"
+    workers: int = Field(0, ge=0)
+
+
+class ResampleSection(_Section):
+    rate_hz: float = Field(10.0, gt=0, le=1000)
+    max_gap_s: float = Field(0.5, ge=0)
+
+
 class Params(_Section):
     """The whole ``params.yaml``."""
 
     bench: BenchSection = BenchSection()
     acquire: AcquireSection = AcquireSection()
     characterize: CharacterizeSection = CharacterizeSection()
+    track: TrackSection = TrackSection()
+    resample: ResampleSection = ResampleSection()
 
 
 def _format_errors(source: str, exc: ValidationError) -> str:

@@ -22,5 +22,6 @@ def repo_root() -> Path:
 PARAMS_FILE = Path("params.yaml")
 RAW_DIR = Path("data/raw")
 TRUTH_DIR = Path("data/bench_truth")
+INTERIM_DIR = Path("data/interim")
 METRICS_DIR = Path("metrics")
 PLOTS_DIR = Path("plots")

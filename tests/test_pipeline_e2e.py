@@ -53,6 +53,11 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(clone: Path) -> None:
     assert characterize["hysteresis_w"] > 0 and characterize["stroke_mm"] > 0
     for png in ("fig1a_resistance.png", "fig1b_loop.png", "sources.png"):
         assert (clone / "plots/characterize" / png).stat().st_size > 10_000
+    track = json.loads((clone / "metrics/track.json").read_text())
+    assert track["lost"] == 0 and set(track["sessions"]) == {"dwell15s", "dwell25s"}
+    for name in ("dwell15s", "dwell25s"):
+        assert (clone / f"data/interim/nylon/track/{name}.parquet").is_file()
+        assert (clone / f"data/interim/nylon/timeseries/{name}.parquet").is_file()
 
     again = _dvc(clone, "repro")
     assert again.returncode == 0, again.stderr

@@ -9,11 +9,8 @@ complete.
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
-import os
 import shutil
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +21,7 @@ from pipeline.bench.recorder import Instrument, SessionResult, record_session
 from pipeline.config import AcquireSection, BenchSection, Params
 from pipeline.contract import ContractError, load_session
 from pipeline.io import atomic_dir, write_json
+from pipeline.parallel import Progress, run_parallel
 from pipeline.paths import METRICS_DIR, RAW_DIR, TRUTH_DIR
 from pipeline.stages._cli import StageError, run_stage
 
@@ -32,9 +30,8 @@ def session_name(dwell_s: float) -> str:
     return f"dwell{dwell_s:g}s"
 
 
-def _record_one(job: dict, queue: mp.Queue | None) -> SessionResult:
+def _record_one(job: dict, progress: Progress | None) -> SessionResult:
     actuator, camera = build_bench(job["material"], job["overrides"], job["camera"])
-    progress = (lambda n: queue.put(n)) if queue is not None else None
     return record_session(job["name"], job["material"], actuator, camera, job["schedule"], job["protocol"],
                           job["seed"], Path(job["raw"]), Path(job["truth"]),
                           Instrument(log_rate_hz=job["log_rate_hz"]), progress)
@@ -59,21 +56,7 @@ def simulate_sessions(bench: BenchSection, acq: AcquireSection, raw_root: Path, 
         raise StageError(f"acquire.dwells_s has repeated values {acq.dwells_s}; each dwell is one session")
     jobs.sort(key=lambda j: -j["schedule"].total_s)  # longest first balances the workers
     total_frames = int(sum(j["schedule"].total_s for j in jobs) * camera.fps)
-    workers = min(len(jobs), acq.workers or os.cpu_count() or 1)
-    with mp.Manager() as manager, ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-        queue = manager.Queue()
-        futures = [pool.submit(_record_one, job, queue) for job in jobs]
-        with tqdm(total=total_frames, unit="frame", desc="acquire", disable=not show_progress,
-                  mininterval=1.0) as bar:
-            while not all(f.done() for f in futures):
-                while not queue.empty():
-                    bar.update(queue.get())
-                time.sleep(0.2)
-            while not queue.empty():
-                bar.update(queue.get())
-            bar.total = bar.n  # the estimate did not know each camera's start offset
-            bar.refresh()
-        return [f.result() for f in futures]
+    return run_parallel(_record_one, jobs, total_frames, "acquire", "frame", acq.workers, show_progress)
 
 
 def copy_recorded(acq: AcquireSection, material: str, raw_root: Path, show_progress: bool = True) -> list[SessionResult]:

@@ -1,0 +1,1 @@
+"""Measurement from video: marker tracking, pixel-to-millimetre calibration, and Tracker import."""
