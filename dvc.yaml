@@ -75,6 +75,42 @@ stages:
           cache: false
           persist: true
 
+  denoise:
+    cmd: python -m pipeline.stages.denoise
+    deps:
+      - pipeline/stages/denoise.py
+      - pipeline/fit.py
+      - data/interim/nylon/timeseries
+    params:
+      - bench.material
+      - denoise
+    outs:
+      - data/processed/nylon/denoise:
+          persist: true
+      - plots/denoise:
+          persist: true
+    metrics:
+      - metrics/denoise.json:
+          cache: false
+          persist: true
+
+  split:
+    cmd: python -m pipeline.stages.split
+    deps:
+      - pipeline/stages/split.py
+      - pipeline/dataset.py
+      - data/processed/nylon/denoise
+    params:
+      - bench.material
+      - split
+    outs:
+      - data/processed/nylon/dataset:
+          persist: true
+    metrics:
+      - metrics/split.json:
+          cache: false
+          persist: true
+
 plots:
   - Fig. 1A resistance during sample training:
       template: linear
@@ -86,6 +122,15 @@ plots:
       x: power_w
       y:
         plots/characterize/fig1b_loop.csv: displacement_mm
+  - Fig. 3 fitted τ vs stroke:
+      template: scatter
+      x: tau_s
+      y:
+        plots/denoise/segments.csv: df_mm
+  - plots/denoise/fig3a_fit.png
+  - plots/denoise/fig3b_tau.png
+  - plots/denoise/fig3c_power.png
+  - plots/denoise/fig3d_trajectories.png
   - plots/characterize/fig1a_resistance.png
   - plots/characterize/fig1b_loop.png
   - plots/characterize/sources.png

@@ -32,3 +32,19 @@ track:                      # marker tracking in every session's video (or Track
 resample:                   # track + power log onto one uniform clock
   rate_hz: 10
   max_gap_s: 0.5            # never interpolate displacement across longer runs of lost frames
+
+denoise:                    # τ-fit of every transition: d(t) = Df + (Di − Df)·exp(−t/τ)
+  min_points: 20            # fewer measured samples: rejected
+  min_valid_fraction: 0.8   # more missing samples: rejected
+  flat_mm: 0.02             # |Df − Di| below this: rejected as flat
+  min_monotonicity: 0.5     # net change / total variation of the smoothed samples
+  min_r2: 0.9
+  tau_bounds_s: [0.1, 200]
+  max_delay_s: 5.0          # fitted dead time before the response starts (0: the paper's pure exponential)
+  max_rejected_fraction: 0.1  # the stage fails when more transitions than this are rejected
+
+split:                      # the network's dataset: 100 points of each denoised trajectory → power
+  points: 100
+  val_fraction: 0.3
+  seed: 42
+  stratify: true            # keep direction × dwell proportions in both sets

@@ -101,6 +101,31 @@ class ResampleSection(_Section):
     max_gap_s: float = Field(0.5, ge=0)
 
 
+class DenoiseSection(_Section):
+    min_points: int = Field(20, ge=4)
+    min_valid_fraction: float = Field(0.8, gt=0, le=1)
+    flat_mm: float = Field(0.02, ge=0)
+    min_monotonicity: float = Field(0.5, ge=0, le=1)
+    min_r2: float = Field(0.9, ge=0, le=1)
+    tau_bounds_s: tuple[float, float] = (0.1, 200.0)
+    max_delay_s: float = Field(5.0, ge=0)
+    max_rejected_fraction: float = Field(0.1, ge=0, le=1)
+
+    @model_validator(mode="after")
+    def _bounds(self) -> DenoiseSection:
+        lo, hi = self.tau_bounds_s
+        if not 0 < lo < hi:
+            raise ValueError(f"tau_bounds_s = {list(self.tau_bounds_s)}: need 0 < lower < upper")
+        return self
+
+
+class SplitSection(_Section):
+    points: int = Field(100, ge=2, le=10000)
+    val_fraction: float = Field(0.3, gt=0, lt=1)
+    seed: int = Field(42, ge=0)
+    stratify: bool = True
+
+
 class Params(_Section):
     """The whole ``params.yaml``."""
 
@@ -109,6 +134,8 @@ class Params(_Section):
     characterize: CharacterizeSection = CharacterizeSection()
     track: TrackSection = TrackSection()
     resample: ResampleSection = ResampleSection()
+    denoise: DenoiseSection = DenoiseSection()
+    split: SplitSection = SplitSection()
 
 
 def _format_errors(source: str, exc: ValidationError) -> str:

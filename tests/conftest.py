@@ -53,3 +53,33 @@ def in_tmp(tmp_path: Path) -> Iterator[Path]:
     """Run the test inside an empty temporary working directory."""
     with working_directory(tmp_path):
         yield tmp_path
+
+
+@pytest.fixture(scope="session")
+def tiny_pipeline(tmp_path_factory: pytest.TempPathFactory, tiny_workspace: Path, tiny_params_dict: dict) -> Path:
+    """The tiny workspace carried through track, resample, denoise and split (read-only use)."""
+    import shutil
+
+    from pipeline.stages.denoise import denoise
+    from pipeline.stages.resample import resample_all
+    from pipeline.stages.split import split
+    from pipeline.stages.track import track
+
+    root = tmp_path_factory.mktemp("tiny_pipeline")
+    shutil.copytree(tiny_workspace, root, dirs_exist_ok=True)
+    params = parse_params(tiny_params_dict)
+    with working_directory(root):
+        track(params, show_progress=False)
+        resample_all(params)
+        denoise(params)
+        split(params)
+    return root
+
+
+@pytest.fixture
+def pipeline_copy(tiny_pipeline: Path, in_tmp: Path) -> Path:
+    """A writable copy of :func:`tiny_pipeline`, as the working directory."""
+    import shutil
+
+    shutil.copytree(tiny_pipeline, in_tmp, dirs_exist_ok=True)
+    return in_tmp

@@ -58,6 +58,11 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(clone: Path) -> None:
     for name in ("dwell15s", "dwell25s"):
         assert (clone / f"data/interim/nylon/track/{name}.parquet").is_file()
         assert (clone / f"data/interim/nylon/timeseries/{name}.parquet").is_file()
+    denoise = json.loads((clone / "metrics/denoise.json").read_text())
+    assert denoise["transitions"] == 12 and denoise["rejected_fraction"] <= 0.05
+    split = json.loads((clone / "metrics/split.json").read_text())
+    assert split["train"] + split["val"] == denoise["accepted"]
+    assert (clone / "data/processed/nylon/dataset/train.parquet").is_file()
 
     again = _dvc(clone, "repro")
     assert again.returncode == 0, again.stderr

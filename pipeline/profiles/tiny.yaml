@@ -3,6 +3,8 @@ acquire:
   levels_w: {min: 0.0, max: 4.0, step: 2.0}   # 3 levels, 6 transitions
   dwells_s: [15, 25]
   precondition_s: 15
+denoise:
+  max_rejected_fraction: 0.05
 characterize:
   training: {amplitudes_w: [2, 6], step_s: 20}
   cycle: {max_w: 6.0, step_w: 1.5, dwell_s: 20, cycles: 1}

@@ -1,0 +1,134 @@
+"""The denoise and split stages on the tiny pipeline, and their handling of bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pipeline.config import parse_params
+from pipeline.dataset import DATASET_COLUMNS, DatasetError, read_dataset
+from pipeline.stages.denoise import SEGMENT_COLUMNS, denoise
+from pipeline.stages.denoise import main as denoise_main
+from pipeline.stages.split import split
+from pipeline.stages.split import main as split_main
+
+SERIES = Path("data/interim/nylon/timeseries")
+
+
+def test_segments_trajectories_and_figures(tiny_pipeline: Path) -> None:
+    segments = pd.read_parquet(tiny_pipeline / "data/processed/nylon/denoise/segments.parquet")
+    assert list(segments.columns) == list(SEGMENT_COLUMNS)
+    assert len(segments) == 12 and (segments.status == "ok").all()  # 6 transitions in each of 2 sessions
+    assert set(segments.direction) == {"heating", "cooling"}
+    heating = segments.direction == "heating"
+    assert (segments.df_mm[heating] > segments.di_mm[heating]).all()
+    assert set(segments.dwell_s) == {15.0, 25.0}
+    traj = pd.read_parquet(tiny_pipeline / "data/processed/nylon/denoise/trajectories.parquet")
+    assert traj.groupby(["session", "index"]).ngroups == 12
+    # the exponential is a denoiser, not a perfect model (heating from cold starts slowly below Tg): within 5 %
+    assert (segments.rmse_mm < 0.05 * (segments.df_mm - segments.di_mm).abs()).all()
+    rmse = traj.assign(err=(traj.measured_mm - traj.fitted_mm) ** 2).groupby(["session", "index"]).err.mean() ** 0.5
+    np.testing.assert_allclose(np.sort(rmse.to_numpy()), np.sort(segments.rmse_mm.to_numpy()), rtol=1e-6)
+    for png in ("fig3a_fit", "fig3b_tau", "fig3c_power", "fig3d_trajectories"):
+        assert (tiny_pipeline / f"plots/denoise/{png}.png").stat().st_size > 10_000
+    metrics = json.loads((tiny_pipeline / "metrics/denoise.json").read_text())
+    assert metrics["rejected_fraction"] == 0 and set(metrics["tau_by_direction"]) == {"heating", "cooling"}
+
+
+def test_dataset_schema_and_split(tiny_pipeline: Path, tiny_params) -> None:
+    train = read_dataset(tiny_pipeline / "data/processed/nylon/dataset/train.parquet")
+    val = read_dataset(tiny_pipeline / "data/processed/nylon/dataset/val.parquet")
+    assert train.inputs.shape == (8, 100, 2) and val.inputs.shape == (4, 100, 2)
+    assert set(train.context.sample_id).isdisjoint(val.context.sample_id)
+    assert list(train.context.columns) + ["time_s", "displacement_mm"] == list(DATASET_COLUMNS)
+    row = train.context.iloc[0]
+    np.testing.assert_allclose(train.inputs[0, :, 0], np.linspace(0, row.duration_s, 100))
+    assert train.inputs[0, 0, 1] == pytest.approx(row.di_mm)
+    tail = row.df_mm + (row.di_mm - row.df_mm) * np.exp(-(row.duration_s - row.delay_s) / row.tau_s)
+    assert train.inputs[0, -1, 1] == pytest.approx(tail)
+
+
+def test_split_is_deterministic_for_a_seed_and_changes_with_it(pipeline_copy: Path, tiny_params_dict: dict) -> None:
+    def ids(seed: int) -> list[str]:
+        params = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], seed=seed))
+        split(parse_params(params))
+        return read_dataset("data/processed/nylon/dataset/val.parquet").context.sample_id.tolist()
+
+    assert ids(42) == ids(42)
+    assert any(ids(s) != ids(42) for s in (1, 2, 3))
+
+
+def test_split_refuses_impossible_stratification(pipeline_copy: Path, tiny_params_dict: dict) -> None:
+    segments = pd.read_parquet("data/processed/nylon/denoise/segments.parquet")
+    segments.loc[segments.index[1:], "dwell_s"] = 99.0  # leaves a stratum of one
+    segments.to_parquet("data/processed/nylon/denoise/segments.parquet")
+    from pipeline.stages._cli import StageError
+
+    with pytest.raises(StageError, match="set split.stratify: false"):
+        split(parse_params(tiny_params_dict))
+    params = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], stratify=False))
+    assert split(parse_params(params))["val"] == 4
+
+
+def _rewrite(name: str, edit) -> None:
+    path = SERIES / f"{name}.parquet"
+    series = pd.read_parquet(path)
+    edit(series).to_parquet(path, index=False)
+
+
+def test_empty_session_is_reported_by_file(pipeline_copy: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    _rewrite("dwell15s", lambda s: s.iloc[:0])
+    before = Path("data/processed/nylon/denoise/segments.parquet").read_bytes()
+    assert denoise_main([]) == 2
+    err = capsys.readouterr().err
+    assert "dwell15s.parquet: the session's time series is empty" in err
+    assert Path("data/processed/nylon/denoise/segments.parquet").read_bytes() == before
+
+
+def test_nan_gaps_reject_their_transitions_and_fail_past_the_share(pipeline_copy: Path, tiny_params_dict: dict,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    def gap(series: pd.DataFrame) -> pd.DataFrame:
+        series.loc[(series.t_s > 40) & (series.t_s < 60), ["displacement_mm"]] = np.nan
+        series.loc[(series.t_s > 40) & (series.t_s < 60), "valid"] = False
+        return series
+
+    _rewrite("dwell25s", gap)
+    assert denoise_main([]) == 2  # 1 of 12 rejected is above the tiny profile's 5 %
+    err = capsys.readouterr().err
+    assert "dwell25s/" in err and "too many missing samples" in err and "denoise.max_rejected_fraction" in err
+    params = dict(tiny_params_dict, denoise=dict(tiny_params_dict["denoise"], max_rejected_fraction=0.2))
+    metrics = denoise(parse_params(params))
+    assert metrics["rejected_by_reason"] == {"too many missing samples": 1}
+
+
+def test_session_with_constant_power_is_named_in_a_warning(pipeline_copy: Path, tiny_params) -> None:
+    _rewrite("dwell15s", lambda s: s.assign(set_power_w=1.0))
+    metrics = denoise(tiny_params)
+    assert metrics["transitions"] == 6
+    assert metrics["warnings"] == ["dwell15s: the set power never changes, so the session has no transitions"]
+
+
+def test_a_very_short_step_is_rejected_with_too_few_points(pipeline_copy: Path, tiny_params_dict: dict) -> None:
+    def blip(series: pd.DataFrame) -> pd.DataFrame:
+        at = (series.t_s >= 70.0) & (series.t_s < 70.5)  # a 0.5 s glitch to 3 W
+        series.loc[at, "set_power_w"] = 3.0
+        return series
+
+    _rewrite("dwell25s", blip)
+    params = dict(tiny_params_dict, denoise=dict(tiny_params_dict["denoise"], max_rejected_fraction=0.5))
+    metrics = denoise(parse_params(params))
+    assert metrics["rejected_by_reason"].get("too few points") == 1
+
+
+def test_split_without_segments_and_bad_dataset(pipeline_copy: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    Path("data/processed/nylon/denoise/segments.parquet").unlink()
+    assert split_main([]) == 2
+    assert "segments.parquet: missing (run the denoise stage first)" in capsys.readouterr().err
+    bad = Path("bad.parquet")
+    pd.DataFrame({"x": [1]}).to_parquet(bad)
+    with pytest.raises(DatasetError, match="missing columns"):
+        read_dataset(bad)
