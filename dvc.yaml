@@ -111,6 +111,26 @@ stages:
           cache: false
           persist: true
 
+  train:
+    cmd: python -m pipeline.stages.train
+    deps:
+      - pipeline/stages/train.py
+      - pipeline/model
+      - data/processed/nylon/dataset
+    params:
+      - bench.material
+      - denoise.max_delay_s
+      - train
+    outs:
+      - models/nylon:
+          persist: true
+      - plots/train:
+          persist: true
+    metrics:
+      - metrics/train.json:
+          cache: false
+          persist: true
+
 plots:
   - Fig. 1A resistance during sample training:
       template: linear
@@ -127,6 +147,18 @@ plots:
       x: tau_s
       y:
         plots/denoise/segments.csv: df_mm
+  - Ensemble validation error (mean over members):
+      template: linear
+      x: epoch
+      y:
+        plots/train/loss.csv: val_rmse_w
+  - Ensemble predicted vs true power (validation):
+      template: scatter
+      x: target_power_w
+      y:
+        plots/train/pred_vs_true.csv: predicted_power_w
+  - plots/train/loss.png
+  - plots/train/pred_vs_true.png
   - plots/denoise/fig3a_fit.png
   - plots/denoise/fig3b_tau.png
   - plots/denoise/fig3c_power.png

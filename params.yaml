@@ -48,3 +48,19 @@ split:                      # the network's dataset: 100 points of each denoised
   val_fraction: 0.3
   seed: 42
   stratify: true            # keep direction × dwell proportions in both sets
+
+train:                      # the ensemble neural controller (paper Fig. 4)
+  members: 20               # networks, each on its own bootstrap resample
+  epochs: 10000
+  widths: [100, 50, 50, 20, 20, 20]   # ReLU hidden layers; 200 inputs, 1 linear output
+  batch_size: 0             # 0 = full batch
+  learning_rate: 0.002      # Adam, with an exponential schedule:
+  lr_decay_rate: 0.5        #   × 0.5 …
+  lr_decay_epochs: 2000     #   … every 2000 epochs
+  l2_mean: 1.0e-4           # each member's L2 weight ~ N(mean, std²), redrawn while negative
+  l2_std: 1.0e-4
+  seed: 2024
+  log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
+  deterministic: true       # bit-identical models for a seed (TensorFlow op determinism; rules out XLA)
+  registered_model: controller-{material}
+  alias: candidate

@@ -126,6 +126,32 @@ class SplitSection(_Section):
     stratify: bool = True
 
 
+class TrainSection(_Section):
+    members: int = Field(20, ge=1, le=1000)
+    epochs: int = Field(10000, ge=1)
+    widths: list[int] = Field(default_factory=lambda: [100, 50, 50, 20, 20, 20], min_length=1)
+    batch_size: int = Field(0, ge=0)
+    learning_rate: float = Field(0.002, gt=0, le=1)
+    lr_decay_rate: float = Field(0.5, gt=0, le=1)
+    lr_decay_epochs: int = Field(2000, ge=1)
+    l2_mean: float = Field(1e-4, ge=0)
+    l2_std: float = Field(1e-4, ge=0)
+    seed: int = Field(2024, ge=0)
+    log_every: int = Field(100, ge=1)
+    deterministic: bool = True
+    registered_model: str = Field("controller-{material}", min_length=1)
+    alias: str = Field("candidate", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+
+    @model_validator(mode="after")
+    def _widths(self) -> TrainSection:
+        for i, w in enumerate(self.widths):
+            if w < 1:
+                raise ValueError(f"widths[{i}] = {w}: every hidden layer needs at least one unit")
+        if self.log_every > self.epochs:
+            raise ValueError(f"log_every ({self.log_every}) must not exceed epochs ({self.epochs})")
+        return self
+
+
 class Params(_Section):
     """The whole ``params.yaml``."""
 
@@ -136,6 +162,7 @@ class Params(_Section):
     resample: ResampleSection = ResampleSection()
     denoise: DenoiseSection = DenoiseSection()
     split: SplitSection = SplitSection()
+    train: TrainSection = TrainSection()
 
 
 def _format_errors(source: str, exc: ValidationError) -> str:

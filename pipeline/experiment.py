@@ -12,7 +12,7 @@ import os
 from pipeline.paths import repo_root
 
 # MLflow and DVC must work offline and send nothing anywhere.
-_TELEMETRY_OFF = {"MLFLOW_ENABLE_TELEMETRY": "false", "DO_NOT_TRACK": "1", "DVC_NO_ANALYTICS": "1"}
+_TELEMETRY_OFF = {"MLFLOW_DISABLE_TELEMETRY": "true", "DO_NOT_TRACK": "true", "DVC_NO_ANALYTICS": "1"}
 
 
 def disable_telemetry() -> None:
@@ -27,6 +27,49 @@ def tracking_uri() -> str:
     if uri:
         return uri
     return f"sqlite:///{repo_root() / 'mlflow.db'}"
+
+
+def is_local_store(uri: str) -> bool:
+    return uri.startswith("sqlite:") or uri.startswith("file:") or "://" not in uri
+
+
+def get_or_create_experiment(name: str) -> str:
+    """The experiment's id; a new one on a local store keeps its artifacts in ``<repo root>/mlruns``."""
+    import mlflow
+
+    existing = mlflow.get_experiment_by_name(name)
+    if existing is not None:
+        return existing.experiment_id
+    location = (repo_root() / "mlruns" / name).as_uri() if is_local_store(tracking_uri()) else None
+    return mlflow.create_experiment(name, artifact_location=location)
+
+
+def git_commit() -> str | None:
+    """The repository's HEAD commit (None outside git)."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo_root(), capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return out.stdout.strip() or None
+
+
+def dvc_output_hash(path: str, lock_file: str = "dvc.lock") -> str | None:
+    """The hash DVC recorded for an output ``path`` in ``dvc.lock`` (None when it has not recorded it)."""
+    from pathlib import Path
+
+    import yaml
+
+    lock = Path(lock_file)
+    if not lock.is_file():
+        return None
+    data = yaml.safe_load(lock.read_text()) or {}
+    for stage in (data.get("stages") or {}).values():
+        for out in stage.get("outs", []) or []:
+            if out.get("path") == path:
+                return out.get("md5") or out.get("hash")
+    return None
 
 
 def configure_mlflow() -> str:

@@ -12,11 +12,19 @@ PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 def repo_root() -> Path:
     """The real repository root.
 
-    ``dvc exp run --queue`` runs stages in a temporary copy of the repository and exports ``DVC_ROOT``
-    pointing at the real one; anything that must outlive that copy (the MLflow store) is placed there.
+    DVC exports ``DVC_ROOT`` to every stage; ``dvc exp run --queue`` runs stages in a temporary copy of the
+    repository and points ``DVC_ROOT`` at the real one, so anything that must outlive that copy (the MLflow
+    store) is placed there. Run by hand, a stage uses the nearest folder above the working directory that holds
+    a ``dvc.yaml``, else this package's repository.
     """
     dvc_root = os.environ.get("DVC_ROOT")
-    return Path(dvc_root).resolve() if dvc_root else PACKAGE_ROOT
+    if dvc_root:
+        return Path(dvc_root).resolve()
+    here = Path.cwd().resolve()
+    for folder in (here, *here.parents):
+        if (folder / "dvc.yaml").is_file():
+            return folder
+    return PACKAGE_ROOT
 
 
 PARAMS_FILE = Path("params.yaml")

@@ -26,6 +26,21 @@ def working_directory(path: Path) -> Iterator[Path]:
         os.chdir(old)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def isolated_mlflow(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """Every test logs to a throw-away MLflow store, never to the repository's."""
+    uri = f"sqlite:///{tmp_path_factory.mktemp('mlflow') / 'mlflow.db'}"
+    old = os.environ.get("MLFLOW_TRACKING_URI")
+    os.environ["MLFLOW_TRACKING_URI"] = uri
+    os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+    os.environ.setdefault("DO_NOT_TRACK", "true")
+    yield uri
+    if old is None:
+        os.environ.pop("MLFLOW_TRACKING_URI", None)
+    else:
+        os.environ["MLFLOW_TRACKING_URI"] = old
+
+
 @pytest.fixture(scope="session")
 def tiny_params_dict() -> dict:
     return profile("tiny")
@@ -83,3 +98,17 @@ def pipeline_copy(tiny_pipeline: Path, in_tmp: Path) -> Path:
 
     shutil.copytree(tiny_pipeline, in_tmp, dirs_exist_ok=True)
     return in_tmp
+
+
+@pytest.fixture(scope="session")
+def tiny_trained(tmp_path_factory: pytest.TempPathFactory, tiny_pipeline: Path, tiny_params_dict: dict) -> Path:
+    """The tiny pipeline with a trained, registered ensemble (logged to the session's MLflow store)."""
+    import shutil
+
+    from pipeline.stages.train import train
+
+    root = tmp_path_factory.mktemp("tiny_trained")
+    shutil.copytree(tiny_pipeline, root, dirs_exist_ok=True)
+    with working_directory(root):
+        train(parse_params(tiny_params_dict), show_progress=False)
+    return root

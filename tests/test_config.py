@@ -46,7 +46,7 @@ def test_malformed_yaml_and_missing_file(tmp_path: Path) -> None:
 def test_tiny_profile_merges_onto_defaults() -> None:
     merged = profile("tiny")
     params = parse_params(merged)
-    assert params.acquire.levels_w.step == 2.0
+    assert params.acquire.levels_w.step == 1.0
     assert params.acquire.seed == load_params(REPO / "params.yaml").acquire.seed  # untouched keys kept
     with pytest.raises(ConfigError, match="unknown profile 'huge'"):
         profile("huge")

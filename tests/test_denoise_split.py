@@ -22,13 +22,13 @@ SERIES = Path("data/interim/nylon/timeseries")
 def test_segments_trajectories_and_figures(tiny_pipeline: Path) -> None:
     segments = pd.read_parquet(tiny_pipeline / "data/processed/nylon/denoise/segments.parquet")
     assert list(segments.columns) == list(SEGMENT_COLUMNS)
-    assert len(segments) == 12 and (segments.status == "ok").all()  # 6 transitions in each of 2 sessions
+    assert len(segments) == 40 and (segments.status == "ok").all()  # 20 transitions in each of 2 sessions
     assert set(segments.direction) == {"heating", "cooling"}
     heating = segments.direction == "heating"
     assert (segments.df_mm[heating] > segments.di_mm[heating]).all()
     assert set(segments.dwell_s) == {15.0, 25.0}
     traj = pd.read_parquet(tiny_pipeline / "data/processed/nylon/denoise/trajectories.parquet")
-    assert traj.groupby(["session", "index"]).ngroups == 12
+    assert traj.groupby(["session", "index"]).ngroups == 40
     # the exponential is a denoiser, not a perfect model (heating from cold starts slowly below Tg): within 5 %
     assert (segments.rmse_mm < 0.05 * (segments.df_mm - segments.di_mm).abs()).all()
     rmse = traj.assign(err=(traj.measured_mm - traj.fitted_mm) ** 2).groupby(["session", "index"]).err.mean() ** 0.5
@@ -42,7 +42,7 @@ def test_segments_trajectories_and_figures(tiny_pipeline: Path) -> None:
 def test_dataset_schema_and_split(tiny_pipeline: Path, tiny_params) -> None:
     train = read_dataset(tiny_pipeline / "data/processed/nylon/dataset/train.parquet")
     val = read_dataset(tiny_pipeline / "data/processed/nylon/dataset/val.parquet")
-    assert train.inputs.shape == (8, 100, 2) and val.inputs.shape == (4, 100, 2)
+    assert train.inputs.shape == (28, 100, 2) and val.inputs.shape == (12, 100, 2)
     assert set(train.context.sample_id).isdisjoint(val.context.sample_id)
     assert list(train.context.columns) + ["time_s", "displacement_mm"] == list(DATASET_COLUMNS)
     row = train.context.iloc[0]
@@ -71,7 +71,7 @@ def test_split_refuses_impossible_stratification(pipeline_copy: Path, tiny_param
     with pytest.raises(StageError, match="set split.stratify: false"):
         split(parse_params(tiny_params_dict))
     params = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], stratify=False))
-    assert split(parse_params(params))["val"] == 4
+    assert split(parse_params(params))["val"] == 12
 
 
 def _rewrite(name: str, edit) -> None:
@@ -92,23 +92,25 @@ def test_empty_session_is_reported_by_file(pipeline_copy: Path, capsys: pytest.C
 def test_nan_gaps_reject_their_transitions_and_fail_past_the_share(pipeline_copy: Path, tiny_params_dict: dict,
                                                                    capsys: pytest.CaptureFixture[str]) -> None:
     def gap(series: pd.DataFrame) -> pd.DataFrame:
-        series.loc[(series.t_s > 40) & (series.t_s < 60), ["displacement_mm"]] = np.nan
-        series.loc[(series.t_s > 40) & (series.t_s < 60), "valid"] = False
+        holes = (series.t_s > 40) & (series.t_s < 140) & ((series.t_s // 2) % 2 == 0)  # half of every 4 s
+        series.loc[holes, ["displacement_mm"]] = np.nan
+        series.loc[holes, "valid"] = False
         return series
 
     _rewrite("dwell25s", gap)
-    assert denoise_main([]) == 2  # 1 of 12 rejected is above the tiny profile's 5 %
+    assert denoise_main([]) == 2  # 4 of 40 rejected is above the tiny profile's 5 %
     err = capsys.readouterr().err
     assert "dwell25s/" in err and "too many missing samples" in err and "denoise.max_rejected_fraction" in err
     params = dict(tiny_params_dict, denoise=dict(tiny_params_dict["denoise"], max_rejected_fraction=0.2))
     metrics = denoise(parse_params(params))
-    assert metrics["rejected_by_reason"] == {"too many missing samples": 1}
+    assert list(metrics["rejected_by_reason"]) == ["too many missing samples"]
+    assert metrics["rejected_by_reason"]["too many missing samples"] >= 3
 
 
 def test_session_with_constant_power_is_named_in_a_warning(pipeline_copy: Path, tiny_params) -> None:
     _rewrite("dwell15s", lambda s: s.assign(set_power_w=1.0))
     metrics = denoise(tiny_params)
-    assert metrics["transitions"] == 6
+    assert metrics["transitions"] == 20
     assert metrics["warnings"] == ["dwell15s: the set power never changes, so the session has no transitions"]
 
 

@@ -40,6 +40,7 @@ def _dvc(root: Path, *args: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
                DVC_NO_ANALYTICS="1")
     env.pop("DVC_ROOT", None)
+    env.pop("MLFLOW_TRACKING_URI", None)  # the default store: <clone>/mlflow.db
     return subprocess.run([sys.executable, "-m", "dvc", *args], cwd=root, env=env, capture_output=True, text=True,
                           timeout=900)
 
@@ -59,14 +60,21 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(clone: Path) -> None:
         assert (clone / f"data/interim/nylon/track/{name}.parquet").is_file()
         assert (clone / f"data/interim/nylon/timeseries/{name}.parquet").is_file()
     denoise = json.loads((clone / "metrics/denoise.json").read_text())
-    assert denoise["transitions"] == 12 and denoise["rejected_fraction"] <= 0.05
+    assert denoise["transitions"] == 40 and denoise["rejected_fraction"] <= 0.05
     split = json.loads((clone / "metrics/split.json").read_text())
     assert split["train"] + split["val"] == denoise["accepted"]
     assert (clone / "data/processed/nylon/dataset/train.parquet").is_file()
+    train = json.loads((clone / "metrics/train.json").read_text())
+    assert train["registered_version"] == "1" and (clone / "models/nylon/ensemble.npz").is_file()
+    assert (clone / "mlflow.db").is_file()  # the default store sits in the repository
 
     again = _dvc(clone, "repro")
     assert again.returncode == 0, again.stderr
     assert "Data and pipelines are up to date" in again.stdout
 
     shown = _dvc(clone, "metrics", "show", "--json")
+    import mlflow
+
+    client = mlflow.MlflowClient(f"sqlite:///{clone / 'mlflow.db'}")
+    assert str(client.get_model_version_by_alias("controller-nylon", "candidate").version) == "1"
     assert shown.returncode == 0 and "hysteresis_w" in shown.stdout

@@ -1,6 +1,6 @@
 # A few minutes' worth of everything: for the end-to-end test and a first look.
 acquire:
-  levels_w: {min: 0.0, max: 4.0, step: 2.0}   # 3 levels, 6 transitions
+  levels_w: {min: 0.0, max: 4.0, step: 1.0}   # 5 levels, 20 transitions per session
   dwells_s: [15, 25]
   precondition_s: 15
 denoise:
@@ -8,3 +8,6 @@ denoise:
 characterize:
   training: {amplitudes_w: [2, 6], step_s: 20}
   cycle: {max_w: 6.0, step_w: 1.5, dwell_s: 20, cycles: 1}
+train:
+  epochs: 300
+  log_every: 50

@@ -1,0 +1,94 @@
+"""Benchmark: the paper's full configuration (20 members × 10,000 epochs) on the default dataset.
+
+Goal (issue 5): ≤ 150 s on this 2-core machine, and ≥ 30× faster than a naive loop of 20 separate
+``model.fit`` calls (timed here for a few hundred epochs and extrapolated linearly, which favours the naive loop:
+it ignores nothing but its constant start-up). Uses ``data/processed/<material>/dataset`` (``dvc repro split``
+makes it; this script runs that when it is missing). Run: ``.venv/bin/python benchmarks/train.py [--naive-epochs N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine, save  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from pipeline.config import load_params  # noqa: E402
+from pipeline.dataset import read_dataset  # noqa: E402
+from pipeline.model.ensemble import bootstrap_counts, build_ensemble, draw_l2, train_ensemble  # noqa: E402
+
+import keras  # noqa: E402
+import tensorflow as tf  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+GOAL_S, GOAL_RATIO = 150.0, 30.0
+
+
+def naive_loop(x, y, counts, l2, widths, epochs: int, lr: float, decay: float, decay_epochs: int) -> float:
+    """What one would write first: a Sequential model per member, fitted one after another."""
+    start = time.perf_counter()
+    for m in range(counts.shape[1]):
+        model = keras.Sequential([keras.Input((x.shape[1],)), keras.layers.Normalization(mean=x.mean(0),
+                                                                                       variance=x.var(0) + 1e-12)]
+                                 + [keras.layers.Dense(w, "relu", kernel_regularizer=keras.regularizers.L2(l2[m]))
+                                    for w in widths] + [keras.layers.Dense(1)])
+        model.compile(optimizer=keras.optimizers.Adam(keras.optimizers.schedules.ExponentialDecay(
+            lr, decay_epochs, decay)), loss="mse")
+        model.fit(x, y, sample_weight=counts[:, m], batch_size=len(x), epochs=epochs, verbose=0)
+    return time.perf_counter() - start
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--naive-epochs", type=int, default=300)
+    args = parser.parse_args()
+    params = load_params(REPO / "params.yaml")
+    cfg = params.train
+    folder = REPO / "data/processed" / params.bench.material / "dataset"
+    if not (folder / "train.parquet").is_file():
+        subprocess.run([sys.executable, "-m", "dvc", "repro", "split"], cwd=REPO, check=True)
+    train, val = read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
+    x, xv = train.inputs.reshape(len(train), -1), val.inputs.reshape(len(val), -1)
+    l2 = draw_l2(cfg.members, cfg.l2_mean, cfg.l2_std, cfg.seed)
+    counts = bootstrap_counts(len(x), cfg.members, range(cfg.members))
+    var = x.var(0)
+    var[var < 1e-12] = 1.0
+
+    keras.utils.set_random_seed(cfg.seed)
+    if cfg.deterministic:
+        tf.config.experimental.enable_op_determinism()
+    model = build_ensemble(cfg.members, x.shape[1], cfg.widths, l2, x.mean(0), var, float(train.targets.mean()),
+                           float(train.targets.std()), cfg.seed)
+    start = time.perf_counter()
+    history = train_ensemble(model, x, train.targets, counts, xv, val.targets, cfg.epochs, cfg.batch_size or None,
+                             cfg.learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, cfg.log_every, cfg.seed,
+                             jit_compile=not cfg.deterministic)
+    ours = time.perf_counter() - start
+    naive = naive_loop(x.astype("float32"), train.targets.astype("float32"), counts.astype("float32"), l2,
+                       cfg.widths, args.naive_epochs, cfg.learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs)
+    naive_full = naive * cfg.epochs / args.naive_epochs
+    result = {"benchmark": "train", "command": f"python benchmarks/train.py --naive-epochs {args.naive_epochs}",
+              "machine": machine(), "members": cfg.members, "epochs": cfg.epochs, "train_samples": len(train),
+              "deterministic": cfg.deterministic, "vectorized_s": round(ours, 2),
+              "final_member_val_rmse_median_w": round(float(np.median(history.val_rmse[-1])), 4),
+              "naive_epochs": args.naive_epochs, "naive_s": round(naive, 2),
+              "naive_extrapolated_s": round(naive_full, 1), "ratio": round(naive_full / ours, 1),
+              "goal_s": GOAL_S, "goal_ratio": GOAL_RATIO,
+              "meets_goal": bool(ours <= GOAL_S and naive_full / ours >= GOAL_RATIO)}
+    save("train", result)
+    print(f"train: {cfg.members} members × {cfg.epochs} epochs on {len(train)} samples in {ours:.1f} s "
+          f"(goal ≤ {GOAL_S:.0f} s)")
+    print(f"naive: 20 × model.fit for {args.naive_epochs} epochs took {naive:.1f} s → {naive_full:.0f} s for "
+          f"{cfg.epochs} epochs; ratio {result['ratio']}× (goal ≥ {GOAL_RATIO:.0f}×)")
+    print("goal:", "met" if result["meets_goal"] else "MISSED")
+    return 0 if result["meets_goal"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

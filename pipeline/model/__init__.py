@@ -1,0 +1,1 @@
+"""The neural controller: the vectorized Keras ensemble, its numpy forward pass, the τ-model, the MLflow wrapper."""

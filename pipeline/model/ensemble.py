@@ -1,0 +1,215 @@
+"""The ensemble of the paper's encoder-style networks, all members in one vectorized Keras model.
+
+Each member is 200 inputs → Dense 100 → 50 → 50 → 20 → 20 → 20 (ReLU) → 1 linear output. Member weights are
+stacked along a leading axis (kernels ``(members, in, out)``, biases ``(members, 1, out)`` as weights of their
+own, so the model converts to LiteRT) and applied with batched matrix products, so one optimizer step trains all
+20 members on one set of tensors. The members never interact: the loss is a sum of per-member losses, Adam's
+update is elementwise, and each member's L2 term touches only its own kernels; a test proves one member trained
+alone matches its slice of the stack.
+
+Bootstrap resampling is expressed as per-member sample weights (how many times each training sample was
+drawn): the packed target ``y_true`` holds the power and then one weight column per member.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
+os.environ.setdefault("KERAS_BACKEND", "tensorflow")
+
+import keras  # noqa: E402
+from keras import ops  # noqa: E402
+
+PAPER_WIDTHS = (100, 50, 50, 20, 20, 20)
+
+
+@keras.saving.register_keras_serializable("thermal_muscle")
+class MemberL2(keras.regularizers.Regularizer):
+    """L2 penalty with one weight per member: Σ_m λ_m·Σ W_m² over a (members, in, out) kernel."""
+
+    def __init__(self, l2: Sequence[float]) -> None:
+        self.l2 = [float(v) for v in l2]
+
+    def __call__(self, kernel):  # type: ignore[no-untyped-def]
+        weights = ops.convert_to_tensor(self.l2, dtype=kernel.dtype)
+        return ops.sum(weights * ops.sum(ops.square(kernel), axis=(1, 2)))
+
+    def get_config(self) -> dict:
+        return {"l2": self.l2}
+
+
+@keras.saving.register_keras_serializable("thermal_muscle")
+class MemberHeNormal(keras.initializers.Initializer):
+    """He-normal initialization computed per member (fan-in = the layer's input width, not members × width)."""
+
+    def __init__(self, seed: int | None = None) -> None:
+        self.seed = seed
+
+    def __call__(self, shape, dtype=None):  # type: ignore[no-untyped-def]
+        std = float(np.sqrt(2.0 / shape[-2]))
+        return keras.random.truncated_normal(shape, stddev=std / 0.87962566, dtype=dtype, seed=self.seed)
+
+    def get_config(self) -> dict:
+        return {"seed": self.seed}
+
+
+@keras.saving.register_keras_serializable("thermal_muscle")
+class EnsembleDense(keras.layers.Layer):
+    """A dense layer for every member at once: (batch, in) or (members, batch, in) → (members, batch, units)."""
+
+    def __init__(self, members: int, units: int, activation: str | None = None, l2: Sequence[float] | None = None,
+                 seed: int | None = None, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(**kwargs)
+        self.members, self.units = members, units
+        self.activation = keras.activations.get(activation)
+        self.l2 = list(l2) if l2 is not None else None
+        self.seed = seed
+
+    def build(self, input_shape) -> None:  # type: ignore[no-untyped-def]
+        self.kernel = self.add_weight(name="kernel", shape=(self.members, input_shape[-1], self.units),
+                                      initializer=MemberHeNormal(self.seed),
+                                      regularizer=MemberL2(self.l2) if self.l2 is not None else None)
+        self.bias = self.add_weight(name="bias", shape=(self.members, 1, self.units), initializer="zeros")
+
+    def call(self, inputs):  # type: ignore[no-untyped-def]
+        if len(inputs.shape) == 2:  # the shared input: every member sees the same batch
+            h = ops.einsum("bi,mio->mbo", inputs, self.kernel)
+        else:
+            h = ops.matmul(inputs, self.kernel)
+        return self.activation(h + self.bias)
+
+    def get_config(self) -> dict:
+        return {**super().get_config(), "members": self.members, "units": self.units,
+                "activation": keras.activations.serialize(self.activation), "l2": self.l2, "seed": self.seed}
+
+
+@keras.saving.register_keras_serializable("thermal_muscle")
+class MembersLast(keras.layers.Layer):
+    """(members, batch, 1) → (batch, members)."""
+
+    def call(self, inputs):  # type: ignore[no-untyped-def]
+        return ops.transpose(ops.squeeze(inputs, axis=-1))
+
+
+def build_ensemble(members: int, features: int, widths: Sequence[int], l2: Sequence[float], x_mean: np.ndarray,
+                   x_var: np.ndarray, y_mean: float, y_std: float, seed: int) -> keras.Model:
+    """The stacked ensemble: raw flattened trajectories in, every member's power (W) out."""
+    inputs = keras.Input(shape=(features,), name="trajectory")
+    h = keras.layers.Normalization(mean=x_mean, variance=x_var, name="standardize")(inputs)
+    for i, width in enumerate(widths):
+        h = EnsembleDense(members, width, "relu", l2, seed=seed + i, name=f"hidden_{i}")(h)
+    h = EnsembleDense(members, 1, None, l2, seed=seed + len(widths), name="output")(h)
+    h = MembersLast(name="members_last")(h)
+    outputs = keras.layers.Rescaling(scale=y_std, offset=y_mean, name="to_watts")(h)
+    return keras.Model(inputs, outputs, name="ensemble")
+
+
+def bootstrap_mse(y_true, y_pred):  # type: ignore[no-untyped-def]
+    """Σ over members of the bootstrap-weighted squared error, per sample (Keras averages over the batch).
+
+    ``y_true`` = [power, weight_member_0, …]; with bootstrap counts summing to the training-set size, the batch
+    mean equals the sum of every member's own weighted MSE, exactly as each would be trained alone with
+    ``sample_weight`` set to its counts.
+    """
+    target, weights = y_true[:, :1], y_true[:, 1:]
+    return ops.sum(weights * ops.square(y_pred - target), axis=-1)
+
+
+def bootstrap_counts(n: int, members: int, seeds: Sequence[int]) -> np.ndarray:
+    """(n, members) counts: how often each sample is drawn in member m's bootstrap resample of size n."""
+    counts = np.zeros((n, members))
+    for m, seed in enumerate(seeds):
+        draws = np.random.default_rng(seed).integers(0, n, n)
+        counts[:, m] = np.bincount(draws, minlength=n)
+    return counts
+
+
+def draw_l2(members: int, mean: float, std: float, seed: int) -> np.ndarray:
+    """One L2 weight per member from N(mean, std²), kept non-negative by redrawing negative values.
+
+    Redrawing samples the normal conditioned on ≥ 0 (a truncated normal), instead of piling mass on 0 as
+    clipping would: every member keeps some regularization.
+    """
+    rng = np.random.default_rng(seed)
+    values = rng.normal(mean, std, members)
+    while np.any(values < 0):
+        bad = values < 0
+        values[bad] = rng.normal(mean, std, int(bad.sum()))
+    return values
+
+
+@dataclass
+class History:
+    """Per-member losses every ``log_every`` epochs: ``train_mse`` (bootstrap-weighted) and ``val_rmse``, W."""
+
+    epochs: list[int]
+    train_mse: list[np.ndarray]
+    val_rmse: list[np.ndarray]
+
+
+class _Monitor(keras.callbacks.Callback):
+    def __init__(self, x: np.ndarray, y: np.ndarray, counts: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
+                 log_every: int, on_log: Callable[[int, np.ndarray, np.ndarray], None] | None) -> None:
+        super().__init__()
+        self.x, self.y, self.counts, self.x_val, self.y_val = x, y, counts, x_val, y_val
+        self.log_every, self.on_log = log_every, on_log
+        self.history = History([], [], [])
+
+    def on_epoch_end(self, epoch: int, logs=None) -> None:  # type: ignore[no-untyped-def]
+        train = np.asarray(self.model(self.x, training=False))
+        val = np.asarray(self.model(self.x_val, training=False))
+        train_mse = (self.counts * (train - self.y[:, None]) ** 2).sum(axis=0) / self.counts.sum(axis=0)
+        val_rmse = np.sqrt(((val - self.y_val[:, None]) ** 2).mean(axis=0))
+        done = (epoch + 1) * self.log_every
+        self.history.epochs.append(done)
+        self.history.train_mse.append(train_mse)
+        self.history.val_rmse.append(val_rmse)
+        if self.on_log:
+            self.on_log(done, train_mse, val_rmse)
+
+
+def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.ndarray, x_val: np.ndarray,
+                   y_val: np.ndarray, epochs: int, batch_size: int | None, learning_rate: float,
+                   decay_rate: float, decay_epochs: int, log_every: int, seed: int, jit_compile: bool = True,
+                   on_log: Callable[[int, np.ndarray, np.ndarray], None] | None = None) -> History:
+    """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes."""
+    import tensorflow as tf
+
+    n = len(x)
+    batch = n if not batch_size or batch_size >= n else batch_size
+    steps_per_epoch = int(np.ceil(n / batch))
+    schedule = keras.optimizers.schedules.ExponentialDecay(learning_rate, decay_epochs * steps_per_epoch, decay_rate)
+    model.compile(optimizer=keras.optimizers.Adam(schedule), loss=bootstrap_mse, jit_compile=jit_compile,
+                  steps_per_execution=min(log_every * steps_per_epoch, 1000))
+    packed = np.column_stack([y, counts]).astype("float32")
+    x32 = x.astype("float32")
+    if batch == n:  # full batch: the same tensors every step
+        data = tf.data.Dataset.from_tensors((x32, packed)).repeat()
+    else:
+        data = tf.data.Dataset.from_tensor_slices((x32, packed)).shuffle(n, seed=seed, reshuffle_each_iteration=True) \
+            .batch(batch).repeat()
+    monitor = _Monitor(x32, y, counts, x_val.astype("float32"), y_val, log_every, on_log)
+    model.fit(data, epochs=max(1, epochs // log_every), steps_per_epoch=log_every * steps_per_epoch, verbose=0, shuffle=False,
+              callbacks=[monitor])
+    return monitor.history
+
+
+def export_arrays(model: keras.Model) -> dict[str, np.ndarray]:
+    """The weights as the numpy forward pass (:class:`NumpyEnsemble`) reads them."""
+    norm = model.get_layer("standardize")
+    rescale = model.get_layer("to_watts")
+    arrays: dict[str, np.ndarray] = {
+        "x_mean": np.asarray(norm.mean).reshape(-1).astype(np.float64),
+        "x_std": np.maximum(np.sqrt(np.asarray(norm.variance).reshape(-1)), keras.backend.epsilon()).astype(np.float64),
+        "y_scale": np.float64(rescale.scale), "y_offset": np.float64(rescale.offset),
+    }
+    dense = [layer for layer in model.layers if isinstance(layer, EnsembleDense)]
+    for i, layer in enumerate(dense):
+        arrays[f"kernel_{i}"] = np.asarray(layer.kernel).astype(np.float64)
+        arrays[f"bias_{i}"] = np.asarray(layer.bias)[:, 0, :].astype(np.float64)
+    return arrays

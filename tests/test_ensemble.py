@@ -1,0 +1,128 @@
+"""The vectorized ensemble: equivalent to members trained alone, no leaks, exact numpy twin; the τ-model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+keras = pytest.importorskip("keras")
+import tensorflow as tf  # noqa: E402
+
+from pipeline.model.ensemble import (bootstrap_counts, bootstrap_mse, build_ensemble, draw_l2,  # noqa: E402
+                                     export_arrays, train_ensemble)
+from pipeline.model.numpy_ensemble import NumpyEnsemble, plan, tau_predict  # noqa: E402
+from pipeline.model.tau_model import TauModel  # noqa: E402
+
+WIDTHS = (16, 8, 8)
+
+
+def toy_data(n: int = 40, features: int = 12, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, features))
+    y = np.tanh(x[:, 0]) + 0.5 * x[:, 1] ** 2 + 0.05 * rng.normal(size=n)
+    return x, y
+
+
+def build(members: int, x: np.ndarray, y: np.ndarray, l2: np.ndarray, seed: int = 3):
+    keras.utils.set_random_seed(seed)
+    return build_ensemble(members, x.shape[1], WIDTHS, l2, x.mean(0), x.var(0), float(y.mean()), float(y.std()), seed)
+
+
+def test_one_member_trained_alone_matches_its_slice_of_the_stack() -> None:
+    """Member k of a 4-member stack against a plain Keras Dense network with k's initial weights, its bootstrap
+    counts as sample weights, its L2 weight, and the same Adam schedule, trained separately with model.fit."""
+    x, y = toy_data()
+    members, k, epochs = 4, 2, 60
+    l2 = np.array([1e-4, 3e-4, 2e-3, 5e-5])
+    counts = bootstrap_counts(len(x), members, [11, 12, 13, 14])
+    stack = build(members, x, y, l2)
+    initial = [w.numpy().copy() for w in stack.weights]
+
+    alone = keras.Sequential([keras.Input((x.shape[1],)),
+                              keras.layers.Normalization(mean=x.mean(0), variance=x.var(0))]
+                             + [keras.layers.Dense(w, activation="relu", kernel_regularizer=keras.regularizers.L2(l2[k]))
+                                for w in WIDTHS]
+                             + [keras.layers.Dense(1, kernel_regularizer=keras.regularizers.L2(l2[k])),
+                                keras.layers.Rescaling(scale=float(y.std()), offset=float(y.mean()))])
+    dense_stack = [lay for lay in stack.layers if lay.__class__.__name__ == "EnsembleDense"]
+    dense_alone = [lay for lay in alone.layers if isinstance(lay, keras.layers.Dense)]
+    for s, a in zip(dense_stack, dense_alone):
+        a.kernel.assign(s.kernel.numpy()[k])
+        a.bias.assign(s.bias.numpy()[k, 0])
+
+    train_ensemble(stack, x, y, counts, x, y, epochs, None, 0.01, 0.5, 20, log_every=epochs, seed=0,
+                   jit_compile=False)
+    schedule = keras.optimizers.schedules.ExponentialDecay(0.01, 20, 0.5)
+    alone.compile(optimizer=keras.optimizers.Adam(schedule), loss="mse")
+    alone.fit(x.astype("float32"), y.astype("float32"), sample_weight=counts[:, k].astype("float32"),
+              batch_size=len(x), epochs=epochs, shuffle=False, verbose=0)
+
+    moved = max(np.abs(s.kernel.numpy()[k] - initial[i]).max()
+                for i, s in zip(range(0, 2 * len(dense_stack), 2), dense_stack))
+    assert moved > 1e-2  # training really changed the weights
+    for s, a in zip(dense_stack, dense_alone):
+        np.testing.assert_allclose(s.kernel.numpy()[k], a.kernel.numpy(), atol=2e-5, rtol=1e-4)
+        np.testing.assert_allclose(s.bias.numpy()[k, 0], a.bias.numpy(), atol=2e-5, rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(stack(x))[:, k], np.asarray(alone(x))[:, 0], atol=1e-4)
+
+
+def test_no_gradient_leaks_between_members() -> None:
+    x, y = toy_data()
+    stack = build(3, x, y, np.zeros(3))
+    kernels = [lay.kernel for lay in stack.layers if lay.__class__.__name__ == "EnsembleDense"]
+    with tf.GradientTape() as tape:
+        out = stack(x.astype("float32"))[:, 1]  # member 1 alone
+        loss = tf.reduce_sum(out**2)
+    for grad in tape.gradient(loss, kernels):
+        g = grad.numpy()
+        assert np.abs(g[1]).sum() > 0
+        assert np.all(g[0] == 0) and np.all(g[2] == 0)
+    # and the loss is a plain sum of per-member losses
+    counts = bootstrap_counts(len(x), 3, [1, 2, 3])
+    packed = np.column_stack([y, counts]).astype("float32")
+    pred = np.asarray(stack(x.astype("float32")))
+    total = float(np.mean(bootstrap_mse(packed, pred)))
+    per_member = [np.mean(counts[:, m] * (pred[:, m] - y) ** 2) for m in range(3)]
+    assert total == pytest.approx(sum(per_member), rel=1e-5)
+
+
+def test_numpy_forward_pass_equals_the_keras_model() -> None:
+    x, y = toy_data()
+    stack = build(5, x, y, np.full(5, 1e-4))
+    train_ensemble(stack, x, y, bootstrap_counts(len(x), 5, range(5)), x, y, 20, None, 0.01, 0.5, 10, 10, 0,
+                   jit_compile=False)
+    numpy_twin = NumpyEnsemble(export_arrays(stack))
+    np.testing.assert_allclose(numpy_twin.predict_members(x), np.asarray(stack(x.astype("float32"))), atol=1e-5)
+    with pytest.raises(ValueError, match="expected 6"):
+        numpy_twin.predict_members(np.zeros((2, 20)))
+
+
+def test_l2_weights_are_non_negative_and_bootstrap_counts_resample() -> None:
+    l2 = draw_l2(2000, 1e-4, 1e-4, seed=1)
+    assert (l2 >= 0).all() and 1.2e-4 < l2.mean() < 1.5e-4  # the normal conditioned on ≥ 0 has mean ≈ 1.29e-4
+    counts = bootstrap_counts(50, 20, range(20))
+    assert (counts.sum(axis=0) == 50).all()
+    assert 0.25 < (counts == 0).mean() < 0.47  # ≈ 1/e of the samples are left out of each resample
+    assert not np.array_equal(counts[:, 0], counts[:, 1])
+
+
+def test_tau_model_learns_a_known_relation_and_exports_exactly() -> None:
+    rng = np.random.default_rng(0)
+    di, df = rng.uniform(0, 8, 300), rng.uniform(0, 8, 300)
+    heating = df > di
+    tau = np.exp(2.0 + 0.05 * df + 0.1 * heating)
+    delay = 1.0 + 0.1 * np.abs(df - di)
+    frame = pd.DataFrame({"di_mm": di, "df_mm": df, "tau_s": tau * np.exp(rng.normal(0, 0.02, 300)),
+                          "delay_s": delay + rng.normal(0, 0.02, 300)})
+    model = TauModel().fit(frame, max_delay_s=5.0)
+    scores = model.evaluate(frame)
+    assert scores["tau_median_relative_error"] < 0.05
+    spec = model.to_dict()
+    pred_tau, _ = tau_predict(spec, di, df)
+    np.testing.assert_allclose(pred_tau, model.predict(di, df)[0])
+    trajectory = plan(1.0, 5.0, 30.0, 100, 8.0, 1.5)
+    assert trajectory.shape == (100, 2) and trajectory[0, 1] == 1.0 and trajectory[-1, 1] == pytest.approx(
+        5.0 - 4.0 * np.exp(-28.5 / 8.0))
+    with pytest.raises(ValueError, match="at least 6"):
+        TauModel().fit(frame.head(3), 5.0)

@@ -1,0 +1,157 @@
+"""The train stage: model folder, metrics, MLflow runs and registry; bad input and interruption."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from pipeline.config import parse_params
+from pipeline.dataset import read_dataset
+from pipeline.model.numpy_ensemble import NumpyEnsemble
+from pipeline.model.pyfunc import to_frame
+from pipeline.stages.train import main as train_main
+
+DATASET = Path("data/processed/nylon/dataset")
+
+
+def test_model_folder_metrics_and_plots(tiny_trained: Path) -> None:
+    folder = tiny_trained / "models/nylon"
+    assert sorted(p.name for p in folder.iterdir()) == ["ensemble.keras", "ensemble.npz", "envelope.json",
+                                                        "metadata.json", "tau_model.joblib", "tau_model.json"]
+    ensemble = NumpyEnsemble.load(folder / "ensemble.npz")
+    assert ensemble.members == 20 and ensemble.features == 200
+    meta = json.loads((folder / "metadata.json").read_text())
+    assert len(meta["l2"]) == 20 and min(meta["l2"]) >= 0 and meta["registered_version"] == "1"
+    env = json.loads((folder / "envelope.json").read_text())
+    assert env["power_w"] == [0.0, 4.0] and env["displacement_mm"][1] > 3
+    metrics = json.loads((tiny_trained / "metrics/train.json").read_text())
+    for key in ("val_rmse_w", "val_mae_w", "mean_ensemble_std_w", "val_within_2sigma", "member_val_rmse_std_w",
+                "tau_model_tau_mae_s"):
+        assert np.isfinite(metrics[key])
+    val = read_dataset(tiny_trained / DATASET / "val.parquet")
+    mean, _ = ensemble.predict(val.inputs)
+    assert metrics["val_rmse_w"] == pytest.approx(float(np.sqrt(np.mean((mean - val.targets) ** 2))), abs=1e-6)
+    assert metrics["val_rmse_w"] < 0.8  # 300 epochs on 28 samples already learn most of the 0–4 W map
+    curves = pd.read_csv(tiny_trained / "plots/train/loss.csv")
+    assert curves.epoch.tolist() == [50, 100, 150, 200, 250, 300]
+    assert curves.train_mse_w2.iloc[-1] < curves.train_mse_w2.iloc[0]
+    for png in ("loss.png", "pred_vs_true.png"):
+        assert (tiny_trained / "plots/train" / png).stat().st_size > 10_000
+
+
+def test_mlflow_parent_with_twenty_children_and_registered_candidate(tiny_trained: Path) -> None:
+    client = mlflow.MlflowClient()
+    experiment = client.get_experiment_by_name("nylon")
+    runs = client.search_runs([experiment.experiment_id])
+    parents = [r for r in runs if r.data.tags.get("role") == "ensemble"]
+    assert len(parents) >= 1
+    parent = next(r for r in parents if r.data.tags.get("registered_version") == "1")
+    children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]
+    assert len(children) == 20
+    assert {"l2", "bootstrap_seed", "member"} <= set(children[0].data.params)
+    history = client.get_metric_history(children[0].info.run_id, "val_rmse_w")
+    assert [m.step for m in history] == [50, 100, 150, 200, 250, 300]
+    assert parent.data.tags["git_commit"] and "dvc_data_hash" in parent.data.tags
+    assert {"epochs", "members", "l2_mean", "data_hash"} <= set(parent.data.params)
+    assert "val_rmse_w" in parent.data.metrics
+
+    version = client.get_model_version_by_alias("controller-nylon", "candidate")
+    assert str(version.version) == "1" and version.run_id == parent.info.run_id
+    model = mlflow.pyfunc.load_model("models:/controller-nylon@candidate")
+    val = read_dataset(tiny_trained / DATASET / "val.parquet")
+    served = model.predict(to_frame(val.inputs))
+    mean, std = NumpyEnsemble.load(tiny_trained / "models/nylon/ensemble.npz").predict(val.inputs)
+    np.testing.assert_allclose(served.power_w_mean, mean, atol=1e-9)
+    np.testing.assert_allclose(served.power_w_std, std, atol=1e-9)
+    assert model.metadata.get_input_schema() is not None
+
+
+def test_training_is_deterministic_for_a_seed(tiny_trained: Path, tiny_params_dict: dict, in_tmp: Path) -> None:
+    import shutil
+
+    shutil.copytree(tiny_trained, in_tmp, dirs_exist_ok=True)
+    from pipeline.stages.train import train
+
+    train(parse_params(tiny_params_dict), show_progress=False)
+    with np.load(tiny_trained / "models/nylon/ensemble.npz") as a, np.load("models/nylon/ensemble.npz") as b:
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key])
+
+
+def _versions() -> list[str]:
+    return sorted(str(v.version) for v in mlflow.MlflowClient().search_model_versions("name='controller-nylon'"))
+
+
+def _drop_column(path: Path) -> None:
+    table = pq.read_table(path)
+    pq.write_table(table.drop(["target_power_w"]), path)
+
+
+def _nan_target(path: Path) -> None:
+    table = pq.read_table(path).to_pandas()
+    table.loc[0, "target_power_w"] = np.nan
+    from pipeline.dataset import write_dataset
+
+    write_dataset(path, table, 100)
+
+
+def _few(path: Path) -> None:
+    from pipeline.dataset import write_dataset
+
+    write_dataset(path, pq.read_table(path).to_pandas().head(5), 100)
+
+
+def _empty(path: Path) -> None:
+    from pipeline.dataset import write_dataset
+
+    write_dataset(path, pq.read_table(path).to_pandas().head(0), 100)
+
+
+@pytest.mark.parametrize(("breaker", "which", "message"), [
+    (_drop_column, "train", "missing columns ['target_power_w']"),
+    (_nan_target, "train", "NaN or infinite values in 1 samples"),
+    (_few, "train", "5 training samples for 20 members: fewer samples than members"),
+    (_empty, "val", "the validation set is empty"),
+])
+def test_bad_datasets_stop_before_training(tiny_trained: Path, in_tmp: Path, breaker, which: str, message: str,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+
+    shutil.copytree(tiny_trained, in_tmp, dirs_exist_ok=True)
+    before_versions = _versions()
+    before = Path("models/nylon/ensemble.npz").read_bytes()
+    breaker(DATASET / f"{which}.parquet")
+    assert train_main(["--quiet"]) == 2
+    assert message in capsys.readouterr().err
+    assert Path("models/nylon/ensemble.npz").read_bytes() == before
+    assert _versions() == before_versions
+
+
+def test_interrupted_training_leaves_model_and_registry_untouched(tiny_trained: Path, tiny_params_dict: dict,
+                                                                 in_tmp: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import shutil
+
+    import pipeline.model.ensemble as ensemble_module
+    from pipeline.stages.train import train
+
+    shutil.copytree(tiny_trained, in_tmp, dirs_exist_ok=True)
+    before = {p.name: p.read_bytes() for p in Path("models/nylon").iterdir()}
+    versions = _versions()
+    candidate = str(mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "candidate").version)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ensemble_module, "train_ensemble", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(parse_params(tiny_params_dict), show_progress=False)
+    assert {p.name: p.read_bytes() for p in Path("models/nylon").iterdir()} == before
+    assert _versions() == versions
+    assert str(mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "candidate").version) == candidate
+    assert not [p for p in Path("models").iterdir() if p.name.startswith(".")]  # no half-written folder
