@@ -131,6 +131,29 @@ stages:
           cache: false
           persist: true
 
+  evaluate:
+    cmd: python -m pipeline.stages.evaluate
+    deps:
+      - pipeline/stages/evaluate.py
+      - pipeline/control
+      - pipeline/bench
+      - pipeline/vision
+      - models/nylon
+      - data/processed/nylon/dataset
+    params:
+      - bench
+      - track
+      - evaluate
+    outs:
+      - data/processed/nylon/evaluate:
+          persist: true
+      - plots/evaluate:
+          persist: true
+    metrics:
+      - metrics/evaluate.json:
+          cache: false
+          persist: true
+
 plots:
   - Fig. 1A resistance during sample training:
       template: linear
@@ -157,6 +180,14 @@ plots:
       x: target_power_w
       y:
         plots/train/pred_vs_true.csv: predicted_power_w
+  - Error per target (mm) for the three controllers:
+      template: scatter
+      x: i
+      y:
+        plots/evaluate/error_per_target.csv: [ensemble_rmse_mm, static_rmse_mm, branch_rmse_mm]
+  - plots/evaluate/fig5b_members.png
+  - plots/evaluate/fig5c_runs.png
+  - plots/evaluate/error_per_target.png
   - plots/train/loss.png
   - plots/train/pred_vs_true.png
   - plots/denoise/fig3a_fit.png

@@ -64,3 +64,15 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   deterministic: true       # bit-identical models for a seed (TensorFlow op determinism; rules out XLA)
   registered_model: controller-{material}
   alias: candidate
+
+evaluate:                   # five repeated runs per desired trajectory, against baselines (paper Fig. 5)
+  runs: 5
+  precondition_s: 60        # from rest, hold the target's starting power this long before each run
+  validation_targets: 24    # validation trajectories evaluated (0 = all of them; each costs ~5 s of camera runs)
+  offgrid_targets: 8        # new targets between the trained 0.4 W levels
+  measure: camera           # camera: render and track a video of every run; direct: the bench's own output
+  seed: 11
+  envelope_margin: 0.02     # targets beyond the trained displacement range ± this share of the stroke are refused
+  gate: {max_ratio: 1.5, max_rmse_fraction: 0.03}   # promote when rmse/spread ≤ 1.5, rmse ≤ 3 % of stroke, and both baselines are beaten
+  promote_alias: champion
+  workers: 0

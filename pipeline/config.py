@@ -152,6 +152,24 @@ class TrainSection(_Section):
         return self
 
 
+class GateSection(_Section):
+    max_ratio: float = Field(1.5, gt=0)
+    max_rmse_fraction: float = Field(0.03, gt=0, le=1)
+
+
+class EvaluateSection(_Section):
+    runs: int = Field(5, ge=2, le=100)
+    precondition_s: float = Field(60.0, gt=0)
+    validation_targets: int = Field(24, ge=0)
+    offgrid_targets: int = Field(8, ge=0)
+    measure: Literal["camera", "direct"] = "camera"
+    seed: int = Field(11, ge=0)
+    envelope_margin: float = Field(0.02, ge=0, le=1)
+    gate: GateSection = GateSection()
+    promote_alias: str = Field("champion", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    workers: int = Field(0, ge=0)
+
+
 class Params(_Section):
     """The whole ``params.yaml``."""
 
@@ -163,6 +181,7 @@ class Params(_Section):
     denoise: DenoiseSection = DenoiseSection()
     split: SplitSection = SplitSection()
     train: TrainSection = TrainSection()
+    evaluate: EvaluateSection = EvaluateSection()
 
 
 def _format_errors(source: str, exc: ValidationError) -> str:

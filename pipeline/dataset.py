@@ -10,6 +10,8 @@ Parquet schema of ``train.parquet`` / ``val.parquet`` (one row per transition):
 | ``dwell_s`` | float | the session's excitation/relaxation time |
 | ``direction`` | str | ``heating`` or ``cooling`` |
 | ``p_from_w`` | float | power before the step |
+| ``p_before_w``, ``prev_direction`` | float, str | the level before that, and the previous move's direction
+  (``heating``, ``cooling``, or ``rest`` for a session's first transition): the branch the actuator is on |
 | ``di_mm``, ``df_mm``, ``tau_s``, ``delay_s`` | float | the fitted trajectory (see :mod:`pipeline.fit`) |
 | ``duration_s`` | float | the transition's duration (the time span of the 100 points) |
 | ``target_power_w`` | float | the power that produced the trajectory (the network's target) |
@@ -29,7 +31,8 @@ import pyarrow.parquet as pq
 
 from pipeline.fit import exponential
 
-CONTEXT_COLUMNS = ("sample_id", "session", "index", "dwell_s", "direction", "p_from_w", "di_mm", "df_mm", "tau_s",
+CONTEXT_COLUMNS = ("sample_id", "session", "index", "dwell_s", "direction", "p_before_w", "p_from_w", "prev_direction",
+                   "di_mm", "df_mm", "tau_s",
                    "delay_s", "duration_s", "target_power_w")
 DATASET_COLUMNS = CONTEXT_COLUMNS + ("time_s", "displacement_mm")
 
@@ -52,7 +55,9 @@ def make_samples(segments: pd.DataFrame, points: int) -> pd.DataFrame:
     for seg in ok.itertuples(index=False):
         t, d = trajectory(seg.di_mm, seg.df_mm, seg.tau_s, seg.duration_s, points, seg.delay_s)
         rows.append({"sample_id": f"{seg.session}/{seg.index}", "session": seg.session, "index": int(seg.index),
-                     "dwell_s": float(seg.dwell_s), "direction": seg.direction, "p_from_w": float(seg.p_from_w),
+                     "dwell_s": float(seg.dwell_s), "direction": seg.direction,
+                     "p_before_w": float(seg.p_before_w), "p_from_w": float(seg.p_from_w),
+                     "prev_direction": seg.prev_direction,
                      "di_mm": float(seg.di_mm), "df_mm": float(seg.df_mm), "tau_s": float(seg.tau_s),
                      "delay_s": float(seg.delay_s),
                      "duration_s": float(seg.duration_s), "target_power_w": float(seg.p_to_w),

@@ -113,14 +113,19 @@ def test_tau_model_learns_a_known_relation_and_exports_exactly() -> None:
     heating = df > di
     tau = np.exp(2.0 + 0.05 * df + 0.1 * heating)
     delay = 1.0 + 0.1 * np.abs(df - di)
-    frame = pd.DataFrame({"di_mm": di, "df_mm": df, "tau_s": tau * np.exp(rng.normal(0, 0.02, 300)),
-                          "delay_s": delay + rng.normal(0, 0.02, 300)})
+    previous = rng.choice(["heating", "cooling", "rest"], 300)
+    delay = delay + 0.8 * (heating != (previous == "heating"))  # a reversal lags longer
+    frame = pd.DataFrame({"di_mm": di, "df_mm": df, "prev_direction": previous,
+                          "tau_s": tau * np.exp(rng.normal(0, 0.02, 300)), "delay_s": delay + rng.normal(0, 0.02, 300)})
     model = TauModel().fit(frame, max_delay_s=5.0)
     scores = model.evaluate(frame)
-    assert scores["tau_median_relative_error"] < 0.05
+    assert scores["tau_median_relative_error"] < 0.05 and scores["delay_mae_s"] < 0.1
     spec = model.to_dict()
-    pred_tau, _ = tau_predict(spec, di, df)
-    np.testing.assert_allclose(pred_tau, model.predict(di, df)[0])
+    pred_tau, pred_delay = tau_predict(spec, di, df, previous)
+    np.testing.assert_allclose(pred_tau, model.predict(di, df, previous)[0])
+    np.testing.assert_allclose(pred_delay, model.predict(di, df, previous)[1])
+    with pytest.raises(ValueError, match="previous move must be one of"):
+        tau_predict(spec, 1.0, 2.0, "sideways")
     trajectory = plan(1.0, 5.0, 30.0, 100, 8.0, 1.5)
     assert trajectory.shape == (100, 2) and trajectory[0, 1] == 1.0 and trajectory[-1, 1] == pytest.approx(
         5.0 - 4.0 * np.exp(-28.5 / 8.0))

@@ -67,6 +67,9 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(clone: Path) -> None:
     train = json.loads((clone / "metrics/train.json").read_text())
     assert train["registered_version"] == "1" and (clone / "models/nylon/ensemble.npz").is_file()
     assert (clone / "mlflow.db").is_file()  # the default store sits in the repository
+    evaluate = json.loads((clone / "metrics/evaluate.json").read_text())
+    assert evaluate["measure"] == "camera" and evaluate["evaluated_targets"] >= 1
+    assert {"rmse_mm", "spread_mm", "ratio", "baseline_static_rmse_mm", "inference_ms"} <= set(evaluate)
 
     again = _dvc(clone, "repro")
     assert again.returncode == 0, again.stderr

@@ -134,9 +134,20 @@ class VideoInfo:
     bytes: int
 
 
+def noise_bank(cam: CameraParams, rng: np.random.Generator, size: int = 61) -> tuple[np.ndarray, np.ndarray]:
+    """Independent read-noise fields as (positive, negative) uint8 parts, for saturating add and subtract."""
+    noise = rng.normal(0.0, cam.read_noise_dn, (size, cam.height_px, cam.width_px))
+    return np.clip(np.rint(noise), 0, 255).astype(np.uint8), np.clip(np.rint(-noise), 0, 255).astype(np.uint8)
+
+
 def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.random.Generator,
-                progress: Callable[[int], None] | None = None) -> VideoInfo:
-    """Render and encode one frame per entry of ``marker_y_px``; ``progress(n)`` is told every 1000 frames."""
+                progress: Callable[[int], None] | None = None,
+                bank: tuple[np.ndarray, np.ndarray] | None = None) -> VideoInfo:
+    """Render and encode one frame per entry of ``marker_y_px``; ``progress(n)`` is told every 1000 frames.
+
+    ``bank`` reuses noise fields from :func:`noise_bank` across many short videos (drawing them costs more than
+    rendering a short clip); by default each video draws its own.
+    """
     n = len(marker_y_px)
     renderer = SceneRenderer(cam, rng, float(np.min(marker_y_px)) if n else cam.rest_y_px)
     speed = np.abs(np.gradient(marker_y_px)) * cam.fps if n > 1 else np.zeros(n)
@@ -145,11 +156,8 @@ def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.
         + cam.flicker_jitter * rng.standard_normal(n)
     # Sensor noise: a bank of independent noise fields, one drawn at random per frame. Drawing 77k normals
     # per frame would dominate the render; the bank keeps the noise white in space and unpredictable in time.
-    bank_size = 61
-    noise = rng.normal(0.0, cam.read_noise_dn, (bank_size, cam.height_px, cam.width_px))
-    noise_pos = np.clip(np.rint(noise), 0, 255).astype(np.uint8)
-    noise_neg = np.clip(np.rint(-noise), 0, 255).astype(np.uint8)
-    pick = rng.integers(0, bank_size, n)
+    noise_pos, noise_neg = bank if bank is not None else noise_bank(cam, rng)
+    pick = rng.integers(0, len(noise_pos), n)
 
     path.parent.mkdir(parents=True, exist_ok=True)
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*cam.codec), cam.fps,

@@ -62,17 +62,30 @@ class NumpyEnsemble:
         return members.mean(axis=1), members.std(axis=1)
 
 
-def tau_features(di: np.ndarray, df: np.ndarray, spec: dict) -> np.ndarray:
-    """The τ-model's polynomial features of (Di, Df, heating) as the exported spec describes them."""
+PREVIOUS_MOVES = ("heating", "cooling", "rest")
+
+
+def tau_features(di: np.ndarray, df: np.ndarray, previous: np.ndarray | str, spec: dict) -> np.ndarray:
+    """The τ-model's polynomial features of (Di, Df, heating, previous move) as the exported spec describes them.
+
+    ``previous`` is the direction of the move before this one (``heating``, ``cooling`` or ``rest``): it tells
+    which branch of the hysteresis the actuator sits on, and so how long the response lags.
+    """
     di, df = np.atleast_1d(np.asarray(di, float)), np.atleast_1d(np.asarray(df, float))
-    base = np.column_stack([di, df, (df > di).astype(float)])
+    prev = np.broadcast_to(np.asarray(previous, dtype=object), di.shape)
+    bad = set(prev.tolist()) - set(PREVIOUS_MOVES)
+    if bad:
+        raise ValueError(f"previous move must be one of {PREVIOUS_MOVES}, got {sorted(map(str, bad))}")
+    base = np.column_stack([di, df, (df > di).astype(float), (prev == "heating").astype(float),
+                            (prev == "cooling").astype(float)])
     powers = np.asarray(spec["powers"], dtype=float)
     return np.prod(base[:, None, :] ** powers[None, :, :], axis=2)
 
 
-def tau_predict(spec: dict, di: np.ndarray, df: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """τ (s) and dead time (s) of a feasible trajectory from Di to Df, from the exported τ-model."""
-    z = (tau_features(di, df, spec) - np.asarray(spec["mean"])) / np.asarray(spec["scale"])
+def tau_predict(spec: dict, di: np.ndarray, df: np.ndarray,
+                previous: np.ndarray | str = "heating") -> tuple[np.ndarray, np.ndarray]:
+    """τ (s) and dead time (s) of a feasible trajectory from Di to Df after a ``previous`` move."""
+    z = (tau_features(di, df, previous, spec) - np.asarray(spec["mean"])) / np.asarray(spec["scale"])
     log_tau = z @ np.asarray(spec["coef_log_tau"]) + spec["intercept_log_tau"]
     delay = z @ np.asarray(spec["coef_delay"]) + spec["intercept_delay"]
     lo, hi = spec["tau_range_s"]

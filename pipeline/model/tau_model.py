@@ -1,7 +1,8 @@
 """The τ-model: a feasible trajectory's τ and dead time from its start and target displacements.
 
-Estimator: ridge regression on degree-2 polynomial features of (Di, Df, heating), for log τ and for the dead
-time. Why: the relationship is smooth and low-dimensional (a few hundred transitions), a quadratic surface per
+Estimator: ridge regression on degree-2 polynomial features of (Di, Df, heating, previous move), for log τ and
+for the dead time. The previous move's direction matters: after a reversal the hysteresis holds the strain and
+the response starts later than after a move in the same direction. Why: the relationship is smooth and low-dimensional (a few hundred transitions), a quadratic surface per
 branch captures it, ridge keeps it stable where data are sparse, and the fitted model is a dozen coefficients
 that the hardware runner evaluates in numpy (:func:`pipeline.model.numpy_ensemble.tau_predict`) without
 scikit-learn. log τ keeps τ positive and makes relative errors uniform.
@@ -15,24 +16,22 @@ from sklearn.linear_model import RidgeCV
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 
-from pipeline.model.numpy_ensemble import tau_predict
+from pipeline.model.numpy_ensemble import tau_features, tau_predict
 
 
 class TauModel:
-    """``fit`` on transitions (columns di_mm, df_mm, tau_s, delay_s), ``predict`` τ and delay for (Di, Df)."""
+    """``fit`` on transitions (columns di_mm, df_mm, prev_direction, tau_s, delay_s); ``predict`` τ and delay."""
 
     def __init__(self, degree: int = 2, alphas: tuple[float, ...] = (1e-3, 1e-2, 1e-1, 1.0, 10.0)) -> None:
         self.degree = degree
         self.alphas = alphas
 
-    @staticmethod
-    def _base(di: np.ndarray, df: np.ndarray) -> np.ndarray:
-        return np.column_stack([di, df, (df > di).astype(float)])
-
     def fit(self, transitions: pd.DataFrame, max_delay_s: float) -> TauModel:
         if len(transitions) < 6:
             raise ValueError(f"the τ-model needs at least 6 transitions, got {len(transitions)}")
-        x = self._base(transitions.di_mm.to_numpy(), transitions.df_mm.to_numpy())
+        identity = {"powers": np.eye(5, dtype=int).tolist()}  # the raw base features
+        x = tau_features(transitions.di_mm.to_numpy(), transitions.df_mm.to_numpy(),
+                         transitions.prev_direction.to_numpy(), identity)
         self.poly_ = PolynomialFeatures(self.degree, include_bias=False).fit(x)
         feats = self.poly_.transform(x)
         self.scaler_ = StandardScaler().fit(feats)
@@ -45,7 +44,8 @@ class TauModel:
 
     def to_dict(self) -> dict:
         """The exported spec: everything :func:`tau_predict` needs, as plain JSON values."""
-        return {"model": "ridge on polynomial features of (Di, Df, heating)", "degree": self.degree,
+        return {"model": "ridge on polynomial features of (Di, Df, heating, previous heating, previous cooling)",
+                "degree": self.degree,
                 "powers": self.poly_.powers_.tolist(), "mean": self.scaler_.mean_.tolist(),
                 "scale": self.scaler_.scale_.tolist(),
                 "coef_log_tau": self.log_tau_.coef_.tolist(), "intercept_log_tau": float(self.log_tau_.intercept_),
@@ -53,11 +53,12 @@ class TauModel:
                 "alpha_log_tau": float(self.log_tau_.alpha_), "alpha_delay": float(self.delay_.alpha_),
                 "tau_range_s": list(self.tau_range_), "max_delay_s": self.max_delay_s_}
 
-    def predict(self, di: np.ndarray, df: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return tau_predict(self.to_dict(), di, df)
+    def predict(self, di: np.ndarray, df: np.ndarray, previous: np.ndarray | str) -> tuple[np.ndarray, np.ndarray]:
+        return tau_predict(self.to_dict(), di, df, previous)
 
     def evaluate(self, transitions: pd.DataFrame) -> dict:
-        tau, delay = self.predict(transitions.di_mm.to_numpy(), transitions.df_mm.to_numpy())
+        tau, delay = self.predict(transitions.di_mm.to_numpy(), transitions.df_mm.to_numpy(),
+                                  transitions.prev_direction.to_numpy())
         true = transitions.tau_s.to_numpy()
         return {"tau_mae_s": float(np.mean(np.abs(tau - true))),
                 "tau_median_relative_error": float(np.median(np.abs(tau - true) / true)),

@@ -11,3 +11,7 @@ characterize:
 train:
   epochs: 300
   log_every: 50
+evaluate:
+  validation_targets: 4
+  offgrid_targets: 2
+  precondition_s: 30

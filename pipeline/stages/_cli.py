@@ -16,13 +16,15 @@ class StageError(RuntimeError):
 
 
 def run_stage(name: str, description: str, body: Callable[[Params, argparse.Namespace], None],
-              argv: list[str] | None = None,
-              add_arguments: Callable[[argparse.ArgumentParser], None] | None = None) -> int:
-    """Parse the stage's arguments, load ``params.yaml`` and run ``body``; expected errors exit with status 2."""
+              argv: list[str] | None = None, progress: bool = False) -> int:
+    """Parse the stage's arguments, load ``params.yaml`` and run ``body``; expected errors exit with status 2.
+
+    ``progress``: the stage shows a progress bar, and gets a ``--quiet`` flag to hide it.
+    """
     parser = argparse.ArgumentParser(prog=f"python -m pipeline.stages.{name}", description=description)
     parser.add_argument("--params", default=str(PARAMS_FILE), help="parameters file (default: params.yaml)")
-    if add_arguments:
-        add_arguments(parser)
+    if progress:
+        parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
         body(load_params(args.params), args)

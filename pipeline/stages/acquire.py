@@ -108,8 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"acquire: {m['sessions']} sessions, {m['frames']} frames, {m['video_mb']} MB video, "
               f"{m['elapsed_s']} s")
 
-    return run_stage("acquire", __doc__.split("\n")[0], body, argv,
-                     lambda p: p.add_argument("--quiet", action="store_true", help="no progress bar"))
+    return run_stage("acquire", __doc__.split("\n")[0], body, argv, progress=True)
 
 
 if __name__ == "__main__":

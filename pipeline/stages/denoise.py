@@ -27,7 +27,8 @@ from pipeline.paths import INTERIM_DIR, METRICS_DIR, PLOTS_DIR, PROCESSED_DIR, R
 from pipeline.resampling import TIMESERIES_COLUMNS  # noqa: E402
 from pipeline.stages._cli import StageError, run_stage  # noqa: E402
 
-SEGMENT_COLUMNS = ("session", "dwell_s", "index", "t0_s", "duration_s", "p_from_w", "p_to_w", "direction", "di_mm",
+SEGMENT_COLUMNS = ("session", "dwell_s", "index", "t0_s", "duration_s", "p_before_w", "p_from_w", "p_to_w", "direction",
+                   "prev_direction", "di_mm",
                    "df_mm", "tau_s", "tau_se_s", "delay_s", "rmse_mm", "r2", "n_points", "monotonicity", "status", "reason")
 
 
@@ -75,11 +76,15 @@ def denoise(params: Params) -> dict:
     if not all_segments:
         raise StageError("no transitions in any session: " + "; ".join(warnings))
     results = fit_segments(all_segments, settings)
+    previous: dict[str, object] = {}
     for seg, res, dwell in zip(all_segments, results, all_dwells):
         step = float(seg.t[1] - seg.t[0]) if len(seg.t) > 1 else 0.0
+        before = previous.get(seg.session)  # the transition before this one: which branch the actuator is on
+        previous[seg.session] = seg
         rows.append({"session": seg.session, "dwell_s": dwell, "index": seg.index, "t0_s": seg.t0_s,
-                     "duration_s": float(seg.t[-1] + step), "p_from_w": seg.p_from, "p_to_w": seg.p_to,
-                     "direction": seg.direction, "di_mm": res.di, "df_mm": res.df, "tau_s": res.tau,
+                     "duration_s": float(seg.t[-1] + step), "p_before_w": before.p_from if before else seg.p_from,
+                     "p_from_w": seg.p_from, "p_to_w": seg.p_to, "direction": seg.direction,
+                     "prev_direction": before.direction if before else "rest", "di_mm": res.di, "df_mm": res.df, "tau_s": res.tau,
                      "tau_se_s": res.tau_se, "delay_s": res.delay, "rmse_mm": res.rmse, "r2": res.r2, "n_points": res.n_points,
                      "monotonicity": res.monotonicity, "status": res.status, "reason": res.reason})
         fitted = exponential(seg.t, res.di, res.df, res.tau, res.delay) if res.status == "ok" else np.full(len(seg.t), np.nan)

@@ -69,8 +69,7 @@ def main(argv: list[str] | None = None) -> int:
             for warning in s["warnings"]:
                 print(f"track: warning: {name}: {warning}")
 
-    return run_stage("track", __doc__.split("\n")[0], body, argv,
-                     lambda p: p.add_argument("--quiet", action="store_true", help="no progress bar"))
+    return run_stage("track", __doc__.split("\n")[0], body, argv, progress=True)
 
 
 if __name__ == "__main__":

@@ -251,8 +251,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{m['val_within_2sigma']:.0%} within 2σ; registered {m['registered_model']} v{m['registered_version']} "
               f"@{m['alias']}")
 
-    return run_stage("train", __doc__.split("\n")[0], body, argv,
-                     lambda p: p.add_argument("--quiet", action="store_true", help="no progress bar"))
+    return run_stage("train", __doc__.split("\n")[0], body, argv, progress=True)
 
 
 if __name__ == "__main__":
