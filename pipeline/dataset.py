@@ -30,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pipeline.fit import exponential
+from pipeline.io import read_checked_parquet
 
 CONTEXT_COLUMNS = ("sample_id", "session", "index", "dwell_s", "direction", "p_before_w", "p_from_w", "prev_direction",
                    "di_mm", "df_mm", "tau_s",
@@ -89,13 +90,7 @@ class Dataset:
 
 def read_dataset(path: str | Path) -> Dataset:
     """Read and validate a dataset file (schema in the module docstring)."""
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: missing dataset (run the split stage)")
-    table = pq.read_table(path)
-    missing = [c for c in DATASET_COLUMNS if c not in table.column_names]
-    if missing:
-        raise DatasetError(f"{path}: missing columns {missing}; expected {list(DATASET_COLUMNS)}")
+    table = read_checked_parquet(path, DATASET_COLUMNS, "run the split stage", DatasetError)
     n = table.num_rows
     try:
         t = np.asarray(table["time_s"].combine_chunks().flatten(), dtype=float).reshape(n, -1) if n else np.empty((0, 0))

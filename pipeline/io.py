@@ -16,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 
 @contextlib.contextmanager
@@ -51,6 +53,22 @@ def atomic_dir(target: str | os.PathLike[str]) -> Iterator[Path]:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def read_checked_parquet(path: str | os.PathLike[str], columns: tuple[str, ...] | list[str], missing_hint: str,
+                         error: type[Exception] = ValueError) -> pa.Table:
+    """A Parquet table that must exist and hold ``columns``; otherwise ``error`` names the file and what is wrong.
+
+    ``missing_hint`` says how to make a missing file, e.g. "run the denoise stage first".
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: missing ({missing_hint})")
+    table = pq.read_table(path)
+    absent = [c for c in columns if c not in table.column_names]
+    if absent:
+        raise error(f"{path}: missing columns {absent}; expected {list(columns)}")
+    return table
 
 
 def write_json(path: str | os.PathLike[str], data: Any) -> None:

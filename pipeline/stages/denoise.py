@@ -22,7 +22,7 @@ import pandas as pd  # noqa: E402
 from pipeline.config import DenoiseSection, Params  # noqa: E402
 from pipeline.contract import find_sessions, load_session  # noqa: E402
 from pipeline.fit import FitSettings, exponential, fit_segments, split_transitions  # noqa: E402
-from pipeline.io import atomic_dir, write_json  # noqa: E402
+from pipeline.io import atomic_dir, read_checked_parquet, write_json  # noqa: E402
 from pipeline.paths import INTERIM_DIR, METRICS_DIR, PLOTS_DIR, PROCESSED_DIR, RAW_DIR  # noqa: E402
 from pipeline.resampling import TIMESERIES_COLUMNS  # noqa: E402
 from pipeline.stages._cli import StageError, run_stage  # noqa: E402
@@ -48,10 +48,7 @@ def load_series(material: str) -> dict[str, tuple[pd.DataFrame, float | None]]:
               for f in find_sessions(RAW_DIR) if f.parent.name == material}
     out = {}
     for path in files:
-        series = pd.read_parquet(path)
-        missing = [c for c in TIMESERIES_COLUMNS if c not in series.columns]
-        if missing:
-            raise StageError(f"{path}: missing columns {missing}")
+        series = read_checked_parquet(path, TIMESERIES_COLUMNS, "run the resample stage first", StageError).to_pandas()
         if series.empty:
             raise StageError(f"{path}: the session's time series is empty (no samples to fit)")
         out[path.stem] = (series, dwells.get(path.stem))

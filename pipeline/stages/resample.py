@@ -17,7 +17,7 @@ import pandas as pd  # noqa: E402
 
 from pipeline.config import Params
 from pipeline.contract import ContractError, find_sessions, load_session
-from pipeline.io import atomic_dir, write_json
+from pipeline.io import atomic_dir, read_checked_parquet, write_json
 from pipeline.paths import INTERIM_DIR, METRICS_DIR, PLOTS_DIR, RAW_DIR
 from pipeline.resampling import CoverageError, resample
 from pipeline.stages._cli import StageError, run_stage
@@ -48,12 +48,7 @@ def resample_all(params: Params) -> dict:
         for folder in folders:
             session = load_session(folder, check_media=False)
             track_path = track_dir / f"{session.meta.session}.parquet"
-            if not track_path.is_file():
-                raise StageError(f"{track_path}: missing track for session {session.meta.session} (run track)")
-            track = pd.read_parquet(track_path)
-            missing = [c for c in TRACK_COLUMNS if c not in track.columns]
-            if missing:
-                raise StageError(f"{track_path}: missing columns {missing}")
+            track = read_checked_parquet(track_path, TRACK_COLUMNS, "run the track stage first", StageError).to_pandas()
             try:
                 series = resample(track, session.power_log, session.meta.video_start_in_log_s, cfg.rate_hz,
                                   cfg.max_gap_s, str(folder / session.meta.power_log))

@@ -14,7 +14,7 @@ from sklearn.model_selection import train_test_split
 
 from pipeline.config import Params, SplitSection
 from pipeline.dataset import make_samples, write_dataset
-from pipeline.io import atomic_dir, write_json
+from pipeline.io import atomic_dir, read_checked_parquet, write_json
 from pipeline.paths import METRICS_DIR, PROCESSED_DIR
 from pipeline.stages._cli import StageError, run_stage
 from pipeline.stages.denoise import SEGMENT_COLUMNS
@@ -38,12 +38,7 @@ def split_samples(samples: pd.DataFrame, cfg: SplitSection) -> tuple[pd.DataFram
 def split(params: Params) -> dict:
     material, cfg = params.bench.material, params.split
     path = PROCESSED_DIR / material / "denoise" / "segments.parquet"
-    if not path.is_file():
-        raise StageError(f"{path}: missing (run the denoise stage first)")
-    segments = pd.read_parquet(path)
-    missing = [c for c in SEGMENT_COLUMNS if c not in segments.columns]
-    if missing:
-        raise StageError(f"{path}: missing columns {missing}")
+    segments = read_checked_parquet(path, SEGMENT_COLUMNS, "run the denoise stage first", StageError).to_pandas()
     samples = make_samples(segments, cfg.points)
     train, val = split_samples(samples, cfg)
     with atomic_dir(PROCESSED_DIR / material / "dataset") as out:
