@@ -1,7 +1,7 @@
 # One section per stage. Every knob a stage uses is here; `python -m pipeline.config check` validates.
 
-bench:                      # the simulated rig (used by acquire and characterize)
-  material: nylon
+bench:                      # the simulated rig (used by acquire, characterize and evaluate)
+  material: nylon           # the default; each stage runs per material (dvc.yaml foreach, --material)
   overrides: {}             # dotted actuator parameters, e.g. {strain.hysteresis_width_k: 12.0}
   camera: {}                # camera parameters, e.g. {read_noise_dn: 2.0}
 
@@ -57,8 +57,9 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   learning_rate: 0.002      # Adam, with an exponential schedule:
   lr_decay_rate: 0.5        #   × 0.5 …
   lr_decay_epochs: 2000     #   … every 2000 epochs
-  l2_mean: 1.0e-4           # each member's L2 weight ~ N(mean, std²), redrawn while negative
-  l2_std: 1.0e-4
+  l2_mean: 6.0e-4           # each member's L2 weight ~ N(mean, std²), redrawn while negative; the loss is in units
+  l2_std: 6.0e-4            #   of the targets' std. Chosen on nylon's validation set: RMSE 0.056/0.044/0.042/0.046/
+                            #   0.049/0.085 W at mean = std = 0.6/3/6/12/18/60 × 1e-4
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
   deterministic: true       # bit-identical models for a seed (TensorFlow op determinism; rules out XLA)
@@ -76,3 +77,44 @@ evaluate:                   # five repeated runs per desired trajectory, against
   gate: {max_ratio: 1.5, max_rmse_fraction: 0.03}   # promote when rmse/spread ≤ 1.5, rmse ≤ 3 % of stroke, and both baselines are beaten
   promote_alias: champion
   workers: 0
+
+deploy:                     # the registered model → a self-contained runner bundle (models/deployed/<material>/)
+  registered_model: controller-{material}
+  alias: champion           # only a version the evaluation gate promoted is deployed …
+  force: false              # … unless forced: then the fallback alias is deployed, and the bundle says so
+  fallback_alias: candidate
+  target: models/deployed/{material}   # may be a mounted device path
+  max_power_w: null         # P_max the runner clamps to (null: the highest trained power)
+  max_std_w: 0.2            # the runner refuses moves whose ensemble std exceeds this (W)
+
+finetune:                   # adapt a trained controller to another material (runs for nitinol, from nylon)
+  source_material: nylon
+  source_alias: champion    # only the promoted source controller is fine-tuned …
+  force: false              # … unless forced: then its fallback alias
+  fallback_alias: candidate
+  data_fraction: 0.25       # share of the new material's training transitions used
+  epochs: 3000              # fine-tuning epochs (Adam at learning_rate, the train section's decay schedule)
+  learning_rate: 5.0e-4
+  seed: 7                   # which transitions make up the fraction
+  registered_model: controller-{material}
+  alias: candidate
+
+materials:                  # what differs per material; merged onto the sections above for that material
+  nylon: {}
+  nitinol:                  # a 150 µm Flexinol wire, 100 mm, 100 MPa (pipeline/bench/nitinol.py): τ ≈ 1.3 s,
+    acquire:                #   transformation between ≈0.08 W (Mf) and ≈0.25 W (Af), ≈4.2 mm stroke
+      levels_w: {min: 0.06, max: 0.26, step: 0.02}   # 11 levels, fully martensite → fully austenite
+      dwells_s: [6, 8, 10]  # 5–8 thermal time constants, as 20–40 s are for nylon
+      precondition_s: 20
+    denoise:
+      max_delay_s: 3.0
+      # inside the ≈20 K hysteresis many moves do not move the wire at all (rejected as flat): that is the
+      # material, not a failed fit, so more rejections are expected than for nylon
+      max_rejected_fraction: 0.3   # measured: 18.5 % on the default protocol (45 of 61 rejections flat)
+    evaluate:
+      precondition_s: 20
+    # the fine-tuned nitinol controller does not pass its evaluation gate on the default bench (the branch-aware
+    # baseline is better: see metrics/finetune.json); its bundle is still written, marked "forced" with the
+    # gate's reasons, so the runner can be tried on the simulated wire, and the runner warns before it plans
+    deploy:
+      force: true

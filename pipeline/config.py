@@ -32,7 +32,7 @@ class _Section(BaseModel):
 class BenchSection(_Section):
     """The simulated bench: material model and camera, with dotted overrides of their documented defaults."""
 
-    material: Literal["nylon"] = "nylon"
+    material: Literal["nylon", "nitinol"] = "nylon"
     overrides: dict[str, Any] = Field(default_factory=dict)
     camera: dict[str, Any] = Field(default_factory=dict)
 
@@ -134,8 +134,8 @@ class TrainSection(_Section):
     learning_rate: float = Field(0.002, gt=0, le=1)
     lr_decay_rate: float = Field(0.5, gt=0, le=1)
     lr_decay_epochs: int = Field(2000, ge=1)
-    l2_mean: float = Field(1e-4, ge=0)
-    l2_std: float = Field(1e-4, ge=0)
+    l2_mean: float = Field(6e-4, ge=0)
+    l2_std: float = Field(6e-4, ge=0)
     seed: int = Field(2024, ge=0)
     log_every: int = Field(100, ge=1)
     deterministic: bool = True
@@ -170,8 +170,31 @@ class EvaluateSection(_Section):
     workers: int = Field(0, ge=0)
 
 
+class DeploySection(_Section):
+    registered_model: str = Field("controller-{material}", min_length=1)
+    alias: str = Field("champion", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    force: bool = False
+    fallback_alias: str = Field("candidate", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    target: str = Field("models/deployed/{material}", min_length=1)
+    max_power_w: float | None = Field(None, gt=0)
+    max_std_w: float = Field(0.2, gt=0)
+
+
+class FinetuneSection(_Section):
+    source_material: Literal["nylon", "nitinol"] = "nylon"
+    source_alias: str = Field("champion", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    force: bool = False
+    fallback_alias: str = Field("candidate", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    data_fraction: float = Field(0.25, gt=0, le=1)
+    epochs: int = Field(3000, ge=1)
+    learning_rate: float = Field(5e-4, gt=0, le=1)
+    seed: int = Field(7, ge=0)
+    registered_model: str = Field("controller-{material}", min_length=1)
+    alias: str = Field("candidate", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+
+
 class Params(_Section):
-    """The whole ``params.yaml``."""
+    """The whole ``params.yaml`` for one material (its ``materials.<name>`` section already merged)."""
 
     bench: BenchSection = BenchSection()
     acquire: AcquireSection = AcquireSection()
@@ -182,6 +205,8 @@ class Params(_Section):
     split: SplitSection = SplitSection()
     train: TrainSection = TrainSection()
     evaluate: EvaluateSection = EvaluateSection()
+    deploy: DeploySection = DeploySection()
+    finetune: FinetuneSection = FinetuneSection()
 
 
 def _format_errors(source: str, exc: ValidationError) -> str:
@@ -195,28 +220,58 @@ def _format_errors(source: str, exc: ValidationError) -> str:
     return "\n".join(lines)
 
 
-def parse_params(data: Any, source: str = str(PARAMS_FILE)) -> Params:
-    """Validate a parsed ``params.yaml`` mapping."""
+def for_material(data: dict[str, Any], material: str | None = None, source: str = str(PARAMS_FILE)) -> dict[str, Any]:
+    """The stage sections for one material: ``materials.<material>`` merged onto the shared sections.
+
+    ``material`` defaults to ``bench.material``. Every stage runs once per material (``dvc.yaml`` ``foreach``), so
+    a material's section only says where it differs (its protocol, its fit bounds).
+    """
+    materials = data.get("materials") or {}
+    if not isinstance(materials, dict):
+        raise ConfigError(f"{source}: materials must map material names to section overrides")
+    chosen = material or (data.get("bench") or {}).get("material") or "nylon"
+    if material is not None and materials and material not in materials:
+        raise ConfigError(f"{source}: unknown material '{material}' (materials: {', '.join(materials)})")
+    override = materials.get(chosen) or {}
+    if not isinstance(override, dict):
+        raise ConfigError(f"{source}: materials.{chosen} must be a mapping of stage sections")
+    merged = deep_merge({k: v for k, v in data.items() if k != "materials"}, override)
+    merged["bench"] = {**(merged.get("bench") or {}), "material": chosen}
+    return merged
+
+
+def parse_params(data: Any, source: str = str(PARAMS_FILE), material: str | None = None) -> Params:
+    """Validate a parsed ``params.yaml`` mapping, for ``material`` (default: ``bench.material``)."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping of stage sections, got {type(data).__name__}")
+    merged = for_material(data, material, source)
+    label = source if material is None else f"{source} (material {merged['bench']['material']})"
     try:
-        return Params.model_validate(data)
+        return Params.model_validate(merged)
     except ValidationError as exc:
-        raise ConfigError(_format_errors(source, exc)) from None
+        raise ConfigError(_format_errors(label, exc)) from None
 
 
-def load_params(path: str | Path = PARAMS_FILE) -> Params:
-    """Read and validate ``params.yaml`` (relative to the working directory, as DVC runs stages)."""
+def materials(data: dict[str, Any]) -> list[str]:
+    """The materials the pipeline runs for."""
+    return list(data.get("materials") or {}) or [(data.get("bench") or {}).get("material", "nylon")]
+
+
+def read_params_file(path: str | Path = PARAMS_FILE) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: not found (run stages from the repository root)")
     try:
-        data = yaml.safe_load(path.read_text())
+        return yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML ({exc})") from None
-    return parse_params(data, str(path))
+
+
+def load_params(path: str | Path = PARAMS_FILE, material: str | None = None) -> Params:
+    """Read and validate ``params.yaml`` (relative to the working directory, as DVC runs stages)."""
+    return parse_params(read_params_file(path), str(path), material)
 
 
 def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
@@ -237,7 +292,8 @@ def profile(name: str, base: Path = PACKAGE_ROOT / PARAMS_FILE) -> dict[str, Any
         known = ", ".join(sorted(p.stem for p in PROFILES_DIR.glob("*.yaml")))
         raise ConfigError(f"unknown profile '{name}' (known: {known})")
     merged = deep_merge(yaml.safe_load(base.read_text()) or {}, yaml.safe_load(path.read_text()) or {})
-    parse_params(merged, f"{path} merged onto {base}")
+    for material in materials(merged):
+        parse_params(merged, f"{path} merged onto {base}", material)
     return merged
 
 
@@ -251,8 +307,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "check":
-            load_params(args.path)
-            print(f"{args.path}: ok")
+            data = read_params_file(args.path)
+            for material in materials(data):
+                parse_params(data, args.path, material)
+            print(f"{args.path}: ok ({', '.join(materials(data))})")
         else:
             yaml.safe_dump(profile(args.name), sys.stdout, sort_keys=False)
     except ConfigError as exc:

@@ -55,6 +55,17 @@ def git_commit() -> str | None:
     return out.stdout.strip() or None
 
 
+def provenance_tags(stage: str, material: str) -> dict[str, str]:
+    """Tags every training run carries: what made it (stage, material, git commit) and, for ``dvc exp run``, the
+    DVC experiment's name and baseline commit (DVC sets ``DVC_EXP_NAME`` and ``DVC_EXP_BASELINE_REV``), so a queued
+    sweep's runs can be found in the MLflow UI by experiment name."""
+    tags = {"material": material, "stage": stage, "git_commit": git_commit() or "unknown"}
+    for env, tag in (("DVC_EXP_NAME", "dvc_experiment"), ("DVC_EXP_BASELINE_REV", "dvc_experiment_baseline")):
+        if os.environ.get(env):
+            tags[tag] = os.environ[env]
+    return tags
+
+
 def dvc_output_hash(path: str, lock_file: str = "dvc.lock") -> str | None:
     """The hash DVC recorded for an output ``path`` in ``dvc.lock`` (None when it has not recorded it)."""
     from pathlib import Path
@@ -75,6 +86,7 @@ def dvc_output_hash(path: str, lock_file: str = "dvc.lock") -> str | None:
 def configure_mlflow() -> str:
     """Point MLflow at :func:`tracking_uri` (and its registry), telemetry off; returns the URI."""
     disable_telemetry()
+    os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")  # stages draw their own progress
     import mlflow  # imported lazily: stages that do not track should not pay for it
 
     uri = tracking_uri()

@@ -32,7 +32,10 @@ def run_parallel(fn: Callable[[Any, Progress | None], R], jobs: Sequence[Any], t
         if workers <= 1:
             results = [fn(job, bar.update) for job in jobs]
         else:
-            with mp.Manager() as manager, ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            # spawn, for the queue's manager too: a forked child of a process that has loaded TensorFlow (as the
+            # test suite's workers have) can abort when it collects TensorFlow's objects
+            spawn = mp.get_context("spawn")
+            with spawn.Manager() as manager, ProcessPoolExecutor(workers, mp_context=spawn) as pool:
                 queue = manager.Queue()
                 futures = [pool.submit(_call, fn, job, queue) for job in jobs]
                 while not all(f.done() for f in futures):

@@ -34,3 +34,13 @@ INTERIM_DIR = Path("data/interim")
 PROCESSED_DIR = Path("data/processed")
 METRICS_DIR = Path("metrics")
 PLOTS_DIR = Path("plots")
+
+
+def metrics_file(material: str, stage: str) -> Path:
+    """``metrics/<material>/<stage>.json``: one metrics file per stage and material."""
+    return METRICS_DIR / material / f"{stage}.json"
+
+
+def plots_dir(material: str, stage: str) -> Path:
+    """``plots/<material>/<stage>/``."""
+    return PLOTS_DIR / material / stage

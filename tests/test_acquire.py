@@ -41,7 +41,7 @@ def test_tiny_acquire_writes_contract_sessions(tiny_workspace: Path, tiny_params
         truth = pd.read_parquet(tiny_workspace / "data/bench_truth/nylon" / folder.name / "truth.parquet")
         assert len(truth) == session.meta.frame_count
         assert truth.displacement_mm.max() > 3.0  # the 4 W level contracts the actuator by millimetres
-    metrics = json.loads((tiny_workspace / "metrics/acquire.json").read_text())
+    metrics = json.loads((tiny_workspace / "metrics/nylon/acquire.json").read_text())
     assert metrics["sessions"] == 2 and metrics["frames"] == sum(load_session(f).meta.frame_count for f in folders)
 
 
@@ -126,7 +126,7 @@ def test_recorded_source_rejects_malformed_sessions_and_keeps_previous_output(
     assert message in err and "dwell25s" in err
     assert previous.read_text() == "previous good output"
     assert sorted(p.name for p in (in_tmp / "data/raw").iterdir()) == ["nylon"]  # no temporary folders left
-    assert not (in_tmp / "metrics/acquire.json").exists()
+    assert not (in_tmp / "metrics/nylon/acquire.json").exists()
     assert before == {p: p.read_bytes() for p in recorded.rglob("*") if p.is_file()}  # raw data untouched
 
 

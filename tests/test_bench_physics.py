@@ -135,3 +135,23 @@ def test_identical_seeds_give_identical_runs_and_different_seeds_differ() -> Non
     c = simulate(act, sched, DT, np.random.default_rng(43))
     np.testing.assert_array_equal(a.displacement_mm, b.displacement_mm)
     assert np.abs(a.displacement_mm - c.displacement_mm).max() > 1e-4
+
+
+def test_a_run_continued_from_a_state_carries_on_without_a_jump() -> None:
+    """Continuing from a state continues its temperature, hysteresis, creep and slow drifts (repeat runs rely on it)."""
+    act = NylonActuator()
+    var = dataclasses.replace(act.variability, gain_jitter=0.05)  # exaggerated, so a fresh draw would show
+    act = dataclasses.replace(act, variability=var)
+    first = simulate(act, Schedule(np.array([2.5]), np.array([60.0])), DT, np.random.default_rng(1))
+    assert first.final_state.drift is not None
+    steps = np.abs(np.diff(first.displacement_mm[-300:]))
+    for seed in range(5):
+        rest = simulate(act, Schedule(np.array([2.5]), np.array([5.0])), DT, np.random.default_rng(100 + seed),
+                        state=first.final_state.copy())
+        jump = abs(rest.displacement_mm[0] - first.displacement_mm[-1])
+        assert jump <= 3 * steps.max() + 1e-9
+    # the state itself is not changed by a run that continues from a copy of it
+    play_before = list(first.final_state.play)
+    simulate(act, Schedule(np.array([0.0]), np.array([5.0])), DT, np.random.default_rng(7),
+             state=first.final_state.copy())
+    assert first.final_state.play == play_before

@@ -34,8 +34,8 @@ def test_segments_trajectories_and_figures(tiny_pipeline: Path) -> None:
     rmse = traj.assign(err=(traj.measured_mm - traj.fitted_mm) ** 2).groupby(["session", "index"]).err.mean() ** 0.5
     np.testing.assert_allclose(np.sort(rmse.to_numpy()), np.sort(segments.rmse_mm.to_numpy()), rtol=1e-6)
     for png in ("fig3a_fit", "fig3b_tau", "fig3c_power", "fig3d_trajectories"):
-        assert (tiny_pipeline / f"plots/denoise/{png}.png").stat().st_size > 10_000
-    metrics = json.loads((tiny_pipeline / "metrics/denoise.json").read_text())
+        assert (tiny_pipeline / f"plots/nylon/denoise/{png}.png").stat().st_size > 10_000
+    metrics = json.loads((tiny_pipeline / "metrics/nylon/denoise.json").read_text())
     assert metrics["rejected_fraction"] == 0 and set(metrics["tau_by_direction"]) == {"heating", "cooling"}
 
 

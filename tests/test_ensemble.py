@@ -31,7 +31,10 @@ def build(members: int, x: np.ndarray, y: np.ndarray, l2: np.ndarray, seed: int 
 
 def test_one_member_trained_alone_matches_its_slice_of_the_stack() -> None:
     """Member k of a 4-member stack against a plain Keras Dense network with k's initial weights, its bootstrap
-    counts as sample weights, its L2 weight, and the same Adam schedule, trained separately with model.fit."""
+    counts as sample weights, its L2 weight, and the same Adam schedule, trained separately with model.fit.
+
+    The stack measures the squared error in units of its output scale (the targets' std), so the plain network's
+    sample weights carry the same 1/std² for the same objective."""
     x, y = toy_data()
     members, k, epochs = 4, 2, 60
     l2 = np.array([1e-4, 3e-4, 2e-3, 5e-5])
@@ -55,7 +58,7 @@ def test_one_member_trained_alone_matches_its_slice_of_the_stack() -> None:
                    jit_compile=False)
     schedule = keras.optimizers.schedules.ExponentialDecay(0.01, 20, 0.5)
     alone.compile(optimizer=keras.optimizers.Adam(schedule), loss="mse")
-    alone.fit(x.astype("float32"), y.astype("float32"), sample_weight=counts[:, k].astype("float32"),
+    alone.fit(x.astype("float32"), y.astype("float32"), sample_weight=(counts[:, k] / y.std() ** 2).astype("float32"),
               batch_size=len(x), epochs=epochs, shuffle=False, verbose=0)
 
     moved = max(np.abs(s.kernel.numpy()[k] - initial[i]).max()

@@ -84,6 +84,13 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
                                                                      tiny_params_dict: dict) -> None:
     from pipeline.stages.evaluate import evaluate
 
+    def champion() -> str | None:
+        try:
+            return str(mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "champion").version)
+        except mlflow.exceptions.MlflowException:
+            return None
+
+    before = champion()  # other tests may have promoted a version in the shared store
     metrics = evaluate(_params(tiny_params_dict, gate={"max_ratio": 1.5, "max_rmse_fraction": 1e-6}),
                        show_progress=False)
     for key in ("rmse_mm", "spread_mm", "ratio", "final_error_mm", "stroke_mm", "baseline_static_rmse_mm",
@@ -92,33 +99,40 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
     assert metrics["evaluated_targets"] + metrics["outside_envelope_targets"] == 6
     assert metrics["inference_ms"] < 100
     assert not metrics["gate_passed"] and any("× stroke" in f for f in metrics["gate_failures"])
-    assert json.loads(Path("metrics/evaluate.json").read_text())["rmse_mm"] == metrics["rmse_mm"]
+    assert json.loads(Path("metrics/nylon/evaluate.json").read_text())["rmse_mm"] == metrics["rmse_mm"]
     table = pd.read_parquet("data/processed/nylon/evaluate/targets.parquet")
     assert len(table) == 6 and {"ensemble_rmse_mm", "static_power_w", "branch_spread_mm"} <= set(table.columns)
     runs = pd.read_parquet("data/processed/nylon/evaluate/runs.parquet")
     assert set(runs.controller) == {"ensemble", "static", "branch"} and set(runs.run) == set(range(5))
     for png in ("fig5b_members.png", "fig5c_runs.png", "error_per_target.png"):
-        assert Path("plots/evaluate", png).stat().st_size > 10_000
+        assert Path("plots/nylon/evaluate", png).stat().st_size > 10_000
     client = mlflow.MlflowClient()
     run_id = json.loads(Path("models/nylon/metadata.json").read_text())["mlflow_run_id"]
     run = client.get_run(run_id)
     assert run.data.metrics["evaluate_rmse_mm"] == pytest.approx(metrics["rmse_mm"])
     assert run.data.tags["evaluate_gate"].startswith("failed")
-    with pytest.raises(mlflow.exceptions.MlflowException):
-        client.get_model_version_by_alias("controller-nylon", "champion")  # refused: alias not set
+    assert champion() == before  # refused: the alias stays where it was
 
 
 def test_gate_pass_promotes_the_evaluated_version(evaluated_copy: Path, tiny_params_dict: dict,
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     import pipeline.stages.evaluate as stage
 
+    client = mlflow.MlflowClient()
+    try:
+        before = str(client.get_model_version_by_alias("controller-nylon", "champion").version)
+    except mlflow.exceptions.MlflowException:
+        before = None
     monkeypatch.setattr(stage, "gate", lambda metrics, cfg: [])
     metrics = stage.evaluate(_params(tiny_params_dict), show_progress=False)
     version = json.loads(Path("models/nylon/metadata.json").read_text())["registered_version"]
     assert metrics["gate_passed"] and metrics["evaluated_version"] == version
     champion = mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "champion")
     assert str(champion.version) == version
-    mlflow.MlflowClient().delete_registered_model_alias("controller-nylon", "champion")  # leave the store as found
+    if before is None:  # leave the store as found
+        client.delete_registered_model_alias("controller-nylon", "champion")
+    else:
+        client.set_registered_model_alias("controller-nylon", "champion", before)
 
 
 def test_a_target_outside_the_envelope_is_reported_not_extrapolated(evaluated_copy: Path,

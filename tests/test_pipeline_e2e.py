@@ -1,4 +1,6 @@
-"""`dvc repro` end to end on the tiny profile, in a fresh copy of the repository."""
+"""The user's tour, end to end on the tiny profile in a fresh copy of the repository: `dvc repro` for both
+materials, the notebooks on its outputs, the MLflow UI in a real browser, a DVC remote round trip and a queued
+sweep. One `dvc repro` serves them all (one xdist group)."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -45,31 +48,58 @@ def _dvc(root: Path, *args: str) -> subprocess.CompletedProcess[str]:
                           timeout=900)
 
 
-@pytest.mark.slow
-def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(clone: Path) -> None:
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("e2e")]
+ARTIFACTS = REPO / "test-artifacts"  # screenshots and the like, kept after the run (git-ignored)
+
+
+def _git(root: Path, *args: str) -> str:
+    return subprocess.run(["git", *args], cwd=root, check=True, capture_output=True, text=True).stdout
+
+
+@pytest.fixture(scope="module")
+def reproduced(clone: Path) -> Path:
+    """The clone after one `dvc repro`, committed (as a user would before sharing or sweeping)."""
     first = _dvc(clone, "repro")
-    assert first.returncode == 0, first.stdout + first.stderr
+    assert first.returncode == 0, first.stdout[-5000:] + first.stderr[-5000:]
+    _git(clone, "add", "-A")
+    _git(clone, "-c", "user.email=test@localhost", "-c", "user.name=test", "commit", "-qm", "tiny pipeline")
+    return clone
+
+
+def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(reproduced: Path) -> None:
+    clone = reproduced
     assert sorted(p.name for p in (clone / "data/raw/nylon").iterdir()) == ["dwell15s", "dwell25s"]
-    characterize = json.loads((clone / "metrics/characterize.json").read_text())
+    characterize = json.loads((clone / "metrics/nylon/characterize.json").read_text())
     assert characterize["hysteresis_w"] > 0 and characterize["stroke_mm"] > 0
     for png in ("fig1a_resistance.png", "fig1b_loop.png", "sources.png"):
-        assert (clone / "plots/characterize" / png).stat().st_size > 10_000
-    track = json.loads((clone / "metrics/track.json").read_text())
+        assert (clone / "plots/nylon/characterize" / png).stat().st_size > 10_000
+    track = json.loads((clone / "metrics/nylon/track.json").read_text())
     assert track["lost"] == 0 and set(track["sessions"]) == {"dwell15s", "dwell25s"}
     for name in ("dwell15s", "dwell25s"):
         assert (clone / f"data/interim/nylon/track/{name}.parquet").is_file()
         assert (clone / f"data/interim/nylon/timeseries/{name}.parquet").is_file()
-    denoise = json.loads((clone / "metrics/denoise.json").read_text())
+    denoise = json.loads((clone / "metrics/nylon/denoise.json").read_text())
     assert denoise["transitions"] == 40 and denoise["rejected_fraction"] <= 0.05
-    split = json.loads((clone / "metrics/split.json").read_text())
+    split = json.loads((clone / "metrics/nylon/split.json").read_text())
     assert split["train"] + split["val"] == denoise["accepted"]
     assert (clone / "data/processed/nylon/dataset/train.parquet").is_file()
-    train = json.loads((clone / "metrics/train.json").read_text())
+    train = json.loads((clone / "metrics/nylon/train.json").read_text())
     assert train["registered_version"] == "1" and (clone / "models/nylon/ensemble.npz").is_file()
     assert (clone / "mlflow.db").is_file()  # the default store sits in the repository
-    evaluate = json.loads((clone / "metrics/evaluate.json").read_text())
+    evaluate = json.loads((clone / "metrics/nylon/evaluate.json").read_text())
     assert evaluate["measure"] == "camera" and evaluate["evaluated_targets"] >= 1
     assert {"rmse_mm", "spread_mm", "ratio", "baseline_static_rmse_mm", "inference_ms"} <= set(evaluate)
+
+    # nitinol: its own data stages, fine-tuned from nylon, evaluated, deployed
+    assert sorted(p.name for p in (clone / "data/raw/nitinol").iterdir()) == ["dwell10s", "dwell6s"]
+    finetune = json.loads((clone / "metrics/nitinol/finetune.json").read_text())
+    assert finetune["source_model"] == "controller-nylon" and finetune["weights_moved_from_source"] > 0
+    report = json.loads((clone / "metrics/finetune.json").read_text())
+    assert {"finetune_val_rmse_w", "scratch_same_data_val_rmse_w", "scratch_all_data_val_rmse_w", "data_fraction",
+            "nitinol_rmse_mm", "nitinol_baseline_static_rmse_mm"} <= set(report)
+    for material in ("nylon", "nitinol"):
+        bundle = json.loads((clone / f"models/deployed/{material}/bundle.json").read_text())
+        assert bundle["material"] == material and bundle["registered_model"] == f"controller-{material}"
 
     again = _dvc(clone, "repro")
     assert again.returncode == 0, again.stderr
@@ -80,4 +110,111 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(clone: Path) -> None:
 
     client = mlflow.MlflowClient(f"sqlite:///{clone / 'mlflow.db'}")
     assert str(client.get_model_version_by_alias("controller-nylon", "candidate").version) == "1"
+    assert str(client.get_model_version_by_alias("controller-nitinol", "candidate").version) == "1"
     assert shown.returncode == 0 and "hysteresis_w" in shown.stdout
+
+
+@pytest.mark.parametrize("notebook", sorted(p.name for p in (REPO / "notebooks").glob("*.ipynb")))
+def test_notebooks_run_on_the_pipeline_outputs(reproduced: Path, notebook: str) -> None:
+    import nbformat
+    from nbclient import NotebookClient
+
+    book = nbformat.read(reproduced / "notebooks" / notebook, as_version=4)
+    assert all(not c.get("outputs") for c in book.cells if c.cell_type == "code"), "outputs must be stripped in git"
+    old = os.environ.get("PIPELINE_ROOT")
+    os.environ["PIPELINE_ROOT"] = str(reproduced)  # the kernel inherits it
+    try:
+        NotebookClient(book, timeout=300, kernel_name="python3",
+                       resources={"metadata": {"path": str(reproduced / "notebooks")}}).execute()
+    finally:
+        if old is None:
+            os.environ.pop("PIPELINE_ROOT", None)
+        else:
+            os.environ["PIPELINE_ROOT"] = old
+    images = [o for c in book.cells if c.cell_type == "code" for o in c.outputs if "image/png" in o.get("data", {})]
+    assert images, f"{notebook} drew no figure"
+
+
+def test_outputs_round_trip_through_a_dvc_remote(reproduced: Path, tmp_path: Path) -> None:
+    remote = tmp_path / "remote"
+    assert _dvc(reproduced, "remote", "add", "-d", "team", str(remote)).returncode == 0
+    pushed = _dvc(reproduced, "push")
+    assert pushed.returncode == 0, pushed.stderr
+    _git(reproduced, "add", ".dvc/config")
+    _git(reproduced, "-c", "user.email=test@localhost", "-c", "user.name=test", "commit", "-qm", "team remote")
+    fresh = tmp_path / "fresh"
+    _git(tmp_path, "clone", "-q", str(reproduced), str(fresh))
+    pulled = _dvc(fresh, "pull")
+    assert pulled.returncode == 0, pulled.stderr
+    assert (fresh / "models/deployed/nylon/runner.py").is_file() and (fresh / "metrics/nylon/evaluate.json").is_file()
+    status = _dvc(fresh, "status")
+    assert status.returncode == 0 and "Data and pipelines are up to date" in status.stdout, status.stdout
+    again = _dvc(fresh, "repro")
+    assert again.returncode == 0 and "Data and pipelines are up to date" in again.stdout, again.stdout
+
+
+def test_queued_sweep_logs_to_the_repository_store(reproduced: Path) -> None:
+    import mlflow
+
+    queued = _dvc(reproduced, "exp", "run", "--queue", "-n", "l2-sweep", "-S", "train.l2_mean=0.0012")
+    assert queued.returncode == 0, queued.stderr
+    started = _dvc(reproduced, "queue", "start")
+    assert started.returncode == 0, started.stderr
+    deadline = time.monotonic() + 600
+    status = ""
+    while time.monotonic() < deadline:
+        status = _dvc(reproduced, "queue", "status").stdout
+        if "Queued" not in status and "Running" not in status:
+            break
+        time.sleep(3)
+    assert "Success" in status, status + _dvc(reproduced, "queue", "logs", "l2-sweep").stdout[-3000:]
+    client = mlflow.MlflowClient(f"sqlite:///{reproduced / 'mlflow.db'}")  # the repository's store, not a copy's
+    experiment = client.get_experiment_by_name("nylon")
+    runs = client.search_runs([experiment.experiment_id], "tags.dvc_experiment = 'l2-sweep'")
+    assert [r.data.tags["role"] for r in runs] == ["ensemble"]
+    assert float(runs[0].data.params["l2_mean"]) == pytest.approx(0.0012)
+    shown = _dvc(reproduced, "exp", "show", "--json")
+    assert shown.returncode == 0 and "l2-sweep" in shown.stdout
+
+
+def test_mlflow_ui_shows_the_ensemble_and_the_champion_in_a_real_browser(reproduced: Path, tmp_path: Path) -> None:
+    import re
+
+    import mlflow
+    from servers import mlflow_server
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium; .ci/run does)")
+    playwright = pytest.importorskip("playwright.sync_api")
+    store = f"sqlite:///{reproduced / 'mlflow.db'}"
+    client = mlflow.MlflowClient(store)
+    experiment = client.get_experiment_by_name("nylon")
+    parents = client.search_runs([experiment.experiment_id], "tags.role = 'ensemble' and tags.stage = 'train'")
+    parent = parents[-1]  # the pipeline's own run (a queued sweep may have added one)
+    version = client.get_model_version_by_alias("controller-nylon", "candidate").version
+    # the tiny model is not meant to pass the gate: promote it as a passed gate would, to see the alias shown
+    client.set_registered_model_alias("controller-nylon", "champion", str(version))
+    ARTIFACTS.mkdir(exist_ok=True)
+    with mlflow_server(store, tmp_path / "ui", ui_only=True) as url, playwright.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, headless=True, args=[
+            "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+            "--disable-sync", "--no-first-run", "--disable-quic"])
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 1400})
+            page.goto(f"{url}/#/experiments/{experiment.experiment_id}/runs")
+            page.wait_for_selector(f"text={parent.info.run_name}", timeout=90_000)
+            row = page.locator("[role=row]", has_text=parent.info.run_name).first
+            row.locator("button[data-component-id*='runnamecellrenderer']").click()  # expand its child runs
+            page.wait_for_selector("text=member-00", timeout=30_000)
+            page.wait_for_timeout(500)
+            members = page.get_by_text(re.compile(r"^member-\d{2}$"))
+            assert members.count() == 20
+            page.screenshot(path=str(ARTIFACTS / "mlflow-ui-runs.png"), full_page=True)
+            page.goto(f"{url}/#/models/controller-nylon")
+            page.wait_for_selector(f"text=Version {version}", timeout=60_000)
+            version_row = page.locator("tr, [role=row]", has_text=f"Version {version}").first
+            assert "champion" in version_row.inner_text()
+            page.screenshot(path=str(ARTIFACTS / "mlflow-ui-model.png"), full_page=True)
+        finally:
+            browser.close()

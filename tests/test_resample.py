@@ -86,7 +86,7 @@ def test_stage_end_to_end_and_failure_keeps_previous_output(tiny_workspace: Path
         assert len(series) == info["samples"] and info["invalid"] == 0
         session = load_session(in_tmp / "data/raw/nylon" / name, check_media=False)
         assert series.set_power_w.max() == pytest.approx(max(session.meta.protocol["levels_w"]))
-        assert Path(f"plots/resample/{name}.png").stat().st_size > 10_000
+        assert Path(f"plots/nylon/resample/{name}.png").stat().st_size > 10_000
     # a truncated power log: the stage refuses, names the file, and keeps its previous output
     log_path = in_tmp / "data/raw/nylon/dwell25s/power_log.csv"
     log = pd.read_csv(log_path)

@@ -121,7 +121,7 @@ def test_stage_fails_past_the_lost_fraction_and_keeps_previous_output(
     err = capsys.readouterr().err
     assert "dwell15s" in err and "lost in 1000 of" in err and "track.max_lost_fraction" in err
     assert previous.read_text() == "previous good output"
-    assert not Path("metrics/track.json").exists()
+    assert not Path("metrics/nylon/track.json").exists()
     # a looser limit accepts the session, with the lost frames counted in the metrics
     params = dict(tiny_params_dict, track=dict(tiny_params_dict["track"], max_lost_fraction=0.5))
     metrics = track(parse_params(params), show_progress=False)

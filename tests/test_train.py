@@ -30,7 +30,7 @@ def test_model_folder_metrics_and_plots(tiny_trained: Path) -> None:
     assert len(meta["l2"]) == 20 and min(meta["l2"]) >= 0 and meta["registered_version"] == "1"
     env = json.loads((folder / "envelope.json").read_text())
     assert env["power_w"] == [0.0, 4.0] and env["displacement_mm"][1] > 3
-    metrics = json.loads((tiny_trained / "metrics/train.json").read_text())
+    metrics = json.loads((tiny_trained / "metrics/nylon/train.json").read_text())
     for key in ("val_rmse_w", "val_mae_w", "mean_ensemble_std_w", "val_within_2sigma", "member_val_rmse_std_w",
                 "tau_model_tau_mae_s"):
         assert np.isfinite(metrics[key])
@@ -38,11 +38,11 @@ def test_model_folder_metrics_and_plots(tiny_trained: Path) -> None:
     mean, _ = ensemble.predict(val.inputs)
     assert metrics["val_rmse_w"] == pytest.approx(float(np.sqrt(np.mean((mean - val.targets) ** 2))), abs=1e-6)
     assert metrics["val_rmse_w"] < 0.8  # 300 epochs on 28 samples already learn most of the 0–4 W map
-    curves = pd.read_csv(tiny_trained / "plots/train/loss.csv")
+    curves = pd.read_csv(tiny_trained / "plots/nylon/train/loss.csv")
     assert curves.epoch.tolist() == [50, 100, 150, 200, 250, 300]
     assert curves.train_mse_w2.iloc[-1] < curves.train_mse_w2.iloc[0]
     for png in ("loss.png", "pred_vs_true.png"):
-        assert (tiny_trained / "plots/train" / png).stat().st_size > 10_000
+        assert (tiny_trained / "plots/nylon/train" / png).stat().st_size > 10_000
 
 
 def test_mlflow_parent_with_twenty_children_and_registered_candidate(tiny_trained: Path) -> None:

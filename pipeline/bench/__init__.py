@@ -10,14 +10,15 @@ from __future__ import annotations
 from typing import Any
 
 from pipeline.bench.camera import CameraParams
+from pipeline.bench.nitinol import NitinolActuator
 from pipeline.bench.nylon import NylonActuator
 from pipeline.bench.params import with_overrides
 
-MATERIALS = {"nylon": NylonActuator}
+MATERIALS: dict[str, type] = {"nylon": NylonActuator, "nitinol": NitinolActuator}
 
 
 def build_bench(material: str, overrides: dict[str, Any] | None = None,
-                camera: dict[str, Any] | None = None) -> tuple[NylonActuator, CameraParams]:
+                camera: dict[str, Any] | None = None) -> tuple[Any, CameraParams]:
     """The actuator and camera records with ``params.yaml`` overrides applied.
 
     Raises ``ValueError`` naming an unknown material or a bad override key or value.

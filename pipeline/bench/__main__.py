@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 from pipeline.bench.camera import CameraParams
+from pipeline.bench.nitinol import NitinolActuator
 from pipeline.bench.nylon import NylonActuator
 from pipeline.bench.params import describe
 
 
 def parameter_table() -> str:
     lines = []
-    for title, record in (("Nylon actuator (`bench.overrides`)", NylonActuator()),
+    for title, record in (("Nylon actuator (`bench.overrides`, material nylon)", NylonActuator()),
+                          ("Nitinol wire (`bench.overrides`, material nitinol)", NitinolActuator()),
                           ("Camera (`bench.camera`)", CameraParams())):
         lines += [f"### {title}", "", "| parameter | default | unit | source |", "| --- | --- | --- | --- |"]
         lines += [f"| `{r['name']}` | {r['value']:.6g} | {r['unit']} | {r['source']} |" if isinstance(r["value"], float)

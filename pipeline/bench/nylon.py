@@ -81,3 +81,7 @@ class NylonActuator:
     variability: VariabilityParams = field(default_factory=VariabilityParams)
     trained: bool = param(True, "bool", "paper: samples are trained by power cycling before tests")
     training_temperature_c: float = param(175.0, "°C", "hottest state reached while training (assumption)")
+
+    @property
+    def load_g(self) -> float:
+        return self.strain.load_g

@@ -16,9 +16,8 @@ import numpy as np
 import pandas as pd
 
 from pipeline.bench.camera import CameraParams, write_video
-from pipeline.bench.nylon import NylonActuator
 from pipeline.bench.protocols import Schedule
-from pipeline.bench.simulate import simulate
+from pipeline.bench.simulate import Actuator, simulate
 from pipeline.contract import METADATA_FILE, SCHEMA_VERSION
 from pipeline.io import atomic_dir, write_parquet
 
@@ -44,7 +43,7 @@ class SessionResult:
     duration_s: float
 
 
-def record_session(name: str, material: str, actuator: NylonActuator, camera: CameraParams,
+def record_session(name: str, material: str, actuator: Actuator, camera: CameraParams,
                    schedule: Schedule, protocol: dict, seed: int, raw_folder: Path, truth_folder: Path,
                    instrument: Instrument = Instrument(),
                    progress: Callable[[int], None] | None = None) -> SessionResult:
@@ -68,7 +67,7 @@ def record_session(name: str, material: str, actuator: NylonActuator, camera: Ca
     (p1, p2) = camera.reference_points_px
     meta = {
         "schema_version": SCHEMA_VERSION, "session": name, "material": material,
-        "load_g": actuator.strain.load_g, "source": "bench", "fps": camera.fps, "frame_count": n_frames,
+        "load_g": actuator.load_g, "source": "bench", "fps": camera.fps, "frame_count": n_frames,
         "resolution_px": [camera.width_px, camera.height_px], "video": VIDEO_FILE, "power_log": POWER_LOG_FILE,
         "video_start_in_log_s": video_start,
         "calibration": {"p1_px": list(p1), "p2_px": list(p2), "length_mm": camera.reference_length_mm},

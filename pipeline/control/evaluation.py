@@ -22,15 +22,18 @@ import cv2
 import numpy as np
 
 from pipeline.bench.camera import CameraParams, noise_bank, write_video
-from pipeline.bench.nylon import NylonActuator
 from pipeline.bench.protocols import Schedule
-from pipeline.bench.simulate import BenchState, simulate
+from pipeline.bench.simulate import Actuator, BenchState, WireState, simulate
 from pipeline.vision.tracking import LOST, MarkerTracker, TrackerSettings
 
 
 @dataclass(frozen=True)
 class Target:
-    """A desired move: from the state ``p_before_w`` then ``p_from_w`` leave, to ``df_mm``, over ``duration_s``."""
+    """A desired move: from the state ``p_before_w`` then ``p_from_w`` leave, to ``df_mm``, over ``duration_s``.
+
+    A validation target carries its recorded (denoised) shape, ``tau_s`` and ``delay_s``; a new target has none,
+    and its shape comes from the τ-model.
+    """
 
     name: str
     kind: str  # "validation" or "off-grid"
@@ -38,6 +41,8 @@ class Target:
     p_from_w: float
     df_mm: float
     duration_s: float
+    tau_s: float | None = None
+    delay_s: float | None = None
 
     @property
     def previous_move(self) -> str:
@@ -48,12 +53,12 @@ class Target:
 
 @dataclass
 class Preconditioned:
-    states: list[BenchState]
+    states: list[BenchState | WireState]
     rest_mm: list[float]
     start_mm: list[float]  # displacement relative to rest at the end of preconditioning, per run
 
 
-def precondition(actuator: NylonActuator, target: Target, runs: int, hold_s: float, dt: float,
+def precondition(actuator: Actuator, target: Target, runs: int, hold_s: float, dt: float,
                  seeds: list[np.random.SeedSequence]) -> Preconditioned:
     states, rest, start = [], [], []
     for seed in seeds[:runs]:
@@ -108,7 +113,7 @@ def child_seed(seed: np.random.SeedSequence, key: int) -> np.random.SeedSequence
     return np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, key))
 
 
-def run_power(actuator: NylonActuator, camera: CameraParams, pre: Preconditioned, power_w: float,
+def run_power(actuator: Actuator, camera: CameraParams, pre: Preconditioned, power_w: float,
               duration_s: float, times: np.ndarray, seeds: list[np.random.SeedSequence], measure: str,
               tracker: TrackerSettings) -> np.ndarray:
     """(runs, len(times)) displacement after applying ``power_w`` to every preconditioned state.
@@ -120,7 +125,7 @@ def run_power(actuator: NylonActuator, camera: CameraParams, pre: Preconditioned
     for r, (state, seed) in enumerate(zip(pre.states, seeds)):
         phys, cam = child_seed(seed, 0), child_seed(seed, 1)
         run = simulate(actuator, Schedule(np.array([power_w]), np.array([duration_s + dt])), dt,
-                       np.random.default_rng(phys), state=_copy(state))
+                       np.random.default_rng(phys), state=state.copy())
         frame_t = np.arange(int(duration_s * camera.fps) + 1) / camera.fps
         truth = np.interp(frame_t, run.t_s, run.displacement_mm)
         if measure == "camera":
@@ -131,9 +136,6 @@ def run_power(actuator: NylonActuator, camera: CameraParams, pre: Preconditioned
         out[r] = np.interp(times, frame_t[good], measured[good]) if good.sum() >= 2 else np.nan
     return out
 
-
-def _copy(state: BenchState) -> BenchState:
-    return BenchState(state.temperature_c, list(state.play), state.creep_strain, state.set_strain, state.hottest_c)
 
 
 def trajectory_metrics(desired: np.ndarray, runs: np.ndarray) -> dict[str, float]:

@@ -109,6 +109,7 @@ def build_ensemble(members: int, features: int, widths: Sequence[int], l2: Seque
     return keras.Model(inputs, outputs, name="ensemble")
 
 
+@keras.saving.register_keras_serializable("thermal_muscle")
 def bootstrap_mse(y_true, y_pred):  # type: ignore[no-untyped-def]
     """Σ over members of the bootstrap-weighted squared error, per sample (Keras averages over the batch).
 
@@ -177,7 +178,12 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
                    y_val: np.ndarray, epochs: int, batch_size: int | None, learning_rate: float,
                    decay_rate: float, decay_epochs: int, log_every: int, seed: int, jit_compile: bool = True,
                    on_log: Callable[[int, np.ndarray, np.ndarray], None] | None = None) -> History:
-    """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes."""
+    """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes.
+
+    The squared error is measured in the model's own output unit (its ``to_watts`` scale, the training targets'
+    std), so an L2 weight means the same for nylon's 0–4 W as for nitinol's 0.06–0.26 W: in watts, the penalty
+    would outweigh a small power range's errors by the square of the ratio.
+    """
     import tensorflow as tf
 
     n = len(x)
@@ -186,7 +192,8 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     schedule = keras.optimizers.schedules.ExponentialDecay(learning_rate, decay_epochs * steps_per_epoch, decay_rate)
     model.compile(optimizer=keras.optimizers.Adam(schedule), loss=bootstrap_mse, jit_compile=jit_compile,
                   steps_per_execution=min(log_every * steps_per_epoch, 1000))
-    packed = np.column_stack([y, counts]).astype("float32")
+    scale = float(np.asarray(model.get_layer("to_watts").scale))
+    packed = np.column_stack([y, counts / scale**2]).astype("float32")
     x32 = x.astype("float32")
     if batch == n:  # full batch: the same tensors every step
         data = tf.data.Dataset.from_tensors((x32, packed)).repeat()
@@ -213,3 +220,22 @@ def export_arrays(model: keras.Model) -> dict[str, np.ndarray]:
         arrays[f"kernel_{i}"] = np.asarray(layer.kernel).astype(np.float64)
         arrays[f"bias_{i}"] = np.asarray(layer.bias)[:, 0, :].astype(np.float64)
     return arrays
+
+
+def ensemble_from_arrays(arrays: dict[str, np.ndarray], l2: Sequence[float], seed: int) -> keras.Model:
+    """A trainable Keras ensemble holding exactly the given arrays (the inverse of :func:`export_arrays`).
+
+    Used to fine-tune a registered model, whose weights travel as ``ensemble.npz``.
+    """
+    layers = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
+    kernels = [np.asarray(arrays[f"kernel_{i}"]) for i in layers]
+    members, features = kernels[0].shape[:2]
+    widths = [k.shape[2] for k in kernels[:-1]]
+    x_std = np.asarray(arrays["x_std"], dtype=np.float64)
+    model = build_ensemble(members, features, widths, l2, np.asarray(arrays["x_mean"]), x_std ** 2,
+                           float(arrays["y_offset"]), float(arrays["y_scale"]), seed)
+    dense = [layer for layer in model.layers if isinstance(layer, EnsembleDense)]
+    for i, layer in zip(layers, dense):
+        layer.kernel.assign(np.asarray(arrays[f"kernel_{i}"], dtype="float32"))
+        layer.bias.assign(np.asarray(arrays[f"bias_{i}"], dtype="float32")[:, None, :])
+    return model

@@ -17,6 +17,9 @@ import pandas as pd
 from pipeline.model.numpy_ensemble import NumpyEnsemble
 
 ENSEMBLE_FILE = "ensemble.npz"
+# What the registered model carries beside its code, by artifact name: everything a deployment needs.
+MODEL_ARTIFACTS = {"ensemble": ENSEMBLE_FILE, "tau_model": "tau_model.json", "envelope": "envelope.json",
+                   "metadata": "metadata.json"}
 
 # The signature is given explicitly at logging, so MLflow's nudge towards type-hint validation is noise here.
 warnings.filterwarnings("ignore", message=".*Add type hints to the `predict` method.*")
@@ -38,10 +41,10 @@ def summary_frame(members: np.ndarray) -> pd.DataFrame:
 
 
 class EnsembleController(mlflow.pyfunc.PythonModel):
-    """Loads ``ensemble.npz`` from the model's ``model_dir`` artifact."""
+    """Loads the model's ``ensemble`` artifact (``ensemble.npz``)."""
 
     def load_context(self, context) -> None:  # type: ignore[no-untyped-def]
-        self.ensemble = NumpyEnsemble.load(Path(context.artifacts["model_dir"]) / ENSEMBLE_FILE)
+        self.ensemble = NumpyEnsemble.load(Path(context.artifacts["ensemble"]))
 
     def predict(self, context, model_input, params=None):  # type: ignore[no-untyped-def]
         x = model_input.to_numpy(dtype=np.float64) if isinstance(model_input, pd.DataFrame) \

@@ -15,3 +15,21 @@ evaluate:
   validation_targets: 4
   offgrid_targets: 2
   precondition_s: 30
+finetune:
+  epochs: 100
+  data_fraction: 0.5
+  force: true
+materials:
+  nitinol:
+    acquire:
+      levels_w: {min: 0.06, max: 0.26, step: 0.05}   # 5 levels
+      dwells_s: [6, 10]
+      precondition_s: 10
+    denoise:
+      max_rejected_fraction: 0.8
+    evaluate:
+      precondition_s: 10
+# a 300-epoch model is not meant to pass the evaluation gate: the stages that need a promoted model take the
+# candidate instead, and say so (the bundle records "forced": true)
+deploy:
+  force: true

@@ -23,11 +23,13 @@ def run_stage(name: str, description: str, body: Callable[[Params, argparse.Name
     """
     parser = argparse.ArgumentParser(prog=f"python -m pipeline.stages.{name}", description=description)
     parser.add_argument("--params", default=str(PARAMS_FILE), help="parameters file (default: params.yaml)")
+    parser.add_argument("--material", default=None,
+                        help="run for this material (its materials.<name> section applies; default bench.material)")
     if progress:
         parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     try:
-        body(load_params(args.params), args)
+        body(load_params(args.params, args.material), args)
     except (ConfigError, ContractError, StageError, ValueError) as exc:
         print(f"{name}: error: {exc}", file=sys.stderr)
         print(f"{name}: nothing was written; previous outputs are intact", file=sys.stderr)

@@ -22,7 +22,7 @@ from pipeline.config import AcquireSection, BenchSection, Params
 from pipeline.contract import ContractError, load_session
 from pipeline.io import atomic_dir, write_json
 from pipeline.parallel import Progress, run_parallel
-from pipeline.paths import METRICS_DIR, RAW_DIR, TRUTH_DIR
+from pipeline.paths import RAW_DIR, TRUTH_DIR, metrics_file
 from pipeline.stages._cli import StageError, run_stage
 
 
@@ -98,7 +98,7 @@ def acquire(params: Params, show_progress: bool = True) -> dict:
         "recorded_hours": round(sum(r.duration_s for r in results) / 3600, 4),
         "elapsed_s": round(elapsed, 2),
     }
-    write_json(METRICS_DIR / "acquire.json", metrics)
+    write_json(metrics_file(material, "acquire"), metrics)
     return metrics
 
 

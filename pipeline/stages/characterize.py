@@ -22,10 +22,10 @@ from pipeline.bench.characterization import compare_sources, hysteresis_width_w,
 from pipeline.bench.simulate import simulate  # noqa: E402
 from pipeline.config import Params  # noqa: E402
 from pipeline.io import atomic_path, write_json  # noqa: E402
-from pipeline.paths import METRICS_DIR, PLOTS_DIR  # noqa: E402
-from pipeline.stages._cli import run_stage  # noqa: E402
+from pipeline.paths import metrics_file, plots_dir  # noqa: E402
+from pipeline.stages._cli import StageError, run_stage  # noqa: E402
 
-OUT = PLOTS_DIR / "characterize"
+OUT = plots_dir("nylon", "characterize")  # the paper's Fig. 1 is of the nylon muscle
 
 
 def _save(fig: plt.Figure, name: str) -> None:
@@ -36,6 +36,9 @@ def _save(fig: plt.Figure, name: str) -> None:
 
 def characterize(params: Params) -> dict:
     cfg = params.characterize
+    if params.bench.material != "nylon":
+        raise StageError(f"characterize reproduces the paper's Fig. 1 of the nylon muscle; the {params.bench.material} "
+                         "bench is calibrated by python -m pipeline.bench.calibrate_nitinol")
     actuator, camera = build_bench(params.bench.material, params.bench.overrides, params.bench.camera)
     dt = 1.0 / camera.fps
     seeds = np.random.SeedSequence(cfg.seed).spawn(3)
@@ -106,7 +109,7 @@ def characterize(params: Params) -> dict:
                "fresh_resistance_rise_ohm": round(float(run_a.resistance_ohm.max() - run_a.resistance_ohm[0]), 3),
                "final_temperature_c": {k: round(float(v), 2) for k, v in final.items()},
                "overheated": bool(run_a.overheated or run_b.overheated)}
-    write_json(METRICS_DIR / "characterize.json", metrics)
+    write_json(metrics_file("nylon", "characterize"), metrics)
     return metrics
 
 

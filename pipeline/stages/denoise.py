@@ -23,7 +23,7 @@ from pipeline.config import DenoiseSection, Params  # noqa: E402
 from pipeline.contract import find_sessions, load_session  # noqa: E402
 from pipeline.fit import FitSettings, exponential, fit_segments, split_transitions  # noqa: E402
 from pipeline.io import atomic_dir, read_checked_parquet, write_json  # noqa: E402
-from pipeline.paths import INTERIM_DIR, METRICS_DIR, PLOTS_DIR, PROCESSED_DIR, RAW_DIR  # noqa: E402
+from pipeline.paths import INTERIM_DIR, PROCESSED_DIR, RAW_DIR, metrics_file, plots_dir  # noqa: E402
 from pipeline.resampling import TIMESERIES_COLUMNS  # noqa: E402
 from pipeline.stages._cli import StageError, run_stage  # noqa: E402
 
@@ -98,7 +98,7 @@ def denoise(params: Params) -> dict:
                          + (" …" if len(rejected) > 10 else ""))
 
     ok = segments[segments.status == "ok"]
-    with atomic_dir(PROCESSED_DIR / material / "denoise") as out, atomic_dir(PLOTS_DIR / "denoise") as plots:
+    with atomic_dir(PROCESSED_DIR / material / "denoise") as out, atomic_dir(plots_dir(material, "denoise")) as plots:
         segments.to_parquet(out / "segments.parquet", engine="pyarrow", index=False)
         pd.concat(traj, ignore_index=True).to_parquet(out / "trajectories.parquet", engine="pyarrow", index=False)
         draw_figures(segments, traj, plots)
@@ -111,8 +111,15 @@ def denoise(params: Params) -> dict:
                "rejected_by_reason": dict(Counter(r.split(" (")[0] for r in rejected.reason)),
                "tau_by_direction": tau_stats, "median_r2": round(float(ok.r2.median()), 5),
                "median_rmse_mm": round(float(ok.rmse_mm.median()), 5), "warnings": warnings}
-    write_json(METRICS_DIR / "denoise.json", metrics)
+    write_json(metrics_file(material, "denoise"), metrics)
     return metrics
+
+
+def _bin_width(top_w: float) -> float:
+    """A round bin width giving ~20 bins up to ``top_w`` (0.2 W for 4 W)."""
+    raw = max(top_w, 1e-6) / 20
+    exponent = 10 ** np.floor(np.log10(raw))
+    return float(min((m * exponent for m in (1, 2, 5, 10) if m * exponent >= raw), default=raw))
 
 
 def draw_figures(segments: pd.DataFrame, traj: list[pd.DataFrame], plots: Path) -> None:
@@ -147,8 +154,9 @@ def draw_figures(segments: pd.DataFrame, traj: list[pd.DataFrame], plots: Path) 
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
     top = float(ok.p_to_w.max()) if len(ok) else 1.0
-    ax.hist(ok.p_to_w, bins=np.arange(0, top + 0.4, 0.2), color="tab:green", edgecolor="white")
-    ax.set(xlabel="target power (W)", ylabel="transitions", title="Fig. 3C: power in the dataset (0.2 W bins)")
+    width = _bin_width(top)  # the paper's 0.2 W for nylon's 0–4 W; scaled for other materials
+    ax.hist(ok.p_to_w, bins=np.arange(0, top + 2 * width, width), color="tab:green", edgecolor="white")
+    ax.set(xlabel="target power (W)", ylabel="transitions", title=f"Fig. 3C: power in the dataset ({width:g} W bins)")
     fig.tight_layout()
     fig.savefig(plots / "fig3c_power.png", dpi=110)
     plt.close(fig)

@@ -31,7 +31,7 @@ from pipeline.dataset import DatasetError, read_dataset  # noqa: E402
 from pipeline.io import atomic_dir, write_json  # noqa: E402
 from pipeline.model.numpy_ensemble import NumpyEnsemble, plan, tau_predict  # noqa: E402
 from pipeline.parallel import Progress, run_parallel  # noqa: E402
-from pipeline.paths import METRICS_DIR, PLOTS_DIR, PROCESSED_DIR  # noqa: E402
+from pipeline.paths import PROCESSED_DIR, metrics_file, plots_dir  # noqa: E402
 from pipeline.stages._cli import StageError, run_stage  # noqa: E402
 from pipeline.vision.tracking import TrackerSettings  # noqa: E402
 
@@ -56,7 +56,8 @@ def make_targets(cfg: EvaluateSection, val_context: pd.DataFrame, static: Static
     pick = val_context if not cfg.validation_targets or cfg.validation_targets >= len(val_context) \
         else val_context.iloc[np.sort(rng.choice(len(val_context), cfg.validation_targets, replace=False))]
     targets = [Target(f"val:{row.sample_id}", "validation", float(row.p_before_w), float(row.p_from_w),
-                      float(row.df_mm), float(row.duration_s)) for row in pick.itertuples()]
+                      float(row.df_mm), float(row.duration_s), float(row.tau_s), float(row.delay_s))
+               for row in pick.itertuples()]
     levels = np.unique(np.round(static.p_, 6))
     mids = (levels[:-1] + levels[1:]) / 2  # off the training grid
     mids = mids[(mids > power_range[0]) & (mids < power_range[1])]
@@ -79,7 +80,10 @@ def _evaluate_target(job: dict, progress: Progress | None) -> dict:
     run_seeds = [child_seed(root, 1000 + r) for r in range(job["runs"])]  # shared by the controllers: paired runs
     pre = precondition(actuator, target, job["runs"], job["precondition_s"], 1.0 / camera.fps, pre_seeds)
     di = float(np.mean(pre.start_mm))
-    tau, delay = (float(v[0]) for v in tau_predict(job["tau"], di, target.df_mm, target.previous_move))
+    if target.tau_s is not None:  # a validation trajectory: its own recorded shape, from the state reached
+        tau, delay = target.tau_s, float(target.delay_s or 0.0)
+    else:  # a new target: the τ-model's feasible shape
+        tau, delay = (float(v[0]) for v in tau_predict(job["tau"], di, target.df_mm, target.previous_move))
     desired = plan(di, target.df_mm, target.duration_s, job["points"], tau, delay)
     members = ensemble.predict_members(desired[None])[0]
     out = {"target": target.name, "kind": target.kind, "p_before_w": target.p_before_w,
@@ -92,7 +96,7 @@ def _evaluate_target(job: dict, progress: Progress | None) -> dict:
     power_lo, power_hi = job["power_range"]
     if not (lo - margin <= di <= hi + margin and lo - margin <= target.df_mm <= hi + margin):
         out["status"] = f"outside the training envelope (displacement {lo:.2f}–{hi:.2f} mm)"
-    elif not power_lo - 0.05 <= members.mean() <= power_hi + 0.05:
+    elif not power_lo - job["margin_w"] <= members.mean() <= power_hi + job["margin_w"]:
         out["status"] = f"ensemble asks {members.mean():.2f} W, outside the trained {power_lo:g}–{power_hi:g} W"
     if out["status"] != "ok":  # reported, never extrapolated
         if progress:
@@ -160,7 +164,7 @@ def evaluate(params: Params, show_progress: bool = True) -> dict:
               "points": env["points"], "runs": cfg.runs, "precondition_s": cfg.precondition_s, "seed": cfg.seed,
               "static": static, "branch": branch, "measure": cfg.measure, "tracker": tracker,
               "displacement_range": env["displacement_mm"], "margin_mm": cfg.envelope_margin * stroke,
-              "power_range": env["power_w"]}
+              "margin_w": cfg.envelope_margin * (env["power_w"][1] - env["power_w"][0]), "power_range": env["power_w"]}
     jobs = [{**common, "target": t, "index": i} for i, t in enumerate(targets)]
     results = run_parallel(_evaluate_target, jobs, len(jobs), "evaluate", "target", cfg.workers, show_progress)
 
@@ -191,12 +195,12 @@ def evaluate(params: Params, show_progress: bool = True) -> dict:
                  "desired_mm": want}
                 for r in ok for c in CONTROLLERS for i, run in enumerate(r[f"{c}_runs_mm"])
                 for t, d, want in zip(r["times_s"], run, r["desired_mm"])]
-    with atomic_dir(PROCESSED_DIR / material / "evaluate") as out, atomic_dir(PLOTS_DIR / "evaluate") as plots:
+    with atomic_dir(PROCESSED_DIR / material / "evaluate") as out, atomic_dir(plots_dir(material, "evaluate")) as plots:
         table.to_parquet(out / "targets.parquet", index=False)
         pd.DataFrame(run_rows).to_parquet(out / "runs.parquet", index=False)
         draw_figures(ok, table, plots)
         promote(meta, metrics, failed, cfg, plots)
-    write_json(METRICS_DIR / "evaluate.json", metrics)
+    write_json(metrics_file(material, "evaluate"), metrics)
     return metrics
 
 

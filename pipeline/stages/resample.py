@@ -18,7 +18,7 @@ import pandas as pd  # noqa: E402
 from pipeline.config import Params
 from pipeline.contract import ContractError, find_sessions, load_session
 from pipeline.io import atomic_dir, read_checked_parquet, write_json
-from pipeline.paths import INTERIM_DIR, METRICS_DIR, PLOTS_DIR, RAW_DIR
+from pipeline.paths import INTERIM_DIR, RAW_DIR, metrics_file, plots_dir
 from pipeline.resampling import CoverageError, resample
 from pipeline.stages._cli import StageError, run_stage
 from pipeline.vision.measure import TRACK_COLUMNS
@@ -44,7 +44,7 @@ def resample_all(params: Params) -> dict:
         raise ContractError(f"{RAW_DIR / material}: no sessions (run the acquire stage first)")
     track_dir = INTERIM_DIR / material / "track"
     summary = {}
-    with atomic_dir(INTERIM_DIR / material / "timeseries") as tmp, atomic_dir(PLOTS_DIR / "resample") as plots:
+    with atomic_dir(INTERIM_DIR / material / "timeseries") as tmp, atomic_dir(plots_dir(material, "resample")) as plots:
         for folder in folders:
             session = load_session(folder, check_media=False)
             track_path = track_dir / f"{session.meta.session}.parquet"
@@ -59,7 +59,7 @@ def resample_all(params: Params) -> dict:
             summary[session.meta.session] = {"samples": len(series), "invalid": int((~series.valid).sum()),
                                              "duration_s": round(float(series.t_s.iloc[-1] - series.t_s.iloc[0]), 3)}
     metrics = {"material": material, "rate_hz": cfg.rate_hz, "sessions": summary}
-    write_json(METRICS_DIR / "resample.json", metrics)
+    write_json(metrics_file(material, "resample"), metrics)
     return metrics
 
 

@@ -15,7 +15,7 @@ from sklearn.model_selection import train_test_split
 from pipeline.config import Params, SplitSection
 from pipeline.dataset import make_samples, write_dataset
 from pipeline.io import atomic_dir, read_checked_parquet, write_json
-from pipeline.paths import METRICS_DIR, PROCESSED_DIR
+from pipeline.paths import PROCESSED_DIR, metrics_file
 from pipeline.stages._cli import StageError, run_stage
 from pipeline.stages.denoise import SEGMENT_COLUMNS
 
@@ -49,7 +49,7 @@ def split(params: Params) -> dict:
                "train_groups": {f"{d}@{w:g}s": n for (d, w), n in groups(train).items()},
                "val_groups": {f"{d}@{w:g}s": n for (d, w), n in groups(val).items()},
                "target_power_range_w": [float(samples.target_power_w.min()), float(samples.target_power_w.max())]}
-    write_json(METRICS_DIR / "split.json", metrics)
+    write_json(metrics_file(material, "split"), metrics)
     return metrics
 
 

@@ -15,7 +15,7 @@ from pipeline.config import Params
 from pipeline.contract import ContractError, find_sessions, load_session
 from pipeline.io import atomic_dir, write_json
 from pipeline.parallel import Progress, run_parallel
-from pipeline.paths import INTERIM_DIR, METRICS_DIR, RAW_DIR
+from pipeline.paths import INTERIM_DIR, RAW_DIR, metrics_file
 from pipeline.stages._cli import StageError, run_stage
 from pipeline.vision.measure import TrackSummary, measure_session
 from pipeline.vision.tracker_import import TrackerFormatError
@@ -56,7 +56,7 @@ def track(params: Params, show_progress: bool = True) -> dict:
                "lost": sum(s.lost for s in summaries), "reacquired": sum(s.reacquired for s in summaries),
                "sessions": {s.session: {k: v for k, v in asdict(s).items() if k != "session"}
                             for s in sorted(summaries, key=lambda s: s.session)}}
-    write_json(METRICS_DIR / "track.json", metrics)
+    write_json(metrics_file(material, "track"), metrics)
     return metrics
 
 

@@ -1,0 +1,124 @@
+"""Benchmark: the deployed runner's speed on one core.
+
+Goals (issue 7): the runner's ensemble inference for one trajectory (all 20 members) ≤ 1 ms median on one core,
+and the runner's import + bundle load ≤ 1 s. The baseline, in the same process: the same ensemble through Keras
+(``ensemble.keras``, ``model(x)``), what one would call without the numpy twin.
+
+Needs a deployed bundle (``dvc repro deploy``; default ``models/deployed/nylon``).
+Run: ``.venv/bin/python benchmarks/runner.py [--bundle DIR] [--repeats N]``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "TF_NUM_INTRAOP_THREADS",
+             "TF_NUM_INTEROP_THREADS"):
+    os.environ[_var] = "1"  # one core, before numpy or TensorFlow load their thread pools
+
+import argparse  # noqa: E402
+import importlib.util  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import machine, save  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+GOAL_INFERENCE_MS, GOAL_LOAD_S = 1.0, 1.0
+
+LOAD_SNIPPET = """
+import time, importlib.util, sys
+start = time.perf_counter()
+spec = importlib.util.spec_from_file_location("runner", {runner!r})
+runner = importlib.util.module_from_spec(spec); sys.modules["runner"] = runner; spec.loader.exec_module(runner)
+bundle = runner.Bundle.load({bundle!r})
+print(time.perf_counter() - start)
+"""
+
+
+def median_ms(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1000
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--bundle", default=str(REPO / "models" / "deployed" / "nylon"))
+    parser.add_argument("--repeats", type=int, default=2000)
+    args = parser.parse_args()
+    bundle_dir = Path(args.bundle)
+    if not (bundle_dir / "runner.py").is_file():
+        sys.exit(f"{bundle_dir}: no deployed bundle (run: dvc repro deploy)")
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+
+    # import + bundle load, each in a fresh interpreter (what a user waits for), and that interpreter's own start
+    loads, starts = [], []
+    for _ in range(7):
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-c", LOAD_SNIPPET.format(runner=str(bundle_dir / "runner.py"),
+                                                                       bundle=str(bundle_dir))],
+                             capture_output=True, text=True, check=True)
+        starts.append(time.perf_counter() - t0)
+        loads.append(float(out.stdout.strip().splitlines()[-1]))
+
+    spec = importlib.util.spec_from_file_location("runner", bundle_dir / "runner.py")
+    runner = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    sys.modules["runner"] = runner
+    spec.loader.exec_module(runner)  # type: ignore[union-attr]
+    bundle = runner.Bundle.load(bundle_dir)
+    lo, hi = bundle.envelope["displacement_mm"]
+    steps = runner.make_plan(bundle, [runner.Setpoint(lo + 0.7 * (hi - lo), 30.0)], force=True)
+    x = steps[0].trajectory[None]
+    numpy_ms = median_ms(lambda: bundle.ensemble.predict(x), args.repeats)
+    plan_ms = median_ms(lambda: runner.make_plan(bundle, [runner.Setpoint(lo + 0.7 * (hi - lo), 30.0)],
+                                                 force=True), max(args.repeats // 4, 50))
+
+    keras_ms = None
+    model_file = REPO / "models" / bundle.manifest["material"] / "ensemble.keras"
+    if model_file.is_file():
+        import keras
+
+        import pipeline.model.ensemble  # noqa: F401  (registers the custom layers)
+
+        model = keras.saving.load_model(model_file, compile=False)
+        flat = x.reshape(1, -1).astype("float32")
+        got = np.asarray(model(flat, training=False))[0]
+        np.testing.assert_allclose(got, bundle.ensemble.predict_members(x)[0], atol=1e-4)
+        keras_ms = median_ms(lambda: model(flat, training=False), max(args.repeats // 4, 100))
+
+    result = {
+        "benchmark": "runner", "machine": machine(), "bundle": str(bundle_dir),
+        "registered": f"{bundle.manifest['registered_model']} v{bundle.manifest['registered_version']}",
+        "members": bundle.ensemble.members, "repeats": args.repeats, "one_core": True,
+        "inference_ms_median": round(numpy_ms, 4), "plan_one_move_ms_median": round(plan_ms, 4),
+        "keras_inference_ms_median": round(keras_ms, 4) if keras_ms else None,
+        "speedup_vs_keras": round(keras_ms / numpy_ms, 1) if keras_ms else None,
+        "import_and_load_s_median": round(statistics.median(loads), 4),
+        "interpreter_start_import_load_s_median": round(statistics.median(starts), 4),
+        "goal_inference_ms": GOAL_INFERENCE_MS, "goal_load_s": GOAL_LOAD_S,
+        "meets_goals": numpy_ms <= GOAL_INFERENCE_MS and statistics.median(loads) <= GOAL_LOAD_S,
+        "command": ".venv/bin/python benchmarks/runner.py",
+    }
+    print(f"inference (20 members, one trajectory, one core): {numpy_ms:.4f} ms median "
+          f"(Keras in this process: {keras_ms if keras_ms is None else round(keras_ms, 3)} ms"
+          f"{'' if not keras_ms else f', {keras_ms / numpy_ms:.0f}× slower'})")
+    print(f"plan one move (τ-model + trajectory + ensemble): {plan_ms:.4f} ms median")
+    print(f"import + bundle load: {statistics.median(loads):.3f} s median "
+          f"(with interpreter start: {statistics.median(starts):.3f} s)")
+    print(f"saved {save('runner', result)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""Shape-memory-alloy kinetics: the Liang–Rogers cosine model with stress-shifted transformation temperatures.
+
+Pure functions of temperature and stress, vectorized, used by the nitinol bench (one step at a time) and by its
+calibration (whole measured cycles at once).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.bench.nitinol import TransformationParams
+
+
+def transformation_temperatures(p: TransformationParams, stress_mpa: float) -> tuple[float, float, float, float]:
+    """(Mf, Ms, As, Af) at ``stress_mpa``: each rises by σ/C (Clausius–Clapeyron)."""
+    dm, da = stress_mpa / p.c_martensite_mpa_per_k, stress_mpa / p.c_austenite_mpa_per_k
+    return (p.martensite_finish_c + dm, p.martensite_start_c + dm, p.austenite_start_c + da,
+            p.austenite_finish_c + da)
+
+
+def recoverable_strain(p: TransformationParams, stress_mpa: float) -> float:
+    """ε_L(σ) = ε_ref + k·ln(σ/σ_ref): more stress detwins more martensite."""
+    return p.strain_ref + p.strain_log_slope * float(np.log(max(stress_mpa, 1e-3) / p.reference_stress_mpa))
+
+
+def heating_fraction(temperature_c, a_s: float, a_f: float):  # type: ignore[no-untyped-def]
+    """Martensite fraction on the major heating branch: 1 below As, 0 above Af, a half cosine between."""
+    x = np.clip((np.asarray(temperature_c, float) - a_s) / (a_f - a_s), 0.0, 1.0)
+    return 0.5 * (np.cos(np.pi * x) + 1.0)
+
+
+def cooling_fraction(temperature_c, m_f: float, m_s: float):  # type: ignore[no-untyped-def]
+    """Martensite fraction on the major cooling branch: 0 above Ms, 1 below Mf, a half cosine between."""
+    x = np.clip((np.asarray(temperature_c, float) - m_f) / (m_s - m_f), 0.0, 1.0)
+    return 0.5 * (np.cos(np.pi * x) + 1.0)
+
+
+@dataclass
+class Transformation:
+    """ξ with memory: which branch it is on and where that branch started (for minor loops).
+
+    On heating ξ = ξ_r·ξ_h(T)/ξ_h(T_r); on cooling 1 − ξ = (1 − ξ_r)·(1 − ξ_c(T))/(1 − ξ_c(T_r)), where (T_r, ξ_r)
+    is where the temperature last reversed: each branch is the major one rescaled through the reversal point, so ξ
+    is continuous, stays in [0, 1], and moves only while the temperature moves the way of the branch.
+    """
+
+    xi: float
+    heating: bool
+    t_reversal_c: float
+    xi_reversal: float
+
+    def copy(self) -> Transformation:
+        return Transformation(self.xi, self.heating, self.t_reversal_c, self.xi_reversal)
+
+    def update(self, temperature_c: float, prev_c: float, temps: tuple[float, float, float, float]) -> float:
+        m_f, m_s, a_s, a_f = temps
+        if temperature_c == prev_c:
+            return self.xi
+        heating = temperature_c > prev_c
+        if heating != self.heating:  # reversal: the new branch starts here
+            self.heating, self.t_reversal_c, self.xi_reversal = heating, prev_c, self.xi
+        if heating:
+            ref = float(heating_fraction(self.t_reversal_c, a_s, a_f))
+            new = self.xi_reversal * float(heating_fraction(temperature_c, a_s, a_f)) / ref if ref > 1e-12 else 0.0
+            self.xi = min(self.xi, max(new, 0.0))
+        else:
+            ref = 1.0 - float(cooling_fraction(self.t_reversal_c, m_f, m_s))
+            rest = (1.0 - self.xi_reversal) * (1.0 - float(cooling_fraction(temperature_c, m_f, m_s))) / ref \
+                if ref > 1e-12 else 0.0
+            self.xi = max(self.xi, min(1.0 - rest, 1.0))
+        return self.xi
+
+
+def major_loop_strain(p: TransformationParams, stress_mpa: float, temperature_c: np.ndarray,
+                      heating: np.ndarray) -> np.ndarray:
+    """Strain on the major loop (fully martensite → heat → fully austenite → cool), per sample."""
+    m_f, m_s, a_s, a_f = transformation_temperatures(p, stress_mpa)
+    xi = np.where(heating, heating_fraction(temperature_c, a_s, a_f), cooling_fraction(temperature_c, m_f, m_s))
+    return recoverable_strain(p, stress_mpa) * xi

@@ -1,0 +1,661 @@
+#!/usr/bin/env python3
+"""Drive a thermal artificial muscle open-loop, without a position sensor, from its deployed ensemble controller.
+
+Give it target displacements with hold times; it plans every transition with the τ-model (the feasible
+exponential trajectory from where the actuator is to where it should go), asks the 20-member ensemble for the
+constant power that produces it (mean and spread), prints the plan, and executes it on a driver:
+
+    python runner.py --targets 3.0:30,1.2:40 --driver dry-run
+    python runner.py --csv moves.csv --driver sim                       # the project's simulated bench
+    python runner.py --csv moves.csv --driver visa --resource ASRL/dev/ttyUSB0::INSTR --profile profiles/generic-cv.yaml
+
+Safety, on every path: powers are clamped to [0, P_max]; targets outside the training envelope are refused
+(``--allow-extrapolation`` overrides); plans where the members disagree by more than ``--max-std-w`` are refused
+(``--force`` overrides); the output is switched off on normal exit, on any exception, on Ctrl-C and on SIGTERM;
+a watchdog stops the run and switches off when the instrument stops answering. Setpoints are validated before
+anything is sent. Every command and measurement goes to a timestamped CSV log.
+
+Depends on numpy only; the ``visa`` driver also needs PyVISA (and PyYAML for ``.yaml`` profiles; ``.json``
+profiles need nothing), and the ``sim`` driver needs the project installed. This file is copied verbatim into
+every deployed bundle, beside ``numpy_ensemble.py``, ``ensemble.npz``, ``tau_model.json`` and ``bundle.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as _dt
+import hashlib
+import importlib.util
+import json
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+BUNDLE_FILES = ("ensemble.npz", "tau_model.json", "envelope.json", "bundle.json")
+
+
+def _load_numpy_ensemble() -> Any:
+    """The bundle's own copy of the numpy model code; inside the repository, the package's."""
+    local = HERE / "numpy_ensemble.py"
+    if local.is_file():
+        spec = importlib.util.spec_from_file_location("bundle_numpy_ensemble", local)
+        module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+        sys.modules[spec.name] = module  # type: ignore[union-attr]
+        spec.loader.exec_module(module)  # type: ignore[union-attr]
+        return module
+    from pipeline.model import numpy_ensemble
+
+    return numpy_ensemble
+
+
+_ne = _load_numpy_ensemble()
+
+
+class RunnerError(Exception):
+    """An input or a plan the runner refuses; nothing has been sent to the instrument."""
+
+
+class WatchdogTripped(RuntimeError):
+    """The instrument stopped answering; the run was stopped and the output switched off."""
+
+
+class Terminated(BaseException):
+    """SIGTERM: unwinds like Ctrl-C, through every ``finally``."""
+
+
+# ----------------------------------------------------------------------------------------------- bundle
+
+@dataclass
+class Bundle:
+    folder: Path
+    manifest: dict
+    ensemble: Any
+    tau: dict
+    envelope: dict
+
+    @classmethod
+    def load(cls, folder: str | Path = HERE, verify: bool = True) -> Bundle:
+        """Load a deployed bundle; with ``verify``, every file's SHA-256 must match the manifest."""
+        folder = Path(folder)
+        missing = [n for n in BUNDLE_FILES if not (folder / n).is_file()]
+        if missing:
+            raise RunnerError(f"{folder} is not a deployed bundle: missing {missing}")
+        manifest = json.loads((folder / "bundle.json").read_text())
+        if verify:
+            for name, digest in manifest.get("sha256", {}).items():
+                if _sha256(folder / name) != digest:
+                    raise RunnerError(f"{folder / name} does not match bundle.json (modified or corrupt)")
+        return cls(folder, manifest, _ne.NumpyEnsemble.load(folder / "ensemble.npz"),
+                   json.loads((folder / "tau_model.json").read_text()),
+                   json.loads((folder / "envelope.json").read_text()))
+
+    @property
+    def max_power_w(self) -> float:
+        return float(self.manifest["max_power_w"])
+
+    @property
+    def points(self) -> int:
+        return int(self.envelope["points"])
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+# ----------------------------------------------------------------------------------------------- setpoints
+
+@dataclass(frozen=True)
+class Setpoint:
+    displacement_mm: float
+    hold_s: float
+
+
+def _setpoint(displacement: str, hold: str, where: str) -> Setpoint:
+    values = []
+    for name, text in (("displacement", displacement), ("hold time", hold)):
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            raise RunnerError(f"{where}: {name} {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise RunnerError(f"{where}: {name} {text!r} is not finite")
+        values.append(value)
+    if values[1] <= 0:
+        raise RunnerError(f"{where}: hold time must be positive, got {values[1]:g} s")
+    return Setpoint(values[0], values[1])
+
+
+def parse_targets(text: str) -> list[Setpoint]:
+    """``"3.0:30,1.2:40"`` → setpoints (displacement mm : hold s)."""
+    items = [item.strip() for item in text.split(",") if item.strip()]
+    if not items:
+        raise RunnerError("--targets is empty (expected e.g. 3.0:30,1.2:40)")
+    out = []
+    for k, item in enumerate(items, 1):
+        parts = item.split(":")
+        if len(parts) != 2:
+            raise RunnerError(f"target {k}: {item!r} is not displacement_mm:hold_s")
+        out.append(_setpoint(parts[0], parts[1], f"target {k}"))
+    return out
+
+
+def read_targets_csv(path: str | Path) -> list[Setpoint]:
+    """A CSV with the columns ``displacement_mm`` and ``hold_s`` (one row per move)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunnerError(f"{path}: no such file")
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        columns = [c.strip() for c in reader.fieldnames or []]
+        if not {"displacement_mm", "hold_s"} <= set(columns):
+            raise RunnerError(f"{path}: needs the columns displacement_mm and hold_s, found {columns}")
+        rows = [{k.strip(): v for k, v in row.items() if k} for row in reader]
+    if not rows:
+        raise RunnerError(f"{path}: no setpoints")
+    return [_setpoint(r["displacement_mm"], r["hold_s"], f"{path} line {i}") for i, r in enumerate(rows, 2)]
+
+
+# ----------------------------------------------------------------------------------------------- planning
+
+@dataclass
+class Step:
+    index: int
+    di_mm: float
+    df_mm: float
+    hold_s: float
+    move_s: float
+    previous: str
+    tau_s: float
+    delay_s: float
+    power_mean_w: float
+    power_std_w: float
+    power_w: float  # what is sent: the mean, clamped to [0, P_max]
+    trajectory: np.ndarray = field(repr=False)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def direction(self) -> str:
+        return "heating" if self.df_mm > self.di_mm else "cooling"
+
+
+def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None = None,
+              max_std_w: float | None = None, allow_extrapolation: bool = False, force: bool = False) -> list[Step]:
+    """Plan every transition; refuse (with every reason at once) what the controller was not trained for."""
+    env = bundle.envelope
+    lo, hi = env["displacement_mm"]
+    margin = bundle.manifest.get("envelope_margin", 0.02) * (hi - lo)
+    dwell_lo, dwell_hi = env["duration_s"]
+    max_std = bundle.manifest["max_std_w"] if max_std_w is None else max_std_w
+    current = float(lo if start_mm is None else start_mm)
+    previous = "rest"
+    problems: list[str] = []
+    steps: list[Step] = []
+    for k, sp in enumerate(setpoints, 1):
+        notes = []
+        for label, value in (("start", current), ("target", sp.displacement_mm)):
+            if not lo - margin <= value <= hi + margin:
+                msg = f"move {k}: {label} {value:.3f} mm is outside the trained range {lo:.2f}–{hi:.2f} mm"
+                (notes if allow_extrapolation else problems).append(msg)
+        if sp.hold_s < dwell_lo - 1e-6:
+            msg = f"move {k}: hold {sp.hold_s:g} s is shorter than the shortest trained move ({dwell_lo:g} s)"
+            (notes if allow_extrapolation else problems).append(msg)
+        # the trajectory spans at most the longest trained move; a longer hold keeps the same (steady) power
+        move_s = float(min(sp.hold_s, dwell_hi))
+        tau, delay = (float(v[0]) for v in _ne.tau_predict(bundle.tau, current, sp.displacement_mm, previous))
+        trajectory = _ne.plan(current, sp.displacement_mm, move_s, bundle.points, tau, delay)
+        mean, std = (float(v[0]) for v in bundle.ensemble.predict(trajectory[None]))
+        power = min(max(mean, 0.0), bundle.max_power_w)
+        if power != mean:
+            notes.append(f"move {k}: ensemble asks {mean:.3f} W, clamped to {power:.3f} W")
+        if std > max_std:
+            msg = f"move {k}: ensemble std {std:.3f} W exceeds --max-std-w {max_std:.3f} W (members disagree)"
+            (notes if force else problems).append(msg)
+        steps.append(Step(k, current, sp.displacement_mm, sp.hold_s, move_s, previous, tau, delay, mean, std, power,
+                          trajectory, notes))
+        previous = "heating" if sp.displacement_mm > current else "cooling"
+        current = sp.displacement_mm
+    if problems:
+        raise RunnerError("plan refused, nothing was sent:\n  " + "\n  ".join(problems))
+    return steps
+
+
+def format_plan(bundle: Bundle, steps: list[Step]) -> str:
+    m = bundle.manifest
+    lines = [f"controller {m['registered_model']} v{m['registered_version']} ({m['material']}), "
+             f"P_max {bundle.max_power_w:g} W"]
+    if m.get("forced"):
+        lines.append(f"WARNING: deployed without passing its evaluation gate ({m.get('gate') or 'reason unknown'})")
+    lines.append(f"{'move':>4} {'from mm':>8} {'to mm':>8} {'hold s':>7} {'τ s':>6} {'delay s':>7} {'power W':>8} "
+                 f"{'± std W':>8}")
+    for s in steps:
+        lines.append(f"{s.index:>4} {s.di_mm:>8.3f} {s.df_mm:>8.3f} {s.hold_s:>7.1f} {s.tau_s:>6.2f} "
+                     f"{s.delay_s:>7.2f} {s.power_w:>8.3f} {s.power_std_w:>8.3f}")
+        lines.extend(f"     note: {n}" for n in s.notes)
+    lines.append(f"total {sum(s.hold_s for s in steps):.1f} s")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------- log
+
+class RunLog:
+    """Every command and measurement, one CSV row each, flushed as it happens (a crash keeps the record)."""
+
+    COLUMNS = ("t_s", "utc", "event", "step", "detail", "power_set_w", "voltage_v", "current_a", "power_w",
+               "displacement_mm")
+
+    def __init__(self, path: str | Path | None, clock: Callable[[], float]) -> None:
+        self.clock, self.t0 = clock, clock()
+        self.rows: list[dict] = []
+        self._fh = None
+        if path is not None:
+            self.path = Path(path)
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = self.path.open("w", newline="")
+            self._writer = csv.DictWriter(self._fh, self.COLUMNS)
+            self._writer.writeheader()
+
+    def __call__(self, event: str, detail: str = "", **values: Any) -> None:
+        row = {"t_s": round(self.clock() - self.t0, 4), "utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+               "event": event, "detail": detail, **values}
+        self.rows.append(row)
+        if self._fh:
+            self._writer.writerow(row)
+            self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh:
+            self._fh.close()
+            self._fh = None
+
+
+# ----------------------------------------------------------------------------------------------- drivers
+
+class Driver:
+    """What the executor needs from a power stage. ``wait`` lets simulated drivers run in virtual time."""
+
+    name = "driver"
+    log: RunLog
+    clock: Callable[[], float] = staticmethod(time.monotonic)
+    sleep: Callable[[float], None] = staticmethod(time.sleep)
+
+    def open(self, log: RunLog) -> None:
+        self.log = log
+
+    def set_power(self, watts: float) -> None:
+        raise NotImplementedError
+
+    def output(self, on: bool) -> None:
+        raise NotImplementedError
+
+    def measure(self) -> dict[str, float]:
+        return {}
+
+    def regulate(self) -> None:
+        """Called after every measurement (a software constant-power loop re-aims here)."""
+
+    def wait(self, seconds: float) -> None:
+        self.sleep(max(seconds, 0.0))
+
+    def now(self) -> float:
+        return self.clock()
+
+    def close(self) -> None:
+        pass
+
+
+class DryRunDriver(Driver):
+    """Prints the schedule it would send; talks to nothing, waits for nothing."""
+
+    name = "dry-run"
+
+    def __init__(self, echo: Callable[[str], None] = print) -> None:
+        self.echo, self.t = echo, 0.0
+
+    def set_power(self, watts: float) -> None:
+        self.log("command", f"set power {watts:.4f} W", power_set_w=watts)
+        self.echo(f"t={self.t:8.1f} s  set power {watts:.3f} W")
+
+    def output(self, on: bool) -> None:
+        self.log("command", f"output {'on' if on else 'off'}")
+        self.echo(f"t={self.t:8.1f} s  output {'on' if on else 'off'}")
+
+    def wait(self, seconds: float) -> None:
+        self.t += max(seconds, 0.0)
+
+    def now(self) -> float:
+        return self.t
+
+
+class SimDriver(Driver):
+    """The project's simulated bench behind the same calls, in virtual time; it also reports the true displacement
+    (which a real rig does not have), so a user can see what the open-loop plan achieves."""
+
+    name = "sim"
+
+    def __init__(self, material: str, seed: int = 0, dt_s: float = 1 / 30) -> None:
+        try:
+            from pipeline.bench import build_bench
+            from pipeline.bench.simulate import BenchState
+        except ImportError:
+            raise RunnerError("the sim driver needs the project installed (pip install -e . in the repository)") \
+                from None
+        self.actuator, _ = build_bench(material, {}, {})
+        self.state = BenchState.at_rest(self.actuator)
+        self.rng, self.dt, self.t, self.power, self.on = np.random.default_rng(seed), dt_s, 0.0, 0.0, False
+        self.rest_mm: float | None = None
+        self.last: dict[str, float] = {"voltage_v": 0.0, "current_a": 0.0, "power_w": 0.0}
+
+    def set_power(self, watts: float) -> None:
+        self.power = watts
+        self.log("command", f"set power {watts:.4f} W", power_set_w=watts)
+
+    def output(self, on: bool) -> None:
+        self.on = on
+        self.log("command", f"output {'on' if on else 'off'}")
+
+    def wait(self, seconds: float) -> None:
+        from pipeline.bench.protocols import Schedule
+        from pipeline.bench.simulate import simulate
+
+        steps = int(round(seconds / self.dt))
+        if steps <= 0:
+            return
+        run = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]),
+                                               np.array([steps * self.dt])), self.dt, self.rng, state=self.state)
+        self.state = run.final_state
+        if self.rest_mm is None:
+            self.rest_mm = float(run.displacement_mm[0])
+        self.last = {"voltage_v": float(run.voltage_v[-1]), "current_a": float(run.current_a[-1]),
+                     "power_w": float(run.power_w[-1]),
+                     "displacement_mm": float(run.displacement_mm[-1] - self.rest_mm)}
+        self.t += steps * self.dt
+
+    def measure(self) -> dict[str, float]:
+        return dict(self.last)
+
+    def now(self) -> float:
+        return self.t
+
+
+class VisaDriver(Driver):
+    """A SCPI power supply through PyVISA; the commands come from a YAML/JSON profile.
+
+    A supply with a constant-power mode gets ``set_power`` directly. Otherwise the driver holds constant power in
+    software: it runs the supply in constant-voltage mode and, every ``--period-s``, sets V = sqrt(P·R) with R =
+    V/I from the last measurement. Its limits: power settles within one period after a change in resistance (the
+    muscle's thermal time constant is ~10 s, so a 0.1 s period tracks it to well under 1 %); at very low power the
+    current read-back resolution limits how well R is known, so below ``min_current_a`` the last good R is kept;
+    the very first R comes from a small probe voltage (``software_cp.probe_voltage_v``).
+    """
+
+    name = "visa"
+
+    def __init__(self, resource: str, profile: dict, visa_library: str = "", watchdog_s: float = 2.0,
+                 opener: Callable[..., Any] | None = None, clock: Callable[[], float] | None = None,
+                 sleep: Callable[[float], None] | None = None) -> None:
+        if clock is not None:
+            self.clock = clock
+        if sleep is not None:
+            self.sleep = sleep
+        self.resource_name, self.profile, self.visa_library = resource, profile, visa_library
+        self.watchdog_s, self.opener = watchdog_s, opener
+        self.commands = profile["commands"]
+        self.software_cp = not self.commands.get("set_power")
+        limits = profile.get("limits", {})
+        self.max_v, self.max_i = float(limits.get("voltage_v", 30.0)), float(limits.get("current_a", 3.0))
+        cp = profile.get("software_cp", {})
+        self.probe_v = float(cp.get("probe_voltage_v", 0.2))
+        self.min_current = float(cp.get("min_current_a", 0.005))
+        self.resistance: float | None = None
+        self.target_w = 0.0
+        self.last_ok = self.clock()
+
+    def open(self, log: RunLog) -> None:
+        super().open(log)
+        if self.opener is not None:
+            self.inst = self.opener(self.resource_name)
+        else:
+            try:
+                import pyvisa
+            except ImportError:
+                raise RunnerError("the visa driver needs PyVISA: pip install pyvisa (and pyvisa-py for a "
+                                  "pure-Python backend)") from None
+            self.rm = pyvisa.ResourceManager(self.visa_library)
+            self.inst = self.rm.open_resource(self.resource_name)
+        term = self.profile.get("termination", {})
+        if "read" in term:
+            self.inst.read_termination = term["read"]
+        if "write" in term:
+            self.inst.write_termination = term["write"]
+        self.inst.timeout = int(self.profile.get("timeout_ms", 500))
+        self.last_ok = self.clock()
+        if self.commands.get("identify"):
+            log("identify", self._query(self.commands["identify"]))
+        if self.commands.get("set_current") and self.software_cp:
+            self._write(self.commands["set_current"].format(amps=self.max_i))
+
+    def _guard(self, fn: Callable[[], Any], what: str) -> Any:
+        """One instrument call; failures are retried until the watchdog's time without an answer runs out."""
+        while True:
+            try:
+                value = fn()
+                self.last_ok = self.clock()
+                return value
+            except Exception as exc:  # noqa: BLE001 - any VISA/IO failure counts as "not answering"
+                silent = self.clock() - self.last_ok
+                self.log("error", f"{what}: {type(exc).__name__}: {exc}")
+                if silent >= self.watchdog_s:
+                    raise WatchdogTripped(f"instrument {self.resource_name} has not answered for {silent:.1f} s "
+                                          f"(last: {what})") from exc
+                self.sleep(min(0.05, self.watchdog_s / 10))  # a dead link can fail instantly: do not spin
+
+    def _write(self, command: str) -> None:
+        self.log("write", command)
+        self._guard(lambda: self.inst.write(command), command)
+
+    def _query(self, command: str) -> str:
+        answer = str(self._guard(lambda: self.inst.query(command), command)).strip()
+        self.log("query", f"{command} -> {answer}")
+        return answer
+
+    def _read_float(self, command: str) -> float:
+        text = self._query(command)
+        try:
+            return float(text)
+        except ValueError:
+            raise WatchdogTripped(f"instrument answered {command!r} with {text!r}, not a number") from None
+
+    def set_power(self, watts: float) -> None:
+        self.target_w = watts
+        if not self.software_cp:
+            self._write(self.commands["set_power"].format(watts=watts))
+            return
+        if self.resistance is None and watts > 0:
+            self._write(self.commands["set_voltage"].format(volts=self.probe_v))
+            self.measure()
+        self._apply_software_cp()
+
+    def _apply_software_cp(self) -> None:
+        if self.target_w <= 0 or not self.resistance:
+            volts = 0.0
+        else:
+            volts = min(math.sqrt(self.target_w * self.resistance), self.max_v, self.max_i * self.resistance)
+        self._write(self.commands["set_voltage"].format(volts=volts))
+
+    def output(self, on: bool) -> None:
+        self._write(self.commands["output_on" if on else "output_off"])
+
+    def measure(self) -> dict[str, float]:
+        v = self._read_float(self.commands["measure_voltage"])
+        i = self._read_float(self.commands["measure_current"])
+        if i > self.min_current:
+            self.resistance = v / i
+        return {"voltage_v": v, "current_a": i, "power_w": v * i}
+
+    def regulate(self) -> None:
+        """Software constant power: re-aim the voltage at the last measured resistance."""
+        if self.software_cp:
+            self._apply_software_cp()
+
+    def close(self) -> None:
+        for closer in (getattr(self, "inst", None), getattr(self, "rm", None)):
+            try:
+                if closer is not None:
+                    closer.close()
+            except Exception:  # noqa: BLE001 - closing is best effort, the output is already off
+                pass
+
+
+def load_profile(path: str | Path) -> dict:
+    """A VISA profile: ``.json``, or ``.yaml``/``.yml`` (needs PyYAML)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunnerError(f"VISA profile {path}: no such file")
+    if path.suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise RunnerError("YAML profiles need PyYAML (pip install pyyaml), or give a .json profile") from None
+        profile = yaml.safe_load(path.read_text())
+    else:
+        profile = json.loads(path.read_text())
+    commands = (profile or {}).get("commands", {})
+    needed = ["output_on", "output_off", "measure_voltage", "measure_current"]
+    needed += [] if commands.get("set_power") else ["set_voltage"]
+    missing = [c for c in needed if not commands.get(c)]
+    if missing:
+        raise RunnerError(f"VISA profile {path}: commands {missing} missing (set_power, or set_voltage for the "
+                          "software constant-power loop)")
+    return profile
+
+
+# ----------------------------------------------------------------------------------------------- execution
+
+def execute(steps: list[Step], driver: Driver, log: RunLog, max_power_w: float, period_s: float = 0.1) -> None:
+    """Apply every step's power for its hold time, measuring every ``period_s``; the output ends off, always."""
+    try:
+        driver.open(log)
+        driver.set_power(0.0)
+        driver.output(True)
+        for step in steps:
+            power = min(max(step.power_w, 0.0), max_power_w)  # the last line of defence, whatever the plan says
+            log("step", f"move {step.index}: {step.di_mm:.3f} → {step.df_mm:.3f} mm", step=step.index,
+                power_set_w=power)
+            driver.set_power(power)
+            end = driver.now() + step.hold_s
+            while (left := end - driver.now()) > 1e-9:
+                driver.wait(min(period_s, left))
+                values = driver.measure()
+                if values:
+                    log("measure", step=step.index, power_set_w=power, **values)
+                driver.regulate()
+    finally:
+        switch_off(driver, log)
+
+
+def switch_off(driver: Driver, log: RunLog) -> None:
+    """Power to zero and output off, each attempted even if the other fails; then close the instrument."""
+    for action in (lambda: driver.set_power(0.0), lambda: driver.output(False)):
+        try:
+            action()
+        except BaseException as exc:  # noqa: BLE001 - keep trying to reach the off state
+            try:
+                log("error", f"while switching off: {type(exc).__name__}: {exc}")
+            except Exception:  # noqa: BLE001
+                pass
+    log("off", "output off")
+    driver.close()
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--targets", help="displacement_mm:hold_s,… e.g. 3.0:30,1.2:40")
+    what.add_argument("--csv", help="CSV with the columns displacement_mm,hold_s")
+    p.add_argument("--driver", choices=("dry-run", "sim", "visa"), default="dry-run")
+    p.add_argument("--bundle", default=str(HERE), help="deployed bundle folder (default: this script's folder)")
+    p.add_argument("--start-mm", type=float, default=None,
+                   help="where the actuator is now (default: the low end of the trained range, unpowered)")
+    p.add_argument("--max-std-w", type=float, default=None, help="refuse moves whose ensemble std is larger")
+    p.add_argument("--allow-extrapolation", action="store_true", help="plan moves outside the training envelope")
+    p.add_argument("--force", action="store_true", help="run moves whose ensemble std exceeds the threshold")
+    p.add_argument("--log", default=None, help="CSV log (default runner-log-<UTC time>.csv; 'none' disables)")
+    p.add_argument("--period-s", type=float, default=0.1, help="measurement (and software CP loop) period")
+    p.add_argument("--resource", help="visa: resource string, e.g. TCPIP::192.168.1.5::INSTR or ASRL/dev/ttyUSB0::INSTR")
+    p.add_argument("--profile", help="visa: SCPI profile (.yaml or .json), see profiles/")
+    p.add_argument("--visa-library", default="", help="visa: PyVISA backend, e.g. @py (pyvisa-py) or @sim")
+    p.add_argument("--watchdog-s", type=float, default=2.0, help="visa: stop after this long without an answer")
+    p.add_argument("--seed", type=int, default=0, help="sim: noise seed")
+    p.add_argument("--yes", action="store_true", help="visa: do not ask for confirmation before powering")
+    return p
+
+
+def make_driver(args: argparse.Namespace, bundle: Bundle) -> Driver:
+    if args.driver == "dry-run":
+        return DryRunDriver()
+    if args.driver == "sim":
+        return SimDriver(bundle.manifest["material"], seed=args.seed)
+    if not args.resource or not args.profile:
+        raise RunnerError("--driver visa needs --resource and --profile")
+    return VisaDriver(args.resource, load_profile(args.profile), args.visa_library, args.watchdog_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.period_s <= 0 or args.watchdog_s <= 0:
+            raise RunnerError("--period-s and --watchdog-s must be positive")
+        setpoints = parse_targets(args.targets) if args.targets else read_targets_csv(args.csv)
+        bundle = Bundle.load(args.bundle)
+        steps = make_plan(bundle, setpoints, args.start_mm, args.max_std_w, args.allow_extrapolation, args.force)
+        print(format_plan(bundle, steps))
+        driver = make_driver(args, bundle)
+    except RunnerError as exc:
+        print(f"runner: {exc}", file=sys.stderr)
+        return 2
+    if args.driver == "visa" and not args.yes and input("power the actuator? [y/N] ").strip().lower() != "y":
+        print("nothing was sent")
+        return 1
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    log_path = None if (args.log or "").lower() == "none" else (args.log or f"runner-log-{stamp}.csv")
+    log = RunLog(log_path, driver.now)
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        execute(steps, driver, log, bundle.max_power_w, args.period_s)
+        if isinstance(driver, SimDriver):
+            print(f"sim: final displacement {driver.last.get('displacement_mm', float('nan')):.3f} mm "
+                  f"(target {steps[-1].df_mm:.3f} mm)")
+        return 0
+    except WatchdogTripped as exc:
+        print(f"runner: watchdog: {exc}; output switched off", file=sys.stderr)
+        return 3
+    except (KeyboardInterrupt, Terminated):
+        print("runner: interrupted; output switched off", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        log.close()
+        if log_path:
+            print(f"log: {log_path}")
+
+
+def iter_log(path: str | Path) -> Iterator[dict]:
+    """Rows of a runner log (for notebooks and tests)."""
+    with Path(path).open(newline="") as fh:
+        yield from csv.DictReader(fh)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

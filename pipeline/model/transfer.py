@@ -1,0 +1,58 @@
+"""Moving a trained ensemble to another material: per-material normalization of inputs and outputs.
+
+A material is described by its training envelope: the displacement range, the longest move and the power range.
+Mapping each into [0, 1] makes trajectories and powers dimensionless, so the shape the network learned on nylon
+("a fast, large heating move needs much more power than a slow, small one") applies to nitinol. The mapping is
+affine, so it folds exactly into the ensemble's own input standardization and output rescaling: the hidden layers
+are copied unchanged and the result is an ordinary ensemble (same ``ensemble.npz`` format, same runner).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MaterialScale:
+    """The affine ranges that make one material's trajectories and powers dimensionless."""
+
+    displacement_mm: tuple[float, float]
+    duration_s: float
+    power_w: tuple[float, float]
+
+    @classmethod
+    def from_envelope(cls, envelope: dict) -> MaterialScale:
+        lo, hi = envelope["displacement_mm"]
+        p_lo, p_hi = envelope["power_w"]
+        if hi <= lo or p_hi <= p_lo or envelope["duration_s"][1] <= 0:
+            raise ValueError(f"a degenerate training envelope cannot be normalized: {envelope}")
+        return cls((float(lo), float(hi)), float(envelope["duration_s"][1]), (float(p_lo), float(p_hi)))
+
+
+def input_map(source: MaterialScale, target: MaterialScale, points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(a, b) with x_source = a·x_target + b for the flattened (time, displacement) features."""
+    s_lo, s_hi = source.displacement_mm
+    t_lo, t_hi = target.displacement_mm
+    d_gain = (s_hi - s_lo) / (t_hi - t_lo)
+    a = np.tile([source.duration_s / target.duration_s, d_gain], points)
+    b = np.tile([0.0, s_lo - t_lo * d_gain], points)
+    return a, b
+
+
+def transfer_scaling(arrays: dict[str, np.ndarray], source: MaterialScale, target: MaterialScale,
+                     points: int) -> dict[str, np.ndarray]:
+    """A source-material ensemble's arrays re-expressed for the target material (hidden weights unchanged).
+
+    Input: (x_src − μ)/σ with x_src = a·x + b  →  (x − (μ − b)/a) / (σ/a).
+    Output: P_tgt = p_lo' + (P_src − p_lo)·r with r the ratio of power ranges.
+    """
+    a, b = input_map(source, target, points)
+    ratio = (target.power_w[1] - target.power_w[0]) / (source.power_w[1] - source.power_w[0])
+    out = dict(arrays)
+    out["x_mean"] = (np.asarray(arrays["x_mean"]) - b) / a
+    out["x_std"] = np.asarray(arrays["x_std"]) / a
+    out["y_scale"] = np.float64(float(arrays["y_scale"]) * ratio)
+    out["y_offset"] = np.float64(target.power_w[0] + (float(arrays["y_offset"]) - source.power_w[0]) * ratio)
+    return out

@@ -1,0 +1,342 @@
+"""Deployment and the hardware runner: the bundle, its parity with the registry, planning safety, the SCPI
+exchange on simulated instruments (pyvisa-sim), and the output-off guarantee on every exit path."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO, working_directory
+
+pyvisa = pytest.importorskip("pyvisa")
+SIM_LIBRARY = f"{REPO / 'tests' / 'instruments' / 'supplies.yaml'}@sim"
+PROFILES = REPO / "pipeline" / "deploy" / "profiles"
+
+
+def load_runner(bundle: Path):  # type: ignore[no-untyped-def]
+    """Import a bundle's runner.py by path, as a user's script would run it."""
+    spec = importlib.util.spec_from_file_location(f"runner_{abs(hash(bundle))}", bundle / "runner.py")
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    sys.modules[spec.name] = module  # dataclasses look their module up while the file executes
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+@pytest.fixture(scope="session")
+def deployed(tmp_path_factory: pytest.TempPathFactory, tiny_trained: Path, tiny_params_dict: dict) -> Path:
+    """The tiny trained model promoted (standing in for a passed gate, tested in test_evaluate) and deployed;
+    the bundle is then copied alone into an empty folder."""
+    import mlflow
+
+    from pipeline.config import parse_params
+    from pipeline.stages.deploy import deploy
+
+    root = tmp_path_factory.mktemp("deployed")
+    shutil.copytree(tiny_trained, root, dirs_exist_ok=True)
+    meta = json.loads((root / "models" / "nylon" / "metadata.json").read_text())
+    mlflow.MlflowClient().set_registered_model_alias(meta["registered_model"], "champion", meta["registered_version"])
+    with working_directory(root):
+        out = deploy(parse_params(tiny_params_dict))
+    assert out["alias"] == "champion" and not out["forced"]
+    alone = tmp_path_factory.mktemp("bundle_alone") / "nylon"
+    shutil.copytree(root / "models" / "deployed" / "nylon", alone)
+    return alone
+
+
+@pytest.fixture(scope="session")
+def runner(deployed: Path):  # type: ignore[no-untyped-def]
+    return load_runner(deployed)
+
+
+@pytest.fixture
+def bundle(runner, deployed: Path):  # type: ignore[no-untyped-def]
+    return runner.Bundle.load(deployed)
+
+
+class FakeClock:
+    """Virtual time for the VISA driver: sleeping advances it, so tests do not wait."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(seconds, 0.0)
+
+
+def sim_driver(runner, resource: str, profile: str, clock: FakeClock, wrap=None):  # type: ignore[no-untyped-def]
+    rm = pyvisa.ResourceManager(SIM_LIBRARY)
+
+    def opener(name: str):  # type: ignore[no-untyped-def]
+        inst = rm.open_resource(name)
+        return wrap(inst) if wrap else inst
+
+    driver = runner.VisaDriver(resource, runner.load_profile(PROFILES / profile), watchdog_s=1.0, opener=opener,
+                               clock=clock, sleep=clock.sleep)
+    return driver, rm
+
+
+def exchange(log) -> list[str]:  # type: ignore[no-untyped-def]
+    return [r["detail"] for r in log.rows if r["event"] in ("write", "query")]
+
+
+# ------------------------------------------------------------------------------------------------ the bundle
+
+def test_bundle_holds_everything_and_says_where_it_came_from(deployed: Path) -> None:
+    names = {p.name for p in deployed.iterdir()}
+    assert {"ensemble.npz", "tau_model.json", "envelope.json", "bundle.json", "runner.py", "numpy_ensemble.py",
+            "profiles"} <= names
+    manifest = json.loads((deployed / "bundle.json").read_text())
+    assert manifest["registered_model"] == "controller-nylon" and manifest["alias"] == "champion"
+    assert manifest["material"] == "nylon" and manifest["run_id"]
+    assert manifest["max_power_w"] == pytest.approx(json.loads((deployed / "envelope.json").read_text())["power_w"][1])
+
+
+def test_runner_forward_pass_matches_the_registered_pyfunc_model(runner, bundle, tiny_trained: Path) -> None:
+    import mlflow.pyfunc
+
+    from pipeline.dataset import read_dataset
+    from pipeline.model.pyfunc import to_frame
+
+    val = read_dataset(tiny_trained / "data" / "processed" / "nylon" / "dataset" / "val.parquet")
+    version = bundle.manifest["registered_version"]
+    registered = mlflow.pyfunc.load_model(f"models:/controller-nylon/{version}").predict(to_frame(val.inputs))
+    mean, std = bundle.ensemble.predict(val.inputs)
+    np.testing.assert_allclose(mean, registered["power_w_mean"], atol=1e-5)
+    np.testing.assert_allclose(std, registered["power_w_std"], atol=1e-5)
+
+
+def test_a_modified_bundle_file_is_refused(runner, deployed: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "b"
+    shutil.copytree(deployed, copy)
+    with open(copy / "tau_model.json", "a") as fh:
+        fh.write(" ")
+    with pytest.raises(runner.RunnerError, match="does not match bundle.json"):
+        runner.Bundle.load(copy)
+
+
+def test_dry_run_works_from_the_bundle_folder_alone(deployed: Path, tmp_path: Path) -> None:
+    """``pipeline`` is made unimportable: the bundle must not need the repository."""
+    code = ("import runpy, sys; sys.modules['pipeline'] = None; "
+            f"sys.argv = ['runner.py', '--targets', '3.0:30,1.0:40', '--force', '--log', {str(tmp_path / 'log.csv')!r}]; "
+            f"runpy.run_path({str(deployed / 'runner.py')!r}, run_name='__main__')")
+    done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "set power" in done.stdout and "output off" in done.stdout
+    assert "controller-nylon" in done.stdout
+
+
+def test_deploy_refuses_an_unpromoted_version_unless_forced(tiny_trained: Path, tiny_params_dict: dict,
+                                                            tmp_path: Path) -> None:
+    from pipeline.config import deep_merge, parse_params
+    from pipeline.stages._cli import StageError
+    from pipeline.stages.deploy import deploy
+
+    shutil.copytree(tiny_trained, tmp_path, dirs_exist_ok=True)
+    strict = deep_merge(tiny_params_dict, {"deploy": {"alias": "never-promoted", "force": False,
+                                                      "target": "out/{material}"}})
+    with working_directory(tmp_path):
+        with pytest.raises(StageError, match="no version of 'controller-nylon' carries the alias 'never-promoted'"):
+            deploy(parse_params(strict))
+        assert not (tmp_path / "out").exists()
+        out = deploy(parse_params(deep_merge(strict, {"deploy": {"force": True}})))
+    assert out["forced"] and out["alias"] == "candidate"
+    assert json.loads((tmp_path / "out" / "nylon" / "bundle.json").read_text())["forced"] is True
+    forced = load_runner(tmp_path / "out" / "nylon")
+    bundle = forced.Bundle.load(tmp_path / "out" / "nylon")
+    plan = forced.make_plan(bundle, [forced.Setpoint(2.0, 30.0)], force=True)
+    assert "WARNING: deployed without passing its evaluation gate" in forced.format_plan(bundle, plan)
+
+
+# ------------------------------------------------------------------------------------------------ planning
+
+def test_targets_outside_the_envelope_are_refused_unless_allowed(runner, bundle) -> None:
+    hi = bundle.envelope["displacement_mm"][1]
+    with pytest.raises(runner.RunnerError, match="outside the trained range"):
+        runner.make_plan(bundle, [runner.Setpoint(hi + 5.0, 30.0)])
+    steps = runner.make_plan(bundle, [runner.Setpoint(hi + 5.0, 30.0)], allow_extrapolation=True, force=True)
+    assert any("outside the trained range" in n for n in steps[0].notes)
+
+
+def test_a_plan_the_members_disagree_on_is_refused_unless_forced(runner, bundle) -> None:
+    sp = [runner.Setpoint(2.0, 30.0)]
+    with pytest.raises(runner.RunnerError, match="exceeds --max-std-w"):
+        runner.make_plan(bundle, sp, max_std_w=1e-9)
+    assert runner.make_plan(bundle, sp, max_std_w=1e-9, force=True)[0].power_std_w > 1e-9
+
+
+def test_power_is_clamped_to_the_limit_in_the_plan_and_at_execution(runner, bundle) -> None:
+    bundle.manifest["max_power_w"] = 0.5
+    steps = runner.make_plan(bundle, [runner.Setpoint(bundle.envelope["displacement_mm"][1] * 0.9, 30.0)],
+                             force=True)
+    assert steps[0].power_mean_w > 0.5 and steps[0].power_w == 0.5
+    steps[0].power_w = 99.0  # a corrupted plan still cannot exceed the limit
+    driver = runner.DryRunDriver(echo=lambda _: None)
+    log = runner.RunLog(None, driver.now)
+    runner.execute(steps, driver, log, max_power_w=0.5)
+    assert max(r.get("power_set_w") or 0.0 for r in log.rows) == 0.5
+
+
+@pytest.mark.parametrize("targets, message", [
+    ("abc:30", "is not a number"), ("nan:30", "not finite"), ("3.0:-5", "hold time must be positive"),
+    ("3.0", "is not displacement_mm:hold_s"), (" , ", "empty"), ("3.0:inf", "not finite")])
+def test_malformed_setpoints_are_rejected_before_anything_is_sent(runner, deployed: Path, tmp_path: Path,
+                                                                  capsys, targets: str, message: str) -> None:
+    log = tmp_path / "log.csv"
+    code = runner.main(["--targets", targets, "--bundle", str(deployed), "--driver", "visa", "--resource",
+                        "ASRL1::INSTR", "--profile", str(PROFILES / "scpi-cp.yaml"), "--visa-library", SIM_LIBRARY,
+                        "--yes", "--log", str(log)])
+    assert code == 2 and message in capsys.readouterr().err
+    assert not log.exists()
+
+
+def test_malformed_csv_is_rejected(runner, tmp_path: Path) -> None:
+    bad = tmp_path / "moves.csv"
+    bad.write_text("displacement,hold\n3,30\n")
+    with pytest.raises(runner.RunnerError, match="needs the columns displacement_mm and hold_s"):
+        runner.read_targets_csv(bad)
+    bad.write_text("displacement_mm,hold_s\n3,30\n2,ten\n")
+    with pytest.raises(runner.RunnerError, match="line 3: hold time 'ten' is not a number"):
+        runner.read_targets_csv(bad)
+    good = tmp_path / "good.csv"
+    good.write_text("displacement_mm,hold_s\n3,30\n1.5,40\n")
+    assert runner.read_targets_csv(good) == [runner.Setpoint(3.0, 30.0), runner.Setpoint(1.5, 40.0)]
+
+
+# ------------------------------------------------------------------------------------------------ instruments
+
+def test_exact_scpi_exchange_of_a_short_plan_on_a_constant_power_supply(runner, bundle) -> None:
+    steps = runner.make_plan(bundle, [runner.Setpoint(2.0, 0.25), runner.Setpoint(1.0, 0.25)],
+                             allow_extrapolation=True, force=True)
+    clock = FakeClock()
+    driver, rm = sim_driver(runner, "ASRL1::INSTR", "scpi-cp.yaml", clock)
+    log = runner.RunLog(None, clock)
+    runner.execute(steps, driver, log, bundle.max_power_w, period_s=0.1)
+    measure = ["MEAS:VOLT? -> 12.0000", "MEAS:CURR? -> 0.1500"] * 3
+    p1, p2 = (f"SOUR:POW {s.power_w:.4f}" for s in steps)
+    assert exchange(log) == ["*IDN? -> SIM,CP-SUPPLY,0,1.0", "SOUR:POW 0.0000", "OUTP ON", p1, *measure, p2,
+                             *measure, "SOUR:POW 0.0000", "OUTP OFF"]
+    measured = [r for r in log.rows if r["event"] == "measure"]
+    assert len(measured) == 6 and measured[0]["power_w"] == pytest.approx(1.8)
+    rm.close()
+
+
+def test_software_constant_power_loop_sets_v_from_the_measured_resistance(runner) -> None:
+    clock = FakeClock()
+    driver, rm = sim_driver(runner, "ASRL2::INSTR", "generic-cv.yaml", clock)
+    log = runner.RunLog(None, clock)
+    driver.open(log)
+    driver.set_power(1.25)  # the simulated supply reads 4 V / 0.2 A: R = 20 Ω, so V = sqrt(1.25·20) = 5 V
+    driver.set_power(100.0)  # capped by the current limit: V ≤ 1 A · 20 Ω (and by 30 V)
+    assert exchange(log) == ["*IDN? -> SIM,CV-SUPPLY,0,1.0", "CURR 1.0000", "VOLT 0.2000", "MEAS:VOLT? -> 4.0000",
+                             "MEAS:CURR? -> 0.2000", "VOLT 5.0000", "VOLT 20.0000"]
+    driver.close()
+    rm.close()
+
+
+class Failing:
+    """A resource proxy that breaks after ``after`` queries: raising ``exc`` from every later query."""
+
+    def __init__(self, inst, after: int, exc: Exception) -> None:  # type: ignore[no-untyped-def]
+        self.inst, self.after, self.exc, self.queries = inst, after, exc, 0
+
+    def query(self, command: str) -> str:
+        self.queries += 1
+        if self.queries > self.after:
+            raise self.exc
+        return self.inst.query(command)
+
+    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+        return getattr(self.inst, name)
+
+    def __setattr__(self, name: str, value) -> None:  # type: ignore[no-untyped-def]
+        if name in ("inst", "after", "exc", "queries"):
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self.inst, name, value)
+
+
+def test_output_is_switched_off_when_an_error_is_raised_mid_plan(runner, bundle) -> None:
+    steps = runner.make_plan(bundle, [runner.Setpoint(2.0, 30.0)], force=True)
+    clock = FakeClock()
+    driver, rm = sim_driver(runner, "ASRL1::INSTR", "scpi-cp.yaml", clock)
+    calls = []
+
+    def broken_regulate() -> None:  # any bug in the loop, not an instrument failure
+        calls.append(1)
+        if len(calls) == 3:
+            raise ZeroDivisionError("a bug mid-plan")
+
+    driver.regulate = broken_regulate
+    log = runner.RunLog(None, clock)
+    with pytest.raises(ZeroDivisionError):
+        runner.execute(steps, driver, log, bundle.max_power_w)
+    assert "OUTP ON" in exchange(log) and exchange(log)[-2:] == ["SOUR:POW 0.0000", "OUTP OFF"]
+    check = rm.open_resource("ASRL1::INSTR", read_termination="\n", write_termination="\n")
+    assert check.query("OUTP?") == "OFF" and check.query("SOUR:POW?") == "0.0000"
+    rm.close()
+
+
+def test_watchdog_stops_and_switches_off_when_the_instrument_stops_answering(runner, bundle) -> None:
+    from pyvisa import constants, errors
+
+    steps = runner.make_plan(bundle, [runner.Setpoint(2.0, 30.0)], force=True)
+    clock = FakeClock()
+    proxies = []
+
+    def wrap(inst):  # type: ignore[no-untyped-def]
+        proxies.append(Failing(inst, after=9, exc=errors.VisaIOError(constants.StatusCode.error_timeout)))
+        return proxies[-1]
+
+    driver, rm = sim_driver(runner, "ASRL1::INSTR", "scpi-cp.yaml", clock, wrap)
+    log = runner.RunLog(None, clock)
+    with pytest.raises(runner.WatchdogTripped, match="has not answered for 1.0 s"):
+        runner.execute(steps, driver, log, bundle.max_power_w)
+    assert 1.0 <= clock.t < 30.0  # stopped by the watchdog, long before the plan's end
+    assert "OUTP ON" in exchange(log) and exchange(log)[-2:] == ["SOUR:POW 0.0000", "OUTP OFF"]
+    check = rm.open_resource("ASRL1::INSTR", read_termination="\n", write_termination="\n")
+    assert check.query("OUTP?") == "OFF"  # the simulated supply's own state (it persists across sessions)
+    rm.close()
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGINT])
+def test_output_is_switched_off_on_sigterm_and_ctrl_c(deployed: Path, tmp_path: Path, how: int) -> None:
+    log = tmp_path / "log.csv"
+    proc = subprocess.Popen([sys.executable, str(deployed / "runner.py"), "--targets", "2.0:30", "--force",
+                             "--driver", "visa", "--resource", "ASRL1::INSTR", "--profile",
+                             str(PROFILES / "scpi-cp.yaml"), "--visa-library", SIM_LIBRARY, "--yes", "--log",
+                             str(log)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (log.exists() and "measure" in log.read_text()):
+        time.sleep(0.1)
+    proc.send_signal(how)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    rows = list(csv.DictReader(log.open()))
+    commands = [r["detail"] for r in rows if r["event"] in ("write", "query")]
+    assert commands[-2:] == ["SOUR:POW 0.0000", "OUTP OFF"]
+    assert "output switched off" in err
+
+
+def test_sim_driver_moves_the_simulated_bench_and_ends_off(runner, bundle, capsys) -> None:
+    lo, hi = bundle.envelope["displacement_mm"]
+    target = lo + 0.6 * (hi - lo)
+    steps = runner.make_plan(bundle, [runner.Setpoint(target, 30.0)], force=True)
+    driver = runner.SimDriver("nylon", seed=3)
+    log = runner.RunLog(None, driver.now)
+    runner.execute(steps, driver, log, bundle.max_power_w, period_s=0.5)
+    moved = [r["displacement_mm"] for r in log.rows if r["event"] == "measure"]
+    assert moved[-1] > moved[0] + 0.3 * (target - lo)  # heated towards the target
+    assert log.rows[-1]["event"] == "off" and driver.on is False and driver.power == 0.0

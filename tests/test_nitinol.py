@@ -1,0 +1,228 @@
+"""The nitinol bench (calibrated on measured Flexinol cycles), per-material pipeline outputs, and fine-tuning from
+the nylon controller."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import SHARED, working_directory
+from pipeline.bench import build_bench
+from pipeline.bench import sma
+from pipeline.bench.calibrate_nitinol import REFERENCE_DIR, calibrate, load_cycles, rms_by_load
+from pipeline.bench.nitinol import NitinolActuator, TransformationParams
+from pipeline.bench.protocols import Schedule
+from pipeline.bench.simulate import simulate
+from pipeline.config import parse_params
+
+SHARED_FLEXINOL = SHARED / "reference-data" / "flexinol-isobaric"
+DT = 1 / 30
+
+
+def quiet() -> NitinolActuator:
+    act = NitinolActuator()
+    var = dataclasses.replace(act.variability, ambient_drift_k=0.0, gain_jitter=0.0, convection_jitter=0.0)
+    return dataclasses.replace(act, variability=var)
+
+
+# ------------------------------------------------------------------------------------------------ calibration
+
+@pytest.mark.skipif(not SHARED_FLEXINOL.is_dir(), reason="../shared/reference-data/flexinol-isobaric is not here")
+def test_bench_defaults_fit_the_measured_flexinol_cycles_within_0_3_percent_strain() -> None:
+    cycles = load_cycles(SHARED_FLEXINOL)
+    assert [round(c.stress_mpa) for c in cycles] == [50, 100, 172, 200]
+    rms = rms_by_load(TransformationParams(), cycles)
+    for stress, error in rms.items():
+        print(f"RMS strain error at {stress:.0f} MPa: {error * 100:.3f} % strain")
+        assert error <= 0.003, stress
+
+
+@pytest.mark.skipif(not SHARED_FLEXINOL.is_dir(), reason="../shared/reference-data/flexinol-isobaric is not here")
+def test_the_defaults_are_what_the_calibration_fits_and_the_repo_holds_the_real_data() -> None:
+    for f in SHARED_FLEXINOL.glob("*.txt"):
+        assert (REFERENCE_DIR / f.name).read_bytes() == f.read_bytes()
+    refit = calibrate(load_cycles(SHARED_FLEXINOL), start=dataclasses.replace(
+        TransformationParams(), martensite_finish_c=45.0, austenite_finish_c=90.0, c_austenite_mpa_per_k=6.0))
+    default = TransformationParams()
+    for name in ("martensite_finish_c", "martensite_start_c", "austenite_start_c", "austenite_finish_c"):
+        assert getattr(refit, name) == pytest.approx(getattr(default, name), abs=0.3), name
+    for name in ("c_martensite_mpa_per_k", "c_austenite_mpa_per_k"):
+        assert getattr(refit, name) == pytest.approx(getattr(default, name), rel=0.03), name
+    assert refit.strain_ref == pytest.approx(default.strain_ref, rel=0.01)
+
+
+def test_transformation_temperatures_rise_with_stress_and_heating_lags_cooling() -> None:
+    p = TransformationParams()
+    low, high = sma.transformation_temperatures(p, 50.0), sma.transformation_temperatures(p, 200.0)
+    assert all(h > lo for h, lo in zip(high, low))
+    m_f, m_s, a_s, a_f = sma.transformation_temperatures(p, 100.0)
+    mid_heating = a_s + 0.5 * (a_f - a_s)
+    mid_cooling = m_f + 0.5 * (m_s - m_f)
+    assert 15.0 <= mid_heating - mid_cooling <= 25.0  # Flexinol's ≈20 K thermal hysteresis
+    assert sma.recoverable_strain(p, 200.0) > sma.recoverable_strain(p, 50.0) > 0.035
+
+
+def test_minor_loop_inside_the_hysteresis_gap_does_not_move_the_wire() -> None:
+    temps = sma.transformation_temperatures(TransformationParams(), 100.0)
+    m_f, m_s, a_s, a_f = temps
+    state = sma.Transformation(1.0, False, 20.0, 1.0)
+    path = np.linspace(20.0, a_s + 0.5 * (a_f - a_s), 200)  # heat half way through M→A
+    for prev, t in zip(path[:-1], path[1:]):
+        state.update(t, prev, temps)
+    half = state.xi
+    assert 0.3 < half < 0.7
+    back = np.linspace(path[-1], m_s + 1.0, 100)  # cool, but stay above Ms: no A→M yet
+    for prev, t in zip(back[:-1], back[1:]):
+        state.update(t, prev, temps)
+    assert state.xi == pytest.approx(half, abs=1e-9)
+    down = np.linspace(back[-1], 20.0, 300)  # cool to the room: back to full martensite
+    for prev, t in zip(down[:-1], down[1:]):
+        state.update(t, prev, temps)
+    assert state.xi == pytest.approx(1.0, abs=1e-9)
+
+
+def test_thin_wire_cools_in_one_to_two_seconds_with_four_percent_stroke() -> None:
+    act = quiet()
+    run = simulate(act, Schedule(np.array([0.3, 0.0]), np.array([15.0, 15.0])), DT, np.random.default_rng(0))
+    k = int(15.0 / DT)
+    hot, amb = run.temperature_c[k], act.thermal.ambient_c
+    cooling = run.temperature_c[k:]
+    t63 = (np.argmax(cooling <= amb + (hot - amb) / np.e)) * DT
+    assert 1.0 <= t63 <= 2.0
+    stroke = run.displacement_mm.max() / act.wire.length_mm
+    assert 0.035 <= stroke <= 0.05
+    assert run.displacement_mm[-1] == pytest.approx(0.0, abs=0.02)  # cooled back to martensite, full length
+    r_cold, r_hot = run.resistance_ohm[0], run.resistance_ohm[k]
+    assert abs(r_hot - r_cold) / r_cold > 0.05  # austenite's resistance differs from martensite's
+
+
+def test_every_source_drives_the_wire() -> None:
+    from pipeline.bench.sources import ConstantCurrentSource, ConstantVoltageSource
+
+    act, _ = build_bench("nitinol")
+    for source, setpoint in ((ConstantVoltageSource(), 1.2), (ConstantCurrentSource(), 0.2)):
+        run = simulate(act, Schedule(np.array([setpoint]), np.array([10.0])), DT, np.random.default_rng(1),
+                       source=source)
+        assert run.displacement_mm[-1] > 1.0
+
+
+# ------------------------------------------------------------------------------------------------ per material
+
+@pytest.fixture(scope="session")
+def nitinol_trained(tmp_path_factory: pytest.TempPathFactory, tiny_trained: Path, tiny_params_dict: dict) -> Path:
+    """The tiny trained nylon workspace plus nitinol's data stages, then the fine-tuning (nylon promoted first)."""
+    import mlflow
+
+    from pipeline.stages.acquire import acquire
+    from pipeline.stages.denoise import denoise
+    from pipeline.stages.finetune import finetune
+    from pipeline.stages.resample import resample_all
+    from pipeline.stages.split import split
+    from pipeline.stages.track import track
+
+    root = tmp_path_factory.mktemp("nitinol")
+    shutil.copytree(tiny_trained, root, dirs_exist_ok=True)
+    nylon_before = {p.name: p.read_bytes() for p in (root / "models" / "nylon").iterdir()}
+    meta = json.loads((root / "models" / "nylon" / "metadata.json").read_text())
+    client = mlflow.MlflowClient()
+    client.set_registered_model_alias(meta["registered_model"], "champion", meta["registered_version"])
+    nylon_versions = sorted(str(v.version) for v in client.search_model_versions("name='controller-nylon'"))
+    params = parse_params(tiny_params_dict, material="nitinol")
+    with working_directory(root):
+        acquire(params, show_progress=False)
+        track(params, show_progress=False)
+        resample_all(params)
+        denoise(params)
+        split(params)
+        finetune(params, show_progress=False)
+    assert {p.name: p.read_bytes() for p in (root / "models" / "nylon").iterdir()} == nylon_before
+    assert sorted(str(v.version) for v in client.search_model_versions("name='controller-nylon'")) == nylon_versions
+    assert str(client.get_model_version_by_alias("controller-nylon", "champion").version) == meta["registered_version"]
+    return root
+
+
+def test_each_material_gets_its_own_outputs(nitinol_trained: Path) -> None:
+    for material in ("nylon", "nitinol"):
+        assert (nitinol_trained / "data" / "raw" / material).is_dir()
+        assert (nitinol_trained / "data" / "processed" / material / "dataset" / "train.parquet").is_file()
+        assert (nitinol_trained / "metrics" / material / "denoise.json").is_file()
+        assert json.loads((nitinol_trained / "metrics" / material / "acquire.json").read_text())["material"] == material
+        assert (nitinol_trained / "models" / material / "ensemble.npz").is_file()
+    session = json.loads(next((nitinol_trained / "data/raw/nitinol").glob("*/session.json")).read_text())
+    assert session["material"] == "nitinol" and 150 < session["load_g"] < 200
+
+
+def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None:
+    metrics = json.loads((nitinol_trained / "metrics/nitinol/finetune.json").read_text())
+    assert metrics["source_model"] == "controller-nylon"
+    meta = json.loads((nitinol_trained / "models/nitinol/metadata.json").read_text())
+    assert meta["origin"].startswith("fine-tuned from controller-nylon")
+    with np.load(nitinol_trained / "models/nylon/ensemble.npz") as nylon, \
+            np.load(nitinol_trained / "models/nitinol/ensemble.npz") as nitinol:
+        # moved by fine-tuning, but still close to the nylon weights (a fresh init would be unrelated)
+        for key in ("kernel_0", "kernel_3"):
+            change = np.linalg.norm(nitinol[key] - nylon[key]) / np.linalg.norm(nylon[key])
+            assert 0 < change < 0.5, key
+    assert metrics["weights_moved_from_source"] > 0
+    for variant in ("finetune", "scratch_same_data", "scratch_all_data"):
+        assert np.isfinite(metrics["variants"][variant]["val_rmse_w"])
+
+
+def test_the_warm_start_is_the_nylon_ensemble_in_nitinol_units(tiny_trained: Path) -> None:
+    """Before any training, the transferred ensemble maps a nitinol trajectory exactly as nylon's maps the same
+    trajectory in nylon units, with the power rescaled."""
+    from pipeline.model.numpy_ensemble import NumpyEnsemble
+    from pipeline.model.transfer import MaterialScale, input_map, transfer_scaling
+
+    with np.load(tiny_trained / "models/nylon/ensemble.npz") as data:
+        arrays = {k: data[k] for k in data.files}
+    nylon_env = json.loads((tiny_trained / "models/nylon/envelope.json").read_text())
+    src = MaterialScale.from_envelope(nylon_env)
+    dst = MaterialScale((0.0, 4.0), 10.0, (0.06, 0.26))
+    warm = NumpyEnsemble(transfer_scaling(arrays, src, dst, 100))
+    rng = np.random.default_rng(0)
+    x_nit = np.stack([np.tile(np.linspace(0, 8, 100), (5, 1)), rng.uniform(0, 4, (5, 100))], -1).reshape(5, -1)
+    a, b = input_map(src, dst, 100)
+    p_nyl = NumpyEnsemble(arrays).predict_members(x_nit * a + b)
+    expected = dst.power_w[0] + (p_nyl - src.power_w[0]) * (dst.power_w[1] - dst.power_w[0]) / (
+        src.power_w[1] - src.power_w[0])
+    np.testing.assert_allclose(warm.predict_members(x_nit), expected, rtol=1e-10, atol=1e-12)
+
+
+def test_the_keras_warm_start_holds_the_same_arrays(tiny_trained: Path) -> None:
+    from pipeline.model.ensemble import ensemble_from_arrays, export_arrays
+
+    with np.load(tiny_trained / "models/nylon/ensemble.npz") as data:
+        arrays = {k: data[k] for k in data.files}
+    back = export_arrays(ensemble_from_arrays(arrays, [1e-4] * arrays["kernel_0"].shape[0], 0))
+    for key, value in arrays.items():
+        np.testing.assert_allclose(back[key], value, rtol=1e-6, atol=1e-7, err_msg=key)
+
+
+def test_finetune_refuses_without_a_promoted_source(tiny_trained: Path, tiny_params_dict: dict, tmp_path: Path) -> None:
+    from pipeline.config import deep_merge
+    from pipeline.stages._cli import StageError
+    from pipeline.stages.finetune import finetune
+
+    shutil.copytree(tiny_trained, tmp_path, dirs_exist_ok=True)
+    strict = deep_merge(tiny_params_dict, {"finetune": {"source_alias": "never-promoted", "force": False}})
+    # the nitinol dataset is not needed for the refusal: the source is checked before any training
+    with working_directory(tmp_path), pytest.raises(StageError):
+        finetune(parse_params(strict, material="nitinol"), show_progress=False)
+
+
+def test_material_sections_override_the_shared_ones(tiny_params_dict: dict) -> None:
+    from pipeline.config import ConfigError
+
+    nylon = parse_params(tiny_params_dict)
+    nitinol = parse_params(tiny_params_dict, material="nitinol")
+    assert nylon.bench.material == "nylon" and nitinol.bench.material == "nitinol"
+    assert nitinol.acquire.levels_w.max == pytest.approx(0.26) and nylon.acquire.levels_w.max == pytest.approx(4.0)
+    assert nitinol.track == nylon.track  # what a material does not override is shared
+    with pytest.raises(ConfigError, match="unknown material 'steel'"):
+        parse_params(tiny_params_dict, material="steel")
