@@ -17,7 +17,7 @@ if [ -d "$repo/.venv" ] && [ ! -e .venv ]; then
 else
     make install
 fi
-export MLFLOW_DISABLE_TELEMETRY=true DO_NOT_TRACK=true
+export MLFLOW_DISABLE_TELEMETRY=true DO_NOT_TRACK=true PATH="$clone/.venv/bin:$PATH"
 stamp() { .venv/bin/python -u -c '
 import sys, time, json, re
 start = time.time(); stages = []
