@@ -53,13 +53,16 @@ def resolve_version(client, name: str, alias: str, force: bool, fallback: str,  
         raise StageError(f"'{name}' has neither '{alias}' nor '{fallback}' (run the train stage)") from None
 
 
-def gate_report(material: str) -> str:
+def gate_failures(material: str) -> list[str]:
     """Why the last evaluation did not promote, from ``metrics/<material>/evaluate.json`` (empty when unknown)."""
-    path = metrics_file(material, "evaluate")
     try:
-        failures = json.loads(path.read_text()).get("gate_failures") or []
+        return list(json.loads(metrics_file(material, "evaluate").read_text()).get("gate_failures") or [])
     except (OSError, ValueError):
-        return ""
+        return []
+
+
+def gate_report(material: str) -> str:
+    failures = gate_failures(material)
     return f" (the evaluation gate failed: {'; '.join(failures)})" if failures else ""
 
 
@@ -111,7 +114,8 @@ def deploy(params: Params) -> dict:
         manifest = {
             "material": material, "registered_model": name, "registered_version": str(version.version),
             "alias": cfg.fallback_alias if forced else cfg.alias, "forced": forced,
-            "gate": gate_report(material).strip(" ()") if forced else "passed", "run_id": version.run_id,
+            "gate": ("failed: " + "; ".join(gate_failures(material))) if forced else "passed",
+            "run_id": version.run_id,
             "max_power_w": max_power, "max_std_w": cfg.max_std_w,
             "envelope_margin": params.evaluate.envelope_margin,
             "sha256": {f: sha256(out / f) for f in ("ensemble.npz", "tau_model.json", "envelope.json",
