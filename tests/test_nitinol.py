@@ -226,3 +226,17 @@ def test_material_sections_override_the_shared_ones(tiny_params_dict: dict) -> N
     assert nitinol.track == nylon.track  # what a material does not override is shared
     with pytest.raises(ConfigError, match="unknown material 'steel'"):
         parse_params(tiny_params_dict, material="steel")
+
+
+def test_the_runner_sim_driver_drives_the_wire() -> None:
+    from pipeline.deploy import runner
+
+    driver = runner.SimDriver("nitinol", seed=1)
+    driver.open(runner.RunLog(None, driver.now))
+    driver.set_power(0.26)
+    driver.output(True)
+    driver.wait(10.0)
+    hot = driver.measure()["displacement_mm"]
+    driver.set_power(0.06)
+    driver.wait(10.0)
+    assert hot > 3.5 and driver.measure()["displacement_mm"] < 0.5 and driver.now() == pytest.approx(20.0)

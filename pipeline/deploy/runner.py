@@ -343,12 +343,11 @@ class SimDriver(Driver):
     def __init__(self, material: str, seed: int = 0, dt_s: float = 1 / 30) -> None:
         try:
             from pipeline.bench import build_bench
-            from pipeline.bench.simulate import BenchState
         except ImportError:
             raise RunnerError("the sim driver needs the project installed (pip install -e . in the repository)") \
                 from None
         self.actuator, _ = build_bench(material, {}, {})
-        self.state = BenchState.at_rest(self.actuator)
+        self.state = None  # at rest; the bench knows each material's rest state
         self.rng, self.dt, self.t, self.power, self.on = np.random.default_rng(seed), dt_s, 0.0, 0.0, False
         self.rest_mm: float | None = None
         self.last: dict[str, float] = {"voltage_v": 0.0, "current_a": 0.0, "power_w": 0.0}
