@@ -86,7 +86,8 @@ def main() -> None:
                                                  force=True), max(args.repeats // 4, 50))
 
     keras_ms = None
-    model_file = REPO / "models" / bundle.manifest["material"] / "ensemble.keras"
+    # the same registered model through Keras, from the workspace that deployed the bundle (<root>/models/deployed/m)
+    model_file = bundle_dir.resolve().parents[2] / "models" / bundle.manifest["material"] / "ensemble.keras"
     if model_file.is_file():
         import keras
 

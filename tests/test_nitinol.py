@@ -32,9 +32,9 @@ def quiet() -> NitinolActuator:
 
 # ------------------------------------------------------------------------------------------------ calibration
 
-@pytest.mark.skipif(not SHARED_FLEXINOL.is_dir(), reason="../shared/reference-data/flexinol-isobaric is not here")
 def test_bench_defaults_fit_the_measured_flexinol_cycles_within_0_3_percent_strain() -> None:
-    cycles = load_cycles(SHARED_FLEXINOL)
+    """The repository's copy of the measured cycles (byte-identical to ../shared's, checked below)."""
+    cycles = load_cycles(REFERENCE_DIR)
     assert [round(c.stress_mpa) for c in cycles] == [50, 100, 172, 200]
     rms = rms_by_load(TransformationParams(), cycles)
     for stress, error in rms.items():
@@ -43,10 +43,15 @@ def test_bench_defaults_fit_the_measured_flexinol_cycles_within_0_3_percent_stra
 
 
 @pytest.mark.skipif(not SHARED_FLEXINOL.is_dir(), reason="../shared/reference-data/flexinol-isobaric is not here")
-def test_the_defaults_are_what_the_calibration_fits_and_the_repo_holds_the_real_data() -> None:
-    for f in SHARED_FLEXINOL.glob("*.txt"):
+def test_the_repository_holds_the_shared_measured_data() -> None:
+    files = sorted(SHARED_FLEXINOL.glob("*.txt"))
+    assert len(files) == 4
+    for f in files:
         assert (REFERENCE_DIR / f.name).read_bytes() == f.read_bytes()
-    refit = calibrate(load_cycles(SHARED_FLEXINOL), start=dataclasses.replace(
+
+
+def test_the_defaults_are_what_the_calibration_fits() -> None:
+    refit = calibrate(load_cycles(REFERENCE_DIR), start=dataclasses.replace(
         TransformationParams(), martensite_finish_c=45.0, austenite_finish_c=90.0, c_austenite_mpa_per_k=6.0))
     default = TransformationParams()
     for name in ("martensite_finish_c", "martensite_start_c", "austenite_start_c", "austenite_finish_c"):
