@@ -122,8 +122,11 @@ def deploy(params: Params) -> dict:
                                                     "runner.py", "numpy_ensemble.py")},
         }
         (out / "bundle.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    return {"target": str(target), **{k: manifest[k] for k in ("registered_model", "registered_version", "alias",
-                                                                "forced", "max_power_w")}}
+    lo, hi = envelope["displacement_mm"]
+    hold = envelope["duration_s"][1]
+    example = f"{lo + 0.6 * (hi - lo):.2f}:{hold:g},{lo + 0.2 * (hi - lo):.2f}:{hold:g}"  # two moves it was trained for
+    return {"target": str(target), "example": example,
+            **{k: manifest[k] for k in ("registered_model", "registered_version", "alias", "forced", "max_power_w")}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         note = " (FORCED: not promoted by the evaluation gate)" if out["forced"] else ""
         print(f"deploy: {out['registered_model']} v{out['registered_version']} @{out['alias']}{note} → "
               f"{out['target']}/ (P_max {out['max_power_w']:g} W)")
-        print(f"deploy: try it: python {out['target']}/runner.py --driver dry-run --targets 3.0:30,1.0:40")
+        print(f"deploy: try it: python {out['target']}/runner.py --driver dry-run --targets {out['example']}")
 
     return run_stage("deploy", "Write the registered controller and the runner into a bundle folder.", body, argv)
 
