@@ -79,7 +79,7 @@ def copy_recorded(acq: AcquireSection, material: str, raw_root: Path, show_progr
 
 
 def acquire(params: Params, show_progress: bool = True) -> dict:
-    """Run the stage; returns the metrics it writes to ``metrics/acquire.json``."""
+    """Run the stage; returns the metrics it writes to ``metrics/<material>/acquire.json``."""
     acq, material = params.acquire, params.bench.material
     start = time.perf_counter()
     with atomic_dir(RAW_DIR / material) as raw_tmp, atomic_dir(TRUTH_DIR / material) as truth_tmp:

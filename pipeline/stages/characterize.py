@@ -3,7 +3,7 @@
 (a) a fresh sample trained with 30 s constant-power steps from 0.1 W to 1…6 W, resistance logged (Fig. 1A);
 (b) the trained sample on a 0 → 6 → 0 W staircase, strain vs power loop and its hysteresis width (Fig. 1B);
 plus constant power vs constant voltage vs constant current at the same initial power. Writes PNG figures,
-DVC plot data and ``metrics/characterize.json`` (``hysteresis_w``, ``stroke_mm``).
+DVC plot data and ``metrics/nylon/characterize.json`` (``hysteresis_w``, ``stroke_mm``).
 """
 
 from __future__ import annotations

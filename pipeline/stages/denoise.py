@@ -2,7 +2,7 @@
 
 Reads ``data/interim/<material>/timeseries/``; writes ``data/processed/<material>/segments.parquet`` (schema in
 ``docs/data-contract.md``), ``trajectories.parquet`` (measured and fitted samples of every transition),
-``metrics/denoise.json`` and ``plots/denoise/``. Fails when more than ``denoise.max_rejected_fraction`` of the
+``metrics/<material>/denoise.json`` and ``plots/<material>/denoise/``. Fails when more than ``denoise.max_rejected_fraction`` of the
 transitions are rejected, listing them.
 """
 

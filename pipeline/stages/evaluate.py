@@ -1,9 +1,9 @@
 """evaluate: the ensemble against baselines on five repeated bench runs per desired trajectory (paper Fig. 5),
 and the promotion gate.
 
-Reads ``models/<material>/`` and the dataset; writes ``metrics/evaluate.json``, the per-target table
+Reads ``models/<material>/`` and the dataset; writes ``metrics/<material>/evaluate.json``, the per-target table
 ``data/processed/<material>/evaluate/targets.parquet`` (and every run's trajectory in ``runs.parquet``), and
-``plots/evaluate/``. Metrics and plots go to the model's MLflow run; when the gate passes, the evaluated
+``plots/<material>/evaluate/``. Metrics and plots go to the model's MLflow run; when the gate passes, the evaluated
 registry version gets the alias ``champion``, otherwise the stage says which condition failed and leaves the
 alias where it was.
 """

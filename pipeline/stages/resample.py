@@ -2,7 +2,7 @@
 
 Reads ``data/raw/<material>/`` and ``data/interim/<material>/track/``; writes
 ``data/interim/<material>/timeseries/<session>.parquet`` (schema in :mod:`pipeline.resampling`) and
-``metrics/resample.json``.
+``metrics/<material>/resample.json``.
 """
 
 from __future__ import annotations

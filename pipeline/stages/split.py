@@ -2,7 +2,7 @@
 divided 70/30 into training and validation sets with a fixed seed.
 
 Reads ``data/processed/<material>/denoise/segments.parquet``; writes ``data/processed/<material>/train.parquet``
-and ``val.parquet`` (schema in :mod:`pipeline.dataset`) and ``metrics/split.json``.
+and ``val.parquet`` (schema in :mod:`pipeline.dataset`) and ``metrics/<material>/split.json``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """track: the load's displacement in every session, by OpenCV template tracking (or Tracker import).
 
 Reads ``data/raw/<material>/<session>/``; writes ``data/interim/<material>/track/<session>.parquet`` (schema in
-:mod:`pipeline.vision.measure`) and ``metrics/track.json``. Sessions run in parallel, one per core. A session
+:mod:`pipeline.vision.measure`) and ``metrics/<material>/track.json``. Sessions run in parallel, one per core. A session
 with more lost frames than ``track.max_lost_fraction`` fails the stage (which then writes nothing).
 """
 
