@@ -149,7 +149,7 @@ stages:
       - pipeline/model
       - data/processed/nitinol/dataset
       - models/nylon
-      - metrics/nylon/evaluate.json   # which nylon version is the champion changes with it
+      - data/processed/nylon/evaluate/verdict.json   # which nylon version is the champion changes with it
     params:
       - denoise.max_delay_s
       - train
@@ -207,7 +207,7 @@ stages:
         - pipeline/deploy
         - pipeline/model/numpy_ensemble.py
         - models/${item}
-        - metrics/${item}/evaluate.json   # the gate's verdict (which version holds the alias) changes with it
+        - data/processed/${item}/evaluate/verdict.json   # which version holds the alias changes with it
       params:
         - evaluate.envelope_margin
         - deploy

@@ -100,6 +100,8 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
     assert metrics["inference_ms"] < 100
     assert not metrics["gate_passed"] and any("× stroke" in f for f in metrics["gate_failures"])
     assert json.loads(Path("metrics/nylon/evaluate.json").read_text())["rmse_mm"] == metrics["rmse_mm"]
+    verdict = json.loads(Path("data/processed/nylon/evaluate/verdict.json").read_text())
+    assert verdict["gate_passed"] is False and verdict["gate_failures"] == metrics["gate_failures"]
     table = pd.read_parquet("data/processed/nylon/evaluate/targets.parquet")
     assert len(table) == 6 and {"ensemble_rmse_mm", "static_power_w", "branch_spread_mm"} <= set(table.columns)
     runs = pd.read_parquet("data/processed/nylon/evaluate/runs.parquet")

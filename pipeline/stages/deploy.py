@@ -26,7 +26,7 @@ import yaml
 
 from pipeline.config import Params
 from pipeline.io import atomic_dir
-from pipeline.paths import metrics_file
+from pipeline.paths import PROCESSED_DIR
 from pipeline.stages._cli import StageError, run_stage
 
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
@@ -54,9 +54,10 @@ def resolve_version(client, name: str, alias: str, force: bool, fallback: str,  
 
 
 def gate_failures(material: str) -> list[str]:
-    """Why the last evaluation did not promote, from ``metrics/<material>/evaluate.json`` (empty when unknown)."""
+    """Why the last evaluation did not promote, from its ``verdict.json`` (empty when unknown)."""
     try:
-        return list(json.loads(metrics_file(material, "evaluate").read_text()).get("gate_failures") or [])
+        return list(json.loads((PROCESSED_DIR / material / "evaluate" / "verdict.json").read_text())
+                    .get("gate_failures") or [])
     except (OSError, ValueError):
         return []
 

@@ -2,7 +2,8 @@
 and the promotion gate.
 
 Reads ``models/<material>/`` and the dataset; writes ``metrics/<material>/evaluate.json``, the per-target table
-``data/processed/<material>/evaluate/targets.parquet`` (and every run's trajectory in ``runs.parquet``), and
+``data/processed/<material>/evaluate/targets.parquet`` (every run's trajectory in ``runs.parquet``, the gate's
+verdict in ``verdict.json``), and
 ``plots/<material>/evaluate/``. Metrics and plots go to the model's MLflow run; when the gate passes, the evaluated
 registry version gets the alias ``champion``, otherwise the stage says which condition failed and leaves the
 alias where it was.
@@ -200,6 +201,12 @@ def evaluate(params: Params, show_progress: bool = True) -> dict:
         pd.DataFrame(run_rows).to_parquet(out / "runs.parquet", index=False)
         draw_figures(ok, table, plots)
         promote(meta, metrics, failed, cfg, plots)
+        # the verdict alone, without timings: what the stages downstream of the registry (finetune, deploy)
+        # depend on, so that a re-evaluation with the same verdict does not re-run them
+        write_json(out / "verdict.json", {"registered_model": meta.get("registered_model"),
+                                          "evaluated_version": meta.get("registered_version"),
+                                          "gate_passed": not failed, "gate_failures": failed,
+                                          "promote_alias": cfg.promote_alias})
     write_json(metrics_file(material, "evaluate"), metrics)
     return metrics
 
