@@ -209,16 +209,32 @@ def test_the_keras_warm_start_holds_the_same_arrays(tiny_trained: Path) -> None:
         np.testing.assert_allclose(back[key], value, rtol=1e-6, atol=1e-7, err_msg=key)
 
 
-def test_finetune_refuses_without_a_promoted_source(tiny_trained: Path, tiny_params_dict: dict, tmp_path: Path) -> None:
+def test_finetune_refuses_without_a_promoted_source(nitinol_trained: Path, tiny_params_dict: dict,
+                                                    tmp_path: Path) -> None:
     from pipeline.config import deep_merge
     from pipeline.stages._cli import StageError
     from pipeline.stages.finetune import finetune
 
-    shutil.copytree(tiny_trained, tmp_path, dirs_exist_ok=True)
+    shutil.copytree(nitinol_trained, tmp_path, dirs_exist_ok=True)  # nitinol's dataset is there: only the source lacks
     strict = deep_merge(tiny_params_dict, {"finetune": {"source_alias": "never-promoted", "force": False}})
-    # the nitinol dataset is not needed for the refusal: the source is checked before any training
-    with working_directory(tmp_path), pytest.raises(StageError):
+    before = {str(p.relative_to(tmp_path)): p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
+    with working_directory(tmp_path), pytest.raises(StageError, match="set finetune.force: true"):
         finetune(parse_params(strict, material="nitinol"), show_progress=False)
+    after = {str(p.relative_to(tmp_path)): p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
+    assert after == before  # nothing written, nothing touched
+
+
+def test_transfer_report_without_its_inputs_says_so_and_writes_nothing(tiny_params_dict: dict, in_tmp: Path,
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    import yaml
+
+    from pipeline.stages.transfer_report import main
+
+    Path("params.yaml").write_text(yaml.safe_dump(tiny_params_dict))
+    assert main(["--material", "nitinol"]) == 2
+    err = capsys.readouterr().err
+    assert "run the finetune and evaluate stages for nitinol first" in err and "nothing was written" in err
+    assert not Path("metrics").exists()
 
 
 def test_material_sections_override_the_shared_ones(tiny_params_dict: dict) -> None:

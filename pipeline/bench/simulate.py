@@ -120,6 +120,12 @@ class _Drives:
     ripple: np.ndarray
     drift0: tuple[float | None, float | None, float | None]
 
+    def initial_gain(self) -> float:
+        """The stroke gain in force before the first step: the continued drift's, else the path's first value."""
+        if self.drift0[1] is not None:
+            return 1.0 + self.drift0[1]
+        return 1.0 + float(self.gain_dev[0]) if len(self.t) else 1.0
+
     def final_drift(self, fallback: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
         if not len(self.t):
             return fallback
@@ -146,7 +152,7 @@ def simulate(actuator: Actuator, schedule: Schedule, dt_s: float, rng: np.random
         return _simulate_wire(actuator, schedule, dt_s, rng, source, state)  # type: ignore[arg-type]
     th, st, el, var = actuator.thermal, actuator.strain, actuator.electrical, actuator.variability
     d = _drives(var, schedule, dt_s, rng, state.drift if state is not None else None)
-    n, t, setpoint, ripple, drift0 = len(d.t), d.t, d.setpoint, d.ripple, d.drift0
+    n, t, setpoint, ripple = len(d.t), d.t, d.setpoint, d.ripple
     ambient, gain, conv = th.ambient_c + d.ambient_dev, 1.0 + d.gain_dev, 1.0 + d.conv_dev
 
     s = state or BenchState.at_rest(actuator, float(ambient[0]) if n else None)
@@ -155,8 +161,8 @@ def simulate(actuator: Actuator, schedule: Schedule, dt_s: float, rng: np.random
     mcp = physics.heat_capacity_j_per_k(th)
     creep_c, creep_rate = st.creep_fraction, dt_s / st.creep_time_s
     out = {k: np.empty(n) for k in ("v", "i", "r", "temp", "strain")}
-    gain_now = 1.0 + drift0[1] if drift0[1] is not None else (gain[0] if n else 1.0)
-    strain = (1 - creep_c) * gain_now * physics.equilibrium_strain(st, physics.play_update(play, radii, temp)) \
+    eq0 = physics.equilibrium_strain(st, physics.play_update(play, radii, temp))
+    strain = (1 - creep_c) * d.initial_gain() * eq0 \
         + creep_c * creep + set_strain
     overheated = False
     for k in range(n):
@@ -192,8 +198,7 @@ def _simulate_wire(actuator: NitinolActuator, schedule: Schedule, dt_s: float, r
     rho_m, rho_a = el.resistivity_martensite_uohm_cm, el.resistivity_austenite_uohm_cm
     mcp = physics.heat_capacity_j_per_k(th)
     temp, trans = s.temperature_c, s.transformation
-    gain_now = 1.0 + d.drift0[1] if d.drift0[1] is not None else (gain[0] if n else 1.0)
-    strain = gain_now * eps_l * (1.0 - trans.xi)
+    strain = d.initial_gain() * eps_l * (1.0 - trans.xi)
     out = {k: np.empty(n) for k in ("v", "i", "r", "temp", "strain")}
     overheated = False
     for k in range(n):

@@ -34,7 +34,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 import numpy as np
 
@@ -648,12 +648,6 @@ def main(argv: list[str] | None = None) -> int:
         log.close()
         if log_path:
             print(f"log: {log_path}")
-
-
-def iter_log(path: str | Path) -> Iterator[dict]:
-    """Rows of a runner log (for notebooks and tests)."""
-    with Path(path).open(newline="") as fh:
-        yield from csv.DictReader(fh)
 
 
 if __name__ == "__main__":

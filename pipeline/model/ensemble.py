@@ -227,15 +227,16 @@ def ensemble_from_arrays(arrays: dict[str, np.ndarray], l2: Sequence[float], see
 
     Used to fine-tune a registered model, whose weights travel as ``ensemble.npz``.
     """
-    layers = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
-    kernels = [np.asarray(arrays[f"kernel_{i}"]) for i in layers]
-    members, features = kernels[0].shape[:2]
-    widths = [k.shape[2] for k in kernels[:-1]]
+    from pipeline.model.numpy_ensemble import biases, kernels
+
+    weights = kernels(arrays)
+    members, features = weights[0].shape[:2]
+    widths = [k.shape[2] for k in weights[:-1]]
     x_std = np.asarray(arrays["x_std"], dtype=np.float64)
     model = build_ensemble(members, features, widths, l2, np.asarray(arrays["x_mean"]), x_std ** 2,
                            float(arrays["y_offset"]), float(arrays["y_scale"]), seed)
     dense = [layer for layer in model.layers if isinstance(layer, EnsembleDense)]
-    for i, layer in zip(layers, dense):
-        layer.kernel.assign(np.asarray(arrays[f"kernel_{i}"], dtype="float32"))
-        layer.bias.assign(np.asarray(arrays[f"bias_{i}"], dtype="float32")[:, None, :])
+    for layer, kernel, bias in zip(dense, weights, biases(arrays)):
+        layer.kernel.assign(np.asarray(kernel, dtype="float32"))
+        layer.bias.assign(np.asarray(bias, dtype="float32")[:, None, :])
     return model

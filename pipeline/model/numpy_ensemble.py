@@ -16,15 +16,26 @@ from pathlib import Path
 import numpy as np
 
 
+def kernels(arrays: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """The ``kernel_<l>`` arrays in layer order (input layer first)."""
+    layers = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
+    return [arrays[f"kernel_{i}"] for i in layers]
+
+
+def biases(arrays: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """The ``bias_<l>`` arrays in the same order as :func:`kernels`."""
+    layers = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
+    return [arrays[f"bias_{i}"] for i in layers]
+
+
 class NumpyEnsemble:
     """Every member's power for a batch of trajectories, in W."""
 
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
-        layers = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
-        if not layers:
+        if not kernels(arrays):
             raise ValueError("ensemble arrays hold no kernel_<l> weights")
-        self.kernels = [np.ascontiguousarray(arrays[f"kernel_{i}"], dtype=np.float64) for i in layers]
-        self.biases = [np.asarray(arrays[f"bias_{i}"], dtype=np.float64)[:, None, :] for i in layers]
+        self.kernels = [np.ascontiguousarray(k, dtype=np.float64) for k in kernels(arrays)]
+        self.biases = [np.asarray(b, dtype=np.float64)[:, None, :] for b in biases(arrays)]
         self.x_mean = np.asarray(arrays["x_mean"], dtype=np.float64)
         self.x_std = np.asarray(arrays["x_std"], dtype=np.float64)
         self.y_scale = float(arrays["y_scale"])

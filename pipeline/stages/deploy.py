@@ -35,8 +35,9 @@ MODEL_FILES = {"ensemble": "ensemble.npz", "tau_model": "tau_model.json", "envel
 
 
 def resolve_version(client, name: str, alias: str, force: bool, fallback: str,  # type: ignore[no-untyped-def]
-                    material: str):
-    """The model version carrying ``alias``; with ``force``, the ``fallback`` alias's when none does."""
+                    material: str, force_key: str = "deploy.force"):
+    """The model version carrying ``alias``; with ``force`` (the ``force_key`` parameter), the ``fallback``
+    alias's when none does. Refusals quote why ``material``'s last evaluation did not promote."""
     from mlflow.exceptions import MlflowException
 
     try:
@@ -45,8 +46,8 @@ def resolve_version(client, name: str, alias: str, force: bool, fallback: str,  
         pass
     reason = gate_report(material)
     if not force:
-        raise StageError(f"no version of '{name}' carries the alias '{alias}'{reason}. Deploying an unpromoted "
-                         f"model is refused; set deploy.force: true to deploy the '{fallback}' version anyway")
+        raise StageError(f"no version of '{name}' carries the alias '{alias}'{reason}. Using an unpromoted model "
+                         f"is refused; set {force_key}: true to use the '{fallback}' version anyway")
     try:
         return client.get_model_version_by_alias(name, fallback), True
     except MlflowException:

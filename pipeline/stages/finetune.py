@@ -23,6 +23,7 @@ from pipeline.config import Params
 from pipeline.dataset import Dataset
 from pipeline.experiment import configure_mlflow, dvc_output_hash, get_or_create_experiment, provenance_tags
 from pipeline.io import write_json
+from pipeline.model.numpy_ensemble import kernels
 from pipeline.paths import PROCESSED_DIR, metrics_file, plots_dir
 from pipeline.stages import _ensemble as ens
 from pipeline.stages._cli import StageError, run_stage
@@ -41,25 +42,15 @@ def subset(data: Dataset, fraction: float, seed: int) -> Dataset:
     return Dataset(data.inputs[keep], data.targets[keep], data.context.iloc[keep].reset_index(drop=True))
 
 
-def source_arrays(name: str, alias: str, fallback: str, force: bool, scratch: Path) -> tuple[dict, dict, object]:
+def source_arrays(name: str, material: str, alias: str, fallback: str, force: bool,
+                  scratch: Path) -> tuple[dict, dict, object]:
     """The source controller's registered weights, envelope and member L2 weights, by alias (no champion: refuse
-    unless forced)."""
+    unless forced, as the deploy stage does)."""
     import mlflow
-    from mlflow.exceptions import MlflowException
 
-    from pipeline.stages.deploy import MODEL_FILES, registered_files
+    from pipeline.stages.deploy import MODEL_FILES, registered_files, resolve_version
 
-    client = mlflow.MlflowClient()
-    try:
-        version = client.get_model_version_by_alias(name, alias)
-    except MlflowException:
-        if not force:
-            raise StageError(f"no version of '{name}' carries the alias '{alias}' (its evaluation gate has not "
-                             f"passed); set finetune.force: true to start from '{fallback}'") from None
-        try:
-            version = client.get_model_version_by_alias(name, fallback)
-        except MlflowException:
-            raise StageError(f"'{name}' has neither '{alias}' nor '{fallback}' (train it first)") from None
+    version, _ = resolve_version(mlflow.MlflowClient(), name, alias, force, fallback, material, "finetune.force")
     files = registered_files(f"models:/{name}/{version.version}", scratch, {**MODEL_FILES, "metadata": "metadata.json"})
     with np.load(files["ensemble.npz"]) as data:
         arrays = {k: data[k] for k in data.files}
@@ -89,8 +80,8 @@ def finetune(params: Params, show_progress: bool = True) -> dict:
 
     source_name = tcfg.registered_model.format(material=cfg.source_material)
     with tempfile.TemporaryDirectory() as tmp:
-        src_arrays, src_info, src_version = source_arrays(source_name, cfg.source_alias, cfg.fallback_alias,
-                                                         cfg.force, Path(tmp))
+        src_arrays, src_info, src_version = source_arrays(source_name, cfg.source_material, cfg.source_alias,
+                                                         cfg.fallback_alias, cfg.force, Path(tmp))
     points = train_set.inputs.shape[1]
     if src_arrays["x_mean"].size != 2 * points:
         raise StageError(f"{source_name} takes {src_arrays['x_mean'].size // 2} points, {material}'s dataset has "
@@ -125,7 +116,7 @@ def finetune(params: Params, show_progress: bool = True) -> dict:
         fitted.metrics.update({f"tau_model_{k}": v for k, v in tau_model.evaluate(val_set.context).items()})
         version, _ = ens.publish(fitted, members, few, val_set, tau_model, material, registered, cfg.alias,
                                  experiment_id, run.info.run_id, plots_dir(material, "finetune"),
-                                 {"widths": [int(k.shape[2]) for k in _kernels(warm)[:-1]],
+                                 {"widths": [int(k.shape[2]) for k in kernels(warm)[:-1]],
                                   "features": 2 * points, "epochs": cfg.epochs, "seed": cfg.seed,
                                   "data_hash": data_hash, "data_fraction": cfg.data_fraction,
                                   "origin": f"fine-tuned from {source_name} v{src_version.version}"})
@@ -155,10 +146,6 @@ def finetune(params: Params, show_progress: bool = True) -> dict:
            "registered_model": registered, "registered_version": version, "alias": cfg.alias}
     write_json(metrics_file(material, "finetune"), out)
     return out
-
-
-def _kernels(arrays: dict) -> list[np.ndarray]:
-    return [arrays[f"kernel_{i}"] for i in sorted(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))]
 
 
 def main(argv: list[str] | None = None) -> int:
