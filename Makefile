@@ -1,5 +1,6 @@
 # The two commands of the README: `make run` and `make test`.
-# Both create .venv when it is missing and (re)install the project when pyproject.toml changed.
+# Both create .venv when it is missing and (re)install the project when pyproject.toml changed. Every stage runs
+# through bin/stage, which finds this .venv itself, so `.venv/bin/dvc …` works from any shell, activated or not.
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
@@ -8,7 +9,7 @@ export PATH := $(abspath $(BIN)):$(PATH)
 export MLFLOW_DISABLE_TELEMETRY := true
 export DO_NOT_TRACK := true
 
-.PHONY: run test install bench clean-venv
+.PHONY: run test lint install bench clean-venv
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,9 +23,19 @@ install: $(STAMP)
 
 run: $(STAMP)
 	$(BIN)/dvc repro
+	@echo
+	@echo "Done. Next:"
+	@echo "  $(BIN)/dvc metrics show                                   # the headline numbers per material"
+	@echo "  $(BIN)/dvc plots show                                     # the figures, in dvc_plots/index.html"
+	@echo "  $(BIN)/mlflow ui --backend-store-uri sqlite:///mlflow.db  # runs and registry: http://127.0.0.1:5000"
+	@echo "  $(BIN)/python models/deployed/nylon/runner.py --driver dry-run --targets 3.0:30,1.0:40"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadgroup
+
+lint: $(STAMP)
+	$(BIN)/ruff check pipeline tests benchmarks
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/acquire.py

@@ -1,16 +1,16 @@
-# The pipeline. Every stage is a `python -m pipeline.stages.<name>` module with --help and --material; its knobs
-# are the params.yaml sections it lists (a material's `materials.<name>` section overrides them for that material).
-# The data stages run once per material; nylon's controller is trained, nitinol's fine-tuned from it. Outputs
-# persist: stages replace them atomically only when they succeed, so a failed stage leaves the previous good output.
-# Metrics are cached like every output, so a DVC remote carries them with the data (dvc push / dvc pull).
-vars:
-  - material_names: [nylon, nitinol]
-
+# The pipeline. Every stage is `bin/stage <name> --material <m>`, i.e. `python -m pipeline.stages.<name>` run with
+# the project's own interpreter whichever shell or dvc starts it; each has --help. Its knobs are the params.yaml
+# sections it lists (a material's `materials.<name>` section overrides them for that material). The data stages run
+# once per material, for every key of params.yaml's `materials` (the one list of materials); nylon's controller is
+# trained, nitinol's fine-tuned from it. Outputs persist: stages replace them atomically only when they succeed, so
+# a failed stage leaves the previous good output. The paths below are the ones pipeline/paths.py derives (a test
+# holds them in step). Only metrics/<m>.json is declared as metrics (the headline numbers); every stage's
+# full report is metrics/<m>/<stage>.json, cached like any output, so a DVC remote carries it with the data.
 stages:
   acquire:
-    foreach: ${material_names}
+    foreach: ${materials}
     do:
-      cmd: python -m pipeline.stages.acquire --material ${item}
+      cmd: bin/stage acquire --material ${key}
       deps:
         - pipeline/stages/acquire.py
         - pipeline/bench
@@ -18,115 +18,113 @@ stages:
       params:
         - bench
         - acquire
-        - materials.${item}
+        - materials.${key}
       outs:
-        - data/raw/${item}:
+        - data/raw/${key}:
             persist: true
-        - data/bench_truth/${item}:
+        - data/bench_truth/${key}:
             persist: true
-      metrics:
-        - metrics/${item}/acquire.json:
+        - metrics/${key}/acquire.json:
             persist: true
 
   characterize:
-    cmd: python -m pipeline.stages.characterize --material nylon
+    cmd: bin/stage characterize --material nylon
     deps:
       - pipeline/stages/characterize.py
       - pipeline/bench
+      - pipeline/plots/characterize.py
     params:
       - bench
       - characterize
     outs:
       - plots/nylon/characterize:
           persist: true
-    metrics:
       - metrics/nylon/characterize.json:
           persist: true
 
   track:
-    foreach: ${material_names}
+    foreach: ${materials}
     do:
-      cmd: python -m pipeline.stages.track --material ${item}
+      cmd: bin/stage track --material ${key}
       deps:
         - pipeline/stages/track.py
         - pipeline/vision
         - pipeline/contract.py
-        - data/raw/${item}
+        - data/raw/${key}
       params:
         - track
-        - materials.${item}
+        - materials.${key}
       outs:
-        - data/interim/${item}/track:
+        - data/interim/${key}/track:
             persist: true
-      metrics:
-        - metrics/${item}/track.json:
+        - metrics/${key}/track.json:
             persist: true
 
   resample:
-    foreach: ${material_names}
+    foreach: ${materials}
     do:
-      cmd: python -m pipeline.stages.resample --material ${item}
+      cmd: bin/stage resample --material ${key}
       deps:
         - pipeline/stages/resample.py
         - pipeline/resampling.py
-        - data/raw/${item}
-        - data/interim/${item}/track
+        - pipeline/plots/resample.py
+        - data/raw/${key}
+        - data/interim/${key}/track
       params:
         - resample
-        - materials.${item}
+        - materials.${key}
       outs:
-        - data/interim/${item}/timeseries:
+        - data/interim/${key}/timeseries:
             persist: true
-        - plots/${item}/resample:
+        - plots/${key}/resample:
             persist: true
-      metrics:
-        - metrics/${item}/resample.json:
+        - metrics/${key}/resample.json:
             persist: true
 
   denoise:
-    foreach: ${material_names}
+    foreach: ${materials}
     do:
-      cmd: python -m pipeline.stages.denoise --material ${item}
+      cmd: bin/stage denoise --material ${key}
       deps:
         - pipeline/stages/denoise.py
         - pipeline/fit.py
-        - data/interim/${item}/timeseries
+        - pipeline/plots/denoise.py
+        - data/interim/${key}/timeseries
       params:
         - denoise
-        - materials.${item}
+        - materials.${key}
       outs:
-        - data/processed/${item}/denoise:
+        - data/processed/${key}/denoise:
             persist: true
-        - plots/${item}/denoise:
+        - plots/${key}/denoise:
             persist: true
-      metrics:
-        - metrics/${item}/denoise.json:
+        - metrics/${key}/denoise.json:
             persist: true
 
   split:
-    foreach: ${material_names}
+    foreach: ${materials}
     do:
-      cmd: python -m pipeline.stages.split --material ${item}
+      cmd: bin/stage split --material ${key}
       deps:
         - pipeline/stages/split.py
         - pipeline/dataset.py
-        - data/processed/${item}/denoise
+        - data/processed/${key}/denoise
       params:
         - split
-        - materials.${item}
+        - materials.${key}
       outs:
-        - data/processed/${item}/dataset:
+        - data/processed/${key}/dataset:
             persist: true
-      metrics:
-        - metrics/${item}/split.json:
+        - metrics/${key}/split.json:
             persist: true
 
   train:
-    cmd: python -m pipeline.stages.train --material nylon
+    cmd: bin/stage train --material nylon
     deps:
       - pipeline/stages/train.py
-      - pipeline/stages/_ensemble.py
       - pipeline/model
+      - pipeline/experiment.py
+      - pipeline/plots/training.py
       - data/processed/nylon/dataset
     params:
       - denoise.max_delay_s
@@ -137,16 +135,16 @@ stages:
           persist: true
       - plots/nylon/train:
           persist: true
-    metrics:
       - metrics/nylon/train.json:
           persist: true
 
   finetune:
-    cmd: python -m pipeline.stages.finetune --material nitinol
+    cmd: bin/stage finetune --material nitinol
     deps:
       - pipeline/stages/finetune.py
-      - pipeline/stages/_ensemble.py
       - pipeline/model
+      - pipeline/experiment.py
+      - pipeline/plots/training.py
       - data/processed/nitinol/dataset
       - models/nylon
       - data/processed/nylon/evaluate/verdict.json   # which nylon version is the champion changes with it
@@ -160,60 +158,73 @@ stages:
           persist: true
       - plots/nitinol/finetune:
           persist: true
-    metrics:
       - metrics/nitinol/finetune.json:
           persist: true
 
   evaluate:
-    foreach: ${material_names}
+    foreach: ${materials}
     do:
-      cmd: python -m pipeline.stages.evaluate --material ${item}
+      cmd: bin/stage evaluate --material ${key}
       deps:
         - pipeline/stages/evaluate.py
         - pipeline/control
         - pipeline/bench
         - pipeline/vision
-        - models/${item}
-        - data/processed/${item}/dataset
+        - pipeline/plots/evaluate.py
+        - models/${key}
+        - data/processed/${key}/dataset
       params:
         - bench
         - track
         - evaluate
-        - materials.${item}
+        - materials.${key}
       outs:
-        - data/processed/${item}/evaluate:
+        - data/processed/${key}/evaluate:
             persist: true
-        - plots/${item}/evaluate:
+        - plots/${key}/evaluate:
             persist: true
-      metrics:
-        - metrics/${item}/evaluate.json:
+        - metrics/${key}/evaluate.json:
             persist: true
 
   transfer_report:
-    cmd: python -m pipeline.stages.transfer_report --material nitinol
+    cmd: bin/stage transfer_report --material nitinol
     deps:
       - pipeline/stages/transfer_report.py
       - metrics/nitinol/finetune.json
       - metrics/nitinol/evaluate.json
-    metrics:
+    params:
+      - transfer_report
+    outs:
       - metrics/finetune.json
 
   deploy:
-    foreach: ${material_names}
+    foreach: ${materials}
     do:
-      cmd: python -m pipeline.stages.deploy --material ${item}
+      cmd: bin/stage deploy --material ${key}
       deps:
         - pipeline/stages/deploy.py
         - pipeline/deploy
         - pipeline/model/numpy_ensemble.py
-        - models/${item}
-        - data/processed/${item}/evaluate/verdict.json   # which version holds the alias changes with it
+        - pipeline/model/artifact.py
+        - models/${key}
+        - data/processed/${key}/evaluate/verdict.json   # which version holds the alias changes with it
       params:
         - evaluate.envelope_margin
         - deploy
-        - materials.${item}
+        - materials.${key}
       outs:
-        - models/deployed/${item}:
+        - models/deployed/${key}:
+            persist: true
+
+  summary:
+    foreach: ${materials}
+    do:
+      cmd: bin/stage summary --material ${key}
+      deps:
+        - pipeline/stages/summary.py
+        - metrics/${key}
+      metrics:
+        - metrics/${key}.json:
             persist: true
 
 plots:

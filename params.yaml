@@ -19,6 +19,7 @@ characterize:               # protocols (a) and (b): Fig. 1A and 1B
   seed: 7
   training: {base_w: 0.1, amplitudes_w: [1, 2, 3, 4, 5, 6], step_s: 30}
   cycle: {max_w: 6.0, step_w: 0.5, dwell_s: 30, cycles: 2}
+  sources: {power_w: 2.0, duration_s: 120}   # constant P, V and I set to deliver this at ambient, held this long
 
 track:                      # marker tracking in every session's video (or Tracker import)
   search_px: 12             # search window margin around the predicted position
@@ -42,6 +43,8 @@ denoise:                    # τ-fit of every transition: d(t) = Df + (Di − Df
   tau_bounds_s: [0.1, 200]
   max_delay_s: 5.0          # fitted dead time before the response starts (0: the paper's pure exponential)
   max_rejected_fraction: 0.1  # the stage fails when more transitions than this are rejected
+  grid_size: 40             # log-spaced τ candidates of the exact grid stage (then polished by least squares)
+  delay_grid_size: 11       # dead-time candidates of the grid stage
 
 split:                      # the network's dataset: 100 points of each denoised trajectory → power
   points: 100
@@ -63,8 +66,7 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
   deterministic: true       # bit-identical models for a seed (TensorFlow op determinism; rules out XLA)
-  registered_model: controller-{material}
-  alias: candidate
+  registry: {name: "controller-{material}", alias: candidate}
 
 evaluate:                   # five repeated runs per desired trajectory, against baselines (paper Fig. 5)
   runs: 5
@@ -79,25 +81,31 @@ evaluate:                   # five repeated runs per desired trajectory, against
   workers: 0
 
 deploy:                     # the registered model → a self-contained runner bundle (models/deployed/<material>/)
-  registered_model: controller-{material}
-  alias: champion           # only a version the evaluation gate promoted is deployed …
-  force: false              # … unless forced: then the fallback alias is deployed, and the bundle says so
-  fallback_alias: candidate
+  registry:                 # only a version the evaluation gate promoted is deployed, unless forced: then the
+    name: controller-{material}   # fallback alias's version is, and the bundle says so
+    alias: champion
+    force: false
+    fallback_alias: candidate
   target: models/deployed/{material}   # may be a mounted device path
   max_power_w: null         # P_max the runner clamps to (null: the highest trained power)
   max_std_w: 0.2            # the runner refuses moves whose ensemble std exceeds this (W)
 
 finetune:                   # adapt a trained controller to another material (runs for nitinol, from nylon)
   source_material: nylon
-  source_alias: champion    # only the promoted source controller is fine-tuned …
-  force: false              # … unless forced: then its fallback alias
-  fallback_alias: candidate
+  source:                   # only the promoted source controller is fine-tuned, unless forced: then its fallback
+    name: controller-{material}
+    alias: champion
+    force: false
+    fallback_alias: candidate
+  registry: {name: "controller-{material}", alias: candidate}
   data_fraction: 0.25       # share of the new material's training transitions used
+  min_samples: 4            # a fraction with fewer transitions is refused
   epochs: 3000              # fine-tuning epochs (Adam at learning_rate, the train section's decay schedule)
   learning_rate: 5.0e-4
   seed: 7                   # which transitions make up the fraction
-  registered_model: controller-{material}
-  alias: candidate
+
+transfer_report:            # metrics/finetune.json: did fine-tuning pay off
+  baseline_factor: 2.0      # goal: on the new material's bench, beat the static baseline by this factor
 
 materials:                  # what differs per material; merged onto the sections above for that material
   nylon: {}
@@ -117,4 +125,4 @@ materials:                  # what differs per material; merged onto the section
     # baseline is better: see metrics/finetune.json); its bundle is still written, marked "forced" with the
     # gate's reasons, so the runner can be tried on the simulated wire, and the runner warns before it plans
     deploy:
-      force: true
+      registry: {force: true}

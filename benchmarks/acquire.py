@@ -7,24 +7,24 @@ Run: ``.venv/bin/python benchmarks/acquire.py`` (from the repository root). Writ
 
 from __future__ import annotations
 
-import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import cv2  # noqa: E402
-import matplotlib  # noqa: E402
+import cv2
+import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pandas as pd  # noqa: E402
-from _common import RESULTS, machine, save  # noqa: E402
+import matplotlib.pyplot as plt
+import pandas as pd
+from _common import RESULTS, machine, save
 
-from pipeline.config import load_params  # noqa: E402
-from pipeline.contract import find_sessions, load_session  # noqa: E402
-from pipeline.stages.acquire import acquire  # noqa: E402
+from pipeline.config import load_params
+from pipeline.contract import load_session, session_folders
+from pipeline.paths import MaterialPaths
+from pipeline.stages.acquire import acquire
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_S, GOAL_MB = 180.0, 300.0
@@ -33,17 +33,17 @@ GOAL_S, GOAL_MB = 180.0, 300.0
 def main() -> int:
     params = load_params(REPO / "params.yaml")
     with tempfile.TemporaryDirectory() as tmp:
-        os.chdir(tmp)
+        paths = MaterialPaths(params.bench.material, Path(tmp))
         start = time.perf_counter()
-        metrics = acquire(params, show_progress=True)
+        metrics = acquire(params, paths, show_progress=True)
         wall = time.perf_counter() - start
-        sessions = find_sessions("data/raw")
+        sessions = session_folders(paths.raw)
         RESULTS.mkdir(parents=True, exist_ok=True)
         fig, axes = plt.subplots(1, len(sessions), figsize=(3 * len(sessions), 4))
         for ax, folder in zip(list(getattr(axes, "flat", [axes])), sessions):
             cap = cv2.VideoCapture(str(load_session(folder).video_path))
             cap.set(cv2.CAP_PROP_POS_FRAMES, 3000)
-            ok, frame = cap.read()
+            _ok, frame = cap.read()
             cap.release()
             ax.imshow(frame[..., ::-1])
             ax.set_title(folder.name, fontsize=9)
@@ -52,7 +52,7 @@ def main() -> int:
         fig.savefig(RESULTS / "acquire_frames.png", dpi=100)
         fig, ax = plt.subplots(figsize=(10, 3.5))
         for folder in sessions:
-            truth = pd.read_parquet(Path("data/bench_truth") / folder.parent.name / folder.name / "truth.parquet")
+            truth = pd.read_parquet(paths.truth / folder.name / "truth.parquet")
             ax.plot(truth.t_log_s[::30] / 60, truth.displacement_mm[::30], lw=0.6, label=folder.name)
         ax.set(xlabel="time (min)", ylabel="displacement (mm)", title="recorded sessions (bench ground truth)")
         ax.legend(fontsize=8)

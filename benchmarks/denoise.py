@@ -15,14 +15,13 @@ import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from _common import machine, save  # noqa: E402
-from scipy.optimize import OptimizeWarning, curve_fit  # noqa: E402
+import numpy as np
+import pandas as pd
+from _common import machine, save
+from scipy.optimize import OptimizeWarning, curve_fit
 
-from pipeline.config import load_params  # noqa: E402
-from pipeline.fit import exponential, fit_segments, split_transitions  # noqa: E402
-from pipeline.stages.denoise import fit_settings  # noqa: E402
+from pipeline.config import load_params
+from pipeline.fit import exponential, fit_segments, split_transitions
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_S = 2.0
@@ -54,7 +53,7 @@ def main() -> int:
         s = pd.read_parquet(path)
         segments += split_transitions(s.t_s.to_numpy(), s.set_power_w.to_numpy(),
                                       s.displacement_mm.where(s.valid).to_numpy(), path.stem)
-    settings = fit_settings(params.denoise)
+    settings = params.denoise
     fit_segments(segments[:8], settings)  # warm-up: imports and first-call overheads
     runs = []
     for _ in range(3):
@@ -62,7 +61,7 @@ def main() -> int:
         results = fit_segments(segments, settings)
         runs.append(time.perf_counter() - start)
     ours = min(runs)
-    paper_settings = type(settings)(**{**settings.__dict__, "max_delay_s": 0.0})
+    paper_settings = settings.model_copy(update={"max_delay_s": 0.0})
     start = time.perf_counter()
     fit_segments(segments, paper_settings)
     ours_paper = time.perf_counter() - start

@@ -16,18 +16,17 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "TF_N
              "TF_NUM_INTEROP_THREADS"):
     os.environ[_var] = "1"  # one core, before numpy or TensorFlow load their thread pools
 
-import argparse  # noqa: E402
-import importlib.util  # noqa: E402
-import statistics  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import importlib.util
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, save  # noqa: E402
-
-import numpy as np  # noqa: E402
+import numpy as np
+from _common import machine, save
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_INFERENCE_MS, GOAL_LOAD_S = 1.0, 1.0
@@ -42,7 +41,7 @@ print(time.perf_counter() - start)
 """
 
 
-def median_ms(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
+def median_ms(fn, repeats: int) -> float:
     fn()  # warm-up
     times = []
     for _ in range(repeats):
@@ -74,9 +73,9 @@ def main() -> None:
         loads.append(float(out.stdout.strip().splitlines()[-1]))
 
     spec = importlib.util.spec_from_file_location("runner", bundle_dir / "runner.py")
-    runner = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    runner = importlib.util.module_from_spec(spec)
     sys.modules["runner"] = runner
-    spec.loader.exec_module(runner)  # type: ignore[union-attr]
+    spec.loader.exec_module(runner)
     bundle = runner.Bundle.load(bundle_dir)
     lo, hi = bundle.envelope["displacement_mm"]
     steps = runner.make_plan(bundle, [runner.Setpoint(lo + 0.7 * (hi - lo), 30.0)], force=True)

@@ -15,20 +15,21 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import cv2  # noqa: E402
-import matplotlib  # noqa: E402
+import cv2
+import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from _common import RESULTS, machine, save  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from _common import RESULTS, machine, save
 
-from pipeline.config import load_params  # noqa: E402
-from pipeline.contract import find_sessions, load_session  # noqa: E402
-from pipeline.stages.acquire import acquire  # noqa: E402
-from pipeline.stages.track import track  # noqa: E402
-from pipeline.vision.tracking import MarkerTracker, TrackerSettings, whole_frame_locate  # noqa: E402
+from pipeline.config import TrackSection, load_params
+from pipeline.contract import load_session, session_folders
+from pipeline.paths import MaterialPaths
+from pipeline.stages.acquire import acquire
+from pipeline.stages.track import track
+from pipeline.vision.tracking import MarkerTracker, whole_frame_locate
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_RMS_PX, GOAL_FPS = 0.1, 1000.0
@@ -41,14 +42,14 @@ def rms_error_px(tracked_y: np.ndarray, truth_y: np.ndarray) -> float:
     return float(np.sqrt(np.mean((err - np.median(err)) ** 2)))
 
 
-def baseline_comparison(folder: Path, settings: TrackerSettings, truth: pd.DataFrame) -> dict:
+def baseline_comparison(folder: Path, settings: TrackSection, truth: pd.DataFrame) -> dict:
     """Windowed tracker vs whole-frame matching on the first BASELINE_FRAMES frames, one process each."""
     session = load_session(folder)
     meta = session.meta
     cap = cv2.VideoCapture(str(session.video_path))
     frames = []
     for _ in range(BASELINE_FRAMES):
-        ok, f = cap.read()
+        _ok, f = cap.read()
         frames.append(cv2.cvtColor(f, cv2.COLOR_BGR2GRAY))
     cap.release()
     x, y, w, h = meta.marker_roi_px
@@ -71,29 +72,28 @@ def baseline_comparison(folder: Path, settings: TrackerSettings, truth: pd.DataF
 
 def main() -> int:
     params = load_params(REPO / "params.yaml")
-    settings = TrackerSettings(params.track.search_px, params.track.min_score, params.track.subpixel,
-                               params.track.template_inset_px)
+    settings = params.track
+    material = params.bench.material
     data_root = REPO
     tmp = None
-    if not find_sessions(REPO / "data/raw"):
+    if not session_folders(MaterialPaths(material, REPO).raw):
         tmp = tempfile.TemporaryDirectory()
         data_root = Path(tmp.name)
-        os.chdir(data_root)
         print("no data/raw here: recording the default protocol first")
-        acquire(params)
+        acquire(params, MaterialPaths(material, data_root))
     work = tempfile.TemporaryDirectory()
-    os.chdir(work.name)
-    Path("data").mkdir()
-    os.symlink(data_root / "data/raw", "data/raw")
+    paths = MaterialPaths(material, Path(work.name))
+    paths.raw.parent.mkdir(parents=True)
+    os.symlink(MaterialPaths(material, data_root).raw, paths.raw)
 
     start = time.perf_counter()
-    metrics = track(params, show_progress=True)
+    metrics = track(params, paths, show_progress=True)
     wall = time.perf_counter() - start
 
     per_session, all_err_px = {}, []
     fig, axes = plt.subplots(len(metrics["sessions"]), 1, figsize=(10, 2.4 * len(metrics["sessions"])), squeeze=False)
     for ax, name in zip(axes[:, 0], sorted(metrics["sessions"])):
-        table = pd.read_parquet(f"data/interim/{params.bench.material}/track/{name}.parquet")
+        table = pd.read_parquet(paths.track / f"{name}.parquet")
         truth = pd.read_parquet(data_root / "data/bench_truth" / params.bench.material / name / "truth.parquet")
         err = table.y_px.to_numpy() - truth.marker_y_px.to_numpy()
         err = err - np.nanmedian(err)
@@ -126,7 +126,8 @@ def main() -> int:
           f"(decode + track, {os.cpu_count()} cores); RMS error {result['rms_px']} px = {result['rms_mm']} mm")
     print(f"baseline on {baseline['frames']} frames of {baseline['session']}: windowed "
           f"{baseline['windowed_match_fps']} vs whole-frame {baseline['whole_frame_match_fps']} matches/s "
-          f"(ratio {baseline['speed_ratio']}×; RMS {baseline['windowed_rms_px']} vs {baseline['whole_frame_rms_px']} px)")
+          f"(ratio {baseline['speed_ratio']}×; RMS {baseline['windowed_rms_px']} vs "
+          f"{baseline['whole_frame_rms_px']} px)")
     print(f"goal: RMS ≤ {GOAL_RMS_PX} px and ≥ {GOAL_FPS:.0f} frames/s: {'met' if result['meets_goal'] else 'MISSED'}")
     work.cleanup()
     if tmp:

@@ -15,16 +15,14 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, save  # noqa: E402
+import keras
+import numpy as np
+import tensorflow as tf
+from _common import machine, save
 
-import numpy as np  # noqa: E402
-
-from pipeline.config import load_params  # noqa: E402
-from pipeline.dataset import read_dataset  # noqa: E402
-from pipeline.model.ensemble import bootstrap_counts, build_ensemble, draw_l2, train_ensemble  # noqa: E402
-
-import keras  # noqa: E402
-import tensorflow as tf  # noqa: E402
+from pipeline.config import load_params
+from pipeline.dataset import read_dataset
+from pipeline.model.ensemble import bootstrap_counts, build_ensemble, draw_l2, train_ensemble
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_S, GOAL_RATIO = 150.0, 30.0

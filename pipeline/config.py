@@ -3,6 +3,11 @@
 Every stage reads its knobs through :func:`load_params`; a wrong type or an out-of-range value stops the
 stage before it does any work, with an error that names the key and the value. Profiles (``tiny`` for tests
 and a first try) are partial overrides merged onto the defaults: ``python -m pipeline.config profile tiny``.
+
+These sections are the one definition of every knob: the science modules take their settings from them (a
+tracker from :class:`TrackSection`, the τ-fit from :class:`DenoiseSection`), never from defaults of their own.
+The materials the pipeline runs for are the keys of ``params.yaml: materials`` (:func:`materials`); ``dvc.yaml``
+iterates over the same mapping.
 """
 
 from __future__ import annotations
@@ -16,12 +21,15 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from pipeline.errors import PipelineError
 from pipeline.paths import PACKAGE_ROOT, PARAMS_FILE
 
 PROFILES_DIR = Path(__file__).parent / "profiles"
+ALIAS_PATTERN = r"^[A-Za-z][A-Za-z0-9_-]*$"
+NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_-]*$"
 
 
-class ConfigError(ValueError):
+class ConfigError(PipelineError):
     """``params.yaml`` is missing, malformed, or holds a bad value."""
 
 
@@ -30,11 +38,28 @@ class _Section(BaseModel):
 
 
 class BenchSection(_Section):
-    """The simulated bench: material model and camera, with dotted overrides of their documented defaults."""
+    """The simulated bench: material model and camera, with dotted overrides of their documented defaults.
 
-    material: Literal["nylon", "nitinol"] = "nylon"
+    ``plugin`` names the module that simulates the material (default ``pipeline.bench.materials.<material>``).
+    """
+
+    material: str = Field("nylon", pattern=NAME_PATTERN)
+    plugin: str | None = Field(None, pattern=r"^[A-Za-z_][A-Za-z0-9_.]*$")
     overrides: dict[str, Any] = Field(default_factory=dict)
     camera: dict[str, Any] = Field(default_factory=dict)
+
+
+class RegistrySection(_Section):
+    """A controller in the MLflow registry: its name (``{material}`` is filled in), the alias to use, and whether
+    a version without that alias may be used anyway (``force``: then the ``fallback_alias``'s version)."""
+
+    name: str = Field("controller-{material}", min_length=1)
+    alias: str = Field("candidate", pattern=ALIAS_PATTERN)
+    force: bool = False
+    fallback_alias: str = Field("candidate", pattern=ALIAS_PATTERN)
+
+    def model_name(self, material: str) -> str:
+        return self.name.format(material=material)
 
 
 class LevelGrid(_Section):
@@ -80,13 +105,23 @@ class CycleProtocol(_Section):
     cycles: int = Field(2, ge=1, le=10)
 
 
+class SourceComparison(_Section):
+    """Constant power, voltage and current set to deliver ``power_w`` at ambient, held for ``duration_s``."""
+
+    power_w: float = Field(2.0, gt=0)
+    duration_s: float = Field(120.0, gt=0)
+
+
 class CharacterizeSection(_Section):
     seed: int = Field(7, ge=0)
     training: TrainingProtocol = TrainingProtocol()
     cycle: CycleProtocol = CycleProtocol()
+    sources: SourceComparison = SourceComparison()
 
 
 class TrackSection(_Section):
+    """Marker tracking: the tracker (:class:`pipeline.vision.tracking.MarkerTracker`) reads its settings here."""
+
     search_px: int = Field(12, ge=1, le=500)
     min_score: float = Field(0.6, gt=0, lt=1)
     subpixel: Literal["parabolic", "gaussian"] = "gaussian"
@@ -110,6 +145,8 @@ class DenoiseSection(_Section):
     tau_bounds_s: tuple[float, float] = (0.1, 200.0)
     max_delay_s: float = Field(5.0, ge=0)
     max_rejected_fraction: float = Field(0.1, ge=0, le=1)
+    grid_size: int = Field(40, ge=2, le=1000)        # log-spaced τ candidates of the exact grid stage of the fit
+    delay_grid_size: int = Field(11, ge=1, le=1000)  # dead-time candidates (one when max_delay_s is 0)
 
     @model_validator(mode="after")
     def _bounds(self) -> DenoiseSection:
@@ -139,8 +176,7 @@ class TrainSection(_Section):
     seed: int = Field(2024, ge=0)
     log_every: int = Field(100, ge=1)
     deterministic: bool = True
-    registered_model: str = Field("controller-{material}", min_length=1)
-    alias: str = Field("candidate", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    registry: RegistrySection = RegistrySection()
 
     @model_validator(mode="after")
     def _widths(self) -> TrainSection:
@@ -166,31 +202,32 @@ class EvaluateSection(_Section):
     seed: int = Field(11, ge=0)
     envelope_margin: float = Field(0.02, ge=0, le=1)
     gate: GateSection = GateSection()
-    promote_alias: str = Field("champion", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    promote_alias: str = Field("champion", pattern=ALIAS_PATTERN)
     workers: int = Field(0, ge=0)
 
 
 class DeploySection(_Section):
-    registered_model: str = Field("controller-{material}", min_length=1)
-    alias: str = Field("champion", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
-    force: bool = False
-    fallback_alias: str = Field("candidate", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    registry: RegistrySection = RegistrySection(alias="champion")
     target: str = Field("models/deployed/{material}", min_length=1)
     max_power_w: float | None = Field(None, gt=0)
     max_std_w: float = Field(0.2, gt=0)
 
 
 class FinetuneSection(_Section):
-    source_material: Literal["nylon", "nitinol"] = "nylon"
-    source_alias: str = Field("champion", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
-    force: bool = False
-    fallback_alias: str = Field("candidate", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+    source_material: str = Field("nylon", pattern=NAME_PATTERN)
+    source: RegistrySection = RegistrySection(alias="champion")
+    registry: RegistrySection = RegistrySection()
     data_fraction: float = Field(0.25, gt=0, le=1)
+    min_samples: int = Field(4, ge=1)  # fewer transitions in the fraction: refused
     epochs: int = Field(3000, ge=1)
     learning_rate: float = Field(5e-4, gt=0, le=1)
     seed: int = Field(7, ge=0)
-    registered_model: str = Field("controller-{material}", min_length=1)
-    alias: str = Field("candidate", pattern=r"^[A-Za-z][A-Za-z0-9_-]*$")
+
+
+class TransferReportSection(_Section):
+    """The transfer goal: on the new material's bench the fine-tuned controller beats the static baseline by this."""
+
+    baseline_factor: float = Field(2.0, gt=0)
 
 
 class Params(_Section):
@@ -207,6 +244,7 @@ class Params(_Section):
     evaluate: EvaluateSection = EvaluateSection()
     deploy: DeploySection = DeploySection()
     finetune: FinetuneSection = FinetuneSection()
+    transfer_report: TransferReportSection = TransferReportSection()
 
 
 def _format_errors(source: str, exc: ValidationError) -> str:
@@ -230,8 +268,8 @@ def for_material(data: dict[str, Any], material: str | None = None, source: str 
     if not isinstance(materials, dict):
         raise ConfigError(f"{source}: materials must map material names to section overrides")
     chosen = material or (data.get("bench") or {}).get("material") or "nylon"
-    if material is not None and materials and material not in materials:
-        raise ConfigError(f"{source}: unknown material '{material}' (materials: {', '.join(materials)})")
+    if materials and chosen not in materials:
+        raise ConfigError(f"{source}: unknown material '{chosen}' (materials: {', '.join(materials)})")
     override = materials.get(chosen) or {}
     if not isinstance(override, dict):
         raise ConfigError(f"{source}: materials.{chosen} must be a mapping of stage sections")
@@ -255,7 +293,7 @@ def parse_params(data: Any, source: str = str(PARAMS_FILE), material: str | None
 
 
 def materials(data: dict[str, Any]) -> list[str]:
-    """The materials the pipeline runs for."""
+    """The materials the pipeline runs for: the keys of ``materials`` (the one list; ``dvc.yaml`` iterates it)."""
     return list(data.get("materials") or {}) or [(data.get("bench") or {}).get("material", "nylon")]
 
 

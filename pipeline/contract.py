@@ -20,12 +20,14 @@ import numpy as np
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-SCHEMA_VERSION = 1
+from pipeline.errors import PipelineError
+
+SCHEMA_VERSION: Literal[1] = 1
 METADATA_FILE = "session.json"
 POWER_LOG_COLUMNS = ("t_s", "set_power_w", "voltage_v", "current_a", "resistance_ohm")
 
 
-class ContractError(ValueError):
+class ContractError(PipelineError):
     """A session folder does not follow the raw data contract."""
 
 
@@ -197,3 +199,8 @@ def find_sessions(root: str | Path) -> list[Path]:
     """Session folders below ``root`` (``<material>/<session>/session.json``), sorted."""
     root = Path(root)
     return sorted(p.parent for p in root.glob(f"*/*/{METADATA_FILE}"))
+
+
+def session_folders(material_folder: str | Path) -> list[Path]:
+    """The session folders of one material (``<material_folder>/<session>/session.json``), sorted."""
+    return sorted(p.parent for p in Path(material_folder).glob(f"*/{METADATA_FILE}"))

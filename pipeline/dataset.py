@@ -28,7 +28,10 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+from sklearn.model_selection import train_test_split
 
+from pipeline.config import SplitSection
+from pipeline.errors import PipelineError
 from pipeline.fit import exponential
 from pipeline.io import read_checked_parquet
 
@@ -38,7 +41,7 @@ CONTEXT_COLUMNS = ("sample_id", "session", "index", "dwell_s", "direction", "p_b
 DATASET_COLUMNS = CONTEXT_COLUMNS + ("time_s", "displacement_mm")
 
 
-class DatasetError(ValueError):
+class DatasetError(PipelineError):
     """A dataset file does not follow the schema above."""
 
 
@@ -93,7 +96,8 @@ def read_dataset(path: str | Path) -> Dataset:
     table = read_checked_parquet(path, DATASET_COLUMNS, "run the split stage", DatasetError)
     n = table.num_rows
     try:
-        t = np.asarray(table["time_s"].combine_chunks().flatten(), dtype=float).reshape(n, -1) if n else np.empty((0, 0))
+        t = np.asarray(table["time_s"].combine_chunks().flatten(), dtype=float).reshape(n, -1) \
+            if n else np.empty((0, 0))
         d = np.asarray(table["displacement_mm"].combine_chunks().flatten(), dtype=float).reshape(n, -1) \
             if n else np.empty((0, 0))
     except (ValueError, pa.ArrowInvalid) as exc:
@@ -103,3 +107,19 @@ def read_dataset(path: str | Path) -> Dataset:
     context = table.select(list(CONTEXT_COLUMNS)).to_pandas()
     targets = context["target_power_w"].to_numpy(dtype=float)
     return Dataset(np.stack([t, d], axis=-1) if n else np.empty((0, 0, 2)), targets, context)
+
+
+def split_samples(samples: pd.DataFrame, cfg: SplitSection) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """A deterministic, disjoint train/validation split; stratified by direction × dwell when asked."""
+    if len(samples) < 4:
+        raise DatasetError(f"only {len(samples)} accepted transitions: too few to split into training and validation")
+    strata = samples.direction + "@" + samples.dwell_s.map("{:g}".format) if cfg.stratify else None
+    if strata is not None:
+        counts = strata.value_counts()
+        n_val = int(round(cfg.val_fraction * len(samples)))
+        if counts.min() < 2 or n_val < len(counts) or len(samples) - n_val < len(counts):
+            raise DatasetError(f"cannot stratify {len(samples)} transitions over {len(counts)} direction × dwell "
+                               f"groups (smallest has {counts.min()}); set split.stratify: false or record more "
+                               "transitions")
+    train, val = train_test_split(samples, test_size=cfg.val_fraction, random_state=cfg.seed, stratify=strata)
+    return train.sort_values("sample_id").reset_index(drop=True), val.sort_values("sample_id").reset_index(drop=True)

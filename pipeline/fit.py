@@ -10,6 +10,7 @@ The fit is a bounded least-squares problem in (Di, Df, τ, delay). The model is 
 (τ, delay), so every segment is first solved exactly on a grid of log τ × delay (variable projection,
 vectorized over all segments, so no initial guess can trap it in a local minimum), then polished with
 ``scipy.optimize.least_squares`` within the bounds. The standard error of τ comes from the Jacobian there.
+Its settings are ``params.yaml: denoise`` (:class:`pipeline.config.DenoiseSection`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
+from pipeline.config import DenoiseSection
+
 REJECT_FEW_POINTS = "too few points"
 REJECT_MISSING = "too many missing samples"
 REJECT_NO_CONVERGENCE = "fit did not converge"
@@ -29,24 +32,15 @@ REJECT_NOT_MONOTONE = "not monotone enough"
 REJECT_TAU_BOUND = "tau at a bound"
 REJECT_POOR_FIT = "poor fit"
 
+#: The denoise stage's table (``segments.parquet``): one row per transition, its fit, status and rejection reason.
+SEGMENT_COLUMNS = ("session", "dwell_s", "index", "t0_s", "duration_s", "p_before_w", "p_from_w", "p_to_w",
+                   "direction", "prev_direction", "di_mm", "df_mm", "tau_s", "tau_se_s", "delay_s", "rmse_mm", "r2",
+                   "n_points", "monotonicity", "status", "reason")
+
 
 def exponential(t: np.ndarray, di: float, df: float, tau: float, delay: float = 0.0) -> np.ndarray:
     """The trajectory model: the paper's exponential, optionally after a dead time ``delay``."""
     return df + (di - df) * np.exp(-np.maximum(np.asarray(t, dtype=float) - delay, 0.0) / tau)
-
-
-@dataclass(frozen=True)
-class FitSettings:
-    min_points: int = 20
-    min_valid_fraction: float = 0.8
-    flat_mm: float = 0.02
-    min_monotonicity: float = 0.5
-    min_r2: float = 0.9
-    tau_min_s: float = 0.1
-    tau_max_s: float = 200.0
-    max_delay_s: float = 5.0
-    grid_size: int = 40
-    delay_grid_size: int = 11
 
 
 @dataclass
@@ -112,9 +106,10 @@ def _profile_sse(t: np.ndarray, y: np.ndarray, w: np.ndarray, tau: np.ndarray,
     return np.where(np.isfinite(sse), sse, np.inf), df, a
 
 
-def _initial_fits(segments: list[Segment], settings: FitSettings, chunk: int = 16) -> np.ndarray:
+def _initial_fits(segments: list[Segment], settings: DenoiseSection, chunk: int = 16) -> np.ndarray:
     """(Di, Df, τ, delay) per segment at the best point of the (τ, delay) grid, vectorized over segments."""
-    taus = np.exp(np.linspace(math.log(settings.tau_min_s), math.log(settings.tau_max_s), settings.grid_size))
+    tau_lo, tau_hi = settings.tau_bounds_s
+    taus = np.exp(np.linspace(math.log(tau_lo), math.log(tau_hi), settings.grid_size))
     delays = np.linspace(0.0, settings.max_delay_s, settings.delay_grid_size if settings.max_delay_s > 0 else 1)
     tau_grid, delay_grid = (g.ravel() for g in np.meshgrid(taus, delays))
     out = np.empty((len(segments), 4))
@@ -139,7 +134,7 @@ def monotonicity(y: np.ndarray, window: int = 10) -> float:
     return float(abs(smooth[-1] - smooth[0]) / total) if total > 0 else 0.0
 
 
-def _polish(seg: Segment, start: np.ndarray, settings: FitSettings) -> tuple[np.ndarray, np.ndarray, bool]:
+def _polish(seg: Segment, start: np.ndarray, settings: DenoiseSection) -> tuple[np.ndarray, np.ndarray, bool]:
     """Bounded least squares from the grid's best point; returns (Di, Df, τ, delay), the Jacobian, success."""
     ok = np.isfinite(seg.y)
     t, y = seg.t[ok], seg.y[ok]
@@ -161,8 +156,8 @@ def _polish(seg: Segment, start: np.ndarray, settings: FitSettings) -> tuple[np.
         return np.column_stack(cols)
 
     span = max(1.0, float(np.ptp(y)) * 10)
-    lower = [y.min() - span, y.min() - span, settings.tau_min_s] + ([0.0] if free_delay else [])
-    upper = [y.max() + span, y.max() + span, settings.tau_max_s] + ([settings.max_delay_s] if free_delay else [])
+    lower = [y.min() - span, y.min() - span, settings.tau_bounds_s[0]] + ([0.0] if free_delay else [])
+    upper = [y.max() + span, y.max() + span, settings.tau_bounds_s[1]] + ([settings.max_delay_s] if free_delay else [])
     x0 = start[: len(lower)]
     x0 = np.clip(x0, np.array(lower) + 1e-9, np.array(upper) - 1e-9)
     sol = least_squares(residual, x0, jac=jacobian, bounds=(lower, upper), method="trf", x_scale="jac")
@@ -170,7 +165,7 @@ def _polish(seg: Segment, start: np.ndarray, settings: FitSettings) -> tuple[np.
     return params, jacobian(sol.x), bool(sol.success and np.all(np.isfinite(sol.x)))
 
 
-def fit_segments(segments: list[Segment], settings: FitSettings = FitSettings()) -> list[FitResult]:
+def fit_segments(segments: list[Segment], settings: DenoiseSection) -> list[FitResult]:
     """Fit every segment and decide whether it is accepted (``ok``) or ``rejected`` with a reason."""
     results = [FitResult() for _ in segments]
     fittable = []
@@ -208,12 +203,13 @@ def fit_segments(segments: list[Segment], settings: FitSettings = FitSettings())
         expected = 1.0 if seg.direction == "heating" else -1.0
         stroke = res.df - res.di
         if abs(stroke) < settings.flat_mm:
-            res.status, res.reason = "rejected", f"{REJECT_FLAT} (|Df − Di| = {abs(stroke):.3f} mm < {settings.flat_mm})"
+            res.status = "rejected"
+            res.reason = f"{REJECT_FLAT} (|Df − Di| = {abs(stroke):.3f} mm < {settings.flat_mm})"
         elif math.copysign(1.0, stroke) != expected:
             res.status, res.reason = "rejected", f"{REJECT_REVERSED} ({seg.direction} but moves the other way)"
         elif res.monotonicity < settings.min_monotonicity:
             res.status, res.reason = "rejected", f"{REJECT_NOT_MONOTONE} ({res.monotonicity:.2f})"
-        elif res.tau <= settings.tau_min_s * 1.01 or res.tau >= settings.tau_max_s * 0.99:
+        elif res.tau <= settings.tau_bounds_s[0] * 1.01 or res.tau >= settings.tau_bounds_s[1] * 0.99:
             res.status, res.reason = "rejected", f"{REJECT_TAU_BOUND} (τ = {res.tau:.3g} s)"
         elif res.r2 < settings.min_r2:
             res.status, res.reason = "rejected", f"{REJECT_POOR_FIT} (R² = {res.r2:.3f} < {settings.min_r2})"

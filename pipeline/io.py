@@ -1,7 +1,9 @@
 """Atomic outputs: a failed stage leaves the previous good output intact.
 
 Every file is written to a temporary sibling and moved into place with ``os.replace``; a folder is
-built beside its target and swapped in only when complete.
+built beside its target and swapped in only when complete. Temporary siblings carry the writer's process id
+(``.<name>.<pid>.<random>.tmp``): a writer killed with ``kill -9`` cannot remove its own, so the next writer of the
+same target removes those whose process is gone.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -19,13 +22,55 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from pipeline.errors import PipelineError
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's live process
+        return True
+    return True
+
+
+def clear_stale_temporaries(target: Path) -> list[Path]:
+    """Remove the temporary siblings of ``target`` left by writers that no longer run; returns what was removed.
+
+    Matches only this module's own names for ``target`` (``.<name>.<pid>.<random>.tmp``, ``.<name>.old.<pid>``,
+    and the pid-less ``.<name>.<random>.tmp`` of earlier versions), so nothing else in the folder is touched.
+    """
+    if not target.parent.is_dir():
+        return []
+    name = re.escape(target.name)
+    with_pid = re.compile(rf"^\.{name}\.(?:old\.)?(\d+)(?:\.[^.]+\.tmp)?$")
+    legacy = re.compile(rf"^\.{name}\.[^.]+\.tmp$")
+    removed = []
+    for entry in target.parent.iterdir():
+        match = with_pid.match(entry.name)
+        if match:
+            if _alive(int(match.group(1))):
+                continue
+        elif not legacy.match(entry.name):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+        removed.append(entry)
+    return removed
+
 
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success it replaces ``target``, on error it is removed."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    clear_stale_temporaries(target)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -40,7 +85,8 @@ def atomic_dir(target: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield an empty temporary folder beside ``target``; on success it replaces ``target`` whole."""
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    clear_stale_temporaries(target)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.{os.getpid()}.", suffix=".tmp", dir=target.parent))
     try:
         yield tmp
         old = None
@@ -56,7 +102,7 @@ def atomic_dir(target: str | os.PathLike[str]) -> Iterator[Path]:
 
 
 def read_checked_parquet(path: str | os.PathLike[str], columns: tuple[str, ...] | list[str], missing_hint: str,
-                         error: type[Exception] = ValueError) -> pa.Table:
+                         error: type[Exception] = PipelineError) -> pa.Table:
     """A Parquet table that must exist and hold ``columns``; otherwise ``error`` names the file and what is wrong.
 
     ``missing_hint`` says how to make a missing file, e.g. "run the denoise stage first".

@@ -16,11 +16,13 @@ import math
 import numpy as np
 import pandas as pd
 
+from pipeline.errors import PipelineError
+
 TIMESERIES_COLUMNS = ("t_s", "set_power_w", "measured_power_w", "voltage_v", "current_a", "resistance_ohm",
                       "displacement_mm", "valid")
 
 
-class CoverageError(ValueError):
+class CoverageError(PipelineError):
     """The power log and the video do not overlap as required."""
 
 

@@ -1,8 +1,11 @@
-"""Shared fixtures: the tiny profile, and one tiny bench recording made once per test session."""
+"""Shared fixtures: the tiny profile, and one tiny bench recording made once per test session.
+
+Stages take their workspace as a :class:`pipeline.paths.MaterialPaths`, so no test changes the working directory;
+a stage's command line is pointed at a workspace with ``--params <workspace>/params.yaml``.
+"""
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -11,19 +14,20 @@ import pytest
 import yaml
 
 from pipeline.config import Params, parse_params, profile
+from pipeline.paths import MaterialPaths
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 
 
-@contextlib.contextmanager
-def working_directory(path: Path) -> Iterator[Path]:
-    old = Path.cwd()
-    os.chdir(path)
-    try:
-        yield path
-    finally:
-        os.chdir(old)
+def ws(root: Path, material: str = "nylon") -> MaterialPaths:
+    """The workspace below ``root`` for ``material``."""
+    return MaterialPaths(material, root)
+
+
+def cli(root: Path, *args: str) -> list[str]:
+    """A stage's command line for the workspace ``root``."""
+    return ["--params", str(root / "params.yaml"), *args]
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -58,16 +62,14 @@ def tiny_workspace(tmp_path_factory: pytest.TempPathFactory, tiny_params_dict: d
 
     root = tmp_path_factory.mktemp("tiny")
     (root / "params.yaml").write_text(yaml.safe_dump(tiny_params_dict, sort_keys=False))
-    with working_directory(root):
-        acquire(parse_params(tiny_params_dict), show_progress=False)
+    acquire(parse_params(tiny_params_dict), ws(root), show_progress=False)
     return root
 
 
 @pytest.fixture
-def in_tmp(tmp_path: Path) -> Iterator[Path]:
-    """Run the test inside an empty temporary working directory."""
-    with working_directory(tmp_path):
-        yield tmp_path
+def workspace(tmp_path: Path) -> Path:
+    """An empty workspace folder (the test's own ``tmp_path``)."""
+    return tmp_path
 
 
 @pytest.fixture(scope="session")
@@ -83,21 +85,20 @@ def tiny_pipeline(tmp_path_factory: pytest.TempPathFactory, tiny_workspace: Path
     root = tmp_path_factory.mktemp("tiny_pipeline")
     shutil.copytree(tiny_workspace, root, dirs_exist_ok=True)
     params = parse_params(tiny_params_dict)
-    with working_directory(root):
-        track(params, show_progress=False)
-        resample_all(params)
-        denoise(params)
-        split(params)
+    track(params, ws(root), show_progress=False)
+    resample_all(params, ws(root))
+    denoise(params, ws(root))
+    split(params, ws(root))
     return root
 
 
 @pytest.fixture
-def pipeline_copy(tiny_pipeline: Path, in_tmp: Path) -> Path:
-    """A writable copy of :func:`tiny_pipeline`, as the working directory."""
+def pipeline_copy(tiny_pipeline: Path, workspace: Path) -> Path:
+    """A writable copy of :func:`tiny_pipeline`."""
     import shutil
 
-    shutil.copytree(tiny_pipeline, in_tmp, dirs_exist_ok=True)
-    return in_tmp
+    shutil.copytree(tiny_pipeline, workspace, dirs_exist_ok=True)
+    return workspace
 
 
 @pytest.fixture(scope="session")
@@ -109,6 +110,5 @@ def tiny_trained(tmp_path_factory: pytest.TempPathFactory, tiny_pipeline: Path, 
 
     root = tmp_path_factory.mktemp("tiny_trained")
     shutil.copytree(tiny_pipeline, root, dirs_exist_ok=True)
-    with working_directory(root):
-        train(parse_params(tiny_params_dict), show_progress=False)
+    train(parse_params(tiny_params_dict), ws(root), show_progress=False)
     return root

@@ -42,13 +42,13 @@ def _as_postgres_user() -> list[str]:
     return ["runuser", "-u", "postgres", "--"]
 
 
-def wait_for(check, timeout_s: float, what: str) -> None:  # type: ignore[no-untyped-def]
+def wait_for(check, timeout_s: float, what: str) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
             if check():
                 return
-        except Exception:  # noqa: BLE001 - not up yet
+        except Exception:
             pass
         time.sleep(0.3)
     raise TimeoutError(f"{what} did not come up within {timeout_s:.0f} s")

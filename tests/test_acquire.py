@@ -12,10 +12,11 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from conftest import cli, ws
 
 from pipeline.bench import build_bench
 from pipeline.bench.protocols import Schedule
-from pipeline.bench.recorder import record_session
+from pipeline.bench.recorder import Instrument, record_session
 from pipeline.config import parse_params
 from pipeline.contract import POWER_LOG_COLUMNS, ContractError, find_sessions, load_session
 from pipeline.stages.acquire import acquire, main
@@ -50,7 +51,8 @@ def test_identical_seeds_give_byte_identical_sessions(tmp_path: Path) -> None:
     sched = Schedule(np.array([0.0, 3.0]), np.array([5.0, 5.0]))
     for run in ("a", "b", "c"):
         seed = 11 if run != "c" else 12
-        record_session("s", "nylon", actuator, camera, sched, {}, seed, tmp_path / run / "s", tmp_path / f"t{run}")
+        record_session("s", "nylon", actuator, camera, sched, {}, seed, tmp_path / run / "s", tmp_path / f"t{run}",
+                       Instrument(log_rate_hz=10.0))
     for name in ("video.mp4", "power_log.csv", "session.json"):
         assert (tmp_path / "a/s" / name).read_bytes() == (tmp_path / "b/s" / name).read_bytes(), name
     assert (tmp_path / "a/s/video.mp4").read_bytes() != (tmp_path / "c/s/video.mp4").read_bytes()
@@ -106,47 +108,47 @@ def _break_metadata(folder: Path) -> None:
     (_break_metadata, "session.json: missing"),
 ])
 def test_recorded_source_rejects_malformed_sessions_and_keeps_previous_output(
-        tiny_workspace: Path, tiny_params_dict: dict, in_tmp: Path, breaker: Callable[[Path], None],
+        tiny_workspace: Path, tiny_params_dict: dict, workspace: Path, breaker: Callable[[Path], None],
         message: str, capsys: pytest.CaptureFixture[str]) -> None:
-    recorded = in_tmp / "recordings/nylon"
+    recorded = workspace / "recordings/nylon"
     for folder in find_sessions(tiny_workspace / "data/raw"):
         shutil.copytree(folder, recorded / folder.name)
     victim = recorded / "dwell25s"
     breaker(victim)
     before = {p: p.read_bytes() for p in recorded.rglob("*") if p.is_file()}
-    previous = in_tmp / "data/raw/nylon/earlier/keep.txt"
+    previous = workspace / "data/raw/nylon/earlier/keep.txt"
     previous.parent.mkdir(parents=True)
     previous.write_text("previous good output")
 
     params = dict(tiny_params_dict, acquire=dict(tiny_params_dict["acquire"], source="recorded",
                                                  recorded_dir="recordings"))
-    (in_tmp / "params.yaml").write_text(yaml.safe_dump(params))
-    assert main(["--quiet"]) == 2
+    (workspace / "params.yaml").write_text(yaml.safe_dump(params))
+    assert main(cli(workspace, "--quiet")) == 2
     err = capsys.readouterr().err
     assert message in err and "dwell25s" in err
     assert previous.read_text() == "previous good output"
-    assert sorted(p.name for p in (in_tmp / "data/raw").iterdir()) == ["nylon"]  # no temporary folders left
-    assert not (in_tmp / "metrics/nylon/acquire.json").exists()
+    assert sorted(p.name for p in (workspace / "data/raw").iterdir()) == ["nylon"]  # no temporary folders left
+    assert not (workspace / "metrics/nylon/acquire.json").exists()
     assert before == {p: p.read_bytes() for p in recorded.rglob("*") if p.is_file()}  # raw data untouched
 
 
-def test_recorded_source_copies_valid_sessions(tiny_workspace: Path, tiny_params_dict: dict, in_tmp: Path) -> None:
+def test_recorded_source_copies_valid_sessions(tiny_workspace: Path, tiny_params_dict: dict, workspace: Path) -> None:
     for folder in find_sessions(tiny_workspace / "data/raw"):
-        shutil.copytree(folder, in_tmp / "recordings/nylon" / folder.name)
+        shutil.copytree(folder, workspace / "recordings/nylon" / folder.name)
     params = dict(tiny_params_dict, acquire=dict(tiny_params_dict["acquire"], source="recorded",
                                                  recorded_dir="recordings"))
-    metrics = acquire(parse_params(params), show_progress=False)
+    metrics = acquire(parse_params(params), ws(workspace), show_progress=False)
     assert metrics["sessions"] == 2
-    for folder in find_sessions(in_tmp / "recordings"):
-        assert (in_tmp / "data/raw/nylon" / folder.name / "video.mp4").read_bytes() == \
+    for folder in find_sessions(workspace / "recordings"):
+        assert (workspace / "data/raw/nylon" / folder.name / "video.mp4").read_bytes() == \
             (folder / "video.mp4").read_bytes()
 
 
-def test_recorded_source_with_no_sessions_says_where_it_looked(tiny_params_dict: dict, in_tmp: Path) -> None:
+def test_recorded_source_with_no_sessions_says_where_it_looked(tiny_params_dict: dict, workspace: Path) -> None:
     params = dict(tiny_params_dict, acquire=dict(tiny_params_dict["acquire"], source="recorded",
                                                  recorded_dir="nowhere"))
     with pytest.raises(ContractError, match="nowhere/nylon: no session folders"):
-        acquire(parse_params(params), show_progress=False)
+        acquire(parse_params(params), ws(workspace), show_progress=False)
 
 
 def test_session_name_must_match_folder(tiny_workspace: Path, tmp_path: Path) -> None:

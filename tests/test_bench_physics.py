@@ -7,9 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.bench import physics
+from pipeline.bench import thermal as heat
 from pipeline.bench.characterization import compare_sources, hysteresis_width_w, staircase_loop
-from pipeline.bench.nylon import NylonActuator
+from pipeline.bench.materials import nylon
+from pipeline.bench.materials.nylon import NylonActuator
 from pipeline.bench.protocols import Schedule, characterization
 from pipeline.bench.simulate import simulate
 
@@ -31,9 +32,9 @@ def test_steady_state_matches_analytic_value_without_radiation() -> None:
     analytic = thermal.ambient_c + power / (h_total * thermal.area_m2)
     run = simulate(act, Schedule(np.array([power]), np.array([150.0])), DT, np.random.default_rng(0))
     assert run.temperature_c[-1] == pytest.approx(analytic, abs=0.05)
-    assert physics.steady_temperature_c(thermal, power) == pytest.approx(analytic, abs=1e-6)
+    assert heat.steady_temperature_c(thermal, power) == pytest.approx(analytic, abs=1e-6)
     # and the time constant is m·cp/(hA): after one time constant, 1 − 1/e of the rise
-    tau = physics.heat_capacity_j_per_k(thermal) / (h_total * thermal.area_m2)
+    tau = heat.heat_capacity_j_per_k(thermal) / (h_total * thermal.area_m2)
     k = int(round(tau / DT))
     rise = (run.temperature_c[k] - thermal.ambient_c) / (analytic - thermal.ambient_c)
     assert rise == pytest.approx(1 - np.exp(-1), abs=0.01)
@@ -45,9 +46,9 @@ def test_energy_balance_closes() -> None:
     sched = Schedule(np.array([3.0, 0.5, 4.0]), np.array([40.0, 30.0, 30.0]))
     run = simulate(act, sched, DT, np.random.default_rng(1))
     th = act.thermal
-    losses = np.array([physics.heat_loss_w(th, t, a) for t, a in zip(run.temperature_c, run.ambient_c)])
+    losses = np.array([heat.heat_loss_w(th, t, a) for t, a in zip(run.temperature_c, run.ambient_c)])
     supplied = np.sum(run.power_w) * DT
-    stored = physics.heat_capacity_j_per_k(th) * (run.final_state.temperature_c - run.temperature_c[0])
+    stored = heat.heat_capacity_j_per_k(th) * (run.final_state.temperature_c - run.temperature_c[0])
     lost = np.sum(losses) * DT
     assert supplied == pytest.approx(stored + lost, rel=1e-9)
 
@@ -55,12 +56,12 @@ def test_energy_balance_closes() -> None:
 def test_equilibrium_strain_is_monotone_and_accelerates_above_tg() -> None:
     p = NylonActuator().strain
     temps = np.linspace(0, 200, 2001)
-    strain = np.array([physics.equilibrium_strain(p, t) for t in temps])
+    strain = np.array([nylon.equilibrium_strain(p, t) for t in temps])
     assert np.all(np.diff(strain) > 0)
     slope = np.gradient(strain, temps)
     assert slope[temps > 100].mean() > 3 * slope[temps < 30].mean()
-    assert physics.equilibrium_strain(p, p.reference_c) == pytest.approx(0.0, abs=1e-12)
-    assert 0.06 <= physics.equilibrium_strain(p, 160.0) - physics.equilibrium_strain(p, 100.0) + 0.04 <= 0.14
+    assert nylon.equilibrium_strain(p, p.reference_c) == pytest.approx(0.0, abs=1e-12)
+    assert 0.06 <= nylon.equilibrium_strain(p, 160.0) - nylon.equilibrium_strain(p, 100.0) + 0.04 <= 0.14
 
 
 def _loop_width(act: NylonActuator, dwell_s: float = 30.0) -> float:
@@ -80,12 +81,12 @@ def test_hysteresis_width_positive_when_enabled_and_vanishes_when_disabled() -> 
 
 def test_play_operators_give_the_configured_branch_gap() -> None:
     p = dataclasses.replace(NylonActuator().strain, hysteresis_width_k=10.0)
-    radii = physics.play_radii(p).tolist()
+    radii = nylon.play_radii(p).tolist()
     states = [0.0] * len(radii)
-    physics.play_update(states, radii, 100.0)
-    up = physics.play_update(states, radii, 50.0)  # coming down from 100 to 50
+    nylon.play_update(states, radii, 100.0)
+    up = nylon.play_update(states, radii, 50.0)  # coming down from 100 to 50
     states = [0.0] * len(radii)
-    down = physics.play_update(states, radii, 50.0)  # going up from 0 to 50
+    down = nylon.play_update(states, radii, 50.0)  # going up from 0 to 50
     assert up - down == pytest.approx(10.0)
 
 
@@ -93,7 +94,7 @@ def test_constant_current_feeds_back_while_constant_power_holds_temperature() ->
     act = NylonActuator()
     runs = compare_sources(act, 2.0, 120.0, DT, seed=3)
     final = runs.groupby("source").last()
-    cp_analytic = physics.steady_temperature_c(act.thermal, 2.0)
+    cp_analytic = heat.steady_temperature_c(act.thermal, 2.0)
     assert final.loc["constant power", "temperature_c"] == pytest.approx(cp_analytic, abs=0.5)
     cp_power = runs[runs.source == "constant power"].power_w
     assert cp_power.std() < 0.01 * 2.0  # holds its power through the resistance change
@@ -108,7 +109,7 @@ def test_constant_current_runs_away_past_the_critical_current() -> None:
     act = dataclasses.replace(base, electrical=dataclasses.replace(base.electrical, contact_drop=0.0))
     from pipeline.bench.sources import ConstantCurrentSource
 
-    loss_slope = physics.heat_loss_w(act.thermal, act.thermal.damage_c, act.thermal.ambient_c) / (
+    loss_slope = heat.heat_loss_w(act.thermal, act.thermal.damage_c, act.thermal.ambient_c) / (
         act.thermal.damage_c - act.thermal.ambient_c)
     critical = np.sqrt(loss_slope / (act.electrical.r0_ohm * act.electrical.alpha_per_k))
     run = simulate(act, Schedule(np.array([1.3 * critical]), np.array([120.0])), DT, np.random.default_rng(4),

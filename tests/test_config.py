@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.bench import build_bench
+from pipeline.bench import BenchError, build_bench
 from pipeline.config import ConfigError, load_params, parse_params, profile
 from pipeline.experiment import tracking_uri
 
@@ -55,11 +55,11 @@ def test_tiny_profile_merges_onto_defaults() -> None:
 def test_bench_overrides_are_applied_and_unknown_keys_named() -> None:
     actuator, camera = build_bench("nylon", {"strain.hysteresis_width_k": 3}, {"read_noise_dn": 0.5})
     assert actuator.strain.hysteresis_width_k == 3.0 and camera.read_noise_dn == 0.5
-    with pytest.raises(ValueError, match="unknown bench parameter 'strain.hysteresis'"):
+    with pytest.raises(BenchError, match="unknown bench parameter 'strain.hysteresis'"):
         build_bench("nylon", {"strain.hysteresis": 3})
-    with pytest.raises(ValueError, match="expected a float"):
+    with pytest.raises(BenchError, match="expected a float"):
         build_bench("nylon", {"thermal.emissivity": "shiny"})
-    with pytest.raises(ValueError, match="unknown material 'steel'"):
+    with pytest.raises(BenchError, match="unknown material 'steel'"):
         build_bench("steel")
 
 

@@ -8,13 +8,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import cli, ws
 
 from pipeline.config import parse_params
 from pipeline.dataset import DATASET_COLUMNS, DatasetError, read_dataset
-from pipeline.stages.denoise import SEGMENT_COLUMNS, denoise
+from pipeline.fit import SEGMENT_COLUMNS
+from pipeline.stages.denoise import denoise
 from pipeline.stages.denoise import main as denoise_main
-from pipeline.stages.split import split
 from pipeline.stages.split import main as split_main
+from pipeline.stages.split import split
 
 SERIES = Path("data/interim/nylon/timeseries")
 
@@ -55,38 +57,37 @@ def test_dataset_schema_and_split(tiny_pipeline: Path, tiny_params) -> None:
 def test_split_is_deterministic_for_a_seed_and_changes_with_it(pipeline_copy: Path, tiny_params_dict: dict) -> None:
     def ids(seed: int) -> list[str]:
         params = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], seed=seed))
-        split(parse_params(params))
-        return read_dataset("data/processed/nylon/dataset/val.parquet").context.sample_id.tolist()
+        split(parse_params(params), ws(pipeline_copy))
+        return read_dataset(pipeline_copy / "data/processed/nylon/dataset/val.parquet").context.sample_id.tolist()
 
     assert ids(42) == ids(42)
     assert any(ids(s) != ids(42) for s in (1, 2, 3))
 
 
 def test_split_refuses_impossible_stratification(pipeline_copy: Path, tiny_params_dict: dict) -> None:
-    segments = pd.read_parquet("data/processed/nylon/denoise/segments.parquet")
+    path = pipeline_copy / "data/processed/nylon/denoise/segments.parquet"
+    segments = pd.read_parquet(path)
     segments.loc[segments.index[1:], "dwell_s"] = 99.0  # leaves a stratum of one
-    segments.to_parquet("data/processed/nylon/denoise/segments.parquet")
-    from pipeline.stages._cli import StageError
-
-    with pytest.raises(StageError, match="set split.stratify: false"):
-        split(parse_params(tiny_params_dict))
+    segments.to_parquet(path)
+    with pytest.raises(DatasetError, match="set split.stratify: false"):
+        split(parse_params(tiny_params_dict), ws(pipeline_copy))
     params = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], stratify=False))
-    assert split(parse_params(params))["val"] == 12
+    assert split(parse_params(params), ws(pipeline_copy))["val"] == 12
 
 
-def _rewrite(name: str, edit) -> None:
-    path = SERIES / f"{name}.parquet"
+def _rewrite(root: Path, name: str, edit) -> None:
+    path = root / SERIES / f"{name}.parquet"
     series = pd.read_parquet(path)
     edit(series).to_parquet(path, index=False)
 
 
 def test_empty_session_is_reported_by_file(pipeline_copy: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    _rewrite("dwell15s", lambda s: s.iloc[:0])
-    before = Path("data/processed/nylon/denoise/segments.parquet").read_bytes()
-    assert denoise_main([]) == 2
+    _rewrite(pipeline_copy, "dwell15s", lambda s: s.iloc[:0])
+    before = (pipeline_copy / "data/processed/nylon/denoise/segments.parquet").read_bytes()
+    assert denoise_main(cli(pipeline_copy)) == 2
     err = capsys.readouterr().err
     assert "dwell15s.parquet: the session's time series is empty" in err
-    assert Path("data/processed/nylon/denoise/segments.parquet").read_bytes() == before
+    assert (pipeline_copy / "data/processed/nylon/denoise/segments.parquet").read_bytes() == before
 
 
 def test_nan_gaps_reject_their_transitions_and_fail_past_the_share(pipeline_copy: Path, tiny_params_dict: dict,
@@ -97,19 +98,19 @@ def test_nan_gaps_reject_their_transitions_and_fail_past_the_share(pipeline_copy
         series.loc[holes, "valid"] = False
         return series
 
-    _rewrite("dwell25s", gap)
-    assert denoise_main([]) == 2  # 4 of 40 rejected is above the tiny profile's 5 %
+    _rewrite(pipeline_copy, "dwell25s", gap)
+    assert denoise_main(cli(pipeline_copy)) == 2  # 4 of 40 rejected is above the tiny profile's 5 %
     err = capsys.readouterr().err
     assert "dwell25s/" in err and "too many missing samples" in err and "denoise.max_rejected_fraction" in err
     params = dict(tiny_params_dict, denoise=dict(tiny_params_dict["denoise"], max_rejected_fraction=0.2))
-    metrics = denoise(parse_params(params))
+    metrics = denoise(parse_params(params), ws(pipeline_copy))
     assert list(metrics["rejected_by_reason"]) == ["too many missing samples"]
     assert metrics["rejected_by_reason"]["too many missing samples"] >= 3
 
 
 def test_session_with_constant_power_is_named_in_a_warning(pipeline_copy: Path, tiny_params) -> None:
-    _rewrite("dwell15s", lambda s: s.assign(set_power_w=1.0))
-    metrics = denoise(tiny_params)
+    _rewrite(pipeline_copy, "dwell15s", lambda s: s.assign(set_power_w=1.0))
+    metrics = denoise(tiny_params, ws(pipeline_copy))
     assert metrics["transitions"] == 20
     assert metrics["warnings"] == ["dwell15s: the set power never changes, so the session has no transitions"]
 
@@ -120,17 +121,17 @@ def test_a_very_short_step_is_rejected_with_too_few_points(pipeline_copy: Path, 
         series.loc[at, "set_power_w"] = 3.0
         return series
 
-    _rewrite("dwell25s", blip)
+    _rewrite(pipeline_copy, "dwell25s", blip)
     params = dict(tiny_params_dict, denoise=dict(tiny_params_dict["denoise"], max_rejected_fraction=0.5))
-    metrics = denoise(parse_params(params))
+    metrics = denoise(parse_params(params), ws(pipeline_copy))
     assert metrics["rejected_by_reason"].get("too few points") == 1
 
 
 def test_split_without_segments_and_bad_dataset(pipeline_copy: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    Path("data/processed/nylon/denoise/segments.parquet").unlink()
-    assert split_main([]) == 2
+    (pipeline_copy / "data/processed/nylon/denoise/segments.parquet").unlink()
+    assert split_main(cli(pipeline_copy)) == 2
     assert "segments.parquet: missing (run the denoise stage first)" in capsys.readouterr().err
-    bad = Path("bad.parquet")
+    bad = pipeline_copy / "bad.parquet"
     pd.DataFrame({"x": [1]}).to_parquet(bad)
     with pytest.raises(DatasetError, match="missing columns"):
         read_dataset(bad)

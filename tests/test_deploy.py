@@ -15,20 +15,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from conftest import REPO, working_directory
+from conftest import REPO, ws
 
 pyvisa = pytest.importorskip("pyvisa")
 SIM_LIBRARY = f"{REPO / 'tests' / 'instruments' / 'supplies.yaml'}@sim"
 PROFILES = REPO / "pipeline" / "deploy" / "profiles"
 
 
-def load_runner(bundle: Path):  # type: ignore[no-untyped-def]
+def load_runner(bundle: Path):
     """Import a bundle's runner.py by path, as a user's script would run it."""
     spec = importlib.util.spec_from_file_location(f"runner_{abs(hash(bundle))}", bundle / "runner.py")
-    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # dataclasses look their module up while the file executes
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    spec.loader.exec_module(module)
     return module
 
 
@@ -45,8 +44,7 @@ def deployed(tmp_path_factory: pytest.TempPathFactory, tiny_trained: Path, tiny_
     shutil.copytree(tiny_trained, root, dirs_exist_ok=True)
     meta = json.loads((root / "models" / "nylon" / "metadata.json").read_text())
     mlflow.MlflowClient().set_registered_model_alias(meta["registered_model"], "champion", meta["registered_version"])
-    with working_directory(root):
-        out = deploy(parse_params(tiny_params_dict))
+    out = deploy(parse_params(tiny_params_dict), ws(root))
     assert out["alias"] == "champion" and not out["forced"]
     alone = tmp_path_factory.mktemp("bundle_alone") / "nylon"
     shutil.copytree(root / "models" / "deployed" / "nylon", alone)
@@ -54,12 +52,12 @@ def deployed(tmp_path_factory: pytest.TempPathFactory, tiny_trained: Path, tiny_
 
 
 @pytest.fixture(scope="session")
-def runner(deployed: Path):  # type: ignore[no-untyped-def]
+def runner(deployed: Path):
     return load_runner(deployed)
 
 
 @pytest.fixture
-def bundle(runner, deployed: Path):  # type: ignore[no-untyped-def]
+def bundle(runner, deployed: Path):
     return runner.Bundle.load(deployed)
 
 
@@ -76,10 +74,10 @@ class FakeClock:
         self.t += max(seconds, 0.0)
 
 
-def sim_driver(runner, resource: str, profile: str, clock: FakeClock, wrap=None):  # type: ignore[no-untyped-def]
+def sim_driver(runner, resource: str, profile: str, clock: FakeClock, wrap=None):
     rm = pyvisa.ResourceManager(SIM_LIBRARY)
 
-    def opener(name: str):  # type: ignore[no-untyped-def]
+    def opener(name: str):
         inst = rm.open_resource(name)
         return wrap(inst) if wrap else inst
 
@@ -88,7 +86,7 @@ def sim_driver(runner, resource: str, profile: str, clock: FakeClock, wrap=None)
     return driver, rm
 
 
-def exchange(log) -> list[str]:  # type: ignore[no-untyped-def]
+def exchange(log) -> list[str]:
     return [r["detail"] for r in log.rows if r["event"] in ("write", "query")]
 
 
@@ -130,7 +128,8 @@ def test_a_modified_bundle_file_is_refused(runner, deployed: Path, tmp_path: Pat
 def test_dry_run_works_from_the_bundle_folder_alone(deployed: Path, tmp_path: Path) -> None:
     """``pipeline`` is made unimportable: the bundle must not need the repository."""
     code = ("import runpy, sys; sys.modules['pipeline'] = None; "
-            f"sys.argv = ['runner.py', '--targets', '3.0:30,1.0:40', '--force', '--log', {str(tmp_path / 'log.csv')!r}]; "
+            "sys.argv = ['runner.py', '--targets', '3.0:30,1.0:40', '--force', '--log', "
+            f"{str(tmp_path / 'log.csv')!r}]; "
             f"runpy.run_path({str(deployed / 'runner.py')!r}, run_name='__main__')")
     done = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
@@ -141,17 +140,16 @@ def test_dry_run_works_from_the_bundle_folder_alone(deployed: Path, tmp_path: Pa
 def test_deploy_refuses_an_unpromoted_version_unless_forced(tiny_trained: Path, tiny_params_dict: dict,
                                                             tmp_path: Path) -> None:
     from pipeline.config import deep_merge, parse_params
-    from pipeline.stages._cli import StageError
+    from pipeline.model.artifact import ArtifactError
     from pipeline.stages.deploy import deploy
 
     shutil.copytree(tiny_trained, tmp_path, dirs_exist_ok=True)
-    strict = deep_merge(tiny_params_dict, {"deploy": {"alias": "never-promoted", "force": False,
+    strict = deep_merge(tiny_params_dict, {"deploy": {"registry": {"alias": "never-promoted", "force": False},
                                                       "target": "out/{material}"}})
-    with working_directory(tmp_path):
-        with pytest.raises(StageError, match="no version of 'controller-nylon' carries the alias 'never-promoted'"):
-            deploy(parse_params(strict))
-        assert not (tmp_path / "out").exists()
-        out = deploy(parse_params(deep_merge(strict, {"deploy": {"force": True}})))
+    with pytest.raises(ArtifactError, match="no version of 'controller-nylon' carries the alias 'never-promoted'"):
+        deploy(parse_params(strict), ws(tmp_path))
+    assert not (tmp_path / "out").exists()
+    out = deploy(parse_params(deep_merge(strict, {"deploy": {"registry": {"force": True}}})), ws(tmp_path))
     assert out["forced"] and out["alias"] == "candidate"
     assert json.loads((tmp_path / "out" / "nylon" / "bundle.json").read_text())["forced"] is True
     forced = load_runner(tmp_path / "out" / "nylon")
@@ -249,7 +247,7 @@ def test_software_constant_power_loop_sets_v_from_the_measured_resistance(runner
 class Failing:
     """A resource proxy that breaks after ``after`` queries: raising ``exc`` from every later query."""
 
-    def __init__(self, inst, after: int, exc: Exception) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, inst, after: int, exc: Exception) -> None:
         self.inst, self.after, self.exc, self.queries = inst, after, exc, 0
 
     def query(self, command: str) -> str:
@@ -258,10 +256,10 @@ class Failing:
             raise self.exc
         return self.inst.query(command)
 
-    def __getattr__(self, name: str):  # type: ignore[no-untyped-def]
+    def __getattr__(self, name: str):
         return getattr(self.inst, name)
 
-    def __setattr__(self, name: str, value) -> None:  # type: ignore[no-untyped-def]
+    def __setattr__(self, name: str, value) -> None:
         if name in ("inst", "after", "exc", "queries"):
             object.__setattr__(self, name, value)
         else:
@@ -296,7 +294,7 @@ def test_watchdog_stops_and_switches_off_when_the_instrument_stops_answering(run
     clock = FakeClock()
     proxies = []
 
-    def wrap(inst):  # type: ignore[no-untyped-def]
+    def wrap(inst):
         proxies.append(Failing(inst, after=9, exc=errors.VisaIOError(constants.StatusCode.error_timeout)))
         return proxies[-1]
 
@@ -322,7 +320,7 @@ def test_output_is_switched_off_on_sigterm_and_ctrl_c(deployed: Path, tmp_path: 
     while time.monotonic() < deadline and not (log.exists() and "measure" in log.read_text()):
         time.sleep(0.1)
     proc.send_signal(how)
-    out, err = proc.communicate(timeout=30)
+    _out, err = proc.communicate(timeout=30)
     assert proc.returncode == 130, err
     rows = list(csv.DictReader(log.open()))
     commands = [r["detail"] for r in rows if r["event"] in ("write", "query")]

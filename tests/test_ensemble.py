@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+import keras
 import numpy as np
 import pandas as pd
 import pytest
+import tensorflow as tf
 
-keras = pytest.importorskip("keras")
-import tensorflow as tf  # noqa: E402
-
-from pipeline.model.ensemble import (bootstrap_counts, bootstrap_mse, build_ensemble, draw_l2,  # noqa: E402
-                                     export_arrays, train_ensemble)
-from pipeline.model.numpy_ensemble import NumpyEnsemble, plan, tau_predict  # noqa: E402
-from pipeline.model.tau_model import TauModel  # noqa: E402
+from pipeline.model.ensemble import (
+    bootstrap_counts,
+    bootstrap_mse,
+    build_ensemble,
+    draw_l2,
+    export_arrays,
+    train_ensemble,
+)
+from pipeline.model.numpy_ensemble import NumpyEnsemble, plan, tau_predict
+from pipeline.model.tau_model import TauModel
 
 WIDTHS = (16, 8, 8)
 
@@ -44,7 +49,8 @@ def test_one_member_trained_alone_matches_its_slice_of_the_stack() -> None:
 
     alone = keras.Sequential([keras.Input((x.shape[1],)),
                               keras.layers.Normalization(mean=x.mean(0), variance=x.var(0))]
-                             + [keras.layers.Dense(w, activation="relu", kernel_regularizer=keras.regularizers.L2(l2[k]))
+                             + [keras.layers.Dense(w, activation="relu",
+                                                   kernel_regularizer=keras.regularizers.L2(l2[k]))
                                 for w in WIDTHS]
                              + [keras.layers.Dense(1, kernel_regularizer=keras.regularizers.L2(l2[k])),
                                 keras.layers.Rescaling(scale=float(y.std()), offset=float(y.mean()))])

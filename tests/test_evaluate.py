@@ -10,12 +10,13 @@ import mlflow
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import ws
 
 from pipeline.bench import build_bench
-from pipeline.config import parse_params
+from pipeline.config import TrackSection, parse_params
 from pipeline.control.baselines import BranchInverse, StaticInverse
 from pipeline.control.evaluation import Target, aggregate, precondition, run_power, trajectory_metrics
-from pipeline.vision.tracking import TrackerSettings
+from pipeline.model.artifact import ControllerArtifact
 
 
 def test_metrics_on_synthetic_runs_with_known_offset_and_spread() -> None:
@@ -62,7 +63,7 @@ def test_camera_measurement_agrees_with_the_bench(tiny_params) -> None:
     seeds = np.random.SeedSequence(5).spawn(3)
     pre = precondition(actuator, target, 3, 20.0, 1 / 30, seeds)
     times = np.linspace(0, 10, 100)
-    settings = TrackerSettings(subpixel="gaussian")
+    settings = TrackSection(subpixel="gaussian")
     run_seeds = np.random.SeedSequence(6).spawn(3)
     direct = run_power(actuator, camera, pre, 3.0, 10.0, times, run_seeds, "direct", settings)
     camera_runs = run_power(actuator, camera, pre, 3.0, 10.0, times, run_seeds, "camera", settings)
@@ -71,9 +72,9 @@ def test_camera_measurement_agrees_with_the_bench(tiny_params) -> None:
 
 
 @pytest.fixture
-def evaluated_copy(tiny_trained: Path, in_tmp: Path) -> Path:
-    shutil.copytree(tiny_trained, in_tmp, dirs_exist_ok=True)
-    return in_tmp
+def evaluated_copy(tiny_trained: Path, workspace: Path) -> Path:
+    shutil.copytree(tiny_trained, workspace, dirs_exist_ok=True)
+    return workspace
 
 
 def _params(base: dict, **evaluate) -> object:
@@ -92,24 +93,24 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
 
     before = champion()  # other tests may have promoted a version in the shared store
     metrics = evaluate(_params(tiny_params_dict, gate={"max_ratio": 1.5, "max_rmse_fraction": 1e-6}),
-                       show_progress=False)
+                       ws(evaluated_copy), show_progress=False)
     for key in ("rmse_mm", "spread_mm", "ratio", "final_error_mm", "stroke_mm", "baseline_static_rmse_mm",
                 "baseline_branch_rmse_mm", "inference_ms"):
         assert np.isfinite(metrics[key]), key
     assert metrics["evaluated_targets"] + metrics["outside_envelope_targets"] == 6
     assert metrics["inference_ms"] < 100
     assert not metrics["gate_passed"] and any("× stroke" in f for f in metrics["gate_failures"])
-    assert json.loads(Path("metrics/nylon/evaluate.json").read_text())["rmse_mm"] == metrics["rmse_mm"]
-    verdict = json.loads(Path("data/processed/nylon/evaluate/verdict.json").read_text())
+    assert json.loads((evaluated_copy / "metrics/nylon/evaluate.json").read_text())["rmse_mm"] == metrics["rmse_mm"]
+    verdict = json.loads((evaluated_copy / "data/processed/nylon/evaluate/verdict.json").read_text())
     assert verdict["gate_passed"] is False and verdict["gate_failures"] == metrics["gate_failures"]
-    table = pd.read_parquet("data/processed/nylon/evaluate/targets.parquet")
+    table = pd.read_parquet(evaluated_copy / "data/processed/nylon/evaluate/targets.parquet")
     assert len(table) == 6 and {"ensemble_rmse_mm", "static_power_w", "branch_spread_mm"} <= set(table.columns)
-    runs = pd.read_parquet("data/processed/nylon/evaluate/runs.parquet")
+    runs = pd.read_parquet(evaluated_copy / "data/processed/nylon/evaluate/runs.parquet")
     assert set(runs.controller) == {"ensemble", "static", "branch"} and set(runs.run) == set(range(5))
     for png in ("fig5b_members.png", "fig5c_runs.png", "error_per_target.png"):
-        assert Path("plots/nylon/evaluate", png).stat().st_size > 10_000
+        assert (evaluated_copy / "plots/nylon/evaluate" / png).stat().st_size > 10_000
     client = mlflow.MlflowClient()
-    run_id = json.loads(Path("models/nylon/metadata.json").read_text())["mlflow_run_id"]
+    run_id = json.loads((evaluated_copy / "models/nylon/metadata.json").read_text())["mlflow_run_id"]
     run = client.get_run(run_id)
     assert run.data.metrics["evaluate_rmse_mm"] == pytest.approx(metrics["rmse_mm"])
     assert run.data.tags["evaluate_gate"].startswith("failed")
@@ -126,8 +127,8 @@ def test_gate_pass_promotes_the_evaluated_version(evaluated_copy: Path, tiny_par
     except mlflow.exceptions.MlflowException:
         before = None
     monkeypatch.setattr(stage, "gate", lambda metrics, cfg: [])
-    metrics = stage.evaluate(_params(tiny_params_dict), show_progress=False)
-    version = json.loads(Path("models/nylon/metadata.json").read_text())["registered_version"]
+    metrics = stage.evaluate(_params(tiny_params_dict), ws(evaluated_copy), show_progress=False)
+    version = json.loads((evaluated_copy / "models/nylon/metadata.json").read_text())["registered_version"]
     assert metrics["gate_passed"] and metrics["evaluated_version"] == version
     champion = mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "champion")
     assert str(champion.version) == version
@@ -141,12 +142,13 @@ def test_a_target_outside_the_envelope_is_reported_not_extrapolated(evaluated_co
                                                                     tiny_params_dict: dict) -> None:
     import pipeline.stages.evaluate as stage
 
-    env = json.loads(Path("models/nylon/envelope.json").read_text())
+    env = json.loads((evaluated_copy / "models/nylon/envelope.json").read_text())
     far = Target("far", "off-grid", 0.0, 0.0, env["displacement_mm"][1] + 3.0, 15.0)
-    folder, ensemble, tau, env, meta = stage.load_model("nylon")
-    job = {"material": "nylon", "overrides": {}, "camera": {}, "arrays": dict(np.load(folder / "ensemble.npz")),
-           "tau": tau, "points": env["points"], "runs": 2, "precondition_s": 10.0, "seed": 1, "static": None,
-           "branch": None, "measure": "direct", "tracker": {}, "displacement_range": env["displacement_mm"],
+    controller = ControllerArtifact.load(evaluated_copy / "models/nylon")
+    job = {"material": "nylon", "plugin": None, "overrides": {}, "camera": {}, "arrays": controller.arrays,
+           "tau": controller.tau, "points": env["points"], "runs": 2, "precondition_s": 10.0, "seed": 1,
+           "static": None, "branch": None, "measure": "direct", "tracker": TrackSection(),
+           "displacement_range": env["displacement_mm"],
            "margin_mm": 0.1, "power_range": env["power_w"], "target": far, "index": 0}
     result = stage._evaluate_target(job, None)
     assert result["status"].startswith("outside the training envelope")

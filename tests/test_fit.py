@@ -6,8 +6,19 @@ import numpy as np
 import pytest
 from scipy.optimize import curve_fit
 
-from pipeline.fit import (REJECT_FEW_POINTS, REJECT_FLAT, REJECT_MISSING, REJECT_NOT_MONOTONE, REJECT_REVERSED,
-                          REJECT_TAU_BOUND, FitSettings, Segment, exponential, fit_segments, split_transitions)
+from pipeline.config import DenoiseSection
+from pipeline.fit import (
+    REJECT_FEW_POINTS,
+    REJECT_FLAT,
+    REJECT_MISSING,
+    REJECT_NOT_MONOTONE,
+    REJECT_REVERSED,
+    REJECT_TAU_BOUND,
+    Segment,
+    exponential,
+    fit_segments,
+    split_transitions,
+)
 
 RATE = 10.0
 NOISE_MM = 0.004  # the tracking noise measured on the bench videos (0.03 px at 0.125 mm/px, plus compression)
@@ -26,7 +37,7 @@ def test_tau_and_df_are_recovered_within_the_promised_accuracy() -> None:
     cases = [(0.3, 7.0, 9.0, 40.0), (7.0, 0.5, 8.0, 40.0), (2.0, 2.6, 5.0, 20.0), (5.0, 4.2, 12.0, 30.0),
              (0.0, 3.0, 15.0, 40.0), (6.0, 5.5, 3.0, 20.0)]
     segments = [synthetic(*c, rng) for c in cases for _ in range(20)]
-    results = fit_segments(segments)
+    results = fit_segments(segments, DenoiseSection())
     for (di, df, tau, _), chunk in zip(cases, np.array_split(np.array(results, dtype=object), len(cases))):
         stroke = abs(df - di)
         for res in chunk:
@@ -42,7 +53,7 @@ def test_tau_and_df_are_recovered_within_the_promised_accuracy() -> None:
 def test_matches_an_independent_curve_fit() -> None:
     rng = np.random.default_rng(1)
     seg = synthetic(1.0, 4.0, 7.0, 30.0, rng, noise=0.02)
-    res = fit_segments([seg], FitSettings(max_delay_s=0.0))[0]  # the paper's model
+    res = fit_segments([seg], DenoiseSection(max_delay_s=0.0))[0]  # the paper's model
     ref, _ = curve_fit(lambda t, a, b, c: exponential(t, a, b, c), seg.t, seg.y, p0=[1, 4, 7])
     np.testing.assert_allclose([res.di, res.df, res.tau], ref, rtol=1e-6, atol=1e-8)
 
@@ -52,7 +63,7 @@ def test_start_time_is_the_power_step_not_the_first_sample() -> None:
     seg = synthetic(0.0, 5.0, 6.0, 30.0, rng)
     # drop the first 2 s of samples (e.g. missing frames): t still counts from the step, so τ is unchanged
     seg.y[:20] = np.nan
-    res = fit_segments([seg], FitSettings(min_valid_fraction=0.5, max_delay_s=0.0))[0]
+    res = fit_segments([seg], DenoiseSection(min_valid_fraction=0.5, max_delay_s=0.0))[0]
     assert res.status == "ok" and res.tau == pytest.approx(6.0, rel=0.02) and res.di == pytest.approx(0.0, abs=0.02)
 
 
@@ -63,10 +74,10 @@ def test_dead_time_is_recovered_and_keeps_di_at_the_real_start() -> None:
     for _ in range(10):
         y = exponential(t, 0.5, 6.0, 8.0, delay=1.5) + rng.normal(0, NOISE_MM, len(t))
         segments.append(Segment("s", 0, 0.0, t, y, 0.0, 4.0))
-    for res in fit_segments(segments):
+    for res in fit_segments(segments, DenoiseSection()):
         assert res.delay == pytest.approx(1.5, abs=0.05) and res.tau == pytest.approx(8.0, rel=0.02)
         assert res.di == pytest.approx(0.5, abs=0.01)
-    paper = fit_segments(segments[:1], FitSettings(max_delay_s=0.0))[0]
+    paper = fit_segments(segments[:1], DenoiseSection(max_delay_s=0.0))[0]
     assert paper.di < 0.5 - 0.3  # without a dead time the fitted start overshoots the real one
 
 
@@ -80,7 +91,7 @@ def test_rejections_name_their_reason() -> None:
     wobbly = synthetic(1.0, 1.4, 5.0, 30.0, rng)
     wobbly.y = wobbly.y + 0.5 * np.sin(np.arange(len(wobbly.y)) / 8)
     slow = synthetic(1.0, 3.0, 400.0, 20.0, rng, noise=0.0005)
-    results = fit_segments([flat, reversed_, few, gaps, wobbly, slow])
+    results = fit_segments([flat, reversed_, few, gaps, wobbly, slow], DenoiseSection())
     reasons = [r.reason.split(" (")[0] for r in results]
     assert reasons == [REJECT_FLAT, REJECT_REVERSED, REJECT_FEW_POINTS, REJECT_MISSING, REJECT_NOT_MONOTONE,
                        REJECT_TAU_BOUND]

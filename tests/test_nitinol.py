@@ -10,12 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import SHARED, cli, ws
 
-from conftest import SHARED, working_directory
-from pipeline.bench import build_bench
-from pipeline.bench import sma
+from pipeline.bench import build_bench, sma
 from pipeline.bench.calibrate_nitinol import REFERENCE_DIR, calibrate, load_cycles, rms_by_load
-from pipeline.bench.nitinol import NitinolActuator, TransformationParams
+from pipeline.bench.materials.nitinol import NitinolActuator, TransformationParams
 from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import simulate
 from pipeline.config import parse_params
@@ -74,7 +73,7 @@ def test_transformation_temperatures_rise_with_stress_and_heating_lags_cooling()
 
 def test_minor_loop_inside_the_hysteresis_gap_does_not_move_the_wire() -> None:
     temps = sma.transformation_temperatures(TransformationParams(), 100.0)
-    m_f, m_s, a_s, a_f = temps
+    _m_f, m_s, a_s, a_f = temps
     state = sma.Transformation(1.0, False, 20.0, 1.0)
     path = np.linspace(20.0, a_s + 0.5 * (a_f - a_s), 200)  # heat half way through M→A
     for prev, t in zip(path[:-1], path[1:]):
@@ -138,13 +137,13 @@ def nitinol_trained(tmp_path_factory: pytest.TempPathFactory, tiny_trained: Path
     client.set_registered_model_alias(meta["registered_model"], "champion", meta["registered_version"])
     nylon_versions = sorted(str(v.version) for v in client.search_model_versions("name='controller-nylon'"))
     params = parse_params(tiny_params_dict, material="nitinol")
-    with working_directory(root):
-        acquire(params, show_progress=False)
-        track(params, show_progress=False)
-        resample_all(params)
-        denoise(params)
-        split(params)
-        finetune(params, show_progress=False)
+    paths = ws(root, "nitinol")
+    acquire(params, paths, show_progress=False)
+    track(params, paths, show_progress=False)
+    resample_all(params, paths)
+    denoise(params, paths)
+    split(params, paths)
+    finetune(params, paths, show_progress=False)
     assert {p.name: p.read_bytes() for p in (root / "models" / "nylon").iterdir()} == nylon_before
     assert sorted(str(v.version) for v in client.search_model_versions("name='controller-nylon'")) == nylon_versions
     assert str(client.get_model_version_by_alias("controller-nylon", "champion").version) == meta["registered_version"]
@@ -212,29 +211,29 @@ def test_the_keras_warm_start_holds_the_same_arrays(tiny_trained: Path) -> None:
 def test_finetune_refuses_without_a_promoted_source(nitinol_trained: Path, tiny_params_dict: dict,
                                                     tmp_path: Path) -> None:
     from pipeline.config import deep_merge
-    from pipeline.stages._cli import StageError
+    from pipeline.model.artifact import ArtifactError
     from pipeline.stages.finetune import finetune
 
     shutil.copytree(nitinol_trained, tmp_path, dirs_exist_ok=True)  # nitinol's dataset is there: only the source lacks
-    strict = deep_merge(tiny_params_dict, {"finetune": {"source_alias": "never-promoted", "force": False}})
+    strict = deep_merge(tiny_params_dict, {"finetune": {"source": {"alias": "never-promoted", "force": False}}})
     before = {str(p.relative_to(tmp_path)): p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
-    with working_directory(tmp_path), pytest.raises(StageError, match="set finetune.force: true"):
-        finetune(parse_params(strict, material="nitinol"), show_progress=False)
+    with pytest.raises(ArtifactError, match="set finetune.source.force: true"):
+        finetune(parse_params(strict, material="nitinol"), ws(tmp_path, "nitinol"), show_progress=False)
     after = {str(p.relative_to(tmp_path)): p.stat().st_mtime_ns for p in tmp_path.rglob("*") if p.is_file()}
     assert after == before  # nothing written, nothing touched
 
 
-def test_transfer_report_without_its_inputs_says_so_and_writes_nothing(tiny_params_dict: dict, in_tmp: Path,
+def test_transfer_report_without_its_inputs_says_so_and_writes_nothing(tiny_params_dict: dict, workspace: Path,
                                                                        capsys: pytest.CaptureFixture[str]) -> None:
     import yaml
 
     from pipeline.stages.transfer_report import main
 
-    Path("params.yaml").write_text(yaml.safe_dump(tiny_params_dict))
-    assert main(["--material", "nitinol"]) == 2
+    (workspace / "params.yaml").write_text(yaml.safe_dump(tiny_params_dict))
+    assert main(cli(workspace, "--material", "nitinol")) == 2
     err = capsys.readouterr().err
     assert "run the finetune and evaluate stages for nitinol first" in err and "nothing was written" in err
-    assert not Path("metrics").exists()
+    assert not (workspace / "metrics").exists()
 
 
 def test_material_sections_override_the_shared_ones(tiny_params_dict: dict) -> None:

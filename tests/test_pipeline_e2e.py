@@ -106,12 +106,15 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(reproduced: Path) -> No
     assert "Data and pipelines are up to date" in again.stdout
 
     shown = _dvc(clone, "metrics", "show", "--json")
+    table = _dvc(clone, "metrics", "show")  # the headline numbers: one short row per material
+    assert table.returncode == 0 and max(len(line) for line in table.stdout.splitlines()) <= 120, table.stdout
+    assert {"metrics/nylon.json", "metrics/nitinol.json"} <= {line.split()[0] for line in table.stdout.splitlines()}
     import mlflow
 
     client = mlflow.MlflowClient(f"sqlite:///{clone / 'mlflow.db'}")
     assert str(client.get_model_version_by_alias("controller-nylon", "candidate").version) == "1"
     assert str(client.get_model_version_by_alias("controller-nitinol", "candidate").version) == "1"
-    assert shown.returncode == 0 and "hysteresis_w" in shown.stdout
+    assert shown.returncode == 0 and "rmse_mm" in shown.stdout and "gate" in shown.stdout
 
 
 @pytest.mark.parametrize("notebook", sorted(p.name for p in (REPO / "notebooks").glob("*.ipynb")))
@@ -175,6 +178,8 @@ def test_queued_sweep_logs_to_the_repository_store(reproduced: Path) -> None:
     assert float(runs[0].data.params["l2_mean"]) == pytest.approx(0.0012)
     shown = _dvc(reproduced, "exp", "show", "--json")
     assert shown.returncode == 0 and "l2-sweep" in shown.stdout
+    compared = _dvc(reproduced, "exp", "show", "--only-changed", "--md")
+    assert compared.returncode == 0 and "l2-sweep" in compared.stdout and "train.l2_mean" in compared.stdout
 
 
 def test_mlflow_ui_shows_the_ensemble_and_the_champion_in_a_real_browser(reproduced: Path, tmp_path: Path) -> None:

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from conftest import cli, ws
 
 from pipeline.contract import load_session
 from pipeline.resampling import TIMESERIES_COLUMNS, CoverageError, gap_mask, hold, resample
@@ -75,24 +76,24 @@ def test_a_power_log_that_does_not_cover_the_video_is_refused() -> None:
 
 
 def test_stage_end_to_end_and_failure_keeps_previous_output(tiny_workspace: Path, tiny_params_dict: dict,
-                                                            tiny_params, in_tmp: Path,
+                                                            tiny_params, workspace: Path,
                                                             capsys: pytest.CaptureFixture[str]) -> None:
-    shutil.copytree(tiny_workspace / "data", in_tmp / "data")
-    (in_tmp / "params.yaml").write_text(yaml.safe_dump(tiny_params_dict))
-    track(tiny_params, show_progress=False)
-    metrics = resample_all(tiny_params)
+    shutil.copytree(tiny_workspace / "data", workspace / "data")
+    (workspace / "params.yaml").write_text(yaml.safe_dump(tiny_params_dict))
+    track(tiny_params, ws(workspace), show_progress=False)
+    metrics = resample_all(tiny_params, ws(workspace))
     for name, info in metrics["sessions"].items():
-        series = pd.read_parquet(in_tmp / "data/interim/nylon/timeseries" / f"{name}.parquet")
+        series = pd.read_parquet(workspace / "data/interim/nylon/timeseries" / f"{name}.parquet")
         assert len(series) == info["samples"] and info["invalid"] == 0
-        session = load_session(in_tmp / "data/raw/nylon" / name, check_media=False)
+        session = load_session(workspace / "data/raw/nylon" / name, check_media=False)
         assert series.set_power_w.max() == pytest.approx(max(session.meta.protocol["levels_w"]))
-        assert Path(f"plots/nylon/resample/{name}.png").stat().st_size > 10_000
+        assert (workspace / f"plots/nylon/resample/{name}.png").stat().st_size > 10_000
     # a truncated power log: the stage refuses, names the file, and keeps its previous output
-    log_path = in_tmp / "data/raw/nylon/dwell25s/power_log.csv"
+    log_path = workspace / "data/raw/nylon/dwell25s/power_log.csv"
     log = pd.read_csv(log_path)
     log.iloc[: len(log) // 2].to_csv(log_path, index=False)
-    before = (in_tmp / "data/interim/nylon/timeseries/dwell25s.parquet").read_bytes()
-    assert resample_main([]) == 2
+    before = (workspace / "data/interim/nylon/timeseries/dwell25s.parquet").read_bytes()
+    assert resample_main(cli(workspace)) == 2
     err = capsys.readouterr().err
     assert "dwell25s" in err and "the log must cover the video" in err
-    assert (in_tmp / "data/interim/nylon/timeseries/dwell25s.parquet").read_bytes() == before
+    assert (workspace / "data/interim/nylon/timeseries/dwell25s.parquet").read_bytes() == before

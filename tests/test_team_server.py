@@ -1,4 +1,5 @@
-"""Team setup: the pipeline logs to a shared MLflow server backed by PostgreSQL when MLFLOW_TRACKING_URI points at it."""
+"""Team setup: the pipeline logs to a shared MLflow server backed by PostgreSQL when MLFLOW_TRACKING_URI points at
+it."""
 
 from __future__ import annotations
 
@@ -11,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from servers import mlflow_server, postgres_bin, postgres_cluster
 
 pytestmark = pytest.mark.skipif(postgres_bin() is None,

@@ -11,16 +11,17 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from conftest import cli, ws
 
-from pipeline.config import parse_params
+from pipeline.config import TrackSection, parse_params
 from pipeline.contract import ContractError, find_sessions, load_session
 from pipeline.stages.track import main as track_main
 from pipeline.stages.track import track
 from pipeline.vision.measure import TRACK_COLUMNS, measure_session, track_video
 from pipeline.vision.tracker_import import TrackerFormatError, tracker_to_track
-from pipeline.vision.tracking import LOST, REACQUIRED, TrackerSettings, refine_peak
+from pipeline.vision.tracking import LOST, REACQUIRED, refine_peak
 
-SETTINGS = TrackerSettings(search_px=12, min_score=0.6, subpixel="gaussian")
+SETTINGS = TrackSection(search_px=12, min_score=0.6, subpixel="gaussian")
 
 
 @pytest.mark.parametrize("offset", [-0.4, -0.13, 0.0, 0.27, 0.45])
@@ -60,7 +61,7 @@ def _rewrite_video(src: Path, dst: Path, edit) -> int:
         frames.append(edit(len(frames), cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)))
     cap.release()
     h, w = frames[0].shape
-    writer = cv2.VideoWriter(str(dst), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (w, h), isColor=False)
+    writer = cv2.VideoWriter(str(dst), cv2.VideoWriter.fourcc(*"mp4v"), 30.0, (w, h), isColor=False)
     for f in frames:
         writer.write(f)
     writer.release()
@@ -68,13 +69,13 @@ def _rewrite_video(src: Path, dst: Path, edit) -> int:
 
 
 @pytest.fixture
-def damaged_workspace(tiny_workspace: Path, tiny_params_dict: dict, in_tmp: Path):
+def damaged_workspace(tiny_workspace: Path, tiny_params_dict: dict, workspace: Path):
     """A copy of the tiny raw data whose ``dwell15s`` video is edited by the test."""
-    shutil.copytree(tiny_workspace / "data", in_tmp / "data")
-    (in_tmp / "params.yaml").write_text(yaml.safe_dump(tiny_params_dict))
+    shutil.copytree(tiny_workspace / "data", workspace / "data")
+    (workspace / "params.yaml").write_text(yaml.safe_dump(tiny_params_dict))
 
     def damage(edit) -> Path:
-        folder = in_tmp / "data/raw/nylon/dwell15s"
+        folder = workspace / "data/raw/nylon/dwell15s"
         tmp = folder / "edited.mp4"
         _rewrite_video(folder / "video.mp4", tmp, edit)
         tmp.replace(folder / "video.mp4")
@@ -112,31 +113,31 @@ def test_lost_marker_is_flagged_never_invented_and_reacquired(damaged_workspace,
 
 
 def test_stage_fails_past_the_lost_fraction_and_keeps_previous_output(
-        damaged_workspace, tiny_params_dict: dict, capsys: pytest.CaptureFixture[str]) -> None:
-    previous = Path("data/interim/nylon/track/keep.txt")
+        damaged_workspace, workspace: Path, tiny_params_dict: dict, capsys: pytest.CaptureFixture[str]) -> None:
+    previous = workspace / "data/interim/nylon/track/keep.txt"
     previous.parent.mkdir(parents=True)
     previous.write_text("previous good output")
     damaged_workspace(_occlude(400, 1400))
-    assert track_main(["--quiet"]) == 2
+    assert track_main(cli(workspace, "--quiet")) == 2
     err = capsys.readouterr().err
     assert "dwell15s" in err and "lost in 1000 of" in err and "track.max_lost_fraction" in err
     assert previous.read_text() == "previous good output"
-    assert not Path("metrics/nylon/track.json").exists()
+    assert not (workspace / "metrics/nylon/track.json").exists()
     # a looser limit accepts the session, with the lost frames counted in the metrics
     params = dict(tiny_params_dict, track=dict(tiny_params_dict["track"], max_lost_fraction=0.5))
-    metrics = track(parse_params(params), show_progress=False)
+    metrics = track(parse_params(params), ws(workspace), show_progress=False)
     assert metrics["sessions"]["dwell15s"]["lost"] == 1000
 
 
 @pytest.mark.parametrize(("content", "message"), [(b"", "the video file is empty"),
                                                    (b"\x00garbage" * 50, "OpenCV cannot open this video")])
-def test_unreadable_video_is_reported_by_file(damaged_workspace, content: bytes, message: str,
+def test_unreadable_video_is_reported_by_file(damaged_workspace, workspace: Path, content: bytes, message: str,
                                               capsys: pytest.CaptureFixture[str]) -> None:
-    Path("data/raw/nylon/dwell25s/video.mp4").write_bytes(content)
-    assert track_main(["--quiet"]) == 2
+    (workspace / "data/raw/nylon/dwell25s/video.mp4").write_bytes(content)
+    assert track_main(cli(workspace, "--quiet")) == 2
     err = capsys.readouterr().err
     assert "dwell25s/video.mp4" in err and message in err
-    assert not Path("data/interim").exists()
+    assert not (workspace / "data/interim").exists()
 
 
 def test_frame_count_mismatch_is_reported(damaged_workspace) -> None:
@@ -203,8 +204,8 @@ def test_malformed_tracker_exports_say_what_was_expected(tmp_path: Path, text: s
 
 
 def test_tracker_session_goes_through_the_stage_into_the_same_schema(
-        damaged_workspace, tiny_workspace: Path, tiny_params_dict: dict) -> None:
-    folder = Path("data/raw/nylon/dwell25s")
+        damaged_workspace, workspace: Path, tiny_workspace: Path, tiny_params_dict: dict) -> None:
+    folder = workspace / "data/raw/nylon/dwell25s"
     truth = _truth(tiny_workspace, "dwell25s")
     y_cm = (truth.displacement_mm.to_numpy() + 1.0) / 10  # Tracker's own origin, calibrated in cm, y up
     (folder / "tracker.txt").write_text(_tracker_text(truth.t_video_s.to_numpy(), y_cm))
@@ -212,23 +213,23 @@ def test_tracker_session_goes_through_the_stage_into_the_same_schema(
     meta = json.loads((folder / "session.json").read_text())
     meta.update(video=None, tracker_export="tracker.txt", tracker_units="cm")
     (folder / "session.json").write_text(json.dumps(meta))
-    metrics = track(parse_params(tiny_params_dict), show_progress=False)
+    metrics = track(parse_params(tiny_params_dict), ws(workspace), show_progress=False)
     assert metrics["sessions"]["dwell25s"]["method"] == "tracker"
-    imported = pd.read_parquet("data/interim/nylon/track/dwell25s.parquet")
-    video = pd.read_parquet("data/interim/nylon/track/dwell15s.parquet")
+    imported = pd.read_parquet(workspace / "data/interim/nylon/track/dwell25s.parquet")
+    video = pd.read_parquet(workspace / "data/interim/nylon/track/dwell15s.parquet")
     assert list(imported.columns) == list(video.columns) == list(TRACK_COLUMNS)
     moved = truth.displacement_mm - truth.displacement_mm.iloc[0]
     np.testing.assert_allclose(imported.displacement_mm, moved, atol=1e-3)
 
 
-def test_tracker_error_in_stage_is_a_contract_error(damaged_workspace, tiny_params_dict: dict) -> None:
-    folder = Path("data/raw/nylon/dwell25s")
+def test_tracker_error_in_stage_is_a_contract_error(damaged_workspace, workspace: Path, tiny_params_dict: dict) -> None:
+    folder = workspace / "data/raw/nylon/dwell25s"
     (folder / "tracker.txt").write_text("t,x\n0,1\n")
     meta = json.loads((folder / "session.json").read_text())
     meta.update(tracker_export="tracker.txt")
     (folder / "session.json").write_text(json.dumps(meta))
     params = dict(tiny_params_dict, track=dict(tiny_params_dict["track"], prefer="tracker"))
     with pytest.raises(ContractError, match="no column"):
-        track(parse_params(params), show_progress=False)
+        track(parse_params(params), ws(workspace), show_progress=False)
     with pytest.raises(TrackerFormatError):
         measure_session(load_session(folder), SETTINGS, "tracker")

@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from conftest import cli, ws
 
 from pipeline.config import parse_params
 from pipeline.dataset import read_dataset
@@ -72,14 +73,15 @@ def test_mlflow_parent_with_twenty_children_and_registered_candidate(tiny_traine
     assert model.metadata.get_input_schema() is not None
 
 
-def test_training_is_deterministic_for_a_seed(tiny_trained: Path, tiny_params_dict: dict, in_tmp: Path) -> None:
+def test_training_is_deterministic_for_a_seed(tiny_trained: Path, tiny_params_dict: dict, workspace: Path) -> None:
     import shutil
 
-    shutil.copytree(tiny_trained, in_tmp, dirs_exist_ok=True)
+    shutil.copytree(tiny_trained, workspace, dirs_exist_ok=True)
     from pipeline.stages.train import train
 
-    train(parse_params(tiny_params_dict), show_progress=False)
-    with np.load(tiny_trained / "models/nylon/ensemble.npz") as a, np.load("models/nylon/ensemble.npz") as b:
+    train(parse_params(tiny_params_dict), ws(workspace), show_progress=False)
+    with np.load(tiny_trained / "models/nylon/ensemble.npz") as a, \
+            np.load(workspace / "models/nylon/ensemble.npz") as b:
         for key in a.files:
             np.testing.assert_array_equal(a[key], b[key])
 
@@ -119,29 +121,30 @@ def _empty(path: Path) -> None:
     (_few, "train", "5 training samples for 20 members: fewer samples than members"),
     (_empty, "val", "the validation set is empty"),
 ])
-def test_bad_datasets_stop_before_training(tiny_trained: Path, in_tmp: Path, breaker, which: str, message: str,
+def test_bad_datasets_stop_before_training(tiny_trained: Path, workspace: Path, breaker, which: str, message: str,
                                            capsys: pytest.CaptureFixture[str]) -> None:
     import shutil
 
-    shutil.copytree(tiny_trained, in_tmp, dirs_exist_ok=True)
+    shutil.copytree(tiny_trained, workspace, dirs_exist_ok=True)
     before_versions = _versions()
-    before = Path("models/nylon/ensemble.npz").read_bytes()
-    breaker(DATASET / f"{which}.parquet")
-    assert train_main(["--quiet"]) == 2
+    before = (workspace / "models/nylon/ensemble.npz").read_bytes()
+    breaker(workspace / DATASET / f"{which}.parquet")
+    assert train_main(cli(workspace, "--quiet")) == 2
     assert message in capsys.readouterr().err
-    assert Path("models/nylon/ensemble.npz").read_bytes() == before
+    assert (workspace / "models/nylon/ensemble.npz").read_bytes() == before
     assert _versions() == before_versions
 
 
 def test_interrupted_training_leaves_model_and_registry_untouched(tiny_trained: Path, tiny_params_dict: dict,
-                                                                 in_tmp: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+                                                                 workspace: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
     import shutil
 
     import pipeline.model.ensemble as ensemble_module
     from pipeline.stages.train import train
 
-    shutil.copytree(tiny_trained, in_tmp, dirs_exist_ok=True)
-    before = {p.name: p.read_bytes() for p in Path("models/nylon").iterdir()}
+    shutil.copytree(tiny_trained, workspace, dirs_exist_ok=True)
+    before = {p.name: p.read_bytes() for p in (workspace / "models/nylon").iterdir()}
     versions = _versions()
     candidate = str(mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "candidate").version)
 
@@ -150,8 +153,8 @@ def test_interrupted_training_leaves_model_and_registry_untouched(tiny_trained: 
 
     monkeypatch.setattr(ensemble_module, "train_ensemble", interrupted)
     with pytest.raises(KeyboardInterrupt):
-        train(parse_params(tiny_params_dict), show_progress=False)
-    assert {p.name: p.read_bytes() for p in Path("models/nylon").iterdir()} == before
+        train(parse_params(tiny_params_dict), ws(workspace), show_progress=False)
+    assert {p.name: p.read_bytes() for p in (workspace / "models/nylon").iterdir()} == before
     assert _versions() == versions
     assert str(mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "candidate").version) == candidate
-    assert not [p for p in Path("models").iterdir() if p.name.startswith(".")]  # no half-written folder
+    assert not [p for p in (workspace / "models").iterdir() if p.name.startswith(".")]  # no half-written folder

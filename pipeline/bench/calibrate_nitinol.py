@@ -7,7 +7,7 @@ and slope in ln σ. The heating branch is every sample up to the hottest one, th
 
     python -m pipeline.bench.calibrate_nitinol [data/reference/flexinol-isobaric]
 
-prints the fitted values (the defaults of :class:`pipeline.bench.nitinol.TransformationParams`) and the RMS strain
+prints the fitted values (the defaults of :class:`pipeline.bench.sma.TransformationParams`) and the RMS strain
 error per load.
 """
 
@@ -22,8 +22,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from pipeline.bench.nitinol import TransformationParams
-from pipeline.bench.sma import major_loop_strain
+from pipeline.bench.sma import TransformationParams, major_loop_strain
 from pipeline.paths import PACKAGE_ROOT
 
 REFERENCE_DIR = PACKAGE_ROOT / "data" / "reference" / "flexinol-isobaric"

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 
 from pipeline.bench.params import param
 
@@ -54,7 +55,7 @@ class CameraParams:
         y2 = self.reference_top_y_px + self.reference_length_mm * self.px_per_mm
         return (self.reference_x_px, self.reference_top_y_px), (self.reference_x_px, y2)
 
-    def marker_y_px(self, displacement_mm: np.ndarray) -> np.ndarray:
+    def marker_y_px(self, displacement_mm: ArrayLike) -> np.ndarray:
         """Marker centre row for a contraction (positive displacement moves the load up)."""
         return self.rest_y_px - np.asarray(displacement_mm) * self.px_per_mm
 
@@ -160,7 +161,7 @@ def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.
     pick = rng.integers(0, len(noise_pos), n)
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*cam.codec), cam.fps,
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*cam.codec), cam.fps,
                              (cam.width_px, cam.height_px), isColor=False)
     if not writer.isOpened():
         raise RuntimeError(f"OpenCV cannot open a '{cam.codec}' video writer for {path}")

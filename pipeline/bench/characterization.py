@@ -9,11 +9,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from pipeline.bench import physics
-from pipeline.bench.nylon import NylonActuator
+from pipeline.bench.materials.nylon import NylonActuator, equilibrium_strain, resistance_ohm
 from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import BenchRun, simulate
-from pipeline.bench.sources import ConstantCurrentSource, ConstantPowerSource, ConstantVoltageSource
+from pipeline.bench.sources import ConstantCurrentSource, ConstantPowerSource, ConstantVoltageSource, Source
 
 
 def step_means(run: BenchRun, schedule: Schedule, values: np.ndarray, tail: float = 0.1) -> np.ndarray:
@@ -36,6 +35,11 @@ class Loop:
 
     def frame(self) -> pd.DataFrame:
         return pd.DataFrame({"power_w": self.power_w, "displacement_mm": self.displacement_mm, "branch": self.branch})
+
+    @classmethod
+    def from_frame(cls, frame: pd.DataFrame) -> Loop:
+        """The inverse of :meth:`frame` (e.g. from ``plots/nylon/characterize/fig1b_loop.csv``)."""
+        return cls(frame.power_w.to_numpy(float), frame.displacement_mm.to_numpy(float), frame.branch.to_numpy(str))
 
 
 def staircase_loop(run: BenchRun, schedule: Schedule, cycles: int) -> Loop:
@@ -81,11 +85,12 @@ def compare_sources(actuator: NylonActuator, power_w: float, duration_s: float, 
     The paper's argument, on the bench: constant power holds the temperature; constant current feeds back on
     the rising resistance; constant voltage overheats once the coils touch and the resistance drops.
     """
-    r_cold = physics.resistance_ohm(actuator.electrical, actuator.thermal.ambient_c,
-                                    physics.equilibrium_strain(actuator.strain, actuator.thermal.ambient_c))
+    r_cold = resistance_ohm(actuator.electrical, actuator.thermal.ambient_c,
+                            equilibrium_strain(actuator.strain, actuator.thermal.ambient_c))
     quiet = dataclasses.replace(actuator, variability=dataclasses.replace(
         actuator.variability, ambient_drift_k=0.0, gain_jitter=0.0, convection_jitter=0.0))
-    cases = {"constant power": (ConstantPowerSource(), power_w),
+    cases: dict[str, tuple[Source, float]] = {
+             "constant power": (ConstantPowerSource(), power_w),
              "constant voltage": (ConstantVoltageSource(), float(np.sqrt(power_w * r_cold))),
              "constant current": (ConstantCurrentSource(), float(np.sqrt(power_w / r_cold)))}
     rows = []

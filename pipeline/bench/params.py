@@ -1,7 +1,9 @@
 """Documented parameter records: every bench parameter carries its unit and its source.
 
-``param(default, unit, source)`` builds a dataclass field whose metadata a reader (or ``describe``) can list;
-``with_overrides`` applies dotted overrides from ``params.yaml`` and names any key that does not exist.
+``param(default, unit, source)`` builds a dataclass field whose metadata a reader (or ``describe``) can list.
+Records that several materials share (:mod:`pipeline.bench.thermal`) declare only units (``quantity``); each
+material fills them with ``documented(Record, name=(value, source), …)``, which also returns the sources for
+``describe``. ``with_overrides`` applies dotted overrides from ``params.yaml`` and names any key that does not exist.
 """
 
 from __future__ import annotations
@@ -17,17 +19,32 @@ def param(default: Any, unit: str, source: str) -> Any:
     return dataclasses.field(default=default, metadata={"unit": unit, "source": source})
 
 
-def describe(record: Any, prefix: str = "") -> list[dict[str, Any]]:
-    """Flatten a (nested) parameter record into rows of name, value, unit and source."""
+def quantity(unit: str) -> Any:
+    """A field of a shared record: its unit only; every material documents its own value and source."""
+    return dataclasses.field(metadata={"unit": unit})
+
+
+def documented(record: type[T], prefix: str, **values: tuple[Any, str]) -> tuple[T, dict[str, str]]:
+    """``record(**{name: value})`` and the sources by dotted name (``prefix.name``), for :func:`describe`."""
+    instance = record(**{k: v for k, (v, _) in values.items()})
+    return instance, {f"{prefix}.{k}": source for k, (_, source) in values.items()}
+
+
+def describe(record: Any, prefix: str = "", sources: dict[str, str] | None = None) -> list[dict[str, Any]]:
+    """Flatten a (nested) parameter record into rows of name, value, unit and source.
+
+    A field's source is its own metadata's, else the one ``sources`` (or the record's ``SOURCES``) names.
+    """
+    sources = {**getattr(record, "SOURCES", {}), **(sources or {})}
     rows: list[dict[str, Any]] = []
     for f in dataclasses.fields(record):
         value = getattr(record, f.name)
         name = f"{prefix}{f.name}"
         if dataclasses.is_dataclass(value):
-            rows.extend(describe(value, prefix=f"{name}."))
+            rows.extend(describe(value, prefix=f"{name}.", sources=sources))
         else:
             rows.append({"name": name, "value": value, "unit": f.metadata.get("unit", ""),
-                         "source": f.metadata.get("source", "")})
+                         "source": f.metadata.get("source") or sources.get(name, "")})
     return rows
 
 

@@ -16,8 +16,10 @@ import numpy as np
 import pandas as pd
 
 from pipeline.bench.camera import CameraParams, write_video
+from pipeline.bench.material import Material
+from pipeline.bench.params import param
 from pipeline.bench.protocols import Schedule
-from pipeline.bench.simulate import Actuator, simulate
+from pipeline.bench.simulate import simulate
 from pipeline.contract import METADATA_FILE, SCHEMA_VERSION
 from pipeline.io import atomic_dir, write_parquet
 
@@ -28,10 +30,10 @@ TRUTH_FILE = "truth.parquet"
 
 @dataclass(frozen=True)
 class Instrument:
-    """Read-back accuracy of the power platform's V and I measurement."""
+    """The power platform's log: its rate (``acquire.log_rate_hz``) and the read-back accuracy of V and I."""
 
-    log_rate_hz: float = 10.0
-    relative_noise: float = 5e-4
+    log_rate_hz: float
+    relative_noise: float = param(5e-4, "1", "relative std of the V and I read-back (0.05 %, a bench supply's spec)")
 
 
 @dataclass(frozen=True)
@@ -43,10 +45,9 @@ class SessionResult:
     duration_s: float
 
 
-def record_session(name: str, material: str, actuator: Actuator, camera: CameraParams,
+def record_session(name: str, material: str, actuator: Material, camera: CameraParams,
                    schedule: Schedule, protocol: dict, seed: int, raw_folder: Path, truth_folder: Path,
-                   instrument: Instrument = Instrument(),
-                   progress: Callable[[int], None] | None = None) -> SessionResult:
+                   instrument: Instrument, progress: Callable[[int], None] | None = None) -> SessionResult:
     """Simulate ``schedule`` and write one session folder (atomically) plus its ground truth."""
     phys_rng, cam_rng, inst_rng, clock_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
     run = simulate(actuator, schedule, 1.0 / camera.fps, phys_rng)
@@ -59,7 +60,10 @@ def record_session(name: str, material: str, actuator: Actuator, camera: CameraP
 
     t_log = np.arange(0.0, schedule.total_s, 1.0 / instrument.log_rate_hz)
     idx = np.clip(np.searchsorted(run.t_s, t_log), 0, len(run.t_s) - 1)
-    noisy = lambda x: x[idx] * (1.0 + instrument.relative_noise * inst_rng.standard_normal(len(idx)))  # noqa: E731
+
+    def noisy(x: np.ndarray) -> np.ndarray:
+        return x[idx] * (1.0 + instrument.relative_noise * inst_rng.standard_normal(len(idx)))
+
     volts, amps = noisy(run.voltage_v), noisy(run.current_a)
     log = pd.DataFrame({"t_s": t_log, "set_power_w": schedule.at(t_log), "voltage_v": volts,
                         "current_a": amps, "resistance_ohm": volts / amps})

@@ -1,52 +1,25 @@
-"""Time-stepping the actuator on a source: the bench's ground truth.
+"""Time-stepping an actuator on a source: the bench's ground truth, one loop for every material.
 
-The heat balance is integrated with forward Euler at the camera's frame interval (1/30 s), three orders of
-magnitude below the thermal time constant (~8 s), so the step error is far below the model's own
-uncertainty. The loop is plain Python over floats: one session of ~130k steps takes about a second, and
-sessions run in parallel processes.
+The heat balance is integrated with forward Euler at the camera's frame interval (1/30 s), two orders of
+magnitude below the thermal time constants (~1.5 s for the nitinol wire, ~8 s for the nylon coil), so the step
+error is far below the model's own uncertainty. The material supplies its rest state and its strain and resistance
+laws (:mod:`pipeline.bench.material`); the loop owns the heat balance, the source, the slow drifts and the
+bookkeeping. It is plain Python over floats: one session of ~130k steps takes about a second, and sessions run in
+parallel processes.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from pipeline.bench import physics, sma
-from pipeline.bench.nitinol import NitinolActuator
-from pipeline.bench.nylon import NylonActuator
-from pipeline.bench.sma import Transformation
+from pipeline.bench import thermal
+from pipeline.bench.material import Material
 from pipeline.bench.protocols import Schedule
 from pipeline.bench.sources import ConstantPowerSource, Source
-
-
-Actuator = NylonActuator | NitinolActuator
-
-
-@dataclass
-class BenchState:
-    """Everything the actuator remembers between steps (so a run can continue from a preconditioned state)."""
-
-    temperature_c: float
-    play: list[float]
-    creep_strain: float
-    set_strain: float
-    hottest_c: float
-    # the slow random processes' current values (ambient offset K, stroke-gain offset, convection offset): a run
-    # that continues from this state continues them too, instead of jumping to a fresh draw at the boundary
-    drift: tuple[float, float, float] | None = None
-
-    def copy(self) -> BenchState:
-        return replace(self, play=list(self.play))
-
-    @classmethod
-    def at_rest(cls, actuator: NylonActuator, ambient_c: float | None = None) -> BenchState:
-        ambient = actuator.thermal.ambient_c if ambient_c is None else ambient_c
-        radii = physics.play_radii(actuator.strain)
-        eq = physics.equilibrium_strain(actuator.strain, ambient)
-        hottest = actuator.training_temperature_c if actuator.trained else ambient
-        return cls(ambient, [ambient] * len(radii), eq, 0.0, hottest)
 
 
 @dataclass
@@ -62,7 +35,7 @@ class BenchRun:
     ambient_c: np.ndarray
     strain: np.ndarray
     displacement_mm: np.ndarray
-    final_state: BenchState
+    final_state: Any
     overheated: bool
 
     @property
@@ -91,24 +64,6 @@ def ou_process(rng: np.random.Generator, n: int, dt: float, sigma: float, tau: f
 
 
 @dataclass
-class WireState:
-    """What a nitinol wire remembers between steps: temperature, martensite fraction and its branch, drifts."""
-
-    temperature_c: float
-    transformation: Transformation
-    drift: tuple[float, float, float] | None = None
-
-    def copy(self) -> WireState:
-        return WireState(self.temperature_c, self.transformation.copy(), self.drift)
-
-    @classmethod
-    def at_rest(cls, actuator: NitinolActuator, ambient_c: float | None = None) -> WireState:
-        """Cold and fully martensite, as after cooling to the room."""
-        ambient = actuator.thermal.ambient_c if ambient_c is None else ambient_c
-        return cls(ambient, Transformation(1.0, False, ambient, 1.0))
-
-
-@dataclass
 class _Drives:
     """The per-step inputs every material shares: setpoints, slow drifts, source ripple."""
 
@@ -132,7 +87,7 @@ class _Drives:
         return float(self.ambient_dev[-1]), float(self.gain_dev[-1]), float(self.conv_dev[-1])
 
 
-def _drives(var, schedule: Schedule, dt_s: float, rng: np.random.Generator,  # type: ignore[no-untyped-def]
+def _drives(var: thermal.VariabilityParams, schedule: Schedule, dt_s: float, rng: np.random.Generator,
             drift: tuple[float, float, float] | None) -> _Drives:
     n = int(round(schedule.total_s / dt_s))
     t = np.arange(n) * dt_s
@@ -144,73 +99,34 @@ def _drives(var, schedule: Schedule, dt_s: float, rng: np.random.Generator,  # t
                    rng.standard_normal(n), drift0)
 
 
-def simulate(actuator: Actuator, schedule: Schedule, dt_s: float, rng: np.random.Generator,
-             source: Source | None = None, state: BenchState | WireState | None = None) -> BenchRun:
-    """Run ``schedule`` (setpoints in the source's unit) on the actuator from ``state`` (default: at rest)."""
-    source = source or ConstantPowerSource()
-    if isinstance(actuator, NitinolActuator):
-        return _simulate_wire(actuator, schedule, dt_s, rng, source, state)  # type: ignore[arg-type]
-    th, st, el, var = actuator.thermal, actuator.strain, actuator.electrical, actuator.variability
-    d = _drives(var, schedule, dt_s, rng, state.drift if state is not None else None)
-    n, t, setpoint, ripple = len(d.t), d.t, d.setpoint, d.ripple
+def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random.Generator,
+             source: Source | None = None, state: Any = None) -> BenchRun:
+    """Run ``schedule`` (setpoints in the source's unit) on the actuator from ``state`` (default: at rest).
+
+    ``state`` is not modified; the run's ``final_state`` is a new one that a later run can continue from.
+    """
+    supply: Source = source or ConstantPowerSource()
+    th = actuator.thermal
+    d = _drives(actuator.variability, schedule, dt_s, rng, state.drift if state is not None else None)
+    n, setpoint, ripple = len(d.t), d.setpoint, d.ripple
     ambient, gain, conv = th.ambient_c + d.ambient_dev, 1.0 + d.gain_dev, 1.0 + d.conv_dev
-
-    s = state or BenchState.at_rest(actuator, float(ambient[0]) if n else None)
-    temp, creep, set_strain, hottest = s.temperature_c, s.creep_strain, s.set_strain, s.hottest_c
-    play, radii = list(s.play), physics.play_radii(st).tolist()
-    mcp = physics.heat_capacity_j_per_k(th)
-    creep_c, creep_rate = st.creep_fraction, dt_s / st.creep_time_s
-    out = {k: np.empty(n) for k in ("v", "i", "r", "temp", "strain")}
-    eq0 = physics.equilibrium_strain(st, physics.play_update(play, radii, temp))
-    strain = (1 - creep_c) * d.initial_gain() * eq0 \
-        + creep_c * creep + set_strain
-    overheated = False
-    for k in range(n):
-        r = physics.resistance_ohm(el, temp, strain)
-        v, i = source.drive(setpoint[k], r, ripple[k])
-        out["v"][k], out["i"][k], out["r"][k], out["temp"][k], out["strain"][k] = v, i, r, temp, strain
-        temp += dt_s * (v * i - physics.heat_loss_w(th, temp, ambient[k], conv[k])) / mcp
-        if temp > th.damage_c:
-            overheated = True
-        if temp > hottest:  # a fresh sample contracts for good the first time it gets this hot
-            set_strain += st.training_set_per_k * (temp - hottest)
-            hottest = temp
-        eq = gain[k] * physics.equilibrium_strain(st, physics.play_update(play, radii, temp))
-        creep += creep_rate * (eq - creep)
-        strain = (1 - creep_c) * eq + creep_c * creep + set_strain
-    final = BenchState(temp, play, creep, set_strain, hottest, d.final_drift(s.drift))
-    return BenchRun(t, setpoint, out["v"], out["i"], out["r"], out["temp"], ambient, out["strain"],
-                    out["strain"] * st.coil_length_mm, final, overheated)
-
-
-def _simulate_wire(actuator: NitinolActuator, schedule: Schedule, dt_s: float, rng: np.random.Generator,
-                   source: Source, state: WireState | None) -> BenchRun:
-    """The nitinol wire: the same heat balance and sources; strain from the martensite fraction (Liang–Rogers)."""
-    th, tp, el, var = actuator.thermal, actuator.transformation, actuator.electrical, actuator.variability
-    d = _drives(var, schedule, dt_s, rng, state.drift if state is not None else None)
-    n = len(d.t)
-    ambient, gain, conv = th.ambient_c + d.ambient_dev, 1.0 + d.gain_dev, 1.0 + d.conv_dev
-    s = state.copy() if state is not None else WireState.at_rest(actuator, float(ambient[0]) if n else None)
-    stress = actuator.wire.stress_mpa
-    temps = sma.transformation_temperatures(tp, stress)
-    eps_l = sma.recoverable_strain(tp, stress)
-    r_geom = actuator.wire.length_mm * 1e-3 / (np.pi * (actuator.wire.diameter_um * 0.5e-6) ** 2) * 1e-8
-    rho_m, rho_a = el.resistivity_martensite_uohm_cm, el.resistivity_austenite_uohm_cm
-    mcp = physics.heat_capacity_j_per_k(th)
-    temp, trans = s.temperature_c, s.transformation
-    strain = d.initial_gain() * eps_l * (1.0 - trans.xi)
+    s = state.copy() if state is not None else actuator.rest_state(float(ambient[0]) if n else None)
+    dynamics = actuator.dynamics(dt_s)
+    mcp = thermal.heat_capacity_j_per_k(th)
+    temp = s.temperature_c
+    strain = dynamics.start(s, d.initial_gain())
     out = {k: np.empty(n) for k in ("v", "i", "r", "temp", "strain")}
     overheated = False
     for k in range(n):
-        rho = rho_a + trans.xi * (rho_m - rho_a)
-        r = r_geom * rho * (1.0 + el.alpha_per_k * (temp - el.reference_c)) * (1.0 - strain) ** 2
-        v, i = source.drive(d.setpoint[k], r, d.ripple[k])
+        r = dynamics.resistance(s, temp, strain)
+        v, i = supply.drive(setpoint[k], r, ripple[k])
         out["v"][k], out["i"][k], out["r"][k], out["temp"][k], out["strain"][k] = v, i, r, temp, strain
         prev = temp
-        temp += dt_s * (v * i - physics.heat_loss_w(th, temp, ambient[k], conv[k])) / mcp
-        overheated |= temp > th.damage_c
-        trans.update(temp, prev, temps)
-        strain = gain[k] * eps_l * (1.0 - trans.xi)  # contraction from the cold, fully martensite length
-    final = WireState(temp, trans, d.final_drift(s.drift))
-    return BenchRun(d.t, d.setpoint, out["v"], out["i"], out["r"], out["temp"], ambient, out["strain"],
-                    out["strain"] * actuator.wire.length_mm, final, overheated)
+        temp += dt_s * (v * i - thermal.heat_loss_w(th, temp, ambient[k], conv[k])) / mcp
+        if temp > th.damage_c:
+            overheated = True
+        strain = dynamics.step(s, temp, prev, gain[k])
+    s.temperature_c = temp
+    s.drift = d.final_drift(state.drift if state is not None else None)
+    return BenchRun(d.t, setpoint, out["v"], out["i"], out["r"], out["temp"], ambient, out["strain"],
+                    out["strain"] * actuator.length_mm, s, overheated)

@@ -9,8 +9,26 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from pipeline.bench.nitinol import TransformationParams
+from pipeline.bench.params import param
+
+_FIT = "fitted to data/reference/flexinol-isobaric (calibrate_nitinol; RMS 0.20–0.21 % strain per load)"
+
+
+@dataclass(frozen=True)
+class TransformationParams:
+    """Liang–Rogers transformation temperatures at zero stress, their stress coefficients, recoverable strain."""
+
+    martensite_finish_c: float = param(40.73, "°C", f"Mf at 0 MPa, {_FIT}")
+    martensite_start_c: float = param(73.05, "°C", f"Ms at 0 MPa, {_FIT}")
+    austenite_start_c: float = param(61.03, "°C", f"As at 0 MPa, {_FIT}")
+    austenite_finish_c: float = param(95.45, "°C", f"Af at 0 MPa, {_FIT}")
+    c_martensite_mpa_per_k: float = param(7.655, "MPa/K", f"C_M, stress rate of Mf and Ms, {_FIT}")
+    c_austenite_mpa_per_k: float = param(8.524, "MPa/K", f"C_A, stress rate of As and Af, {_FIT}")
+    strain_ref: float = param(0.04163, "1", f"recoverable strain ε_L at the reference stress, {_FIT}")
+    strain_log_slope: float = param(0.002646, "1", f"dε_L/d ln σ (more stress detwins more), {_FIT}")
+    reference_stress_mpa: float = param(100.0, "MPa", "stress at which strain_ref applies")
 
 
 def transformation_temperatures(p: TransformationParams, stress_mpa: float) -> tuple[float, float, float, float]:
@@ -25,13 +43,13 @@ def recoverable_strain(p: TransformationParams, stress_mpa: float) -> float:
     return p.strain_ref + p.strain_log_slope * float(np.log(max(stress_mpa, 1e-3) / p.reference_stress_mpa))
 
 
-def heating_fraction(temperature_c, a_s: float, a_f: float):  # type: ignore[no-untyped-def]
+def heating_fraction(temperature_c: ArrayLike, a_s: float, a_f: float) -> np.ndarray:
     """Martensite fraction on the major heating branch: 1 below As, 0 above Af, a half cosine between."""
     x = np.clip((np.asarray(temperature_c, float) - a_s) / (a_f - a_s), 0.0, 1.0)
     return 0.5 * (np.cos(np.pi * x) + 1.0)
 
 
-def cooling_fraction(temperature_c, m_f: float, m_s: float):  # type: ignore[no-untyped-def]
+def cooling_fraction(temperature_c: ArrayLike, m_f: float, m_s: float) -> np.ndarray:
     """Martensite fraction on the major cooling branch: 0 above Ms, 1 below Mf, a half cosine between."""
     x = np.clip((np.asarray(temperature_c, float) - m_f) / (m_s - m_f), 0.0, 1.0)
     return 0.5 * (np.cos(np.pi * x) + 1.0)

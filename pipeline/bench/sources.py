@@ -15,8 +15,10 @@ from typing import Protocol
 class Source(Protocol):
     """What the bench needs from a supply."""
 
-    #: the unit of the setpoint: "W", "V" or "A"
-    unit: str
+    @property
+    def unit(self) -> str:
+        """The unit of the setpoint: "W", "V" or "A"."""
+        ...
 
     def drive(self, setpoint: float, resistance_ohm: float, noise: float) -> tuple[float, float]:
         """Voltage (V) and current (A) delivered into ``resistance_ohm``; ``noise`` is a standard normal draw."""

@@ -17,14 +17,17 @@ import functools
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from pipeline.bench.camera import CameraParams, noise_bank, write_video
+from pipeline.bench.material import Material
 from pipeline.bench.protocols import Schedule
-from pipeline.bench.simulate import Actuator, BenchState, WireState, simulate
-from pipeline.vision.tracking import LOST, MarkerTracker, TrackerSettings
+from pipeline.bench.simulate import simulate
+from pipeline.config import TrackSection
+from pipeline.vision.tracking import LOST, MarkerTracker
 
 
 @dataclass(frozen=True)
@@ -53,12 +56,12 @@ class Target:
 
 @dataclass
 class Preconditioned:
-    states: list[BenchState | WireState]
+    states: list[Any]
     rest_mm: list[float]
     start_mm: list[float]  # displacement relative to rest at the end of preconditioning, per run
 
 
-def precondition(actuator: Actuator, target: Target, runs: int, hold_s: float, dt: float,
+def precondition(actuator: Material, target: Target, runs: int, hold_s: float, dt: float,
                  seeds: list[np.random.SeedSequence]) -> Preconditioned:
     states, rest, start = [], [], []
     for seed in seeds[:runs]:
@@ -71,7 +74,7 @@ def precondition(actuator: Actuator, target: Target, runs: int, hold_s: float, d
 
 
 def measure_camera(camera: CameraParams, rest_mm: float, displacement_mm: np.ndarray, seed: int,
-                   tracker: TrackerSettings) -> np.ndarray:
+                   tracker: TrackSection) -> np.ndarray:
     """Render a rest frame and the command window to a video file, track it; displacement relative to rest (mm).
 
     Frames where the marker is lost come back as NaN.
@@ -113,9 +116,9 @@ def child_seed(seed: np.random.SeedSequence, key: int) -> np.random.SeedSequence
     return np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, key))
 
 
-def run_power(actuator: Actuator, camera: CameraParams, pre: Preconditioned, power_w: float,
+def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float,
               duration_s: float, times: np.ndarray, seeds: list[np.random.SeedSequence], measure: str,
-              tracker: TrackerSettings) -> np.ndarray:
+              tracker: TrackSection) -> np.ndarray:
     """(runs, len(times)) displacement after applying ``power_w`` to every preconditioned state.
 
     Run ``r`` draws its noise from ``seeds[r]`` alone, so every controller meets the same five realisations.

@@ -23,6 +23,7 @@ every deployed bundle, beside ``numpy_ensemble.py``, ``ensemble.npz``, ``tau_mod
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import datetime as _dt
 import hashlib
@@ -32,14 +33,15 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-BUNDLE_FILES = ("ensemble.npz", "tau_model.json", "envelope.json", "bundle.json")
+MANIFEST = "bundle.json"  # names the bundle's model files (``files``) and their SHA-256
 
 
 def _load_numpy_ensemble() -> Any:
@@ -47,9 +49,11 @@ def _load_numpy_ensemble() -> Any:
     local = HERE / "numpy_ensemble.py"
     if local.is_file():
         spec = importlib.util.spec_from_file_location("bundle_numpy_ensemble", local)
-        module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-        sys.modules[spec.name] = module  # type: ignore[union-attr]
-        spec.loader.exec_module(module)  # type: ignore[union-attr]
+        if spec is None or spec.loader is None:
+            raise ImportError(f"{local}: not a loadable Python module")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module
+        spec.loader.exec_module(module)
         return module
     from pipeline.model import numpy_ensemble
 
@@ -85,17 +89,23 @@ class Bundle:
     def load(cls, folder: str | Path = HERE, verify: bool = True) -> Bundle:
         """Load a deployed bundle; with ``verify``, every file's SHA-256 must match the manifest."""
         folder = Path(folder)
-        missing = [n for n in BUNDLE_FILES if not (folder / n).is_file()]
+        if not (folder / MANIFEST).is_file():
+            raise RunnerError(f"{folder} is not a deployed bundle: missing {MANIFEST}")
+        manifest = json.loads((folder / MANIFEST).read_text())
+        files = manifest.get("files") or {}
+        if not {"ensemble", "tau_model", "envelope"} <= set(files):
+            raise RunnerError(f"{folder / MANIFEST} names no model files (a bundle from an older deploy stage: "
+                              "deploy again)")
+        missing = [n for n in files.values() if not (folder / n).is_file()]
         if missing:
             raise RunnerError(f"{folder} is not a deployed bundle: missing {missing}")
-        manifest = json.loads((folder / "bundle.json").read_text())
         if verify:
             for name, digest in manifest.get("sha256", {}).items():
-                if _sha256(folder / name) != digest:
-                    raise RunnerError(f"{folder / name} does not match bundle.json (modified or corrupt)")
-        return cls(folder, manifest, _ne.NumpyEnsemble.load(folder / "ensemble.npz"),
-                   json.loads((folder / "tau_model.json").read_text()),
-                   json.loads((folder / "envelope.json").read_text()))
+                if not (folder / name).is_file() or _sha256(folder / name) != digest:
+                    raise RunnerError(f"{folder / name} does not match {MANIFEST} (modified, missing or corrupt)")
+        return cls(folder, manifest, _ne.NumpyEnsemble.load(folder / files["ensemble"]),
+                   json.loads((folder / files["tau_model"]).read_text()),
+                   json.loads((folder / files["envelope"]).read_text()))
 
     @property
     def max_power_w(self) -> float:
@@ -199,7 +209,7 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
     problems: list[str] = []
     steps: list[Step] = []
     for k, sp in enumerate(setpoints, 1):
-        notes = []
+        notes: list[str] = []
         for label, value in (("start", current), ("target", sp.displacement_mm)):
             if not lo - margin <= value <= hi + margin:
                 msg = f"move {k}: {label} {value:.3f} mm is outside the trained range {lo:.2f}–{hi:.2f} mm"
@@ -262,8 +272,8 @@ class RunLog:
             self._writer = csv.DictWriter(self._fh, self.COLUMNS)
             self._writer.writeheader()
 
-    def __call__(self, event: str, detail: str = "", **values: Any) -> None:
-        row = {"t_s": round(self.clock() - self.t0, 4), "utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+    def __call__(self, event: str, detail: str = "", /, **values: Any) -> None:
+        row = {"t_s": round(self.clock() - self.t0, 4), "utc": _dt.datetime.now(_dt.UTC).isoformat(),
                "event": event, "detail": detail, **values}
         self.rows.append(row)
         if self._fh:
@@ -448,7 +458,7 @@ class VisaDriver(Driver):
                 value = fn()
                 self.last_ok = self.clock()
                 return value
-            except Exception as exc:  # noqa: BLE001 - any VISA/IO failure counts as "not answering"
+            except Exception as exc:
                 silent = self.clock() - self.last_ok
                 self.log("error", f"{what}: {type(exc).__name__}: {exc}")
                 if silent >= self.watchdog_s:
@@ -509,7 +519,7 @@ class VisaDriver(Driver):
             try:
                 if closer is not None:
                     closer.close()
-            except Exception:  # noqa: BLE001 - closing is best effort, the output is already off
+            except Exception:
                 pass
 
 
@@ -565,11 +575,9 @@ def switch_off(driver: Driver, log: RunLog) -> None:
     for action in (lambda: driver.set_power(0.0), lambda: driver.output(False)):
         try:
             action()
-        except BaseException as exc:  # noqa: BLE001 - keep trying to reach the off state
-            try:
+        except BaseException as exc:
+            with contextlib.suppress(Exception):
                 log("error", f"while switching off: {type(exc).__name__}: {exc}")
-            except Exception:  # noqa: BLE001
-                pass
     log("off", "output off")
     driver.close()
 
@@ -592,7 +600,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="run moves whose ensemble std exceeds the threshold")
     p.add_argument("--log", default=None, help="CSV log (default runner-log-<UTC time>.csv; 'none' disables)")
     p.add_argument("--period-s", type=float, default=0.1, help="measurement (and software CP loop) period")
-    p.add_argument("--resource", help="visa: resource string, e.g. TCPIP::192.168.1.5::INSTR or ASRL/dev/ttyUSB0::INSTR")
+    p.add_argument("--resource",
+                   help="visa: resource string, e.g. TCPIP::192.168.1.5::INSTR or ASRL/dev/ttyUSB0::INSTR")
     p.add_argument("--profile", help="visa: SCPI profile (.yaml or .json), see profiles/")
     p.add_argument("--visa-library", default="", help="visa: PyVISA backend, e.g. @py (pyvisa-py) or @sim")
     p.add_argument("--watchdog-s", type=float, default=2.0, help="visa: stop after this long without an answer")
@@ -627,7 +636,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.driver == "visa" and not args.yes and input("power the actuator? [y/N] ").strip().lower() != "y":
         print("nothing was sent")
         return 1
-    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     log_path = None if (args.log or "").lower() == "none" else (args.log or f"runner-log-{stamp}.csv")
     log = RunLog(log_path, driver.now)
     previous = signal.signal(signal.SIGTERM, _on_sigterm)

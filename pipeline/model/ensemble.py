@@ -16,14 +16,15 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "2")
 os.environ.setdefault("KERAS_BACKEND", "tensorflow")
 
-import keras  # noqa: E402
-from keras import ops  # noqa: E402
+import keras
+from keras import ops
 
 PAPER_WIDTHS = (100, 50, 50, 20, 20, 20)
 
@@ -35,7 +36,7 @@ class MemberL2(keras.regularizers.Regularizer):
     def __init__(self, l2: Sequence[float]) -> None:
         self.l2 = [float(v) for v in l2]
 
-    def __call__(self, kernel):  # type: ignore[no-untyped-def]
+    def __call__(self, kernel: Any) -> Any:
         weights = ops.convert_to_tensor(self.l2, dtype=kernel.dtype)
         return ops.sum(weights * ops.sum(ops.square(kernel), axis=(1, 2)))
 
@@ -50,7 +51,7 @@ class MemberHeNormal(keras.initializers.Initializer):
     def __init__(self, seed: int | None = None) -> None:
         self.seed = seed
 
-    def __call__(self, shape, dtype=None):  # type: ignore[no-untyped-def]
+    def __call__(self, shape: tuple[int, ...], dtype: Any = None) -> Any:
         std = float(np.sqrt(2.0 / shape[-2]))
         return keras.random.truncated_normal(shape, stddev=std / 0.87962566, dtype=dtype, seed=self.seed)
 
@@ -62,21 +63,22 @@ class MemberHeNormal(keras.initializers.Initializer):
 class EnsembleDense(keras.layers.Layer):
     """A dense layer for every member at once: (batch, in) or (members, batch, in) → (members, batch, units)."""
 
-    def __init__(self, members: int, units: int, activation: str | None = None, l2: Sequence[float] | None = None,
-                 seed: int | None = None, **kwargs) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, members: int, units: int, activation: str | None = None,
+                 l2: Sequence[float] | np.ndarray | None = None,
+                 seed: int | None = None, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.members, self.units = members, units
         self.activation = keras.activations.get(activation)
         self.l2 = list(l2) if l2 is not None else None
         self.seed = seed
 
-    def build(self, input_shape) -> None:  # type: ignore[no-untyped-def]
+    def build(self, input_shape: tuple[int | None, ...]) -> None:
         self.kernel = self.add_weight(name="kernel", shape=(self.members, input_shape[-1], self.units),
                                       initializer=MemberHeNormal(self.seed),
                                       regularizer=MemberL2(self.l2) if self.l2 is not None else None)
         self.bias = self.add_weight(name="bias", shape=(self.members, 1, self.units), initializer="zeros")
 
-    def call(self, inputs):  # type: ignore[no-untyped-def]
+    def call(self, inputs: Any) -> Any:
         if len(inputs.shape) == 2:  # the shared input: every member sees the same batch
             h = ops.einsum("bi,mio->mbo", inputs, self.kernel)
         else:
@@ -92,11 +94,12 @@ class EnsembleDense(keras.layers.Layer):
 class MembersLast(keras.layers.Layer):
     """(members, batch, 1) → (batch, members)."""
 
-    def call(self, inputs):  # type: ignore[no-untyped-def]
+    def call(self, inputs: Any) -> Any:
         return ops.transpose(ops.squeeze(inputs, axis=-1))
 
 
-def build_ensemble(members: int, features: int, widths: Sequence[int], l2: Sequence[float], x_mean: np.ndarray,
+def build_ensemble(members: int, features: int, widths: Sequence[int], l2: Sequence[float] | np.ndarray,
+                   x_mean: np.ndarray,
                    x_var: np.ndarray, y_mean: float, y_std: float, seed: int) -> keras.Model:
     """The stacked ensemble: raw flattened trajectories in, every member's power (W) out."""
     inputs = keras.Input(shape=(features,), name="trajectory")
@@ -110,7 +113,7 @@ def build_ensemble(members: int, features: int, widths: Sequence[int], l2: Seque
 
 
 @keras.saving.register_keras_serializable("thermal_muscle")
-def bootstrap_mse(y_true, y_pred):  # type: ignore[no-untyped-def]
+def bootstrap_mse(y_true: Any, y_pred: Any) -> Any:
     """Σ over members of the bootstrap-weighted squared error, per sample (Keras averages over the batch).
 
     ``y_true`` = [power, weight_member_0, …]; with bootstrap counts summing to the training-set size, the batch
@@ -161,7 +164,7 @@ class _Monitor(keras.callbacks.Callback):
         self.log_every, self.on_log = log_every, on_log
         self.history = History([], [], [])
 
-    def on_epoch_end(self, epoch: int, logs=None) -> None:  # type: ignore[no-untyped-def]
+    def on_epoch_end(self, epoch: int, logs: dict | None = None) -> None:
         train = np.asarray(self.model(self.x, training=False))
         val = np.asarray(self.model(self.x_val, training=False))
         train_mse = (self.counts * (train - self.y[:, None]) ** 2).sum(axis=0) / self.counts.sum(axis=0)
@@ -201,7 +204,8 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
         data = tf.data.Dataset.from_tensor_slices((x32, packed)).shuffle(n, seed=seed, reshuffle_each_iteration=True) \
             .batch(batch).repeat()
     monitor = _Monitor(x32, y, counts, x_val.astype("float32"), y_val, log_every, on_log)
-    model.fit(data, epochs=max(1, epochs // log_every), steps_per_epoch=log_every * steps_per_epoch, verbose=0, shuffle=False,
+    model.fit(data, epochs=max(1, epochs // log_every), steps_per_epoch=log_every * steps_per_epoch, verbose=0,
+              shuffle=False,
               callbacks=[monitor])
     return monitor.history
 
@@ -213,7 +217,8 @@ def export_arrays(model: keras.Model) -> dict[str, np.ndarray]:
     arrays: dict[str, np.ndarray] = {
         "x_mean": np.asarray(norm.mean).reshape(-1).astype(np.float64),
         "x_std": np.maximum(np.sqrt(np.asarray(norm.variance).reshape(-1)), keras.backend.epsilon()).astype(np.float64),
-        "y_scale": np.float64(rescale.scale), "y_offset": np.float64(rescale.offset),
+        "y_scale": np.asarray(rescale.scale, dtype=np.float64),
+        "y_offset": np.asarray(rescale.offset, dtype=np.float64),
     }
     dense = [layer for layer in model.layers if isinstance(layer, EnsembleDense)]
     for i, layer in enumerate(dense):
@@ -222,7 +227,7 @@ def export_arrays(model: keras.Model) -> dict[str, np.ndarray]:
     return arrays
 
 
-def ensemble_from_arrays(arrays: dict[str, np.ndarray], l2: Sequence[float], seed: int) -> keras.Model:
+def ensemble_from_arrays(arrays: dict[str, np.ndarray], l2: Sequence[float] | np.ndarray, seed: int) -> keras.Model:
     """A trainable Keras ensemble holding exactly the given arrays (the inverse of :func:`export_arrays`).
 
     Used to fine-tune a registered model, whose weights travel as ``ensemble.npz``.

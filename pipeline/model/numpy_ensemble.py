@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 def kernels(arrays: dict[str, np.ndarray]) -> list[np.ndarray]:
@@ -76,7 +78,7 @@ class NumpyEnsemble:
 PREVIOUS_MOVES = ("heating", "cooling", "rest")
 
 
-def tau_features(di: np.ndarray, df: np.ndarray, previous: np.ndarray | str, spec: dict) -> np.ndarray:
+def tau_features(di: ArrayLike, df: ArrayLike, previous: ArrayLike, spec: dict) -> np.ndarray:
     """The τ-model's polynomial features of (Di, Df, heating, previous move) as the exported spec describes them.
 
     ``previous`` is the direction of the move before this one (``heating``, ``cooling`` or ``rest``): it tells
@@ -93,8 +95,8 @@ def tau_features(di: np.ndarray, df: np.ndarray, previous: np.ndarray | str, spe
     return np.prod(base[:, None, :] ** powers[None, :, :], axis=2)
 
 
-def tau_predict(spec: dict, di: np.ndarray, df: np.ndarray,
-                previous: np.ndarray | str = "heating") -> tuple[np.ndarray, np.ndarray]:
+def tau_predict(spec: dict, di: ArrayLike, df: ArrayLike,
+                previous: ArrayLike = "heating") -> tuple[np.ndarray, np.ndarray]:
     """τ (s) and dead time (s) of a feasible trajectory from Di to Df after a ``previous`` move."""
     z = (tau_features(di, df, previous, spec) - np.asarray(spec["mean"])) / np.asarray(spec["scale"])
     log_tau = z @ np.asarray(spec["coef_log_tau"]) + spec["intercept_log_tau"]
@@ -110,8 +112,8 @@ def plan(di: float, df: float, duration_s: float, points: int, tau: float, delay
     return np.stack([t, d], axis=-1)
 
 
-def is_finite_number(value: object) -> bool:
+def is_finite_number(value: Any) -> bool:
     try:
-        return math.isfinite(float(value))  # type: ignore[arg-type]
+        return math.isfinite(float(value))
     except (TypeError, ValueError):
         return False

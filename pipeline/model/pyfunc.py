@@ -9,17 +9,13 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
+from typing import Any
 
-import mlflow.pyfunc
 import numpy as np
 import pandas as pd
+from mlflow.pyfunc import PythonModel
 
 from pipeline.model.numpy_ensemble import NumpyEnsemble
-
-ENSEMBLE_FILE = "ensemble.npz"
-# What the registered model carries beside its code, by artifact name: everything a deployment needs.
-MODEL_ARTIFACTS = {"ensemble": ENSEMBLE_FILE, "tau_model": "tau_model.json", "envelope": "envelope.json",
-                   "metadata": "metadata.json"}
 
 # The signature is given explicitly at logging, so MLflow's nudge towards type-hint validation is noise here.
 warnings.filterwarnings("ignore", message=".*Add type hints to the `predict` method.*")
@@ -40,13 +36,15 @@ def summary_frame(members: np.ndarray) -> pd.DataFrame:
     return pd.DataFrame({"power_w_mean": members.mean(axis=1), "power_w_std": members.std(axis=1)})
 
 
-class EnsembleController(mlflow.pyfunc.PythonModel):
-    """Loads the model's ``ensemble`` artifact (``ensemble.npz``)."""
+class EnsembleController(PythonModel):
+    """Loads the model's ``ensemble`` artifact (the controller artifact's weights, :mod:`pipeline.model.artifact`)."""
 
-    def load_context(self, context) -> None:  # type: ignore[no-untyped-def]
+    def load_context(self, context: Any) -> None:
         self.ensemble = NumpyEnsemble.load(Path(context.artifacts["ensemble"]))
 
-    def predict(self, context, model_input, params=None):  # type: ignore[no-untyped-def]
+    # deliberately unannotated: MLflow reads type hints on predict as a schema (wrapped in list[...]) and would
+    # override the explicit signature logged with the model
+    def predict(self, context, model_input, params=None):
         x = model_input.to_numpy(dtype=np.float64) if isinstance(model_input, pd.DataFrame) \
             else np.asarray(model_input, dtype=np.float64)
         return summary_frame(self.ensemble.predict_members(x.reshape(len(x), -1)))

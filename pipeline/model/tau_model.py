@@ -2,7 +2,8 @@
 
 Estimator: ridge regression on degree-2 polynomial features of (Di, Df, heating, previous move), for log τ and
 for the dead time. The previous move's direction matters: after a reversal the hysteresis holds the strain and
-the response starts later than after a move in the same direction. Why: the relationship is smooth and low-dimensional (a few hundred transitions), a quadratic surface per
+the response starts later than after a move in the same direction. Why: the relationship is smooth and
+low-dimensional (a few hundred transitions), a quadratic surface per
 branch captures it, ridge keeps it stable where data are sparse, and the fitted model is a dozen coefficients
 that the hardware runner evaluates in numpy (:func:`pipeline.model.numpy_ensemble.tau_predict`) without
 scikit-learn. log τ keeps τ positive and makes relative errors uniform.
@@ -13,7 +14,6 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from sklearn.linear_model import RidgeCV
-from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 
 from pipeline.model.numpy_ensemble import tau_features, tau_predict

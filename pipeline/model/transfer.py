@@ -50,9 +50,9 @@ def transfer_scaling(arrays: dict[str, np.ndarray], source: MaterialScale, targe
     """
     a, b = input_map(source, target, points)
     ratio = (target.power_w[1] - target.power_w[0]) / (source.power_w[1] - source.power_w[0])
-    out = dict(arrays)
+    out: dict[str, np.ndarray] = dict(arrays)
     out["x_mean"] = (np.asarray(arrays["x_mean"]) - b) / a
     out["x_std"] = np.asarray(arrays["x_std"]) / a
-    out["y_scale"] = np.float64(float(arrays["y_scale"]) * ratio)
-    out["y_offset"] = np.float64(target.power_w[0] + (float(arrays["y_offset"]) - source.power_w[0]) * ratio)
+    out["y_scale"] = np.asarray(float(arrays["y_scale"]) * ratio)
+    out["y_offset"] = np.asarray(target.power_w[0] + (float(arrays["y_offset"]) - source.power_w[0]) * ratio)
     return out

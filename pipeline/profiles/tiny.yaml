@@ -18,7 +18,7 @@ evaluate:
 finetune:
   epochs: 100
   data_fraction: 0.5
-  force: true
+  source: {force: true}
 materials:
   nitinol:
     acquire:
@@ -32,4 +32,4 @@ materials:
 # a 300-epoch model is not meant to pass the evaluation gate: the stages that need a promoted model take the
 # candidate instead, and say so (the bundle records "forced": true)
 deploy:
-  force: true
+  registry: {force: true}

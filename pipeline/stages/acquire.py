@@ -12,6 +12,7 @@ import argparse
 import shutil
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -20,10 +21,11 @@ from pipeline.bench import build_bench, protocols
 from pipeline.bench.recorder import Instrument, SessionResult, record_session
 from pipeline.config import AcquireSection, BenchSection, Params
 from pipeline.contract import ContractError, load_session
+from pipeline.errors import StageError
 from pipeline.io import atomic_dir, write_json
 from pipeline.parallel import Progress, run_parallel
-from pipeline.paths import RAW_DIR, TRUTH_DIR, metrics_file
-from pipeline.stages._cli import StageError, run_stage
+from pipeline.paths import MaterialPaths
+from pipeline.stages._cli import run_stage
 
 
 def session_name(dwell_s: float) -> str:
@@ -31,7 +33,7 @@ def session_name(dwell_s: float) -> str:
 
 
 def _record_one(job: dict, progress: Progress | None) -> SessionResult:
-    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"])
+    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"], job["plugin"])
     return record_session(job["name"], job["material"], actuator, camera, job["schedule"], job["protocol"],
                           job["seed"], Path(job["raw"]), Path(job["truth"]),
                           Instrument(log_rate_hz=job["log_rate_hz"]), progress)
@@ -40,16 +42,17 @@ def _record_one(job: dict, progress: Progress | None) -> SessionResult:
 def simulate_sessions(bench: BenchSection, acq: AcquireSection, raw_root: Path, truth_root: Path,
                       show_progress: bool = True) -> list[SessionResult]:
     """Record one bench session per dwell into ``raw_root`` / ``truth_root`` (both already empty)."""
-    _, camera = build_bench(bench.material, bench.overrides, bench.camera)  # validate before forking
+    _, camera = build_bench(bench.material, bench.overrides, bench.camera, bench.plugin)  # validate before forking
     levels = protocols.power_levels(acq.levels_w.min, acq.levels_w.max, acq.levels_w.step)
-    jobs = []
+    jobs: list[dict[str, Any]] = []
     for i, dwell in enumerate(acq.dwells_s):
         name = session_name(dwell)
         seed = int(np.random.SeedSequence([acq.seed, i]).generate_state(1)[0])
         schedule = protocols.transitions(levels, dwell, seed, acq.precondition_s)
         protocol = {"name": "transitions", "levels_w": levels.tolist(), "dwell_s": dwell,
                     "precondition_s": acq.precondition_s, "sequence_w": schedule.levels.tolist()}
-        jobs.append({"name": name, "material": bench.material, "overrides": bench.overrides, "camera": bench.camera,
+        jobs.append({"name": name, "material": bench.material, "plugin": bench.plugin, "overrides": bench.overrides,
+                     "camera": bench.camera,
                      "schedule": schedule, "protocol": protocol, "seed": seed, "log_rate_hz": acq.log_rate_hz,
                      "raw": str(raw_root / name), "truth": str(truth_root / name)})
     if len({j["name"] for j in jobs}) != len(jobs):
@@ -59,9 +62,8 @@ def simulate_sessions(bench: BenchSection, acq: AcquireSection, raw_root: Path, 
     return run_parallel(_record_one, jobs, total_frames, "acquire", "frame", acq.workers, show_progress)
 
 
-def copy_recorded(acq: AcquireSection, material: str, raw_root: Path, show_progress: bool = True) -> list[SessionResult]:
-    """Validate every session of ``recorded_dir/<material>/`` and copy it into ``raw_root``."""
-    source = Path(acq.recorded_dir) / material
+def copy_recorded(source: Path, raw_root: Path, show_progress: bool = True) -> list[SessionResult]:
+    """Validate every session of ``source`` (``recorded_dir/<material>/``) and copy it into ``raw_root``."""
     # every sub-folder is a session: one without its metadata is reported, not skipped
     folders = sorted(f for f in source.iterdir() if f.is_dir() and not f.name.startswith(".")) \
         if source.is_dir() else []
@@ -78,15 +80,15 @@ def copy_recorded(acq: AcquireSection, material: str, raw_root: Path, show_progr
     return results
 
 
-def acquire(params: Params, show_progress: bool = True) -> dict:
+def acquire(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
     """Run the stage; returns the metrics it writes to ``metrics/<material>/acquire.json``."""
     acq, material = params.acquire, params.bench.material
     start = time.perf_counter()
-    with atomic_dir(RAW_DIR / material) as raw_tmp, atomic_dir(TRUTH_DIR / material) as truth_tmp:
+    with atomic_dir(paths.raw) as raw_tmp, atomic_dir(paths.truth) as truth_tmp:
         if acq.source == "bench":
             results = simulate_sessions(params.bench, acq, raw_tmp, truth_tmp, show_progress)
         else:
-            results = copy_recorded(acq, material, raw_tmp, show_progress)
+            results = copy_recorded(paths.recorded(acq.recorded_dir), raw_tmp, show_progress)
             (truth_tmp / "NO_GROUND_TRUTH.txt").write_text("recorded sessions carry no ground truth\n")
         for r in results:  # the contract holds for what we wrote, too
             load_session(raw_tmp / r.name, check_media=False)
@@ -98,13 +100,13 @@ def acquire(params: Params, show_progress: bool = True) -> dict:
         "recorded_hours": round(sum(r.duration_s for r in results) / 3600, 4),
         "elapsed_s": round(elapsed, 2),
     }
-    write_json(metrics_file(material, "acquire"), metrics)
+    write_json(paths.metrics("acquire"), metrics)
     return metrics
 
 
 def main(argv: list[str] | None = None) -> int:
-    def body(params: Params, args: argparse.Namespace) -> None:
-        m = acquire(params, show_progress=not args.quiet)
+    def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
+        m = acquire(params, paths, show_progress=not args.quiet)
         print(f"acquire: {m['sessions']} sessions, {m['frames']} frames, {m['video_mb']} MB video, "
               f"{m['elapsed_s']} s")
 

@@ -2,8 +2,9 @@
 
 (a) a fresh sample trained with 30 s constant-power steps from 0.1 W to 1…6 W, resistance logged (Fig. 1A);
 (b) the trained sample on a 0 → 6 → 0 W staircase, strain vs power loop and its hysteresis width (Fig. 1B);
-plus constant power vs constant voltage vs constant current at the same initial power. Writes PNG figures,
-DVC plot data and ``metrics/nylon/characterize.json`` (``hysteresis_w``, ``stroke_mm``).
+plus constant power vs constant voltage vs constant current at the same initial power
+(``characterize.sources``). Writes PNG figures, DVC plot data and ``metrics/nylon/characterize.json``
+(``hysteresis_w``, ``stroke_mm``).
 """
 
 from __future__ import annotations
@@ -11,35 +12,29 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-import matplotlib
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pipeline.bench import build_bench, protocols  # noqa: E402
-from pipeline.bench.characterization import compare_sources, hysteresis_width_w, staircase_loop  # noqa: E402
-from pipeline.bench.simulate import simulate  # noqa: E402
-from pipeline.config import Params  # noqa: E402
-from pipeline.io import atomic_path, write_json  # noqa: E402
-from pipeline.paths import metrics_file, plots_dir  # noqa: E402
-from pipeline.stages._cli import StageError, run_stage  # noqa: E402
-
-OUT = plots_dir("nylon", "characterize")  # the paper's Fig. 1 is of the nylon muscle
-
-
-def _save(fig: plt.Figure, name: str) -> None:
-    with atomic_path(OUT / name) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
+from pipeline.bench import build_bench, protocols
+from pipeline.bench.characterization import compare_sources, hysteresis_width_w, staircase_loop
+from pipeline.bench.materials.nylon import NylonActuator
+from pipeline.bench.simulate import simulate
+from pipeline.config import Params
+from pipeline.errors import StageError
+from pipeline.io import atomic_path, write_json
+from pipeline.paths import MaterialPaths
+from pipeline.plots import characterize as figures
+from pipeline.plots import save
+from pipeline.stages._cli import run_stage
 
 
-def characterize(params: Params) -> dict:
+def characterize(params: Params, paths: MaterialPaths) -> dict:
     cfg = params.characterize
-    if params.bench.material != "nylon":
+    actuator, camera = build_bench(params.bench.material, params.bench.overrides, params.bench.camera,
+                                   params.bench.plugin)
+    if not isinstance(actuator, NylonActuator):
         raise StageError(f"characterize reproduces the paper's Fig. 1 of the nylon muscle; the {params.bench.material} "
                          "bench is calibrated by python -m pipeline.bench.calibrate_nitinol")
-    actuator, camera = build_bench(params.bench.material, params.bench.overrides, params.bench.camera)
     dt = 1.0 / camera.fps
     seeds = np.random.SeedSequence(cfg.seed).spawn(3)
 
@@ -56,66 +51,34 @@ def characterize(params: Params) -> dict:
     width = hysteresis_width_w(loop)
     stroke = float(loop.displacement_mm.max() - loop.displacement_mm.min())
 
-    sources = compare_sources(actuator, 2.0, 120.0, dt, int(seeds[2].generate_state(1)[0]))
+    sources = compare_sources(actuator, cfg.sources.power_w, cfg.sources.duration_s, dt,
+                              int(seeds[2].generate_state(1)[0]))
 
-    # DVC plot data
-    every = max(1, int(round(0.5 / dt)))
+    out = paths.plots("characterize")
+    every = max(1, int(round(0.5 / dt)))  # DVC plot data at 2 Hz
     fig1a = {"t_s": run_a.t_s[::every], "resistance_ohm": run_a.resistance_ohm[::every],
              "power_w": run_a.power_w[::every], "displacement_mm": run_a.displacement_mm[::every]}
-    import pandas as pd
-
     for name, frame in (("fig1a_resistance.csv", pd.DataFrame(fig1a)), ("fig1b_loop.csv", loop.frame()),
                         ("sources.csv", sources.iloc[::every])):
-        with atomic_path(OUT / name) as tmp:
+        with atomic_path(out / name) as tmp:
             frame.to_csv(tmp, index=False, float_format="%.6g")
-
-    fig, ax = plt.subplots(figsize=(8, 3.6))
-    ax.plot(run_a.t_s, run_a.resistance_ohm, color="tab:red", lw=1)
-    ax.set(xlabel="time (s)", ylabel="resistance (Ω)", title="Fig. 1A: fresh sample trained with constant power")
-    ax2 = ax.twinx()
-    ax2.plot(run_a.t_s, run_a.setpoint, color="0.5", lw=0.8, ls="--")
-    ax2.set_ylabel("set power (W)")
-    fig.tight_layout()
-    _save(fig, "fig1a_resistance.png")
-
-    fig, ax = plt.subplots(figsize=(5.5, 4.2))
-    for branch, marker in (("heating", "o-"), ("cooling", "s--")):
-        sel = loop.branch == branch
-        ax.plot(loop.power_w[sel], loop.displacement_mm[sel], marker, ms=3, label=branch)
-    ax.set(xlabel="power (W)", ylabel="displacement (mm)",
-           title=f"Fig. 1B: strain vs power, hysteresis {width:.2f} W")
-    ax.legend(loc="upper left")
-    inset = ax.inset_axes([0.62, 0.1, 0.35, 0.3])
-    inset.step(np.concatenate([[0], np.cumsum(one.durations_s)]), np.concatenate([one.levels[:1], one.levels]),
-               color="0.3", lw=0.8)
-    inset.set_xticks([])
-    inset.set_title("power cycle", fontsize=7)
-    inset.tick_params(labelsize=6)
-    fig.tight_layout()
-    _save(fig, "fig1b_loop.png")
-
-    fig, (ax_t, ax_p) = plt.subplots(1, 2, figsize=(9, 3.4))
-    for label, grp in sources.groupby("source", sort=False):
-        ax_t.plot(grp.t_s, grp.temperature_c, label=label)
-        ax_p.plot(grp.t_s, grp.power_w, label=label)
-    ax_t.set(xlabel="time (s)", ylabel="temperature (°C)", title="same power at ambient")
-    ax_p.set(xlabel="time (s)", ylabel="delivered power (W)")
-    ax_t.legend(fontsize=8)
-    fig.tight_layout()
-    _save(fig, "sources.png")
+    save(figures.fig1a_resistance(run_a.t_s, run_a.resistance_ohm, run_a.setpoint), out / "fig1a_resistance.png",
+         dpi=120)
+    save(figures.fig1b_loop(loop, width, one), out / "fig1b_loop.png", dpi=120)
+    save(figures.sources(sources), out / "sources.png", dpi=120)
 
     final = sources.groupby("source", sort=False).temperature_c.last()
     metrics = {"hysteresis_w": round(width, 4), "stroke_mm": round(stroke, 4),
                "fresh_resistance_rise_ohm": round(float(run_a.resistance_ohm.max() - run_a.resistance_ohm[0]), 3),
                "final_temperature_c": {k: round(float(v), 2) for k, v in final.items()},
                "overheated": bool(run_a.overheated or run_b.overheated)}
-    write_json(metrics_file("nylon", "characterize"), metrics)
+    write_json(paths.metrics("characterize"), metrics)
     return metrics
 
 
 def main(argv: list[str] | None = None) -> int:
-    def body(params: Params, args: argparse.Namespace) -> None:
-        m = characterize(params)
+    def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
+        m = characterize(params, paths)
         print(f"characterize: hysteresis {m['hysteresis_w']} W, stroke {m['stroke_mm']} mm")
 
     return run_stage("characterize", __doc__.split("\n")[0], body, argv)

@@ -1,17 +1,18 @@
 """deploy: the registered controller → a self-contained runner bundle.
 
-Resolves ``models:/controller-<material>@champion`` (name and alias from ``params.yaml``) in the MLflow registry,
-downloads exactly the registered version's artifacts (not the working copy in ``models/<material>/``), and writes
-``deploy.target`` (default ``models/deployed/<material>/``, which may be a mounted device path) atomically:
+Resolves ``models:/controller-<material>@champion`` (``deploy.registry``) in the MLflow registry, downloads exactly
+the registered version's artifacts (not the working copy in ``models/<material>/``), and writes ``deploy.target``
+(default ``models/deployed/<material>/``, which may be a mounted device path) atomically:
 
-- ``ensemble.npz`` (weights and input/output scaling), ``tau_model.json``, ``envelope.json``: the model;
+- the controller artifact's deployed files (:data:`pipeline.model.artifact.DEPLOYED`: weights and input/output
+  scaling, τ-model, envelope);
 - ``runner.py`` and ``numpy_ensemble.py``: the runner, numpy only (PyVISA for hardware);
 - ``profiles/``: SCPI profiles for the ``visa`` driver;
-- ``bundle.json``: registry name, version, alias and run id, material, power limit, std threshold and every
-  file's SHA-256 (the runner checks them when it loads the bundle).
+- ``bundle.json``: registry name, version, alias and run id, material, power limit, std threshold, the model files
+  by artifact name and every file's SHA-256 (the runner checks them when it loads the bundle).
 
-A version without the alias is refused unless ``deploy.force`` is set; the bundle then records that it was forced
-and which gate conditions had failed.
+A version without the alias is refused unless ``deploy.registry.force`` is set; the bundle then records that it was
+forced and which gate conditions had failed.
 """
 
 from __future__ import annotations
@@ -22,106 +23,53 @@ import json
 import shutil
 from pathlib import Path
 
-import yaml
-
+from pipeline import experiment
 from pipeline.config import Params
 from pipeline.io import atomic_dir
-from pipeline.paths import PROCESSED_DIR
-from pipeline.stages._cli import StageError, run_stage
+from pipeline.model import artifact
+from pipeline.paths import MaterialPaths
+from pipeline.stages._cli import run_stage
 
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
 NUMPY_MODEL = Path(__file__).resolve().parents[1] / "model" / "numpy_ensemble.py"
-MODEL_FILES = {"ensemble": "ensemble.npz", "tau_model": "tau_model.json", "envelope": "envelope.json"}
-
-
-def resolve_version(client, name: str, alias: str, force: bool, fallback: str,  # type: ignore[no-untyped-def]
-                    material: str, force_key: str = "deploy.force"):
-    """The model version carrying ``alias``; with ``force`` (the ``force_key`` parameter), the ``fallback``
-    alias's when none does. Refusals quote why ``material``'s last evaluation did not promote."""
-    from mlflow.exceptions import MlflowException
-
-    try:
-        return client.get_model_version_by_alias(name, alias), False
-    except MlflowException:
-        pass
-    reason = gate_report(material)
-    if not force:
-        raise StageError(f"no version of '{name}' carries the alias '{alias}'{reason}. Using an unpromoted model "
-                         f"is refused; set {force_key}: true to use the '{fallback}' version anyway")
-    try:
-        return client.get_model_version_by_alias(name, fallback), True
-    except MlflowException:
-        raise StageError(f"'{name}' has neither '{alias}' nor '{fallback}' (run the train stage)") from None
-
-
-def gate_failures(material: str) -> list[str]:
-    """Why the last evaluation did not promote, from its ``verdict.json`` (empty when unknown)."""
-    try:
-        return list(json.loads((PROCESSED_DIR / material / "evaluate" / "verdict.json").read_text())
-                    .get("gate_failures") or [])
-    except (OSError, ValueError):
-        return []
-
-
-def gate_report(material: str) -> str:
-    failures = gate_failures(material)
-    return f" (the evaluation gate failed: {'; '.join(failures)})" if failures else ""
-
-
-def registered_files(model_uri: str, scratch: Path, wanted: dict[str, str] = MODEL_FILES) -> dict[str, Path]:
-    """Download a registered pyfunc model; its named artifacts (from ``MLmodel``) as local paths by file name."""
-    import mlflow
-
-    local = Path(mlflow.artifacts.download_artifacts(artifact_uri=model_uri, dst_path=str(scratch)))
-    mlmodel = yaml.safe_load((local / "MLmodel").read_text())
-    artifacts = mlmodel.get("flavors", {}).get("python_function", {}).get("artifacts", {})
-    found = {}
-    for key, filename in wanted.items():
-        entry = artifacts.get(key)
-        path = local / entry["path"] if entry else None
-        if path is None or not path.is_file():
-            raise StageError(f"{model_uri} carries no '{key}' artifact ({filename}); it was registered by an older "
-                             "train stage: retrain")
-        found[filename] = path
-    return found
+RUNNER_FILES = ("runner.py", "numpy_ensemble.py")
 
 
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def deploy(params: Params) -> dict:
-    from pipeline.experiment import configure_mlflow
-
-    configure_mlflow()
+def deploy(params: Params, paths: MaterialPaths) -> dict:
+    experiment.configure_mlflow()
     import mlflow
 
     cfg, material = params.deploy, params.bench.material
-    name = cfg.registered_model.format(material=material)
-    client = mlflow.MlflowClient()
-    version, forced = resolve_version(client, name, cfg.alias, cfg.force, cfg.fallback_alias, material)
-    target = Path(cfg.target.format(material=material))
+    reg = cfg.registry
+    resolved = artifact.resolve(mlflow.MlflowClient(), reg.model_name(material), reg.alias, reg.force,
+                                reg.fallback_alias, "deploy.registry.force", experiment.gate_report(paths.verdict))
+    target = paths.deployed(cfg.target)
     with atomic_dir(target) as out:
         scratch = out / ".download"
         scratch.mkdir()
-        files = registered_files(f"models:/{name}/{version.version}", scratch)
-        for filename, path in files.items():
-            shutil.copy2(path, out / filename)
+        files = artifact.download(resolved, scratch)
+        for f in artifact.DEPLOYED:
+            shutil.copy2(files[f.filename], out / f.filename)
         shutil.rmtree(scratch)
         shutil.copy2(DEPLOY_DIR / "runner.py", out / "runner.py")
         shutil.copy2(NUMPY_MODEL, out / "numpy_ensemble.py")
         shutil.copytree(DEPLOY_DIR / "profiles", out / "profiles")
-        envelope = json.loads((out / "envelope.json").read_text())
+        envelope = json.loads((out / artifact.filename("envelope")).read_text())
         max_power = cfg.max_power_w if cfg.max_power_w is not None else float(envelope["power_w"][1])
         manifest = {
-            "material": material, "registered_model": name, "registered_version": str(version.version),
-            "alias": cfg.fallback_alias if forced else cfg.alias, "forced": forced,
-            "gate": ("failed: " + "; ".join(gate_failures(material))) if forced else "passed",
-            "run_id": version.run_id,
+            "material": material, "registered_model": resolved.name, "registered_version": resolved.version,
+            "alias": resolved.alias, "forced": resolved.forced,
+            "gate": ("failed: " + "; ".join(experiment.gate_failures(paths.verdict))) if resolved.forced else "passed",
+            "run_id": resolved.run_id,
             "max_power_w": max_power, "max_std_w": cfg.max_std_w,
             "envelope_margin": params.evaluate.envelope_margin,
-            "sha256": {f: sha256(out / f) for f in ("ensemble.npz", "tau_model.json", "envelope.json",
-                                                    "runner.py", "numpy_ensemble.py")},
+            "files": {f.key: f.filename for f in artifact.DEPLOYED},
+            "sha256": {name: sha256(out / name)
+                       for name in [f.filename for f in artifact.DEPLOYED] + list(RUNNER_FILES)},
         }
         (out / "bundle.json").write_text(json.dumps(manifest, indent=2) + "\n")
     lo, hi = envelope["displacement_mm"]
@@ -132,8 +80,8 @@ def deploy(params: Params) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    def body(params: Params, args: argparse.Namespace) -> None:
-        out = deploy(params)
+    def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
+        out = deploy(params, paths)
         note = " (FORCED: not promoted by the evaluation gate)" if out["forced"] else ""
         print(f"deploy: {out['registered_model']} v{out['registered_version']} @{out['alias']}{note} → "
               f"{out['target']}/ (P_max {out['max_power_w']:g} W)")

@@ -12,42 +12,28 @@ alias where it was.
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-from pipeline.bench import build_bench  # noqa: E402
-from pipeline.config import EvaluateSection, Params  # noqa: E402
-from pipeline.control.baselines import BranchInverse, StaticInverse  # noqa: E402
-from pipeline.control.evaluation import (Target, aggregate, child_seed, precondition, run_power,  # noqa: E402
-                                         trajectory_metrics)
-from pipeline.dataset import DatasetError, read_dataset  # noqa: E402
-from pipeline.io import atomic_dir, write_json  # noqa: E402
-from pipeline.model.numpy_ensemble import NumpyEnsemble, plan, tau_predict  # noqa: E402
-from pipeline.parallel import Progress, run_parallel  # noqa: E402
-from pipeline.paths import PROCESSED_DIR, metrics_file, plots_dir  # noqa: E402
-from pipeline.stages._cli import StageError, run_stage  # noqa: E402
-from pipeline.vision.tracking import TrackerSettings  # noqa: E402
+from pipeline import experiment
+from pipeline.bench import build_bench
+from pipeline.config import EvaluateSection, Params
+from pipeline.control.baselines import BranchInverse, StaticInverse
+from pipeline.control.evaluation import Target, aggregate, child_seed, precondition, run_power, trajectory_metrics
+from pipeline.dataset import read_dataset
+from pipeline.errors import StageError
+from pipeline.io import atomic_dir, write_json
+from pipeline.model.artifact import ControllerArtifact
+from pipeline.model.numpy_ensemble import NumpyEnsemble, plan, tau_predict
+from pipeline.parallel import Progress, run_parallel
+from pipeline.paths import MaterialPaths
+from pipeline.plots import evaluate as figures
+from pipeline.plots import save
+from pipeline.stages._cli import run_stage
 
 CONTROLLERS = ("ensemble", "static", "branch")
-
-
-def load_model(material: str) -> tuple[Path, NumpyEnsemble, dict, dict, dict]:
-    folder = Path("models") / material
-    needed = ["ensemble.npz", "tau_model.json", "envelope.json", "metadata.json"]
-    missing = [n for n in needed if not (folder / n).is_file()]
-    if missing:
-        raise StageError(f"{folder}: missing {missing} (run the train stage first)")
-    read = lambda n: json.loads((folder / n).read_text())  # noqa: E731
-    return folder, NumpyEnsemble.load(folder / "ensemble.npz"), read("tau_model.json"), read("envelope.json"), \
-        read("metadata.json")
 
 
 def make_targets(cfg: EvaluateSection, val_context: pd.DataFrame, static: StaticInverse,
@@ -73,7 +59,7 @@ def _evaluate_target(job: dict, progress: Progress | None) -> dict:
     import cv2
 
     cv2.setNumThreads(1)  # one process per core already: OpenCV's own threads would only contend
-    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"])
+    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"], job["plugin"])
     target: Target = job["target"]
     ensemble = NumpyEnsemble(job["arrays"])
     root = np.random.SeedSequence([job["seed"], job["index"]])
@@ -105,7 +91,7 @@ def _evaluate_target(job: dict, progress: Progress | None) -> dict:
         return out
     powers = {"ensemble": float(members.mean()), "static": job["static"].power(di, target.df_mm),
               "branch": job["branch"].power(di, target.df_mm)}
-    tracker = TrackerSettings(**job["tracker"])
+    tracker = job["tracker"]
     for c in CONTROLLERS:
         power = float(np.clip(powers[c], 0.0, power_hi))
         runs = run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0], run_seeds,
@@ -144,26 +130,21 @@ def gate(metrics: dict, cfg: EvaluateSection) -> list[str]:
     return failed
 
 
-def evaluate(params: Params, show_progress: bool = True) -> dict:
+def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
     material, cfg = params.bench.material, params.evaluate
-    folder, ensemble, tau_spec, env, meta = load_model(material)
-    data_dir = PROCESSED_DIR / material / "dataset"
-    try:
-        train, val = read_dataset(data_dir / "train.parquet"), read_dataset(data_dir / "val.parquet")
-    except DatasetError as exc:
-        raise StageError(str(exc)) from None
+    controller = ControllerArtifact.load(paths.model)
+    ensemble, tau_spec, env, meta = controller.ensemble, controller.tau, controller.envelope, controller.metadata
+    train, val = read_dataset(paths.dataset / "train.parquet"), read_dataset(paths.dataset / "val.parquet")
     static = StaticInverse().fit(train.context)
     branch = BranchInverse().fit(train.context)
     targets = make_targets(cfg, val.context, static, env["dwells_s"], tuple(env["power_w"]))
     if not targets:
         raise StageError("no targets to evaluate (evaluate.validation_targets and offgrid_targets are both 0)")
     stroke = env["displacement_mm"][1] - env["displacement_mm"][0]
-    tracker = {"search_px": params.track.search_px, "min_score": params.track.min_score,
-               "subpixel": params.track.subpixel, "template_inset_px": params.track.template_inset_px}
-    common = {"material": material, "overrides": params.bench.overrides, "camera": params.bench.camera,
-              "arrays": {k: v for k, v in np.load(folder / "ensemble.npz").items()}, "tau": tau_spec,
+    common = {"material": material, "plugin": params.bench.plugin, "overrides": params.bench.overrides,
+              "camera": params.bench.camera, "arrays": controller.arrays, "tau": tau_spec,
               "points": env["points"], "runs": cfg.runs, "precondition_s": cfg.precondition_s, "seed": cfg.seed,
-              "static": static, "branch": branch, "measure": cfg.measure, "tracker": tracker,
+              "static": static, "branch": branch, "measure": cfg.measure, "tracker": params.track,
               "displacement_range": env["displacement_mm"], "margin_mm": cfg.envelope_margin * stroke,
               "margin_w": cfg.envelope_margin * (env["power_w"][1] - env["power_w"][0]), "power_range": env["power_w"]}
     jobs = [{**common, "target": t, "index": i} for i, t in enumerate(targets)]
@@ -183,7 +164,8 @@ def evaluate(params: Params, show_progress: bool = True) -> dict:
                "targets": len(results), "evaluated_targets": len(ok),
                "outside_envelope_targets": len(results) - len(ok), "runs": cfg.runs, "measure": cfg.measure,
                "by_kind": {kind: {c: round(aggregate([r["desired_mm"] for r in ok if r["kind"] == kind],
-                                                     [r[f"{c}_runs_mm"] for r in ok if r["kind"] == kind])["rmse_mm"], 5)
+                                                     [r[f"{c}_runs_mm"] for r in ok if r["kind"] == kind]
+                                                     )["rmse_mm"], 5)
                                   for c in CONTROLLERS}
                            for kind in sorted({r["kind"] for r in ok})}}
     failed = gate(metrics, cfg)
@@ -196,92 +178,30 @@ def evaluate(params: Params, show_progress: bool = True) -> dict:
                  "desired_mm": want}
                 for r in ok for c in CONTROLLERS for i, run in enumerate(r[f"{c}_runs_mm"])
                 for t, d, want in zip(r["times_s"], run, r["desired_mm"])]
-    with atomic_dir(PROCESSED_DIR / material / "evaluate") as out, atomic_dir(plots_dir(material, "evaluate")) as plots:
+    with atomic_dir(paths.evaluate) as out, atomic_dir(paths.plots("evaluate")) as plots:
         table.to_parquet(out / "targets.parquet", index=False)
         pd.DataFrame(run_rows).to_parquet(out / "runs.parquet", index=False)
-        draw_figures(ok, table, plots)
-        promote(meta, metrics, failed, cfg, plots)
+        shown = ok[: min(6, len(ok))]
+        save(figures.fig5b_members(shown), plots / "fig5b_members.png")
+        save(figures.fig5c_runs(shown), plots / "fig5c_runs.png")
+        done = table[table.status == "ok"].reset_index(drop=True)
+        save(figures.error_per_target(done, CONTROLLERS), plots / "error_per_target.png")
+        done[["target", "kind"] + [f"{c}_rmse_mm" for c in CONTROLLERS]].to_csv(
+            plots / "error_per_target.csv", index=True, index_label="i", float_format="%.6g")
+        experiment.log_evaluation(meta, metrics, failed, cfg.promote_alias, plots)
         # the verdict alone, without timings: what the stages downstream of the registry (finetune, deploy)
         # depend on, so that a re-evaluation with the same verdict does not re-run them
         write_json(out / "verdict.json", {"registered_model": meta.get("registered_model"),
                                           "evaluated_version": meta.get("registered_version"),
                                           "gate_passed": not failed, "gate_failures": failed,
                                           "promote_alias": cfg.promote_alias})
-    write_json(metrics_file(material, "evaluate"), metrics)
+    write_json(paths.metrics("evaluate"), metrics)
     return metrics
 
 
-def promote(meta: dict, metrics: dict, failed: list[str], cfg: EvaluateSection, plots: Path) -> None:
-    """Log to the model's MLflow run; move the promotion alias to the evaluated version when the gate passes."""
-    from pipeline.experiment import configure_mlflow
-
-    configure_mlflow()
-    import mlflow
-
-    client = mlflow.MlflowClient()
-    run_id, name, version = meta.get("mlflow_run_id"), meta.get("registered_model"), meta.get("registered_version")
-    if not (run_id and name and version):
-        raise StageError("models/<material>/metadata.json names no MLflow run or registry version (retrain)")
-    numeric = {f"evaluate_{k}": float(v) for k, v in metrics.items() if isinstance(v, (int, float)) and
-               not isinstance(v, bool)}
-    for key, value in numeric.items():
-        client.log_metric(run_id, key, value)
-    client.set_tag(run_id, "evaluate_gate", "passed" if not failed else "failed: " + "; ".join(failed))
-    for png in sorted(plots.glob("*.png")):
-        client.log_artifact(run_id, str(png), artifact_path="evaluate")
-    if not failed:
-        client.set_registered_model_alias(name, cfg.promote_alias, str(version))
-
-
-def draw_figures(ok: list[dict], table: pd.DataFrame, plots: Path) -> None:
-    """Paper Fig. 5B (per-member powers and mean), Fig. 5C (desired vs five runs), error per target."""
-    show = ok[: min(6, len(ok))]
-    fig, ax = plt.subplots(figsize=(7, 3.6))
-    for i, r in enumerate(show):
-        m = r["member_powers_w"]
-        ax.scatter(np.full(len(m), i) + np.random.default_rng(i).uniform(-0.15, 0.15, len(m)), m, s=10, alpha=0.6)
-        ax.hlines(m.mean(), i - 0.3, i + 0.3, color="k", lw=2)
-    ax.set_xticks(range(len(show)), [r["target"].split(":")[-1][-14:] for r in show], rotation=20, fontsize=7)
-    ax.set(ylabel="predicted power (W)", title="Fig. 5B: members' powers (dots) and their mean (bar)")
-    fig.tight_layout()
-    fig.savefig(plots / "fig5b_members.png", dpi=110)
-    plt.close(fig)
-
-    cols = min(3, len(show))
-    rows = int(np.ceil(len(show) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3 * rows), squeeze=False)
-    for ax, r in zip(axes.flat, show):
-        for run in r["ensemble_runs_mm"]:
-            ax.plot(r["times_s"], run, "--", lw=0.8, color="tab:blue", alpha=0.7)
-        ax.plot(r["times_s"], r["ensemble_runs_mm"].mean(axis=0), color="tab:blue", lw=1.2, label="mean of runs")
-        ax.plot(r["times_s"], r["desired_mm"], color="k", lw=1.5, label="desired")
-        ax.set_title(f"{r['target'][-18:]} @ {r['ensemble_power_w']:.2f} W", fontsize=8)
-        ax.set(xlabel="time (s)", ylabel="displacement (mm)")
-    for ax in list(axes.flat)[len(show):]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=7)
-    fig.suptitle("Fig. 5C: desired trajectory and five repeated runs at the ensemble's power")
-    fig.tight_layout()
-    fig.savefig(plots / "fig5c_runs.png", dpi=110)
-    plt.close(fig)
-
-    done = table[table.status == "ok"].reset_index(drop=True)
-    fig, ax = plt.subplots(figsize=(9, 3.4))
-    for c, marker in zip(CONTROLLERS, ("o", "s", "^")):
-        ax.plot(done.index, done[f"{c}_rmse_mm"], marker, ms=4, label=c)
-    ax.set(xlabel="target", ylabel="RMSE vs desired (mm)", yscale="log", title="error per target")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(plots / "error_per_target.png", dpi=110)
-    plt.close(fig)
-    done[["target", "kind"] + [f"{c}_rmse_mm" for c in CONTROLLERS]].to_csv(plots / "error_per_target.csv",
-                                                                             index=True, index_label="i",
-                                                                             float_format="%.6g")
-
-
 def main(argv: list[str] | None = None) -> int:
-    def body(params: Params, args: argparse.Namespace) -> None:
-        m = evaluate(params, show_progress=not args.quiet)
+    def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
+        m = evaluate(params, paths, show_progress=not args.quiet)
         print(f"evaluate: {m['evaluated_targets']} targets × {m['runs']} runs ({m['measure']}): rmse "
               f"{m['rmse_mm']:.3f} mm, spread {m['spread_mm']:.3f} mm, ratio {m['ratio']:.2f}; baselines static "
               f"{m['baseline_static_rmse_mm']:.3f} mm, branch {m['baseline_branch_rmse_mm']:.3f} mm; inference "

@@ -12,57 +12,50 @@ from dataclasses import asdict
 from pathlib import Path
 
 from pipeline.config import Params
-from pipeline.contract import ContractError, find_sessions, load_session
+from pipeline.contract import ContractError, load_session, session_folders
+from pipeline.errors import StageError
 from pipeline.io import atomic_dir, write_json
 from pipeline.parallel import Progress, run_parallel
-from pipeline.paths import INTERIM_DIR, RAW_DIR, metrics_file
-from pipeline.stages._cli import StageError, run_stage
+from pipeline.paths import MaterialPaths
+from pipeline.stages._cli import run_stage
 from pipeline.vision.measure import TrackSummary, measure_session
-from pipeline.vision.tracker_import import TrackerFormatError
-from pipeline.vision.tracking import TrackerSettings
 
 
 def _track_job(job: dict, progress: Progress | None) -> TrackSummary:
     session = load_session(job["folder"])
-    try:
-        table, summary = measure_session(session, TrackerSettings(**job["settings"]), job["prefer"], progress)
-    except TrackerFormatError as exc:
-        raise ContractError(str(exc)) from None
-    if summary.lost_fraction > job["max_lost_fraction"]:
+    cfg = job["settings"]
+    table, summary = measure_session(session, cfg, cfg.prefer, progress)
+    if summary.lost_fraction > cfg.max_lost_fraction:
         lost = table.frame[table.flag == "lost"]
         raise StageError(f"{job['folder']}: the marker was lost in {summary.lost} of {summary.frames} frames "
                          f"({summary.lost_fraction:.1%}, limit track.max_lost_fraction = "
-                         f"{job['max_lost_fraction']:.1%}); first lost frames {lost.head(5).tolist()}")
+                         f"{cfg.max_lost_fraction:.1%}); first lost frames {lost.head(5).tolist()}")
     table.to_parquet(Path(job["out"]), engine="pyarrow", index=False)
     return summary
 
 
-def track(params: Params, show_progress: bool = True) -> dict:
+def track(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
     material, cfg = params.bench.material, params.track
-    folders = find_sessions(RAW_DIR)
-    folders = [f for f in folders if f.parent.name == material]
+    folders = session_folders(paths.raw)
     if not folders:
-        raise ContractError(f"{RAW_DIR / material}: no sessions to track (run the acquire stage first)")
+        raise ContractError(f"{paths.raw}: no sessions to track (run the acquire stage first)")
     sessions = [load_session(f) for f in folders]  # validate everything before any work
-    settings = {"search_px": cfg.search_px, "min_score": cfg.min_score, "subpixel": cfg.subpixel,
-                "template_inset_px": cfg.template_inset_px}
     total = sum(s.meta.frame_count or 0 for s in sessions)
-    with atomic_dir(INTERIM_DIR / material / "track") as tmp:
-        jobs = [{"folder": str(s.folder), "settings": settings, "prefer": cfg.prefer,
-                 "max_lost_fraction": cfg.max_lost_fraction, "out": str(tmp / f"{s.meta.session}.parquet")}
+    with atomic_dir(paths.track) as tmp:
+        jobs = [{"folder": str(s.folder), "settings": cfg, "out": str(tmp / f"{s.meta.session}.parquet")}
                 for s in sorted(sessions, key=lambda s: -(s.meta.frame_count or 0))]
         summaries = run_parallel(_track_job, jobs, total, "track", "frame", cfg.workers, show_progress)
     metrics = {"material": material, "frames": sum(s.frames for s in summaries),
                "lost": sum(s.lost for s in summaries), "reacquired": sum(s.reacquired for s in summaries),
                "sessions": {s.session: {k: v for k, v in asdict(s).items() if k != "session"}
                             for s in sorted(summaries, key=lambda s: s.session)}}
-    write_json(metrics_file(material, "track"), metrics)
+    write_json(paths.metrics("track"), metrics)
     return metrics
 
 
 def main(argv: list[str] | None = None) -> int:
-    def body(params: Params, args: argparse.Namespace) -> None:
-        m = track(params, show_progress=not args.quiet)
+    def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
+        m = track(params, paths, show_progress=not args.quiet)
         print(f"track: {m['frames']} frames in {len(m['sessions'])} sessions, {m['lost']} lost, "
               f"{m['reacquired']} re-acquired")
         for name, s in m["sessions"].items():

@@ -1,69 +1,69 @@
 """train: the 20-member ensemble neural controller, trained at once, tracked and registered in MLflow.
 
-Reads ``data/processed/<material>/dataset/{train,val}.parquet``; writes ``models/<material>/`` (``ensemble.npz``,
-``ensemble.keras``, ``tau_model.json`` + ``.joblib``, ``envelope.json``, ``metadata.json``),
-``metrics/<material>/train.json`` and ``plots/<material>/train/``. In MLflow: experiment ``<material>``, a parent run
-with the parameters, git commit, DVC hash of the data and the ensemble's metrics, one child run per member with its
-loss curves, and the ensemble as a pyfunc model registered as ``controller-<material>`` with the alias ``candidate``.
+Reads ``data/processed/<material>/dataset/{train,val}.parquet``; writes the controller artifact ``models/<material>/``
+(:mod:`pipeline.model.artifact`), ``metrics/<material>/train.json`` and ``plots/<material>/train/``. In MLflow:
+experiment ``<material>``, a parent run with the parameters, git commit, DVC hash of the data and the ensemble's
+metrics, one child run per member with its loss curves, and the ensemble as a pyfunc model registered as
+``controller-<material>`` with the alias ``candidate`` (``train.registry``).
 """
 
 from __future__ import annotations
 
 import argparse
 
+from pipeline import experiment
 from pipeline.config import Params
-from pipeline.experiment import configure_mlflow, dvc_output_hash, get_or_create_experiment, provenance_tags
 from pipeline.io import write_json
-from pipeline.paths import PROCESSED_DIR, metrics_file, plots_dir
-from pipeline.stages import _ensemble as ens
+from pipeline.model import training
+from pipeline.model.tau_model import TauModel
+from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
 
 
-def train(params: Params, show_progress: bool = True) -> dict:
+def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
     material, cfg = params.bench.material, params.train
-    train_set, val_set = ens.load_datasets(material)
-    ens.check_datasets(train_set, val_set, cfg.members)
-    ens.setup_tensorflow(cfg.seed, cfg.deterministic)
-    from pipeline.model.tau_model import TauModel
+    train_set, val_set = training.load_datasets(paths.dataset)
+    training.check_datasets(train_set, val_set, cfg.members)
+    training.setup_tensorflow(cfg.seed, cfg.deterministic)
+    members = training.draw_members(cfg, len(train_set), cfg.seed)
+    model = training.fresh_model(cfg, train_set, members.l2, cfg.seed)
 
-    members = ens.draw_members(cfg, len(train_set), cfg.seed)
-    model = ens.fresh_model(cfg, train_set, members.l2, cfg.seed)
-
-    configure_mlflow()
+    experiment.configure_mlflow()
     import mlflow
 
-    experiment_id = get_or_create_experiment(material)
-    registered = cfg.registered_model.format(material=material)
-    data_hash = dvc_output_hash(str(PROCESSED_DIR / material / "dataset"))
+    experiment_id = experiment.get_or_create_experiment(material)
+    registered = cfg.registry.model_name(material)
+    data_hash = experiment.dvc_output_hash(paths, paths.dataset)
     with mlflow.start_run(experiment_id=experiment_id, run_name=f"ensemble-{material}") as parent:
-        mlflow.set_tags({**provenance_tags("train", material), "dvc_data_hash": data_hash or "unrecorded",
+        mlflow.set_tags({**experiment.provenance_tags("train", material), "dvc_data_hash": data_hash or "unrecorded",
                          "role": "ensemble"})
-        mlflow.log_params({**{k: v for k, v in cfg.model_dump().items() if k != "widths"},
+        flat = cfg.model_dump(exclude={"widths", "registry"})
+        mlflow.log_params({**flat, "registered_model": cfg.registry.name, "alias": cfg.registry.alias,
                            "widths": ",".join(map(str, cfg.widths)), "train_samples": len(train_set),
                            "val_samples": len(val_set), "points": train_set.inputs.shape[1],
                            "data_hash": data_hash or "unrecorded"})
-        fitted = ens.fit(model, train_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,
-                         f"train {cfg.members} members", show_progress)
+        fitted = training.fit(model, train_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,
+                              f"train {cfg.members} members", show_progress)
         tau_model = TauModel().fit(train_set.context, params.denoise.max_delay_s)
         fitted.metrics.update({f"tau_model_{k}": v for k, v in tau_model.evaluate(val_set.context).items()})
-        version, _ = ens.publish(fitted, members, train_set, val_set, tau_model, material, registered, cfg.alias,
-                                 experiment_id, parent.info.run_id, plots_dir(material, "train"),
-                                 {"widths": cfg.widths, "features": int(train_set.inputs[0].size),
-                                  "epochs": cfg.epochs, "seed": cfg.seed, "data_hash": data_hash,
-                                  "origin": "trained from scratch"})
+        version, _ = experiment.publish(fitted, members, train_set, val_set, tau_model, paths, "train", cfg.registry,
+                                        experiment_id, parent.info.run_id,
+                                        {"widths": cfg.widths, "features": int(train_set.inputs[0].size),
+                                         "epochs": cfg.epochs, "seed": cfg.seed, "data_hash": data_hash,
+                                         "origin": "trained from scratch"})
         mlflow.log_metric("train_seconds", fitted.seconds)
 
     out = {"material": material, **{k: round(v, 6) for k, v in fitted.metrics.items()},
            "train_seconds": round(fitted.seconds, 2), "members": cfg.members, "epochs": cfg.epochs,
            "train_samples": len(train_set), "val_samples": len(val_set), "registered_model": registered,
-           "registered_version": version, "alias": cfg.alias}
-    write_json(metrics_file(material, "train"), out)
+           "registered_version": version, "alias": cfg.registry.alias}
+    write_json(paths.metrics("train"), out)
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    def body(params: Params, args: argparse.Namespace) -> None:
-        m = train(params, show_progress=not args.quiet)
+    def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
+        m = train(params, paths, show_progress=not args.quiet)
         print(f"train: {m['members']} members × {m['epochs']} epochs in {m['train_seconds']:.0f} s; validation "
               f"RMSE {m['val_rmse_w']:.3f} W, MAE {m['val_mae_w']:.3f} W, mean std {m['mean_ensemble_std_w']:.3f} W, "
               f"{m['val_within_2sigma']:.0%} within 2σ; registered {m['registered_model']} v{m['registered_version']} "

@@ -2,8 +2,8 @@
 
 The goal (issue 8): the controller fine-tuned on ``finetune.data_fraction`` of the new material's data validates no
 worse than one trained from scratch on all of it, and on the new material's bench beats the static-inverse baseline
-by at least 2×. The report says which parts of the goal were met, with the measured numbers, never a verdict
-without them.
+by at least ``transfer_report.baseline_factor``. The report says which parts of the goal were met, with the measured
+numbers, never a verdict without them.
 """
 
 from __future__ import annotations
@@ -12,38 +12,38 @@ import argparse
 import json
 
 from pipeline.config import Params
+from pipeline.errors import StageError
 from pipeline.io import write_json
-from pipeline.paths import METRICS_DIR, metrics_file
-from pipeline.stages._cli import StageError, run_stage
-
-BASELINE_FACTOR = 2.0
+from pipeline.paths import MaterialPaths
+from pipeline.stages._cli import run_stage
 
 
-def report(params: Params) -> dict:
-    material = params.bench.material
+def report(params: Params, paths: MaterialPaths) -> dict:
+    material, factor = params.bench.material, params.transfer_report.baseline_factor
     try:
-        fine = json.loads(metrics_file(material, "finetune").read_text())
-        ev = json.loads(metrics_file(material, "evaluate").read_text())
+        fine = json.loads(paths.metrics("finetune").read_text())
+        ev = json.loads(paths.metrics("evaluate").read_text())
     except (OSError, ValueError) as exc:
         raise StageError(f"{exc} (run the finetune and evaluate stages for {material} first)") from None
     out = {key: fine[key] for key in ("finetune_val_rmse_w", "scratch_same_data_val_rmse_w",
                                       "scratch_all_data_val_rmse_w", "data_fraction")}
     out.update({"material": material, "source_model": f"{fine['source_model']} v{fine['source_version']}",
-                f"{material}_rmse_mm": ev["rmse_mm"], f"{material}_baseline_static_rmse_mm": ev["baseline_static_rmse_mm"],
+                f"{material}_rmse_mm": ev["rmse_mm"],
+                f"{material}_baseline_static_rmse_mm": ev["baseline_static_rmse_mm"],
                 f"{material}_baseline_branch_rmse_mm": ev["baseline_branch_rmse_mm"], f"{material}_ratio": ev["ratio"],
                 f"{material}_gate_passed": ev["gate_passed"]})
     goals = {"no_worse_than_scratch_all_data": fine["finetune_val_rmse_w"] <= fine["scratch_all_data_val_rmse_w"],
              "beats_scratch_same_data": fine["finetune_val_rmse_w"] < fine["scratch_same_data_val_rmse_w"],
-             f"beats_static_baseline_{BASELINE_FACTOR:g}x": ev["baseline_static_rmse_mm"] >= BASELINE_FACTOR * ev["rmse_mm"]}
+             f"beats_static_baseline_{factor:g}x": ev["baseline_static_rmse_mm"] >= factor * ev["rmse_mm"]}
     out["goals"] = goals
-    out["goal_met"] = goals["no_worse_than_scratch_all_data"] and goals[f"beats_static_baseline_{BASELINE_FACTOR:g}x"]
-    write_json(METRICS_DIR / "finetune.json", out)
+    out["goal_met"] = goals["no_worse_than_scratch_all_data"] and goals[f"beats_static_baseline_{factor:g}x"]
+    write_json(paths.transfer_report, out)
     return out
 
 
 def main(argv: list[str] | None = None) -> int:
-    def body(params: Params, args: argparse.Namespace) -> None:
-        out = report(params)
+    def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
+        out = report(params, paths)
         m = out["material"]
         print(f"transfer_report: {m} fine-tuned on {out['data_fraction']:.0%}: {out['finetune_val_rmse_w']:.4f} W "
               f"(scratch, same data {out['scratch_same_data_val_rmse_w']:.4f} W; all data "

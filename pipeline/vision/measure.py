@@ -15,9 +15,10 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from pipeline.config import TrackSection
 from pipeline.contract import ContractError, Session
 from pipeline.vision.tracker_import import tracker_to_track
-from pipeline.vision.tracking import LOST, REACQUIRED, MarkerTracker, TrackerSettings
+from pipeline.vision.tracking import LOST, REACQUIRED, MarkerTracker
 
 TRACK_COLUMNS = ("frame", "t_s", "x_px", "y_px", "displacement_mm", "score", "flag")
 
@@ -42,7 +43,7 @@ def _gray(frame: np.ndarray) -> np.ndarray:
     return frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
 
 
-def track_video(session: Session, settings: TrackerSettings,
+def track_video(session: Session, settings: TrackSection,
                 progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, TrackSummary]:
     """Track the marker through every decodable frame of the session's video."""
     meta, path = session.meta, session.video_path
@@ -58,8 +59,12 @@ def track_video(session: Session, settings: TrackerSettings,
         ok, frame = cap.read()
         if not ok:
             raise ContractError(f"{path}: the video has no decodable frame")
+        if meta.marker_roi_px is None or meta.calibration is None:  # the contract requires both for a video
+            raise ContractError(f"{session.folder / 'session.json'}: a video session needs marker_roi_px and "
+                                "calibration")
+        mm_per_px = meta.calibration.mm_per_px
         try:
-            tracker = MarkerTracker(_gray(frame), tuple(meta.marker_roi_px), settings)
+            tracker = MarkerTracker(_gray(frame), meta.marker_roi_px, settings)
         except ValueError as exc:
             raise ContractError(f"{session.folder / 'session.json'}: {exc}") from None
         while ok:
@@ -76,14 +81,13 @@ def track_video(session: Session, settings: TrackerSettings,
     n = len(xs)
     if progress is not None:
         progress(n % 2000)
-    xs, ys, scores, flags = np.asarray(xs), np.asarray(ys), np.asarray(scores), np.asarray(flags, dtype=str)
-    mm_per_px = meta.calibration.mm_per_px
+    x, y, score, flag = np.asarray(xs), np.asarray(ys), np.asarray(scores), np.asarray(flags, dtype=str)
     sign = 1.0 if meta.contraction == "up" else -1.0  # image y grows downwards
-    ref_y = ys[0] if np.isfinite(ys[0]) else np.nan
+    ref_y = y[0] if np.isfinite(y[0]) else np.nan
     table = pd.DataFrame({"frame": np.arange(n, dtype=np.int64), "t_s": np.arange(n) / meta.fps,
-                          "x_px": xs, "y_px": ys, "displacement_mm": sign * (ref_y - ys) * mm_per_px,
-                          "score": scores, "flag": flags})
-    summary = TrackSummary(meta.session, "video", n, int((flags == LOST).sum()), int((flags == REACQUIRED).sum()),
+                          "x_px": x, "y_px": y, "displacement_mm": sign * (ref_y - y) * mm_per_px,
+                          "score": score, "flag": flag})
+    summary = TrackSummary(meta.session, "video", n, int((flag == LOST).sum()), int((flag == REACQUIRED).sum()),
                            mm_per_px, container)
     if container and container != n:
         summary.warnings.append(f"container reports {container} frames but {n} decoded")
@@ -92,14 +96,14 @@ def track_video(session: Session, settings: TrackerSettings,
     return table, summary
 
 
-def measure_session(session: Session, settings: TrackerSettings, prefer: Literal["video", "tracker"] = "video",
+def measure_session(session: Session, settings: TrackSection, prefer: Literal["video", "tracker"] = "video",
                     progress: Callable[[int], None] | None = None) -> tuple[pd.DataFrame, TrackSummary]:
     """The session's track table, from its video or its Tracker export (``prefer`` decides when it has both)."""
-    use_tracker = session.tracker_path is not None and (prefer == "tracker" or session.video_path is None)
-    if not use_tracker:
+    export = session.tracker_path
+    if export is None or (prefer == "video" and session.video_path is not None):
         return track_video(session, settings, progress)
     extra = session.meta.model_extra or {}
-    table = tracker_to_track(session.tracker_path, session.meta.fps, extra.get("tracker_units", "mm"),
+    table = tracker_to_track(export, session.meta.fps, extra.get("tracker_units", "mm"),
                              extra.get("tracker_axis", "y"), float(extra.get("tracker_sign", 1.0)))
     if progress is not None:
         progress(len(table))

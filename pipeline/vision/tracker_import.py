@@ -24,13 +24,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pipeline.contract import ContractError
+
 UNIT_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4}
 EXPECTED = ("expected a Tracker data export: an optional track-name line, a header row with 't' and the "
             "position column, then one row of numbers per frame, separated by tabs, commas or semicolons")
 
 
-class TrackerFormatError(ValueError):
-    """A file is not a Tracker data export of an accepted form."""
+class TrackerFormatError(ContractError):
+    """A file is not a Tracker data export of an accepted form (a session's measurement breaks the contract)."""
 
 
 def _is_number(text: str) -> bool:
@@ -76,8 +78,9 @@ def read_tracker_table(path: Path, axis: str = "y") -> pd.DataFrame:
         raise TrackerFormatError(f"{path}: needs at least two rows of data, has {len(times)}")
     t = np.asarray(times)
     if np.any(np.diff(t) <= 0):
-        row = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 3
-        raise TrackerFormatError(f"{path}: times must increase; line {row} has t = {t[row - 2]} after {t[row - 3]}")
+        line = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 3
+        raise TrackerFormatError(f"{path}: times must increase; line {line} has t = {t[line - 2]} after "
+                                 f"{t[line - 3]}")
     return pd.DataFrame({"t": t, axis: np.asarray(values)})
 
 

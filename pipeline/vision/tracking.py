@@ -19,6 +19,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from pipeline.config import TrackSection
+
 OK, REACQUIRED, LOST = "ok", "reacquired", "lost"
 
 
@@ -33,14 +35,6 @@ def refine_peak(left: float, centre: float, right: float, method: Literal["parab
 
 
 @dataclass(frozen=True)
-class TrackerSettings:
-    search_px: int = 12
-    min_score: float = 0.6
-    subpixel: Literal["parabolic", "gaussian"] = "parabolic"
-    template_inset_px: int = 0
-
-
-@dataclass(frozen=True)
 class Match:
     x: float  # template origin (top-left) in px, sub-pixel
     y: float
@@ -51,7 +45,7 @@ class Match:
 class MarkerTracker:
     """Tracks one template through a sequence of grayscale frames."""
 
-    def __init__(self, first_frame: np.ndarray, roi: tuple[int, int, int, int], settings: TrackerSettings) -> None:
+    def __init__(self, first_frame: np.ndarray, roi: tuple[int, int, int, int], settings: TrackSection) -> None:
         x, y, w, h = roi
         inset = settings.template_inset_px
         x, y, w, h = x + inset, y + inset, w - 2 * inset, h - 2 * inset
@@ -106,7 +100,8 @@ class MarkerTracker:
         return Match(x, y, score, flag)
 
 
-def whole_frame_locate(frame: np.ndarray, template: np.ndarray, subpixel: str = "parabolic") -> tuple[float, float]:
+def whole_frame_locate(frame: np.ndarray, template: np.ndarray,
+                       subpixel: Literal["parabolic", "gaussian"]) -> tuple[float, float]:
     """The baseline: match over the whole frame, no search window (for the benchmark's comparison)."""
     result = cv2.matchTemplate(frame, template, cv2.TM_CCOEFF_NORMED)
     _, score, _, (px, py) = cv2.minMaxLoc(result)

@@ -1,0 +1,1 @@
+"""The bench's materials, one module each; a module sets ``MATERIAL`` to its parameter record class."""

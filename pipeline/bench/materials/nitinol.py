@@ -1,0 +1,141 @@
+"""A Flexinol-type nickel–titanium (shape-memory alloy) wire under a constant load: parameter records and step laws.
+
+Martensite fraction ξ follows the Liang–Rogers cosine kinetics (:mod:`pipeline.bench.sma`): transformation
+temperatures that rise linearly with stress (Clausius–Clapeyron, coefficients C_A and C_M in MPa/K), the heating
+(M→A) and cooling (A→M) branches separated by the thermal hysteresis (~20 K), and minor loops by rescaling each
+branch through the point where the temperature reversed (so ξ is continuous and a partial reversal inside the
+hysteresis gap does not move the wire). Strain is ε_L(σ)·(1 − ξ) of contraction, the recoverable strain growing
+with stress. The thin wire heats and cools fast (time constant ρ·c·d/4h ≈ 1.5 s for 150 µm in still air);
+resistance differs between martensite and austenite.
+
+The transformation and strain defaults were fitted to the measured Flexinol cycles in
+``data/reference/flexinol-isobaric`` by ``python -m pipeline.bench.calibrate_nitinol`` (see that module; the test
+suite checks the fit against the data).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from pipeline.bench import sma
+from pipeline.bench.params import documented, param
+from pipeline.bench.sma import Transformation, TransformationParams
+from pipeline.bench.thermal import ThermalParams, VariabilityParams
+
+_D = 150e-6  # wire diameter (m) and length (m), for the derived thermal values below
+_L = 0.1
+
+THERMAL, _THERMAL_SOURCES = documented(
+    ThermalParams, "thermal",
+    mass_kg=(6450.0 * math.pi * (_D / 2) ** 2 * _L, "100 mm of 150 µm wire at 6450 kg/m³"),
+    specific_heat_j_per_kg_k=(322.0, "NiTi 0.077 cal/(g·K) (Dynalloy)"),
+    area_m2=(math.pi * _D * _L, "π·150 µm·100 mm wire surface"),
+    h_base_w_per_m2_k=(12.0, "assumption: conduction to the crimps"),
+    h_natural_w_per_m2_k=(40.0, "natural convection of a 150 µm cylinder at ΔT ≈ 50 K (Churchill–Chu gives 40–60); "
+                                "sets the ≈1.5 s cooling time constant"),
+    h_exponent=(0.25, "laminar natural convection, h ∝ ΔT^0.25"),
+    h_reference_dt_k=(50.0, "temperature rise at which h_natural applies"),
+    emissivity=(0.3, "oxidized NiTi 0.2–0.4 (assumption)"),
+    ambient_c=(22.0, "laboratory room temperature (assumption)"),
+    damage_c=(180.0, "Flexinol loses its memory when overheated well above Af (Dynalloy)"),
+)
+VARIABILITY, _VARIABILITY_SOURCES = documented(
+    VariabilityParams, "variability",
+    ambient_drift_k=(0.3, "std of the slow ambient temperature drift (lab HVAC)"),
+    ambient_drift_time_s=(900.0, "correlation time of the ambient drift"),
+    gain_jitter=(0.003, "std of the slow drift of the recoverable strain"),
+    convection_jitter=(0.02, "std of the drift of convection (air currents matter on a thin wire)"),
+    jitter_time_s=(300.0, "correlation time of the strain and convection drifts"),
+)
+
+
+@dataclass(frozen=True)
+class WireParams:
+    """Geometry and load: a 150 µm Flexinol wire, 100 mm long, holding a dead weight."""
+
+    length_mm: float = param(100.0, "mm", "assumption: a bench-top actuator length")
+    diameter_um: float = param(150.0, "µm", "Flexinol 0.006\" wire (Dynalloy), the issue's 150 µm")
+    stress_mpa: float = param(100.0, "MPa", "Dynalloy's recommended continuous stress for long life (~180 g)")
+
+
+@dataclass(frozen=True)
+class NitinolElectricalParams:
+    """R = ρ(ξ)·L/A·(1 + α(T − T_ref)), with the wire's length following its strain (constant volume)."""
+
+    resistivity_martensite_uohm_cm: float = param(97.0, "µΩ·cm", "Dynalloy: 150 µm wire ≈ 55 Ω/m at room temp")
+    resistivity_austenite_uohm_cm: float = param(85.0, "µΩ·cm",
+                                                  "assumption: ~12 % lower, so R falls as the wire contracts")
+    alpha_per_k: float = param(5.0e-4, "1/K", "small positive temperature coefficient of each phase (assumption)")
+    reference_c: float = param(22.0, "°C", "temperature of the resistivities above")
+
+
+@dataclass
+class WireState:
+    """What a nitinol wire remembers between steps: temperature, martensite fraction and its branch, drifts."""
+
+    temperature_c: float
+    transformation: Transformation
+    drift: tuple[float, float, float] | None = None
+
+    def copy(self) -> WireState:
+        return WireState(self.temperature_c, self.transformation.copy(), self.drift)
+
+
+class WireDynamics:
+    """The wire's step laws with the constants of one simulation precomputed."""
+
+    def __init__(self, actuator: NitinolActuator) -> None:
+        stress, self.el = actuator.wire.stress_mpa, actuator.electrical
+        self.temps = sma.transformation_temperatures(actuator.transformation, stress)
+        self.eps_l = sma.recoverable_strain(actuator.transformation, stress)
+        self.r_geom = actuator.wire.length_mm * 1e-3 / (np.pi * (actuator.wire.diameter_um * 0.5e-6) ** 2) * 1e-8
+        self.rho_m, self.rho_a = self.el.resistivity_martensite_uohm_cm, self.el.resistivity_austenite_uohm_cm
+
+    def start(self, s: WireState, gain: float) -> float:
+        return gain * self.eps_l * (1.0 - s.transformation.xi)
+
+    def resistance(self, s: WireState, temperature_c: float, strain: float) -> float:
+        rho = self.rho_a + s.transformation.xi * (self.rho_m - self.rho_a)
+        return float(self.r_geom * rho * (1.0 + self.el.alpha_per_k * (temperature_c - self.el.reference_c))
+                     * (1.0 - strain) ** 2)
+
+    def step(self, s: WireState, temperature_c: float, previous_c: float, gain: float) -> float:
+        s.transformation.update(temperature_c, previous_c, self.temps)
+        return gain * self.eps_l * (1.0 - s.transformation.xi)  # contraction from the cold, fully martensite length
+
+
+@dataclass(frozen=True)
+class NitinolActuator:
+    """All parameters of the simulated nitinol wire actuator."""
+
+    SOURCES: ClassVar[dict[str, str]] = {**_THERMAL_SOURCES, **_VARIABILITY_SOURCES}
+    thermal: ThermalParams = THERMAL
+    transformation: TransformationParams = field(default_factory=TransformationParams)
+    wire: WireParams = field(default_factory=WireParams)
+    electrical: NitinolElectricalParams = field(default_factory=NitinolElectricalParams)
+    variability: VariabilityParams = VARIABILITY
+
+    @property
+    def load_g(self) -> float:
+        """The dead weight that holds the wire at its stress."""
+        area_m2 = math.pi * (self.wire.diameter_um * 0.5e-6) ** 2
+        return self.wire.stress_mpa * 1e6 * area_m2 / 9.80665 * 1000.0
+
+    @property
+    def length_mm(self) -> float:
+        return self.wire.length_mm
+
+    def rest_state(self, ambient_c: float | None = None) -> WireState:
+        """Cold and fully martensite, as after cooling to the room."""
+        ambient = self.thermal.ambient_c if ambient_c is None else ambient_c
+        return WireState(ambient, Transformation(1.0, False, ambient, 1.0))
+
+    def dynamics(self, dt_s: float) -> WireDynamics:
+        return WireDynamics(self)
+
+
+MATERIAL = NitinolActuator

@@ -1,0 +1,136 @@
+"""Training an ensemble: the datasets it learns from, a fresh or warm-started model, and the fit with a progress bar.
+
+What the train and finetune stages share, below MLflow and plotting (:mod:`pipeline.experiment`,
+:mod:`pipeline.plots.training`). TensorFlow is imported inside the functions: loading it takes seconds, and a
+stage's input checks should answer at once.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.config import TrainSection
+from pipeline.dataset import Dataset, DatasetError, read_dataset
+from pipeline.model import artifact
+
+
+def load_datasets(folder: Path) -> tuple[Dataset, Dataset]:
+    """``train.parquet`` and ``val.parquet`` of a dataset folder (the split stage's output)."""
+    return read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
+
+
+def check_datasets(train: Dataset, val: Dataset, members: int) -> None:
+    """Refuse, before any training, data the ensemble cannot be trained or judged on."""
+    if len(val) == 0:
+        raise DatasetError("the validation set is empty: nothing to judge the ensemble on")
+    if len(train) < members:
+        raise DatasetError(f"{len(train)} training samples for {members} members: fewer samples than members "
+                           f"(lower train.members or record more transitions)")
+    for name, data in (("training", train), ("validation", val)):
+        if data.inputs.shape[1:] != train.inputs.shape[1:]:
+            raise DatasetError(f"the {name} trajectories have {data.inputs.shape[1]} points, training has "
+                               f"{train.inputs.shape[1]}")
+        bad = ~np.isfinite(data.inputs).all(axis=(1, 2)) | ~np.isfinite(data.targets)
+        if bad.any():
+            ids = data.context.sample_id[bad].head(5).tolist()
+            raise DatasetError(f"the {name} set holds NaN or infinite values in {int(bad.sum())} samples, e.g. {ids}")
+
+
+def training_envelope(train: Dataset) -> dict:
+    """The envelope (:func:`pipeline.model.artifact.envelope`) of a training set."""
+    return artifact.envelope(train.context, train.targets, train.inputs.shape[1])
+
+
+def ensemble_metrics(members: np.ndarray, targets: np.ndarray) -> dict:
+    mean, std = members.mean(axis=1), members.std(axis=1)
+    member_rmse = np.sqrt(((members - targets[:, None]) ** 2).mean(axis=0))
+    return {"val_rmse_w": float(np.sqrt(np.mean((mean - targets) ** 2))),
+            "val_mae_w": float(np.mean(np.abs(mean - targets))),
+            "mean_ensemble_std_w": float(std.mean()),
+            "val_within_2sigma": float(np.mean(np.abs(mean - targets) <= 2 * std)),
+            "member_val_rmse_min_w": float(member_rmse.min()),
+            "member_val_rmse_median_w": float(np.median(member_rmse)),
+            "member_val_rmse_max_w": float(member_rmse.max()), "member_val_rmse_std_w": float(member_rmse.std())}
+
+
+def setup_tensorflow(seed: int, deterministic: bool) -> None:
+    import keras
+    import tensorflow as tf
+
+    from pipeline.model import ensemble  # noqa: F401  (imported first: it quiets TensorFlow's start-up logging)
+
+    keras.utils.set_random_seed(seed)
+    if deterministic:  # TensorFlow then refuses XLA, which is ~10 % faster on this model but not bit-exact
+        tf.config.experimental.enable_op_determinism()
+
+
+@dataclass
+class Members:
+    """The per-member draws of one ensemble: L2 weights and bootstrap resamples."""
+
+    l2: np.ndarray
+    bootstrap_seeds: list[int]
+    counts: np.ndarray
+
+
+def draw_members(cfg: TrainSection, n_samples: int, seed: int) -> Members:
+    from pipeline.model.ensemble import bootstrap_counts, draw_l2
+
+    seeds = np.random.SeedSequence(seed)
+    bootstrap_seeds = [int(s.generate_state(1)[0]) for s in seeds.spawn(cfg.members)]
+    l2 = draw_l2(cfg.members, cfg.l2_mean, cfg.l2_std, int(seeds.generate_state(2)[1]))
+    return Members(l2, bootstrap_seeds, bootstrap_counts(n_samples, cfg.members, bootstrap_seeds))
+
+
+def fresh_model(cfg: TrainSection, train: Dataset, l2: np.ndarray, seed: int) -> Any:
+    """A new ensemble whose input standardization and output scaling come from ``train``."""
+    from pipeline.model.ensemble import build_ensemble
+
+    x = train.inputs.reshape(len(train), -1)
+    x_var = x.var(axis=0)
+    x_var[x_var < 1e-12] = 1.0  # constant features (t = 0) pass through unscaled
+    return build_ensemble(cfg.members, x.shape[1], cfg.widths, l2, x.mean(axis=0), x_var,
+                          float(train.targets.mean()), float(train.targets.std()) or 1.0, seed)
+
+
+@dataclass
+class Fitted:
+    model: Any
+    arrays: dict[str, np.ndarray]
+    history: Any
+    seconds: float
+    members_val: np.ndarray
+    metrics: dict
+
+
+def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: TrainSection, epochs: int,
+        learning_rate: float, desc: str, show_progress: bool) -> Fitted:
+    """Train every member at once for ``epochs`` (Adam, the train section's schedule), with a progress bar."""
+    from pipeline.model.ensemble import export_arrays, train_ensemble
+
+    bar = tqdm(total=epochs, unit="epoch", desc=desc, disable=not show_progress, mininterval=1.0)
+    last = [0]
+
+    def on_log(epoch: int, train_mse: np.ndarray, val_rmse: np.ndarray) -> None:
+        bar.update(epoch - last[0])
+        last[0] = epoch
+        bar.set_postfix(val_rmse_w=f"{np.median(val_rmse):.3f}")
+
+    start = time.perf_counter()
+    history = train_ensemble(model, train.inputs.reshape(len(train), -1), train.targets, counts,
+                             val.inputs.reshape(len(val), -1), val.targets, epochs, cfg.batch_size or None,
+                             learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, min(cfg.log_every, epochs),
+                             cfg.seed, jit_compile=not cfg.deterministic, on_log=on_log)
+    seconds = time.perf_counter() - start
+    bar.close()
+    arrays = export_arrays(model)
+    from pipeline.model.numpy_ensemble import NumpyEnsemble
+
+    members_val = NumpyEnsemble(arrays).predict_members(val.inputs)
+    return Fitted(model, arrays, history, seconds, members_val, ensemble_metrics(members_val, val.targets))

@@ -1,0 +1,163 @@
+"""The layout's promises: one definition of each path and file list, materials as plugins, errors that keep their
+tracebacks, stale temporaries cleared, stage commands that find the project's interpreter."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import REPO, cli, ws
+
+from pipeline.config import deep_merge, parse_params
+from pipeline.errors import PipelineError
+from pipeline.io import atomic_dir, clear_stale_temporaries
+from pipeline.paths import MaterialPaths
+from pipeline.stages._cli import run_stage
+
+
+def _dvc_stages() -> dict[str, dict]:
+    """dvc.yaml's stages with ``foreach`` expanded over params.yaml's materials, as DVC does."""
+    stages = yaml.safe_load((REPO / "dvc.yaml").read_text())["stages"]
+    materials = yaml.safe_load((REPO / "params.yaml").read_text())["materials"]
+    out = {}
+    for name, stage in stages.items():
+        if "foreach" in stage:
+            assert stage["foreach"] == "${materials}", f"{name} must iterate over params.yaml's materials"
+            for material in materials:
+                text = yaml.safe_dump(stage["do"]).replace("${key}", material)
+                out[f"{name}@{material}"] = yaml.safe_load(text)
+        else:
+            out[name] = stage
+    return out
+
+
+def _declared(stage: dict) -> set[str]:
+    entries = (stage.get("outs") or []) + (stage.get("metrics") or [])
+    return {next(iter(e)) if isinstance(e, dict) else e for e in entries}
+
+
+def test_dvc_yaml_declares_the_paths_the_stages_derive() -> None:
+    for name, stage in _dvc_stages().items():
+        base = name.partition("@")[0]
+        if base == "transfer_report":
+            assert _declared(stage) == {ws(Path("."), "nitinol").relative(ws(Path("."), "nitinol").transfer_report)}
+            continue
+        match = re.search(r"--material (\w+)", stage["cmd"])
+        assert match, name
+        paths = MaterialPaths(match.group(1), Path("."))
+        assert _declared(stage) == {paths.relative(p) for p in paths.stage_io(base)["outs"]}, name
+        assert stage["cmd"].startswith(f"bin/stage {base} "), name
+
+
+def test_only_the_headline_summaries_are_dvc_metrics() -> None:
+    metrics = {m for stage in _dvc_stages().values() for e in stage.get("metrics") or [] for m in e}
+    materials = yaml.safe_load((REPO / "params.yaml").read_text())["materials"]
+    assert metrics == {f"metrics/{m}.json" for m in materials}
+
+
+def test_an_expected_error_is_one_line_and_a_bug_keeps_its_traceback(workspace: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    (workspace / "params.yaml").write_text("{}\n")
+
+    def refuses(params, paths, args) -> None:
+        raise PipelineError("the input is bad, here is why")
+
+    assert run_stage("probe", "probe", refuses, cli(workspace)) == 2
+    err = capsys.readouterr().err
+    assert "probe: error: the input is bad, here is why" in err and "nothing was written" in err
+
+    def buggy(params, paths, args) -> None:
+        raise ValueError("operands could not be broadcast together")  # what numpy says on a real bug
+
+    with pytest.raises(ValueError, match="could not be broadcast"):
+        run_stage("probe", "probe", buggy, cli(workspace))
+
+
+def test_a_killed_writer_leaves_a_temporary_folder_that_the_next_run_clears(workspace: Path) -> None:
+    target = workspace / "data/interim/nylon/track"
+    code = ("import sys, time; sys.path.insert(0, sys.argv[2]); from pathlib import Path; "
+            "from pipeline.io import atomic_dir\n"
+            "with atomic_dir(Path(sys.argv[1])) as tmp:\n"
+            "    (tmp / 'half.parquet').write_text('half'); print('ready', flush=True); time.sleep(60)")
+    child = subprocess.Popen([sys.executable, "-c", code, str(target), str(REPO)], stdout=subprocess.PIPE, text=True)
+    assert child.stdout.readline().strip() == "ready"
+    os.kill(child.pid, signal.SIGKILL)  # kill -9: no finally, no clean-up
+    child.wait(timeout=10)
+    stale = [p for p in target.parent.iterdir() if p.name.startswith(".track.")]
+    assert len(stale) == 1 and stale[0].is_dir() and str(child.pid) in stale[0].name
+    other = target.parent / ".track.json.123.keep.tmp"  # another target's temporary: not ours to remove
+    other.write_text("")
+    live = target.parent / f".track.{os.getpid()}.abc.tmp"  # a live writer's: kept
+    live.mkdir()
+    with atomic_dir(target) as tmp:
+        (tmp / "good.parquet").write_text("good")
+    assert not stale[0].exists() and other.exists() and live.exists()
+    assert (target / "good.parquet").read_text() == "good"
+    live.rmdir()
+    assert clear_stale_temporaries(target) == []
+
+
+def test_a_new_material_is_one_module_and_one_params_section(tiny_params_dict: dict, workspace: Path) -> None:
+    """The toy material (tests/plugins/toy_material.py) runs from acquire to denoise with no other change."""
+    from pipeline.stages.acquire import acquire
+    from pipeline.stages.denoise import denoise
+    from pipeline.stages.resample import resample_all
+    from pipeline.stages.track import track
+
+    sys.path.insert(0, str(REPO / "tests" / "plugins"))  # spawned workers inherit sys.path
+    try:
+        data = deep_merge(tiny_params_dict, {"materials": {"toy": {
+            "bench": {"plugin": "toy_material"},
+            "acquire": {"levels_w": {"min": 0.0, "max": 0.6, "step": 0.3}, "dwells_s": [12, 16], "precondition_s": 10},
+            "denoise": {"max_delay_s": 1.0}}}})
+        params = parse_params(data, material="toy")
+        paths = ws(workspace, "toy")
+        assert acquire(params, paths, show_progress=False)["sessions"] == 2
+        assert track(params, paths, show_progress=False)["lost"] == 0
+        resample_all(params, paths)
+        metrics = denoise(params, paths)
+    finally:
+        sys.path.remove(str(REPO / "tests" / "plugins"))
+    assert metrics["material"] == "toy" and metrics["transitions"] == 12 and metrics["rejected"] == 0
+    assert (paths.denoise / "segments.parquet").is_file()
+
+
+def test_stage_launcher_finds_the_project_interpreter_from_a_bare_shell(tmp_path: Path) -> None:
+    """``bin/stage`` runs with the project's interpreter though PATH holds only the system's (a fresh shell)."""
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    if not (REPO / ".venv" / "bin" / "python").exists():
+        env["VIRTUAL_ENV"] = str(Path(sys.executable).parents[1])  # CI without a .venv: the running environment
+    start = time.monotonic()
+    done = subprocess.run(["sh", str(REPO / "bin" / "stage"), "split", "--help"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "python -m pipeline.stages.split" in done.stdout and time.monotonic() - start < 30
+    missing = subprocess.run(["sh", str(REPO / "bin" / "stage")], cwd=tmp_path, env=env, capture_output=True,
+                             text=True, timeout=60)
+    assert missing.returncode == 2 and "usage: bin/stage" in missing.stderr
+
+
+def test_the_summary_takes_each_headline_from_the_report_that_has_it(workspace: Path) -> None:
+    import json
+
+    from pipeline.stages.summary import summarize
+
+    nylon, nitinol = ws(workspace, "nylon"), ws(workspace, "nitinol")
+    for paths, stage, report in ((nylon, "train", {"val_rmse_w": 0.0421234, "train_seconds": 99.5}),
+                                 (nitinol, "finetune", {"finetune_val_rmse_w": 0.02, "variants": {"finetune": {
+                                     "seconds": 30.0}}})):
+        paths.metrics(stage).parent.mkdir(parents=True, exist_ok=True)
+        paths.metrics(stage).write_text(json.dumps(report))
+        paths.metrics("evaluate").write_text(json.dumps({"rmse_mm": 0.07, "gate_passed": True, "stroke_mm": 7.0}))
+    assert summarize(nylon) == {"val_rmse_w": 0.0421, "rmse_mm": 0.07, "gate": True, "stroke_mm": 7.0,
+                                "train_s": 99.5}
+    assert summarize(nitinol)["val_rmse_w"] == 0.02 and summarize(nitinol)["train_s"] == 30.0
+    with pytest.raises(PipelineError, match="no stage reports"):
+        summarize(ws(workspace, "toy"))
