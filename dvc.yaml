@@ -170,13 +170,19 @@ stages:
         - pipeline/control
         - pipeline/bench
         - pipeline/vision
+        - pipeline/deploy/runner.py
         - pipeline/plots/evaluate.py
         - models/${key}
         - data/processed/${key}/dataset
+        - data/processed/${key}/denoise
+        - data/interim/${key}/timeseries
       params:
         - bench
         - track
+        - split.group
         - evaluate
+        - deploy.max_power_w
+        - deploy.max_std_w
         - materials.${key}
       outs:
         - data/processed/${key}/evaluate:
@@ -253,14 +259,17 @@ plots:
       x: target_power_w
       y:
         plots/nylon/train/pred_vs_true.csv: predicted_power_w
-  - Error per target (mm) for the three controllers:
+  - Error per target (mm), every controller:
       template: scatter
       x: i
       y:
-        plots/nylon/evaluate/error_per_target.csv: [ensemble_rmse_mm, static_rmse_mm, branch_rmse_mm]
+        plots/nylon/evaluate/error_per_target.csv: [ensemble_error_mm, static_error_mm, branch_error_mm, gp_error_mm,
+                                                     model_error_mm, oracle_error_mm]
+  - plots/nylon/evaluate/forest.png
+  - plots/nylon/evaluate/error_vs_move.png
+  - plots/nylon/evaluate/sequence.png
   - plots/nylon/evaluate/fig5b_members.png
   - plots/nylon/evaluate/fig5c_runs.png
-  - plots/nylon/evaluate/error_per_target.png
   - plots/nylon/train/loss.png
   - plots/nylon/train/pred_vs_true.png
   - plots/nylon/denoise/fig3a_fit.png

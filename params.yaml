@@ -48,9 +48,11 @@ denoise:                    # τ-fit of every transition: d(t) = Df + (Di − Df
 
 split:                      # the network's dataset: 100 points of each denoised trajectory → power
   points: 100
-  val_fraction: 0.3
+  group: pair               # hold out whole (P_from, P_to) pairs at all dwells; none: the paper's split by transition
+  val_fraction: 0.3         # held-out validation: only judges, never chooses
+  inner_fraction: 0.2       # of the training pairs: the inner validation set every model choice is made on
   seed: 42
-  stratify: true            # keep direction × dwell proportions in both sets
+  stratify: true            # keep the heating/cooling proportions in every set
 
 train:                      # the ensemble neural controller (paper Fig. 4)
   members: 20               # networks, each on its own bootstrap resample
@@ -65,18 +67,30 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   0.049/0.085 W at mean = std = 0.6/3/6/12/18/60 × 1e-4
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
+  early_stopping: true      # each member keeps its weights from its best logged epoch on the inner validation set
   deterministic: true       # bit-identical models for a seed (TensorFlow op determinism; rules out XLA)
   registry: {name: "controller-{material}", alias: candidate}
 
-evaluate:                   # five repeated runs per desired trajectory, against baselines (paper Fig. 5)
+evaluate:                   # every controller on the same targets, states and noise (paired), five runs each
   runs: 5
   precondition_s: 60        # from rest, hold the target's starting power this long before each run
-  validation_targets: 24    # validation trajectories evaluated (0 = all of them; each costs ~5 s of camera runs)
-  offgrid_targets: 8        # new targets between the trained 0.4 W levels
-  measure: camera           # camera: render and track a video of every run; direct: the bench's own output
-  seed: 11
+  seeds: [11, 12, 13]       # target draws, pooled (the verdict is also reported per seed)
+  validation_targets: 36    # per seed: held-out moves (whole power pairs never seen in training)
+  offgrid_targets: 12       # per seed: new moves between the trained power levels
+  measure: model            # model: the bench through the camera's measured error model; camera: render and
+                            #   track every run (slow); direct: the bench's own output
+  camera_check_targets: 4   # these targets are also measured through the camera path, to check the error model
   envelope_margin: 0.02     # targets beyond the trained displacement range ± this share of the stroke are refused
-  gate: {max_ratio: 1.5, max_rmse_fraction: 0.03}   # promote when rmse/spread ≤ 1.5, rmse ≤ 3 % of stroke, and both baselines are beaten
+  oracle_tolerance: 0.002   # the oracle's power search stops within this share of the trained power range
+  gp_restarts: 2            # the Gaussian-process baseline's kernel fit restarts
+  model_levels: 12          # Preisach grid of the identified-model baseline
+  sequences: {programs: 3, setpoints: 12, seed: 5}   # programs through the runner's planner, five runs each
+  gate:                     # promote when the ensemble is significantly better than must_beat, not significantly
+    max_floor_ratio: 1.5    #   worse than not_worse_than (paired 95 % CIs) and within this of the oracle's RMSE
+    confidence: 0.95
+    resamples: 9999
+    must_beat: [static, branch, model]
+    not_worse_than: [gp]
   promote_alias: champion
   workers: 0
 

@@ -157,8 +157,17 @@ class DenoiseSection(_Section):
 
 
 class SplitSection(_Section):
+    """The dataset and its split: held-out validation, and an inner validation set carved out of training.
+
+    ``group: pair`` keeps every (P_from, P_to) pair, at all its dwells, in one set (held-out moves); ``none`` is the
+    paper's split by transition. The inner set (``inner_fraction`` of the training groups) is what every model
+    choice is made on; the validation set only judges.
+    """
+
     points: int = Field(100, ge=2, le=10000)
+    group: Literal["pair", "none"] = "pair"
     val_fraction: float = Field(0.3, gt=0, lt=1)
+    inner_fraction: float = Field(0.2, ge=0, lt=1)
     seed: int = Field(42, ge=0)
     stratify: bool = True
 
@@ -175,6 +184,7 @@ class TrainSection(_Section):
     l2_std: float = Field(6e-4, ge=0)
     seed: int = Field(2024, ge=0)
     log_every: int = Field(100, ge=1)
+    early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set
     deterministic: bool = True
     registry: RegistrySection = RegistrySection()
 
@@ -188,22 +198,58 @@ class TrainSection(_Section):
         return self
 
 
+BASELINES = ("static", "branch", "gp", "model")
+
+
 class GateSection(_Section):
-    max_ratio: float = Field(1.5, gt=0)
-    max_rmse_fraction: float = Field(0.03, gt=0, le=1)
+    """Promotion: the ensemble is significantly better than ``must_beat``, not significantly worse than
+    ``not_worse_than`` (paired bootstrap CIs at ``confidence``), and within ``max_floor_ratio`` of the oracle."""
+
+    max_floor_ratio: float = Field(1.5, ge=1)
+    confidence: float = Field(0.95, gt=0.5, lt=1)
+    resamples: int = Field(9999, ge=99)
+    must_beat: list[str] = Field(default_factory=lambda: ["static", "branch", "model"])
+    not_worse_than: list[str] = Field(default_factory=lambda: ["gp"])
+
+    @model_validator(mode="after")
+    def _known(self) -> GateSection:
+        for key in ("must_beat", "not_worse_than"):
+            unknown = sorted(set(getattr(self, key)) - set(BASELINES))
+            if unknown:
+                raise ValueError(f"{key} names {unknown}; the baselines are {list(BASELINES)}")
+        return self
+
+
+class SequenceSection(_Section):
+    """Programs of consecutive setpoints run through the runner's planner (``programs: 0`` skips them)."""
+
+    programs: int = Field(3, ge=0, le=50)
+    setpoints: int = Field(12, ge=2, le=200)
+    seed: int = Field(5, ge=0)
 
 
 class EvaluateSection(_Section):
     runs: int = Field(5, ge=2, le=100)
     precondition_s: float = Field(60.0, gt=0)
-    validation_targets: int = Field(24, ge=0)
-    offgrid_targets: int = Field(8, ge=0)
-    measure: Literal["camera", "direct"] = "camera"
-    seed: int = Field(11, ge=0)
+    seeds: list[int] = Field(default_factory=lambda: [11, 12, 13], min_length=1)  # target draws, pooled
+    validation_targets: int = Field(36, ge=0)  # per seed, drawn from the held-out moves
+    offgrid_targets: int = Field(12, ge=0)  # per seed, between the trained power levels
+    measure: Literal["camera", "model", "direct"] = "model"
+    camera_check_targets: int = Field(4, ge=0)  # measured through the camera path too, to check the error model
     envelope_margin: float = Field(0.02, ge=0, le=1)
+    oracle_tolerance: float = Field(0.002, gt=0, lt=0.1)  # of the trained power range
+    gp_restarts: int = Field(2, ge=0)
+    model_levels: int = Field(12, ge=2, le=40)  # Preisach grid of the model baseline
+    sequences: SequenceSection = SequenceSection()
     gate: GateSection = GateSection()
     promote_alias: str = Field("champion", pattern=ALIAS_PATTERN)
     workers: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _distinct_seeds(self) -> EvaluateSection:
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds {self.seeds} repeat a value; each seed is one draw of targets")
+        return self
 
 
 class DeploySection(_Section):

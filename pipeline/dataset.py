@@ -15,6 +15,8 @@ Parquet schema of ``train.parquet`` / ``val.parquet`` (one row per transition):
 | ``di_mm``, ``df_mm``, ``tau_s``, ``delay_s`` | float | the fitted trajectory (see :mod:`pipeline.fit`) |
 | ``duration_s`` | float | the transition's duration (the time span of the 100 points) |
 | ``target_power_w`` | float | the power that produced the trajectory (the network's target) |
+| ``fold`` | str | ``fit`` or ``inner`` (training rows: learned from, or the inner validation set that every model
+  choice is made on), ``val`` (the held-out validation set, never used to choose anything) |
 | ``time_s`` | list<float64>[points] | from 0 to ``duration_s`` |
 | ``displacement_mm`` | list<float64>[points] | the denoised trajectory at those times |
 """
@@ -35,9 +37,9 @@ from pipeline.errors import PipelineError
 from pipeline.fit import exponential
 from pipeline.io import read_checked_parquet
 
-CONTEXT_COLUMNS = ("sample_id", "session", "index", "dwell_s", "direction", "p_before_w", "p_from_w", "prev_direction",
-                   "di_mm", "df_mm", "tau_s",
-                   "delay_s", "duration_s", "target_power_w")
+CONTEXT_COLUMNS = ("sample_id", "session", "index", "dwell_s", "direction", "p_before_w", "p_from_w",
+                   "prev_direction", "di_mm", "df_mm", "tau_s", "delay_s", "duration_s", "target_power_w", "fold")
+FOLDS = ("fit", "inner", "val")
 DATASET_COLUMNS = CONTEXT_COLUMNS + ("time_s", "displacement_mm")
 
 
@@ -64,7 +66,7 @@ def make_samples(segments: pd.DataFrame, points: int) -> pd.DataFrame:
                      "prev_direction": seg.prev_direction,
                      "di_mm": float(seg.di_mm), "df_mm": float(seg.df_mm), "tau_s": float(seg.tau_s),
                      "delay_s": float(seg.delay_s),
-                     "duration_s": float(seg.duration_s), "target_power_w": float(seg.p_to_w),
+                     "duration_s": float(seg.duration_s), "target_power_w": float(seg.p_to_w), "fold": "fit",
                      "time_s": t, "displacement_mm": d})
     return pd.DataFrame(rows, columns=list(DATASET_COLUMNS))
 
@@ -90,6 +92,19 @@ class Dataset:
     def __len__(self) -> int:
         return len(self.targets)
 
+    def rows(self, mask: np.ndarray | pd.Series) -> Dataset:
+        """The samples where ``mask`` holds."""
+        keep = np.flatnonzero(np.asarray(mask, dtype=bool))
+        return Dataset(self.inputs[keep], self.targets[keep], self.context.iloc[keep].reset_index(drop=True))
+
+    def fold(self, *names: str) -> Dataset:
+        """The samples of the named folds (``fit``, ``inner``, ``val``)."""
+        return self.rows(self.context.fold.isin(names))
+
+    @property
+    def sample_ids(self) -> list[str]:
+        return self.context.sample_id.tolist()
+
 
 def read_dataset(path: str | Path) -> Dataset:
     """Read and validate a dataset file (schema in the module docstring)."""
@@ -105,21 +120,69 @@ def read_dataset(path: str | Path) -> Dataset:
     if t.shape != d.shape:
         raise DatasetError(f"{path}: time_s and displacement_mm have different lengths")
     context = table.select(list(CONTEXT_COLUMNS)).to_pandas()
+    unknown = sorted(set(context.fold) - set(FOLDS))
+    if unknown:
+        raise DatasetError(f"{path}: fold holds {unknown}; expected {list(FOLDS)}")
     targets = context["target_power_w"].to_numpy(dtype=float)
     return Dataset(np.stack([t, d], axis=-1) if n else np.empty((0, 0, 2)), targets, context)
 
 
-def split_samples(samples: pd.DataFrame, cfg: SplitSection) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """A deterministic, disjoint train/validation split; stratified by direction × dwell when asked."""
-    if len(samples) < 4:
-        raise DatasetError(f"only {len(samples)} accepted transitions: too few to split into training and validation")
-    strata = samples.direction + "@" + samples.dwell_s.map("{:g}".format) if cfg.stratify else None
+def pair_key(samples: pd.DataFrame) -> pd.Series:
+    """The (P_from, P_to) pair of each transition, as a string key (``"0.4>2.8"``)."""
+    return samples.p_from_w.round(6).map("{:g}".format) + ">" + samples.target_power_w.round(6).map("{:g}".format)
+
+
+def _split_groups(samples: pd.DataFrame, fraction: float, seed: int, stratify: bool,
+                  what: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Whole (P_from, P_to) pairs to one side or the other: ``fraction`` of the pairs of each direction (when
+    stratified) go to the second set."""
+    pairs = pair_key(samples)
+    rng = np.random.default_rng(seed)
+    strata = samples.direction if stratify else pd.Series("all", index=samples.index)
+    chosen: list[str] = []
+    for stratum in sorted(strata.unique()):
+        keys = np.array(sorted(pairs[strata == stratum].unique()))
+        n = int(round(fraction * len(keys)))
+        if len(keys) >= 2:
+            n = min(max(n, 1), len(keys) - 1)
+        elif stratify:
+            raise DatasetError(f"only {len(keys)} {stratum} (P_from, P_to) pair(s): too few to hold out whole pairs "
+                               f"for the {what} set (record more power levels, or set split.group: none)")
+        chosen += rng.permutation(keys)[:n].tolist()
+    second = pairs.isin(chosen)
+    return samples[~second], samples[second]
+
+
+def _split_transitions(samples: pd.DataFrame, fraction: float, seed: int, stratify: bool,
+                       what: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The paper's split, by transition; stratified by direction × dwell when asked."""
+    strata = samples.direction + "@" + samples.dwell_s.map("{:g}".format) if stratify else None
     if strata is not None:
         counts = strata.value_counts()
-        n_val = int(round(cfg.val_fraction * len(samples)))
-        if counts.min() < 2 or n_val < len(counts) or len(samples) - n_val < len(counts):
+        n_second = int(round(fraction * len(samples)))
+        if counts.min() < 2 or n_second < len(counts) or len(samples) - n_second < len(counts):
             raise DatasetError(f"cannot stratify {len(samples)} transitions over {len(counts)} direction × dwell "
-                               f"groups (smallest has {counts.min()}); set split.stratify: false or record more "
-                               "transitions")
-    train, val = train_test_split(samples, test_size=cfg.val_fraction, random_state=cfg.seed, stratify=strata)
+                               f"groups for the {what} set (smallest has {counts.min()}); set split.stratify: false "
+                               "or record more transitions")
+    first, second = train_test_split(samples, test_size=fraction, random_state=seed, stratify=strata)
+    return first, second
+
+
+def split_samples(samples: pd.DataFrame, cfg: SplitSection) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """A deterministic, disjoint train/validation split, and the inner validation set within training (``fold``).
+
+    ``cfg.group`` decides what is held out: whole (P_from, P_to) pairs (``pair``) or transitions (``none``).
+    """
+    if len(samples) < 4:
+        raise DatasetError(f"only {len(samples)} accepted transitions: too few to split into training and validation")
+    cut = _split_groups if cfg.group == "pair" else _split_transitions
+    train, val = cut(samples, cfg.val_fraction, cfg.seed, cfg.stratify, "validation")
+    train, val = train.copy(), val.copy()
+    val["fold"] = "val"
+    train["fold"] = "fit"
+    if cfg.inner_fraction > 0:
+        _, inner = cut(train, cfg.inner_fraction, cfg.seed + 1, cfg.stratify, "inner validation")
+        train.loc[inner.index, "fold"] = "inner"
+    if not (train.fold == "fit").any():
+        raise DatasetError("the split leaves no transitions to train on; lower split.val_fraction or inner_fraction")
     return train.sort_values("sample_id").reset_index(drop=True), val.sort_values("sample_id").reset_index(drop=True)

@@ -146,7 +146,8 @@ def publish(fitted: Fitted, members: Members, train: Dataset, val: Dataset, tau_
     env = training_envelope(train)
     controller = ControllerArtifact(fitted.arrays, tau_model.to_dict(), env, {
         "material": paths.material, "members": len(members.l2), "l2": members.l2.tolist(),
-        "bootstrap_seeds": members.bootstrap_seeds, "train_samples": len(train), "val_samples": len(val), **metadata,
+        "bootstrap_seeds": members.bootstrap_seeds, "train_samples": int((train.context.fold == "fit").sum()),
+        "inner_samples": int((train.context.fold == "inner").sum()), "val_samples": len(val), **metadata,
         "metrics": {k: round(v, 6) for k, v in fitted.metrics.items()}, "mlflow_run_id": parent_id,
         "registered_model": name})
     with atomic_dir(paths.model) as folder, atomic_dir(paths.plots(plots_stage)) as plots:

@@ -47,6 +47,7 @@ def test_dataset_schema_and_split(tiny_pipeline: Path, tiny_params) -> None:
     assert train.inputs.shape == (28, 100, 2) and val.inputs.shape == (12, 100, 2)
     assert set(train.context.sample_id).isdisjoint(val.context.sample_id)
     assert list(train.context.columns) + ["time_s", "displacement_mm"] == list(DATASET_COLUMNS)
+    assert set(train.context.fold) == {"fit", "inner"} and set(val.context.fold) == {"val"}
     row = train.context.iloc[0]
     np.testing.assert_allclose(train.inputs[0, :, 0], np.linspace(0, row.duration_s, 100))
     assert train.inputs[0, 0, 1] == pytest.approx(row.di_mm)
@@ -69,10 +70,28 @@ def test_split_refuses_impossible_stratification(pipeline_copy: Path, tiny_param
     segments = pd.read_parquet(path)
     segments.loc[segments.index[1:], "dwell_s"] = 99.0  # leaves a stratum of one
     segments.to_parquet(path)
+    by_transition = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], group="none"))
     with pytest.raises(DatasetError, match="set split.stratify: false"):
-        split(parse_params(tiny_params_dict), ws(pipeline_copy))
-    params = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], stratify=False))
+        split(parse_params(by_transition), ws(pipeline_copy))
+    params = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], group="none", stratify=False))
     assert split(parse_params(params), ws(pipeline_copy))["val"] == 12
+
+
+def test_the_grouped_split_holds_out_whole_pairs_and_the_inner_set_too(pipeline_copy: Path,
+                                                                       tiny_params_dict: dict) -> None:
+    from pipeline.dataset import pair_key
+
+    metrics = split(parse_params(tiny_params_dict), ws(pipeline_copy))
+    train = read_dataset(pipeline_copy / "data/processed/nylon/dataset/train.parquet").context
+    val = read_dataset(pipeline_copy / "data/processed/nylon/dataset/val.parquet").context
+    fit, inner = train[train.fold == "fit"], train[train.fold == "inner"]
+    assert set(val.fold) == {"val"} and len(inner) > 0 and len(fit) > len(inner)
+    assert set(pair_key(val)).isdisjoint(pair_key(train))  # every pair, at all dwells, on one side
+    assert set(pair_key(inner)).isdisjoint(pair_key(fit))
+    assert metrics["group"] == "pair" and metrics["val_pair_seen_in_train"] == 0.0
+    assert set(val.direction) == set(inner.direction) == {"heating", "cooling"}  # stratified by direction
+    by_transition = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], group="none"))
+    assert split(parse_params(by_transition), ws(pipeline_copy))["val_pair_seen_in_train"] > 0.5  # the paper's
 
 
 def _rewrite(root: Path, name: str, edit) -> None:

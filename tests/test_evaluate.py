@@ -1,4 +1,5 @@
-"""Evaluation: metrics with known answers, the gate, baselines, the envelope, and the stage on the tiny model."""
+"""Evaluation: the statistics with known answers, each gate condition on its own, the oracle floor, refusals counted
+against their controller alone, the baselines, the camera path against its error model, and the stage."""
 
 from __future__ import annotations
 
@@ -13,13 +14,28 @@ import pytest
 from conftest import ws
 
 from pipeline.bench import build_bench
-from pipeline.config import TrackSection, parse_params
-from pipeline.control.baselines import BranchInverse, StaticInverse
-from pipeline.control.evaluation import Target, aggregate, precondition, run_power, trajectory_metrics
-from pipeline.model.artifact import ControllerArtifact
+from pipeline.config import EvaluateSection, TrackSection, parse_params
+from pipeline.control.baselines import BranchInverse, GPInverse, StaticInverse
+from pipeline.control.comparison import score
+from pipeline.control.evaluation import (
+    CameraErrorModel,
+    Target,
+    aggregate,
+    identify_camera_error,
+    oracle_power,
+    precondition,
+    run_power,
+    trajectory_metrics,
+)
+from pipeline.control.statistics import GateSettings, Interval, gate_failures, paired_difference_ci, score_ci
+from pipeline.deploy.runner import MoveRequest
 
 
-def test_metrics_on_synthetic_runs_with_known_offset_and_spread() -> None:
+def _request(di: float, df: float, previous: str = "rest", move_s: float = 20.0) -> MoveRequest:
+    return MoveRequest(1, di, df, move_s, move_s, previous, np.zeros((100, 2)))
+
+
+def test_paper_metrics_on_synthetic_runs_with_known_offset_and_spread() -> None:
     points = 100
     desired = [np.linspace(0, 5, points), np.linspace(3, 1, points)]
     pattern = np.array([-2.0, -1.0, 0.0, 1.0, 2.0])[:, None] * np.ones(points)  # sample std = sqrt(2.5)
@@ -29,37 +45,114 @@ def test_metrics_on_synthetic_runs_with_known_offset_and_spread() -> None:
     assert got["rmse_mm"] == pytest.approx(offset)
     assert got["spread_mm"] == pytest.approx(scale * np.sqrt(2.5))
     assert got["ratio"] == pytest.approx(offset / (scale * np.sqrt(2.5)))
-    assert got["final_error_mm"] == pytest.approx(offset)
     one = trajectory_metrics(desired[0], runs[0])
     assert one == pytest.approx({"rmse_mm": offset, "spread_mm": scale * np.sqrt(2.5), "final_error_mm": offset})
 
 
-def test_gate_checks_each_condition(tiny_params) -> None:
-    from pipeline.stages.evaluate import gate
+def test_bootstrap_ci_covers_a_known_paired_difference_and_excludes_zero_under_a_bias() -> None:
+    rng = np.random.default_rng(3)
+    covered = 0
+    for trial in range(40):  # 95 % intervals: nearly all of 40 draws cover the true difference
+        base = rng.gamma(4.0, 0.02, 60)  # per-target errors of the reference (mm)
+        other = base * 1.0 + rng.normal(0, 0.01, 60).clip(-base + 1e-4)  # the same on average: true difference ≈ 0
+        ci = paired_difference_ci(other, base, resamples=999, seed=trial)
+        true = float(np.sqrt(np.mean(other**2)) - np.sqrt(np.mean(base**2)))
+        covered += ci.low <= true <= ci.high
+        assert ci.low <= ci.value <= ci.high
+    assert covered >= 36
+    base = rng.gamma(4.0, 0.02, 60)
+    biased = base + 0.03  # a controller 30 µm worse on every target
+    ci = paired_difference_ci(biased, base, resamples=999)
+    assert ci.above_zero and ci.low > 0.01
+    worse = paired_difference_ci(base, biased, resamples=999)
+    assert worse.below_zero
+    score = score_ci(base, resamples=999)
+    assert score.low < score.value < score.high
 
-    good = {"ratio": 1.2, "rmse_mm": 0.1, "stroke_mm": 7.0, "baseline_static_rmse_mm": 0.3,
-            "baseline_branch_rmse_mm": 0.2}
-    cfg = tiny_params.evaluate
-    assert gate(good, cfg) == []
-    assert gate({**good, "ratio": 1.6}, cfg) == ["ratio 1.60 > gate.max_ratio 1.5"]
-    assert gate({**good, "rmse_mm": 0.25}, cfg)[0].startswith("rmse 0.250 mm > 0.03 × stroke = 0.210 mm")
-    failures = gate({**good, "baseline_branch_rmse_mm": 0.05}, cfg)
-    assert failures == ["does not beat the branch baseline (0.100 ≥ 0.050 mm)"]
+
+def _gate(paired: dict[str, Interval], floor: float) -> list[str]:
+    settings = GateSettings(1.5, ("static", "branch", "model"), ("gp",))
+    return gate_failures(paired, floor, settings, 0.95)
 
 
-def test_baselines_invert_their_curves() -> None:
+def test_each_gate_condition_fails_on_its_own() -> None:
+    good = {"static": Interval(0.1, 0.05, 0.15), "branch": Interval(0.05, 0.01, 0.09),
+            "model": Interval(0.02, 0.005, 0.04), "gp": Interval(-0.01, -0.03, 0.01)}
+    assert _gate(good, 1.2) == []
+    for name in ("static", "branch", "model"):
+        failed = _gate({**good, name: Interval(0.01, -0.01, 0.03)}, 1.2)
+        assert len(failed) == 1 and failed[0].startswith(f"not significantly better than {name}")
+    failed = _gate({**good, "gp": Interval(-0.05, -0.08, -0.02)}, 1.2)
+    assert len(failed) == 1 and failed[0].startswith("significantly worse than gp")
+    failed = _gate(good, 1.7)
+    assert failed == ["floor_ratio 1.700 > gate.max_floor_ratio 1.5"]
+
+
+def test_the_oracle_is_never_beaten_by_more_than_the_noise() -> None:
+    """Five noisy runs of a known response; the oracle's power is within the noise of the best any power does."""
+    rng = np.random.default_rng(0)
+    desired = np.full(50, 3.0)
+    noise = rng.normal(0, 0.02, (5, 50))  # the same five realisations for every power: paired
+
+    def error(power: float) -> float:
+        runs = 1.6 * power + 0.1 * power**2 + noise  # contraction grows with power, a little faster than linearly
+        return float(np.sqrt(np.mean((runs.mean(axis=0) - desired) ** 2)))
+
+    _, best = oracle_power(error, (0.0, 4.0), 0.002 * 4.0)
+    grid = np.linspace(0.0, 4.0, 4001)
+    assert best <= min(error(p) for p in grid) + 0.02 / np.sqrt(5)
+    floor, _ = oracle_power(lambda p: abs(p - 0.0) + 0.5, (0.0, 4.0), 0.001)  # the floor at an end is found too
+    assert floor == 0.0
+
+
+def _result(errors: dict[str, float], refused: str | None = None) -> dict:
+    row: dict = {"seed": 11}
+    for c in ("ensemble", "static", "branch", "gp", "model", "oracle"):
+        row[f"{c}_error_mm"] = errors.get(c, 0.1)
+        row[f"{c}_refused"] = c == refused
+        row[f"{c}_clamped"] = False
+    return row
+
+
+def test_a_refused_request_counts_against_its_controller_alone() -> None:
+    cfg = EvaluateSection(gate={"resamples": 199})
+    rng = np.random.default_rng(1)
+    results = [_result({c: float(rng.uniform(0.05, 0.1)) for c in ("ensemble", "static", "branch", "gp", "model")}
+                       | {"oracle": 0.04}) for _ in range(12)]
+    before = score(results, cfg)
+    # the static baseline's request on one target is refused: it holds its start, far from the target
+    results[3] = {**results[3], "static_error_mm": 2.5, "static_refused": True}
+    after = score(results, cfg)
+    assert after["targets"] == before["targets"] == 12  # nothing is dropped
+    assert after["baselines"]["static"]["refused"] == 1 and after["refused"] == 0
+    assert after["baselines"]["static"]["rmse_mm"] > before["baselines"]["static"]["rmse_mm"] + 0.5
+    for other in ("branch", "gp", "model", "oracle"):
+        assert after["baselines"][other]["rmse_mm"] == before["baselines"][other]["rmse_mm"]
+    assert after["rmse_mm"] == before["rmse_mm"]
+
+
+def test_baselines_invert_their_curves_and_the_gp_learns_a_known_map() -> None:
     ctx = pd.DataFrame({"target_power_w": [0, 1, 2, 0, 1, 2], "df_mm": [0, 2, 4, 0.5, 3, 4],
                         "direction": ["heating"] * 3 + ["cooling"] * 3})
     static = StaticInverse().fit(ctx)
-    assert static.power(0.0, 2.5) == pytest.approx(1.0)  # mean curve 0.25, 2.5, 4
+    assert static.power(_request(0.0, 2.5))[0] == pytest.approx(1.0)  # mean curve 0.25, 2.5, 4
     branch = BranchInverse().fit(ctx)
-    assert branch.power(0.0, 3.0) == pytest.approx(1.5)  # heating curve
-    assert branch.power(4.0, 3.0) == pytest.approx(1.0)  # cooling curve
+    assert branch.power(_request(0.0, 3.0))[0] == pytest.approx(1.5)  # heating curve
+    assert branch.power(_request(4.0, 3.0))[0] == pytest.approx(1.0)  # cooling curve
+    rng = np.random.default_rng(0)
+    n = 80
+    di, df = rng.uniform(0, 6, n), rng.uniform(0, 6, n)
+    train = pd.DataFrame({"di_mm": di, "df_mm": df, "prev_direction": rng.choice(["heating", "cooling"], n),
+                          "duration_s": rng.choice([20.0, 30.0], n), "target_power_w": 0.5 * df + 0.1 * (df > di)})
+    gp = GPInverse(restarts=0).fit(train)
+    assert gp.power(_request(1.0, 4.0))[0] == pytest.approx(2.1, abs=0.05)
+    _, std = gp.predict(_request(1.0, 4.0))
+    assert std < 0.1 and gp.power(_request(1.0, 4.0))[1] == 0.0  # its std is reported, not handed to the planner
 
 
-def test_camera_measurement_agrees_with_the_bench(tiny_params) -> None:
+def test_camera_path_agrees_with_the_bench_and_its_error_model_is_small(tiny_params) -> None:
     actuator, camera = build_bench("nylon")
-    target = Target("t", "validation", 0.0, 1.0, 4.0, 10.0)
+    target = Target("t", "validation", 0, 0.0, 1.0, 4.0, 10.0)
     seeds = np.random.SeedSequence(5).spawn(3)
     pre = precondition(actuator, target, 3, 20.0, 1 / 30, seeds)
     times = np.linspace(0, 10, 100)
@@ -69,6 +162,12 @@ def test_camera_measurement_agrees_with_the_bench(tiny_params) -> None:
     camera_runs = run_power(actuator, camera, pre, 3.0, 10.0, times, run_seeds, "camera", settings)
     assert np.abs(camera_runs - direct).max() < 0.02  # mm: the tracking path's error
     assert direct[:, -1].mean() > direct[:, 0].mean() + 1.0  # 1 → 3 W contracts the actuator
+    model = identify_camera_error(actuator, camera, settings, [0.0, 3.0, 1.0], seed=2, step_s=5.0)
+    assert abs(model.scale) < 0.01 and model.sigma_mm < 0.01
+    noisy = CameraErrorModel(0.01, 0.005, 0.5).measure(np.linspace(0, 4, 20000), np.random.default_rng(0))
+    resid = noisy - 1.01 * np.linspace(0, 4, 20000)
+    assert np.std(resid) == pytest.approx(0.005, rel=0.05)
+    assert np.corrcoef(resid[:-1], resid[1:])[0, 1] == pytest.approx(0.5, abs=0.03)
 
 
 @pytest.fixture
@@ -78,7 +177,7 @@ def evaluated_copy(tiny_trained: Path, workspace: Path) -> Path:
 
 
 def _params(base: dict, **evaluate) -> object:
-    return parse_params(dict(base, evaluate=dict(base["evaluate"], measure="direct", **evaluate)))
+    return parse_params(dict(base, evaluate=dict(base["evaluate"], **evaluate)))
 
 
 def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_copy: Path,
@@ -92,22 +191,32 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
             return None
 
     before = champion()  # other tests may have promoted a version in the shared store
-    metrics = evaluate(_params(tiny_params_dict, gate={"max_ratio": 1.5, "max_rmse_fraction": 1e-6}),
-                       ws(evaluated_copy), show_progress=False)
+    metrics = evaluate(_params(tiny_params_dict), ws(evaluated_copy), show_progress=False)
     for key in ("rmse_mm", "spread_mm", "ratio", "final_error_mm", "stroke_mm", "baseline_static_rmse_mm",
-                "baseline_branch_rmse_mm", "inference_ms"):
+                "baseline_branch_rmse_mm", "inference_ms", "oracle_rmse_mm", "floor_ratio"):
         assert np.isfinite(metrics[key]), key
-    assert metrics["evaluated_targets"] + metrics["outside_envelope_targets"] == 6
+    assert metrics["targets"] == metrics["evaluated_targets"] == 6 and metrics["seeds"] == [11]
+    assert metrics["split_group"] == "pair" and len(metrics["rmse_ci_mm"]) == 2
+    assert set(metrics["baselines"]) == {"static", "branch", "gp", "model", "oracle"}
+    for b in metrics["baselines"].values():
+        assert {"rmse_mm", "rmse_ci_mm", "paired_diff_ci_mm", "win_fraction", "refused"} <= set(b)
+    assert set(metrics["sequence"]) == {"ensemble", "static", "branch", "gp", "model"}
+    assert metrics["oracle_rmse_mm"] <= min(b["rmse_mm"] for b in metrics["baselines"].values()) + 0.05
+    assert metrics["camera_check"]["targets"] == 1 and metrics["camera_check"]["mean_abs_diff_mm"] < 0.05
     assert metrics["inference_ms"] < 100
-    assert not metrics["gate_passed"] and any("× stroke" in f for f in metrics["gate_failures"])
+    # a 300-epoch ensemble is not meant to pass: the verdict names conditions with their numbers
+    assert not metrics["gate_passed"] and metrics["gate_failures"] and metrics["verdict_by_seed"] == {"11": False}
     assert json.loads((evaluated_copy / "metrics/nylon/evaluate.json").read_text())["rmse_mm"] == metrics["rmse_mm"]
     verdict = json.loads((evaluated_copy / "data/processed/nylon/evaluate/verdict.json").read_text())
     assert verdict["gate_passed"] is False and verdict["gate_failures"] == metrics["gate_failures"]
     table = pd.read_parquet(evaluated_copy / "data/processed/nylon/evaluate/targets.parquet")
-    assert len(table) == 6 and {"ensemble_rmse_mm", "static_power_w", "branch_spread_mm"} <= set(table.columns)
+    assert len(table) == 6 and {"ensemble_error_mm", "oracle_power_w", "gp_refused", "move_mm"} <= set(table.columns)
     runs = pd.read_parquet(evaluated_copy / "data/processed/nylon/evaluate/runs.parquet")
-    assert set(runs.controller) == {"ensemble", "static", "branch"} and set(runs.run) == set(range(5))
-    for png in ("fig5b_members.png", "fig5c_runs.png", "error_per_target.png"):
+    assert set(runs.controller) == {"ensemble", "static", "branch", "gp", "model", "oracle"}
+    assert set(runs.run) == set(range(5))
+    assert set(pd.read_parquet(evaluated_copy / "data/processed/nylon/evaluate/sequences.parquet").controller) == \
+        {"ensemble", "static", "branch", "gp", "model"}
+    for png in ("fig5b_members.png", "fig5c_runs.png", "forest.png", "error_vs_move.png", "sequence.png"):
         assert (evaluated_copy / "plots/nylon/evaluate" / png).stat().st_size > 10_000
     client = mlflow.MlflowClient()
     run_id = json.loads((evaluated_copy / "models/nylon/metadata.json").read_text())["mlflow_run_id"]
@@ -119,6 +228,7 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
 
 def test_gate_pass_promotes_the_evaluated_version(evaluated_copy: Path, tiny_params_dict: dict,
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    import pipeline.control.comparison as comparison
     import pipeline.stages.evaluate as stage
 
     client = mlflow.MlflowClient()
@@ -126,8 +236,9 @@ def test_gate_pass_promotes_the_evaluated_version(evaluated_copy: Path, tiny_par
         before = str(client.get_model_version_by_alias("controller-nylon", "champion").version)
     except mlflow.exceptions.MlflowException:
         before = None
-    monkeypatch.setattr(stage, "gate", lambda metrics, cfg: [])
-    metrics = stage.evaluate(_params(tiny_params_dict), ws(evaluated_copy), show_progress=False)
+    monkeypatch.setattr(comparison, "gate_failures", lambda *args: [])
+    metrics = stage.evaluate(_params(tiny_params_dict, sequences={"programs": 0}, camera_check_targets=0),
+                             ws(evaluated_copy), show_progress=False)
     version = json.loads((evaluated_copy / "models/nylon/metadata.json").read_text())["registered_version"]
     assert metrics["gate_passed"] and metrics["evaluated_version"] == version
     champion = mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "champion")
@@ -138,18 +249,12 @@ def test_gate_pass_promotes_the_evaluated_version(evaluated_copy: Path, tiny_par
         client.set_registered_model_alias("controller-nylon", "champion", before)
 
 
-def test_a_target_outside_the_envelope_is_reported_not_extrapolated(evaluated_copy: Path,
-                                                                    tiny_params_dict: dict) -> None:
-    import pipeline.stages.evaluate as stage
+def test_baselines_are_fitted_on_exactly_the_data_the_model_had(evaluated_copy: Path, tiny_params_dict: dict) -> None:
+    from pipeline.dataset import read_dataset
+    from pipeline.stages.evaluate import model_data
 
-    env = json.loads((evaluated_copy / "models/nylon/envelope.json").read_text())
-    far = Target("far", "off-grid", 0.0, 0.0, env["displacement_mm"][1] + 3.0, 15.0)
-    controller = ControllerArtifact.load(evaluated_copy / "models/nylon")
-    job = {"material": "nylon", "plugin": None, "overrides": {}, "camera": {}, "arrays": controller.arrays,
-           "tau": controller.tau, "points": env["points"], "runs": 2, "precondition_s": 10.0, "seed": 1,
-           "static": None, "branch": None, "measure": "direct", "tracker": TrackSection(),
-           "displacement_range": env["displacement_mm"],
-           "margin_mm": 0.1, "power_range": env["power_w"], "target": far, "index": 0}
-    result = stage._evaluate_target(job, None)
-    assert result["status"].startswith("outside the training envelope")
-    assert "ensemble_runs_mm" not in result  # nothing was applied to the actuator
+    train = read_dataset(evaluated_copy / "data/processed/nylon/dataset/train.parquet")
+    meta = json.loads((evaluated_copy / "models/nylon/metadata.json").read_text())
+    assert sorted(model_data(train, meta).sample_ids) == sorted(meta["data_ids"]) == sorted(train.sample_ids)
+    quarter = {**meta, "data_ids": train.sample_ids[::4]}
+    assert model_data(train, quarter).sample_ids == train.sample_ids[::4]

@@ -1,15 +1,34 @@
-"""The controllers a practitioner would use instead of the ensemble, fitted on the same training transitions.
+"""The controllers a practitioner would use instead of the ensemble, fitted on exactly the data the evaluated
+ensemble had (its ``data_ids``), each answering the runner's move request (:class:`MoveRequest`) with a power.
 
 - :class:`StaticInverse`: the steady-state displacement-vs-power curve (each transition's fitted Df against the
-  power that produced it, averaged per power level), inverted by interpolation.
+  power that produced it, averaged per power level), inverted by interpolation. What a beginner would use.
 - :class:`BranchInverse`: separate heating and cooling curves, chosen by the direction of the requested move;
   this captures hysteresis that a single curve averages away.
+- :class:`GPInverse`: a Gaussian-process regression from the scalar state a user knows (start, target, direction,
+  previous move, duration) to the power (scikit-learn's ``GaussianProcessRegressor``, anisotropic RBF plus noise,
+  hyperparameters by marginal likelihood on the training data alone).
+- :class:`ModelInverse`: the identified heat balance + Preisach model (:mod:`pipeline.control.identified`),
+  inverted for each move by replaying the power history the runner knows.
+
+Every class follows scikit-learn's shape (``fit`` returns ``self``, fitted attributes end in ``_``) and has
+``power(request) -> (power W, spread W)``, the interface of the runner's planner (spread 0 where a controller has
+none).
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pandas as pd
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import StandardScaler
+
+from pipeline.control.identified import HeatPreisachModel, SessionSeries
+from pipeline.deploy.runner import MoveRequest
 
 
 def _curve(powers: np.ndarray, displacements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -35,8 +54,8 @@ class StaticInverse:
         self.p_, self.d_ = _curve(context.target_power_w.to_numpy(), context.df_mm.to_numpy())
         return self
 
-    def power(self, di: float, df: float) -> float:
-        return _invert(self.p_, self.d_, df)
+    def power(self, request: MoveRequest) -> tuple[float, float]:
+        return _invert(self.p_, self.d_, request.df_mm), 0.0
 
 
 class BranchInverse:
@@ -52,6 +71,62 @@ class BranchInverse:
             raise ValueError("the branch-aware baseline needs heating and cooling transitions")
         return self
 
-    def power(self, di: float, df: float) -> float:
-        p, d = self.curves_["heating" if df > di else "cooling"]
-        return _invert(p, d, df)
+    def power(self, request: MoveRequest) -> tuple[float, float]:
+        p, d = self.curves_[request.direction]
+        return _invert(p, d, request.df_mm), 0.0
+
+
+def state_features(di: np.ndarray, df: np.ndarray, previous: np.ndarray, duration: np.ndarray) -> np.ndarray:
+    """(start, target, heating, previous heating, previous cooling, duration): the state a user knows."""
+    di, df = np.asarray(di, float), np.asarray(df, float)
+    prev = np.asarray(previous, dtype=object)
+    return np.column_stack([di, df, (df > di).astype(float), (prev == "heating").astype(float),
+                            (prev == "cooling").astype(float), np.asarray(duration, float)])
+
+
+class GPInverse:
+    """Gaussian-process regression of the power on the scalar state a user knows."""
+
+    name = "gp"
+
+    def __init__(self, restarts: int = 2, seed: int = 0) -> None:
+        self.restarts = restarts
+        self.seed = seed
+
+    def fit(self, context: pd.DataFrame) -> GPInverse:
+        x = state_features(context.di_mm, context.df_mm, context.prev_direction, context.duration_s)
+        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(x.shape[1]), (1e-2, 1e3)) \
+            + WhiteKernel(1e-2, (1e-6, 1.0))
+        self.model_: Any = Pipeline([("scale", StandardScaler()), ("gp", GaussianProcessRegressor(
+            kernel, normalize_y=True, n_restarts_optimizer=self.restarts, random_state=self.seed))])
+        self.model_.fit(x, context.target_power_w.to_numpy(float))
+        return self
+
+    def predict(self, request: MoveRequest) -> tuple[float, float]:
+        """The posterior mean power and its standard deviation."""
+        x = state_features(np.array([request.di_mm]), np.array([request.df_mm]), np.array([request.previous]),
+                           np.array([request.move_s]))
+        mean, std = self.model_.predict(x, return_std=True)
+        return float(mean[0]), float(std[0])
+
+    def power(self, request: MoveRequest) -> tuple[float, float]:
+        # the runner's std refusal is the ensemble's: a GP's posterior std is not on the same footing, so it is
+        # reported (predict) but not handed to the planner
+        return self.predict(request)[0], 0.0
+
+
+class ModelInverse:
+    """The identified heat balance + Preisach model, inverted along the runner's power history."""
+
+    name = "model"
+
+    def __init__(self, levels: int = 12) -> None:
+        self.levels = levels
+
+    def fit(self, sessions: list[SessionSeries], power_range_w: tuple[float, float], tau0_s: float) -> ModelInverse:
+        self.model_ = HeatPreisachModel(self.levels).fit(sessions, power_range_w, tau0_s)
+        return self
+
+    def power(self, request: MoveRequest) -> tuple[float, float]:
+        power, _ = self.model_.power(request.history, request.df_mm - request.di_mm, request.move_s)
+        return power, 0.0

@@ -1,51 +1,55 @@
-"""Repeated runs on the bench: a desired trajectory, a commanded power, five runs, measured as the rig would.
+"""Repeated runs on the bench: desired moves stated as a user states them, every controller's power applied to the
+same preconditioned states with the same noise, measured as the rig would measure them.
 
-Each run starts from the same documented initial state: from rest (ambient, unpowered) the actuator is held at
-the target's ``p_before_w`` for ``precondition_s`` (several thermal time constants: settled), then at its
-``p_from_w`` for one dwell, so that it arrives at the start on the same branch of its hysteresis as the recorded
-transition did (for a validation target these are the two levels the recording applied before it). The desired
-trajectory starts at the displacement that state reaches (the mean of the five runs' bench state, what a user
-of the rig knows after calibration) and follows the τ-model's feasible trajectory to the target.
-Every controller's power is then applied to the same five preconditioned states, each continuation with its own
-noise and ambient drift, and the displacement is measured through the camera: a real video file rendered by the
-bench (a rest frame, then the command window) and tracked by the pipeline's tracker, exactly as recordings are.
+A target is a move from a documented state: from rest (ambient, unpowered) the actuator is held at ``p_before_w``
+for ``precondition_s`` (several thermal time constants: settled), then at ``p_from_w`` for the move's duration, so
+it arrives at the start on a known branch of its hysteresis. The camera then measures where the load is (the mean
+of the five repeats' readings: what a user who calibrated the rig knows), and the desired trajectory is the
+τ-model's feasible one from there to the target, planned by the runner's own planner
+(:func:`pipeline.deploy.runner.make_plan`), which also asks each controller for its power, with the power history
+the runner knows. Every controller's power is applied to the same five states with the same noise seeds (paired
+runs). A request the runner refuses leaves the actuator at ``p_from_w`` and counts against that controller alone.
+
+Measurement: ``camera`` renders every run to a video and tracks it, exactly as recordings are; ``model`` (the
+default, for speed) takes the bench's output through the camera's *measured* error model (:class:`CameraErrorModel`,
+identified from rendered and tracked calibration runs), and a subset of targets is measured both ways to check the
+two agree. The oracle, the constant power that minimizes the error over the same five states, is found on the
+bench's direct output: the floor no constant-power open-loop controller can beat.
 """
 
 from __future__ import annotations
 
 import functools
 import tempfile
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+from scipy.optimize import minimize_scalar
 
 from pipeline.bench.camera import CameraParams, noise_bank, write_video
 from pipeline.bench.material import Material
 from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import simulate
 from pipeline.config import TrackSection
+from pipeline.control.statistics import rms
 from pipeline.vision.tracking import LOST, MarkerTracker
 
 
 @dataclass(frozen=True)
 class Target:
-    """A desired move: from the state ``p_before_w`` then ``p_from_w`` leave, to ``df_mm``, over ``duration_s``.
-
-    A validation target carries its recorded (denoised) shape, ``tau_s`` and ``delay_s``; a new target has none,
-    and its shape comes from the τ-model.
-    """
+    """A desired move: from the state ``p_before_w`` then ``p_from_w`` leave, to ``df_mm``, over ``duration_s``."""
 
     name: str
-    kind: str  # "validation" or "off-grid"
+    kind: str  # "validation" (a held-out move) or "off-grid" (between the trained power levels)
+    seed: int  # the target draw it belongs to
     p_before_w: float
     p_from_w: float
     df_mm: float
     duration_s: float
-    tau_s: float | None = None
-    delay_s: float | None = None
 
     @property
     def previous_move(self) -> str:
@@ -53,32 +57,64 @@ class Target:
             return "rest"
         return "heating" if self.p_from_w > self.p_before_w else "cooling"
 
-
-@dataclass
-class Preconditioned:
-    states: list[Any]
-    rest_mm: list[float]
-    start_mm: list[float]  # displacement relative to rest at the end of preconditioning, per run
+    def history(self, hold_s: float) -> tuple[tuple[float, float], ...]:
+        """The power the runner applied before the command (from rest): what a model-based controller replays."""
+        return ((self.p_before_w, hold_s), (self.p_from_w, self.duration_s))
 
 
-def precondition(actuator: Material, target: Target, runs: int, hold_s: float, dt: float,
-                 seeds: list[np.random.SeedSequence]) -> Preconditioned:
-    states, rest, start = [], [], []
-    for seed in seeds[:runs]:
-        schedule = Schedule(np.array([target.p_before_w, target.p_from_w]), np.array([hold_s, target.duration_s]))
-        run = simulate(actuator, schedule, dt, np.random.default_rng(seed))
-        states.append(run.final_state)
-        rest.append(float(run.displacement_mm[0]))
-        start.append(float(run.displacement_mm[-1] - run.displacement_mm[0]))
-    return Preconditioned(states, rest, start)
+def child_seed(seed: np.random.SeedSequence, key: int) -> np.random.SeedSequence:
+    """A child of ``seed`` that depends only on ``key``, unlike ``spawn`` (which counts earlier calls)."""
+    return np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, key))
 
 
-def measure_camera(camera: CameraParams, rest_mm: float, displacement_mm: np.ndarray, seed: int,
-                   tracker: TrackSection) -> np.ndarray:
-    """Render a rest frame and the command window to a video file, track it; displacement relative to rest (mm).
+def seed_int(seed: np.random.SeedSequence) -> int:
+    return int(seed.generate_state(1)[0])
 
-    Frames where the marker is lost come back as NaN.
+
+# ---------------------------------------------------------------------------------------------------- camera
+
+@dataclass(frozen=True)
+class CameraErrorModel:
+    """The tracked displacement's error against the truth: a scale error plus AR(1) noise.
+
+    ``measured = (1 + scale)·true + n``, ``n_k = ρ·n_{k−1} + σ·sqrt(1 − ρ²)·ε_k`` per frame (a stationary process of
+    std σ). Identified from rendered and tracked runs (:func:`identify_camera_error`).
     """
+
+    scale: float
+    sigma_mm: float
+    rho: float
+
+    def measure(self, true_mm: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        n = len(true_mm)
+        shocks = rng.standard_normal(n) * self.sigma_mm * np.sqrt(max(1.0 - self.rho**2, 0.0))
+        noise = np.empty(n)
+        level = rng.standard_normal() * self.sigma_mm
+        for k in range(n):
+            level = self.rho * level + shocks[k]
+            noise[k] = level
+        return (1.0 + self.scale) * np.asarray(true_mm) + noise
+
+    def summary(self) -> dict:
+        return {"scale": round(self.scale, 6), "sigma_um": round(self.sigma_mm * 1000, 3), "rho": round(self.rho, 4)}
+
+
+@functools.lru_cache(maxsize=2)
+def _bank(camera: CameraParams) -> tuple[np.ndarray, np.ndarray]:
+    """One noise bank per camera and process: every run's video draws its own frames from it."""
+    return noise_bank(camera, np.random.default_rng(0x5EED))
+
+
+def mm_per_px(camera: CameraParams) -> float:
+    """The calibration the tracking path uses: the reference's known length over its pixel distance."""
+    (x1, y1), (x2, y2) = camera.reference_points_px
+    return camera.reference_length_mm / float(np.hypot(x2 - x1, y2 - y1))
+
+
+def camera_track(camera: CameraParams, rest_mm: float, displacement_mm: np.ndarray, seed: int,
+                 tracker: TrackSection) -> np.ndarray:
+    """Render a rest frame and then ``displacement_mm`` (absolute, per frame) to a video file, track it; the
+    displacement relative to rest per frame (mm), NaN where the marker is lost."""
     absolute = np.concatenate([[rest_mm], displacement_mm])
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "run.mp4"
@@ -99,52 +135,101 @@ def measure_camera(camera: CameraParams, rest_mm: float, displacement_mm: np.nda
     return (y[0] - y[1:]) * mm_per_px(camera)  # contraction moves the load up: y decreases
 
 
-@functools.lru_cache(maxsize=2)
-def _bank(camera: CameraParams) -> tuple[np.ndarray, np.ndarray]:
-    """One noise bank per camera and process: every run's video draws its own frames from it."""
-    return noise_bank(camera, np.random.default_rng(0x5EED))
+def identify_camera_error(actuator: Material, camera: CameraParams, tracker: TrackSection, powers_w: Sequence[float],
+                          seed: int, step_s: float = 15.0) -> CameraErrorModel:
+    """Render and track a calibration run (rest, then a staircase over ``powers_w``), compare with the bench's
+    truth, and fit the scale error (least squares of the error on the truth) and the residual's std and lag-1
+    autocorrelation."""
+    dt = 1.0 / camera.fps
+    schedule = Schedule(np.asarray(powers_w, float), np.full(len(powers_w), step_s))
+    run = simulate(actuator, schedule, dt, np.random.default_rng(seed))
+    rest = float(run.displacement_mm[0])
+    measured = camera_track(camera, rest, run.displacement_mm, seed + 1, tracker)
+    true = run.displacement_mm - rest
+    good = np.isfinite(measured)
+    err, x = measured[good] - true[good], true[good]
+    scale = float(x @ err / (x @ x)) if x @ x > 0 else 0.0
+    resid = err - scale * x
+    sigma = float(np.std(resid))
+    rho = float(np.corrcoef(resid[:-1], resid[1:])[0, 1]) if sigma > 0 and len(resid) > 2 else 0.0
+    return CameraErrorModel(scale, sigma, float(np.clip(rho, 0.0, 0.999)))
 
 
-def mm_per_px(camera: CameraParams) -> float:
-    """The calibration the tracking path uses: the reference's known length over its pixel distance."""
-    (x1, y1), (x2, y2) = camera.reference_points_px
-    return camera.reference_length_mm / float(np.hypot(x2 - x1, y2 - y1))
+# ---------------------------------------------------------------------------------------------------- runs
+
+@dataclass
+class Preconditioned:
+    states: list[Any]
+    rest_mm: list[float]
+    start_mm: list[float]  # true displacement relative to rest at the end of preconditioning, per run
+    measured_start_mm: list[float]  # what the camera reads there
 
 
-def child_seed(seed: np.random.SeedSequence, key: int) -> np.random.SeedSequence:
-    """A child of ``seed`` that depends only on ``key``, unlike ``spawn`` (which counts earlier calls)."""
-    return np.random.SeedSequence(seed.entropy, spawn_key=(*seed.spawn_key, key))
+def precondition(actuator: Material, target: Target, runs: int, hold_s: float, dt: float,
+                 seeds: list[np.random.SeedSequence], camera: CameraErrorModel | None = None) -> Preconditioned:
+    """Bring the actuator ``runs`` times from rest to the target's documented start state; ``camera`` (the error
+    model) gives each run's measured start (else the true one)."""
+    states, rest, start, measured = [], [], [], []
+    for seed in seeds[:runs]:
+        schedule = Schedule(np.array([target.p_before_w, target.p_from_w]), np.array([hold_s, target.duration_s]))
+        run = simulate(actuator, schedule, dt, np.random.default_rng(child_seed(seed, 0)))
+        states.append(run.final_state)
+        rest.append(float(run.displacement_mm[0]))
+        true = float(run.displacement_mm[-1] - run.displacement_mm[0])
+        start.append(true)
+        reading = camera.measure(np.full(15, true), np.random.default_rng(child_seed(seed, 1))).mean() \
+            if camera is not None else true  # half a second of frames, averaged, as a user reads a still load
+        measured.append(float(reading))
+    return Preconditioned(states, rest, start, measured)
 
 
-def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float,
-              duration_s: float, times: np.ndarray, seeds: list[np.random.SeedSequence], measure: str,
-              tracker: TrackSection) -> np.ndarray:
-    """(runs, len(times)) displacement after applying ``power_w`` to every preconditioned state.
+def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float, duration_s: float,
+              times: np.ndarray, seeds: list[np.random.SeedSequence], measure: str, tracker: TrackSection,
+              error_model: CameraErrorModel | None = None) -> np.ndarray:
+    """(runs, len(times)) displacement (relative to rest) after applying ``power_w`` to every preconditioned state.
 
-    Run ``r`` draws its noise from ``seeds[r]`` alone, so every controller meets the same five realisations.
+    ``measure``: ``direct`` (the bench's truth), ``model`` (the truth through ``error_model``) or ``camera``
+    (rendered and tracked). Run ``r`` draws its noise from ``seeds[r]`` alone, so every controller meets the same
+    realisations.
     """
     dt = 1.0 / camera.fps
     out = np.empty((len(pre.states), len(times)))
+    frame_t = np.arange(int(duration_s * camera.fps) + 1) / camera.fps
     for r, (state, seed) in enumerate(zip(pre.states, seeds)):
         phys, cam = child_seed(seed, 0), child_seed(seed, 1)
         run = simulate(actuator, Schedule(np.array([power_w]), np.array([duration_s + dt])), dt,
                        np.random.default_rng(phys), state=state.copy())
-        frame_t = np.arange(int(duration_s * camera.fps) + 1) / camera.fps
-        truth = np.interp(frame_t, run.t_s, run.displacement_mm)
+        truth = np.interp(frame_t, run.t_s, run.displacement_mm) - pre.rest_mm[r]
         if measure == "camera":
-            measured = measure_camera(camera, pre.rest_mm[r], truth, int(cam.generate_state(1)[0]), tracker)
+            measured = camera_track(camera, pre.rest_mm[r], truth + pre.rest_mm[r], seed_int(cam), tracker)
+        elif measure == "model":
+            assert error_model is not None
+            measured = error_model.measure(truth, np.random.default_rng(cam))
         else:
-            measured = truth - pre.rest_mm[r]
+            measured = truth
         good = np.isfinite(measured)
         out[r] = np.interp(times, frame_t[good], measured[good]) if good.sum() >= 2 else np.nan
     return out
 
 
+def oracle_power(evaluate_error: Callable[[float], float], power_range_w: tuple[float, float],
+                 tolerance_w: float) -> tuple[float, float]:
+    """The constant power in the range minimizing ``evaluate_error`` (bounded Brent search) and its error.
+
+    The error of a constant power over the five states is unimodal in practice (more power, more contraction); the
+    ends of the range are checked too, so a floor at an end is found.
+    """
+    lo, hi = power_range_w
+    found = minimize_scalar(evaluate_error, bounds=(lo, hi), method="bounded", options={"xatol": tolerance_w})
+    candidates = [(float(found.fun), float(found.x)), (evaluate_error(lo), lo), (evaluate_error(hi), hi)]
+    error, power = min(candidates)
+    return power, error
+
 
 def trajectory_metrics(desired: np.ndarray, runs: np.ndarray) -> dict[str, float]:
     """Errors of one controller on one target: desired (points,) vs runs (runs, points)."""
     mean = runs.mean(axis=0)
-    return {"rmse_mm": float(np.sqrt(np.mean((mean - desired) ** 2))),
+    return {"rmse_mm": float(rms(mean - desired)),
             "spread_mm": float(np.sqrt(np.mean(runs.std(axis=0, ddof=1) ** 2))),
             "final_error_mm": float(abs(mean[-1] - desired[-1]))}
 
@@ -154,6 +239,6 @@ def aggregate(desired: list[np.ndarray], runs: list[np.ndarray]) -> dict[str, fl
     err = np.concatenate([(r.mean(axis=0) - d) for d, r in zip(desired, runs)])
     spread = np.concatenate([r.std(axis=0, ddof=1) for r in runs])
     finals = [abs(r.mean(axis=0)[-1] - d[-1]) for d, r in zip(desired, runs)]
-    rmse, spr = float(np.sqrt(np.mean(err**2))), float(np.sqrt(np.mean(spread**2)))
+    rmse, spr = float(rms(err)), float(rms(spread))
     return {"rmse_mm": rmse, "spread_mm": spr, "ratio": rmse / spr if spr > 0 else float("inf"),
             "final_error_mm": float(np.mean(finals))}

@@ -175,6 +175,38 @@ def read_targets_csv(path: str | Path) -> list[Setpoint]:
 
 # ----------------------------------------------------------------------------------------------- planning
 
+@dataclass(frozen=True)
+class MoveRequest:
+    """What a controller is asked for one move: where the actuator is (as measured or planned), where it should go,
+    over which trajectory, and the power history the runner has applied before it (oldest first, from rest)."""
+
+    index: int
+    di_mm: float
+    df_mm: float
+    move_s: float  # the trajectory's span: the hold, at most the longest trained move
+    hold_s: float
+    previous: str  # the previous move's direction: heating, cooling or rest
+    trajectory: np.ndarray = field(repr=False)  # (points, 2) time, displacement
+    history: tuple[tuple[float, float], ...] = ()  # (power W, seconds)
+
+    @property
+    def direction(self) -> str:
+        return "heating" if self.df_mm > self.di_mm else "cooling"
+
+
+class EnsemblePower:
+    """The deployed ensemble as a power model: the members' mean power for the planned trajectory, and their std."""
+
+    name = "ensemble"
+
+    def __init__(self, ensemble: Any) -> None:
+        self.ensemble = ensemble
+
+    def power(self, request: MoveRequest) -> tuple[float, float]:
+        mean, std = self.ensemble.predict(request.trajectory[None])
+        return float(mean[0]), float(std[0])
+
+
 @dataclass
 class Step:
     index: int
@@ -190,49 +222,67 @@ class Step:
     power_w: float  # what is sent: the mean, clamped to [0, P_max]
     trajectory: np.ndarray = field(repr=False)
     notes: list[str] = field(default_factory=list)
+    refusals: list[str] = field(default_factory=list)  # why this move would not be run (strict plans raise)
 
     @property
     def direction(self) -> str:
         return "heating" if self.df_mm > self.di_mm else "cooling"
 
+    @property
+    def clamped(self) -> bool:
+        return self.power_w != self.power_mean_w
+
 
 def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None = None,
-              max_std_w: float | None = None, allow_extrapolation: bool = False, force: bool = False) -> list[Step]:
-    """Plan every transition; refuse (with every reason at once) what the controller was not trained for."""
+              max_std_w: float | None = None, allow_extrapolation: bool = False, force: bool = False,
+              power_model: Any = None, history: tuple[tuple[float, float], ...] = (),
+              previous: str = "rest", strict: bool = True) -> list[Step]:
+    """Plan every transition with the τ-model and ask ``power_model`` (default: the bundle's ensemble) for each
+    move's constant power; refuse (with every reason at once) what the controller was not trained for.
+
+    ``history`` is the power applied before the first move (oldest first, from rest), extended by every planned move,
+    for controllers that replay it. With ``strict=False`` nothing is raised: each step lists its ``refusals``.
+    """
     env = bundle.envelope
+    model = power_model if power_model is not None else EnsemblePower(bundle.ensemble)
     lo, hi = env["displacement_mm"]
     margin = bundle.manifest.get("envelope_margin", 0.02) * (hi - lo)
     dwell_lo, dwell_hi = env["duration_s"]
     max_std = bundle.manifest["max_std_w"] if max_std_w is None else max_std_w
     current = float(lo if start_mm is None else start_mm)
-    previous = "rest"
+    applied = list(history)
     problems: list[str] = []
     steps: list[Step] = []
     for k, sp in enumerate(setpoints, 1):
         notes: list[str] = []
+        refusals: list[str] = []
         for label, value in (("start", current), ("target", sp.displacement_mm)):
             if not lo - margin <= value <= hi + margin:
                 msg = f"move {k}: {label} {value:.3f} mm is outside the trained range {lo:.2f}–{hi:.2f} mm"
-                (notes if allow_extrapolation else problems).append(msg)
+                (notes if allow_extrapolation else refusals).append(msg)
         if sp.hold_s < dwell_lo - 1e-6:
             msg = f"move {k}: hold {sp.hold_s:g} s is shorter than the shortest trained move ({dwell_lo:g} s)"
-            (notes if allow_extrapolation else problems).append(msg)
+            (notes if allow_extrapolation else refusals).append(msg)
         # the trajectory spans at most the longest trained move; a longer hold keeps the same (steady) power
         move_s = float(min(sp.hold_s, dwell_hi))
         tau, delay = (float(v[0]) for v in _ne.tau_predict(bundle.tau, current, sp.displacement_mm, previous))
         trajectory = _ne.plan(current, sp.displacement_mm, move_s, bundle.points, tau, delay)
-        mean, std = (float(v[0]) for v in bundle.ensemble.predict(trajectory[None]))
+        request = MoveRequest(k, current, sp.displacement_mm, move_s, sp.hold_s, previous, trajectory, tuple(applied))
+        mean, std = model.power(request)
         power = min(max(mean, 0.0), bundle.max_power_w)
         if power != mean:
-            notes.append(f"move {k}: ensemble asks {mean:.3f} W, clamped to {power:.3f} W")
+            notes.append(f"move {k}: {getattr(model, 'name', 'the controller')} asks {mean:.3f} W, clamped to "
+                         f"{power:.3f} W")
         if std > max_std:
             msg = f"move {k}: ensemble std {std:.3f} W exceeds --max-std-w {max_std:.3f} W (members disagree)"
-            (notes if force else problems).append(msg)
+            (notes if force else refusals).append(msg)
+        problems += refusals
         steps.append(Step(k, current, sp.displacement_mm, sp.hold_s, move_s, previous, tau, delay, mean, std, power,
-                          trajectory, notes))
+                          trajectory, notes, refusals))
+        applied.append((power, sp.hold_s))
         previous = "heating" if sp.displacement_mm > current else "cooling"
         current = sp.displacement_mm
-    if problems:
+    if problems and strict:
         raise RunnerError("plan refused, nothing was sent:\n  " + "\n  ".join(problems))
     return steps
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -149,20 +149,32 @@ def draw_l2(members: int, mean: float, std: float, seed: int) -> np.ndarray:
 
 @dataclass
 class History:
-    """Per-member losses every ``log_every`` epochs: ``train_mse`` (bootstrap-weighted) and ``val_rmse``, W."""
+    """Per-member losses every ``log_every`` epochs: ``train_mse`` (bootstrap-weighted, W²), ``val_rmse`` (W) on the
+    set being reported, and ``inner_rmse`` (W) on the inner set that chooses each member's epoch; ``best_epoch`` is
+    the epoch whose weights each member keeps (the last one without an inner set)."""
 
     epochs: list[int]
     train_mse: list[np.ndarray]
     val_rmse: list[np.ndarray]
+    inner_rmse: list[np.ndarray] = field(default_factory=list)
+    best_epoch: np.ndarray | None = None
 
 
 class _Monitor(keras.callbacks.Callback):
+    """Logs every member's losses and, with an inner set, keeps each member's weights from its best inner epoch."""
+
     def __init__(self, x: np.ndarray, y: np.ndarray, counts: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
-                 log_every: int, on_log: Callable[[int, np.ndarray, np.ndarray], None] | None) -> None:
+                 log_every: int, on_log: Callable[[int, np.ndarray, np.ndarray], None] | None,
+                 inner: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         super().__init__()
         self.x, self.y, self.counts, self.x_val, self.y_val = x, y, counts, x_val, y_val
-        self.log_every, self.on_log = log_every, on_log
+        self.log_every, self.on_log, self.inner = log_every, on_log, inner
         self.history = History([], [], [])
+        self.best: np.ndarray | None = None
+        self.snapshot: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def _dense(self) -> list[EnsembleDense]:
+        return [layer for layer in self.model.layers if isinstance(layer, EnsembleDense)]
 
     def on_epoch_end(self, epoch: int, logs: dict | None = None) -> None:
         train = np.asarray(self.model(self.x, training=False))
@@ -173,15 +185,45 @@ class _Monitor(keras.callbacks.Callback):
         self.history.epochs.append(done)
         self.history.train_mse.append(train_mse)
         self.history.val_rmse.append(val_rmse)
+        if self.inner is not None:
+            inner = np.asarray(self.model(self.inner[0], training=False))
+            inner_rmse = np.sqrt(((inner - self.inner[1][:, None]) ** 2).mean(axis=0))
+            self.history.inner_rmse.append(inner_rmse)
+            self._keep_best(inner_rmse, done)
         if self.on_log:
             self.on_log(done, train_mse, val_rmse)
+
+    def _keep_best(self, inner_rmse: np.ndarray, epoch: int) -> None:
+        current = [(np.asarray(d.kernel), np.asarray(d.bias)) for d in self._dense()]
+        if self.best is None:
+            self.best = inner_rmse.copy()
+            self.snapshot = [(k.copy(), b.copy()) for k, b in current]
+            self.history.best_epoch = np.full(len(inner_rmse), epoch)
+            return
+        better = inner_rmse < self.best
+        if better.any():
+            self.best[better] = inner_rmse[better]
+            assert self.history.best_epoch is not None
+            self.history.best_epoch[better] = epoch
+            for (k_snap, b_snap), (k, b) in zip(self.snapshot, current):
+                k_snap[better], b_snap[better] = k[better], b[better]
+
+    def restore_best(self) -> None:
+        """Every member back to the weights of its best inner epoch."""
+        for layer, (k, b) in zip(self._dense(), self.snapshot):
+            layer.kernel.assign(k)
+            layer.bias.assign(b)
 
 
 def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.ndarray, x_val: np.ndarray,
                    y_val: np.ndarray, epochs: int, batch_size: int | None, learning_rate: float,
                    decay_rate: float, decay_epochs: int, log_every: int, seed: int, jit_compile: bool = True,
-                   on_log: Callable[[int, np.ndarray, np.ndarray], None] | None = None) -> History:
+                   on_log: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
+                   inner: tuple[np.ndarray, np.ndarray] | None = None) -> History:
     """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes.
+
+    With ``inner`` (inputs, targets: the inner validation set), every member keeps the weights of the logged epoch
+    at which its inner error was lowest (early stopping, chosen per member, on data it did not train on).
 
     The squared error is measured in the model's own output unit (its ``to_watts`` scale, the training targets'
     std), so an L2 weight means the same for nylon's 0–4 W as for nitinol's 0.06–0.26 W: in watts, the penalty
@@ -203,10 +245,12 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     else:
         data = tf.data.Dataset.from_tensor_slices((x32, packed)).shuffle(n, seed=seed, reshuffle_each_iteration=True) \
             .batch(batch).repeat()
-    monitor = _Monitor(x32, y, counts, x_val.astype("float32"), y_val, log_every, on_log)
+    inner32 = (inner[0].astype("float32"), inner[1]) if inner is not None and len(inner[1]) else None
+    monitor = _Monitor(x32, y, counts, x_val.astype("float32"), y_val, log_every, on_log, inner32)
     model.fit(data, epochs=max(1, epochs // log_every), steps_per_epoch=log_every * steps_per_epoch, verbose=0,
-              shuffle=False,
-              callbacks=[monitor])
+              shuffle=False, callbacks=[monitor])
+    if inner32 is not None:
+        monitor.restore_best()
     return monitor.history
 
 

@@ -110,8 +110,12 @@ class Fitted:
 
 
 def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: TrainSection, epochs: int,
-        learning_rate: float, desc: str, show_progress: bool) -> Fitted:
-    """Train every member at once for ``epochs`` (Adam, the train section's schedule), with a progress bar."""
+        learning_rate: float, desc: str, show_progress: bool, inner: Dataset | None = None) -> Fitted:
+    """Train every member at once for ``epochs`` (Adam, the train section's schedule), with a progress bar.
+
+    With a non-empty ``inner`` set (and ``train.early_stopping``) each member keeps its weights from the logged epoch
+    with the lowest error on it. ``val`` is only reported on.
+    """
     from pipeline.model.ensemble import export_arrays, train_ensemble
 
     bar = tqdm(total=epochs, unit="epoch", desc=desc, disable=not show_progress, mininterval=1.0)
@@ -126,11 +130,19 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     history = train_ensemble(model, train.inputs.reshape(len(train), -1), train.targets, counts,
                              val.inputs.reshape(len(val), -1), val.targets, epochs, cfg.batch_size or None,
                              learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, min(cfg.log_every, epochs),
-                             cfg.seed, jit_compile=not cfg.deterministic, on_log=on_log)
+                             cfg.seed, jit_compile=not cfg.deterministic, on_log=on_log,
+                             inner=(inner.inputs.reshape(len(inner), -1), inner.targets)
+                             if inner is not None and len(inner) and cfg.early_stopping else None)
     seconds = time.perf_counter() - start
     bar.close()
     arrays = export_arrays(model)
     from pipeline.model.numpy_ensemble import NumpyEnsemble
 
     members_val = NumpyEnsemble(arrays).predict_members(val.inputs)
-    return Fitted(model, arrays, history, seconds, members_val, ensemble_metrics(members_val, val.targets))
+    metrics = ensemble_metrics(members_val, val.targets)
+    if inner is not None and len(inner):
+        members_inner = NumpyEnsemble(arrays).predict_members(inner.inputs)
+        metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner.targets) ** 2)))
+    if history.best_epoch is not None:
+        metrics["best_epoch_median"] = float(np.median(history.best_epoch))
+    return Fitted(model, arrays, history, seconds, members_val, metrics)

@@ -12,9 +12,14 @@ train:
   epochs: 300
   log_every: 50
 evaluate:
+  seeds: [11]
   validation_targets: 4
   offgrid_targets: 2
   precondition_s: 30
+  camera_check_targets: 1
+  gp_restarts: 0
+  sequences: {programs: 1, setpoints: 12}
+  gate: {resamples: 999}
 finetune:
   epochs: 100
   data_fraction: 0.5

@@ -1,113 +1,114 @@
-"""evaluate: the ensemble against baselines on five repeated bench runs per desired trajectory (paper Fig. 5),
-and the promotion gate.
+"""evaluate: the ensemble against the controllers a practitioner would use, on the bench, and the promotion gate.
 
-Reads ``models/<material>/`` and the dataset; writes ``metrics/<material>/evaluate.json``, the per-target table
-``data/processed/<material>/evaluate/targets.parquet`` (every run's trajectory in ``runs.parquet``, the gate's
-verdict in ``verdict.json``), and
-``plots/<material>/evaluate/``. Metrics and plots go to the model's MLflow run; when the gate passes, the evaluated
-registry version gets the alias ``champion``, otherwise the stage says which condition failed and leaves the
-alias where it was.
+Targets (``evaluate.seeds`` draws of held-out validation moves plus off-grid moves) are run five times from the
+same preconditioned states, with the same noise seeds for every controller: the ensemble, the static and
+branch-aware inverses, a Gaussian-process regression and an identified heat-balance + Preisach model
+(:mod:`pipeline.control.baselines`; all fitted on exactly the data the ensemble had), and the oracle, the best
+constant power found on the bench (the floor). Sequences of setpoints are planned by the runner's own planner and
+run five times per controller. Statistics: bootstrap 95 % CIs over targets, paired differences against the
+ensemble, wins (:mod:`pipeline.control.statistics`). The gate promotes the evaluated registry version to
+``@champion`` only when the ensemble is significantly better than ``gate.must_beat``, not significantly worse than
+``gate.not_worse_than`` and within ``gate.max_floor_ratio`` of the oracle; otherwise it says which condition
+failed, with the numbers.
+
+Reads ``models/<material>/``, the dataset, the time series and segments (for the model baseline); writes
+``metrics/<material>/evaluate.json``, ``data/processed/<material>/evaluate/`` (``targets.parquet``, ``runs.parquet``,
+``sequences.parquet``, ``verdict.json``) and ``plots/<material>/evaluate/``; logs to the model's MLflow run.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from pipeline import experiment
 from pipeline.bench import build_bench
-from pipeline.config import EvaluateSection, Params
-from pipeline.control.baselines import BranchInverse, StaticInverse
-from pipeline.control.evaluation import Target, aggregate, child_seed, precondition, run_power, trajectory_metrics
-from pipeline.dataset import read_dataset
+from pipeline.config import Params
+from pipeline.control.baselines import BranchInverse, GPInverse, ModelInverse, StaticInverse
+from pipeline.control.comparison import (
+    ALL,
+    DEPLOYABLE,
+    TargetJob,
+    camera_agreement,
+    evaluate_target,
+    make_targets,
+    paper_view,
+    score,
+)
+from pipeline.control.evaluation import CameraErrorModel, child_seed, identify_camera_error
+from pipeline.control.identified import session_series
+from pipeline.control.sequences import ProgramRun, make_programs, run_program, start_program
+from pipeline.dataset import Dataset, read_dataset
+from pipeline.deploy.runner import Bundle, EnsemblePower
 from pipeline.errors import StageError
-from pipeline.io import atomic_dir, write_json
+from pipeline.fit import SEGMENT_COLUMNS
+from pipeline.io import atomic_dir, read_checked_parquet, write_json
 from pipeline.model.artifact import ControllerArtifact
-from pipeline.model.numpy_ensemble import NumpyEnsemble, plan, tau_predict
 from pipeline.parallel import Progress, run_parallel
 from pipeline.paths import MaterialPaths
 from pipeline.plots import evaluate as figures
 from pipeline.plots import save
+from pipeline.resampling import TIMESERIES_COLUMNS
 from pipeline.stages._cli import run_stage
 
-CONTROLLERS = ("ensemble", "static", "branch")
+
+def model_data(train: Dataset, metadata: dict) -> Dataset:
+    """The training rows the evaluated model had (its ``data_ids``; all of them for an older model)."""
+    ids = metadata.get("data_ids")
+    if not ids:
+        return train
+    keep = train.context.sample_id.isin(set(ids))
+    if not keep.any():
+        raise StageError("models/<material>/metadata.json: none of its data_ids is in the training set (retrain)")
+    return train.rows(keep)
 
 
-def make_targets(cfg: EvaluateSection, val_context: pd.DataFrame, static: StaticInverse,
-                 dwells: list[float], power_range: tuple[float, float]) -> list[Target]:
-    """The validation trajectories (a seeded subset) plus new targets between the trained power levels."""
-    rng = np.random.default_rng(cfg.seed)
-    pick = val_context if not cfg.validation_targets or cfg.validation_targets >= len(val_context) \
-        else val_context.iloc[np.sort(rng.choice(len(val_context), cfg.validation_targets, replace=False))]
-    targets = [Target(f"val:{row.sample_id}", "validation", float(row.p_before_w), float(row.p_from_w),
-                      float(row.df_mm), float(row.duration_s), float(row.tau_s), float(row.delay_s))
-               for row in pick.itertuples()]
-    levels = np.unique(np.round(static.p_, 6))
-    mids = (levels[:-1] + levels[1:]) / 2  # off the training grid
-    mids = mids[(mids > power_range[0]) & (mids < power_range[1])]
-    for k in range(cfg.offgrid_targets if len(mids) >= 3 else 0):
-        p_before, p_from, p_to = rng.choice(mids, 3, replace=False)
-        targets.append(Target(f"offgrid:{k}", "off-grid", float(p_before), float(p_from),
-                              float(np.interp(p_to, static.p_, static.d_)), float(rng.choice(dwells))))
-    return targets
+def fit_baselines(params: Params, paths: MaterialPaths, data: Dataset, power_range: tuple[float, float]) -> dict:
+    """Every baseline fitted on ``data`` (the model baseline on those transitions' windows of the time series)."""
+    cfg = params.evaluate
+    ctx = data.context
+    segments = read_checked_parquet(paths.denoise / "segments.parquet", SEGMENT_COLUMNS,
+                                    "run the denoise stage first", StageError).to_pandas()
+    segments["sample_id"] = segments.session + "/" + segments["index"].astype(str)
+    chosen = segments[segments.sample_id.isin(set(ctx.sample_id))]
+    sessions = []
+    for name, group in chosen.groupby("session"):
+        series = read_checked_parquet(paths.timeseries / f"{name}.parquet", TIMESERIES_COLUMNS,
+                                      "run the resample stage first", StageError).to_pandas()
+        sessions.append(session_series(name, series, list(zip(group.t0_s, group.duration_s))))
+    return {"static": StaticInverse().fit(ctx), "branch": BranchInverse().fit(ctx),
+            "gp": GPInverse(cfg.gp_restarts).fit(ctx),
+            "model": ModelInverse(cfg.model_levels).fit(sessions, power_range, float(ctx.tau_s.median()))}
 
 
-def _evaluate_target(job: dict, progress: Progress | None) -> dict:
-    import cv2
-
-    cv2.setNumThreads(1)  # one process per core already: OpenCV's own threads would only contend
-    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"], job["plugin"])
-    target: Target = job["target"]
-    ensemble = NumpyEnsemble(job["arrays"])
-    root = np.random.SeedSequence([job["seed"], job["index"]])
-    pre_seeds = [child_seed(root, r) for r in range(job["runs"])]
-    run_seeds = [child_seed(root, 1000 + r) for r in range(job["runs"])]  # shared by the controllers: paired runs
-    pre = precondition(actuator, target, job["runs"], job["precondition_s"], 1.0 / camera.fps, pre_seeds)
-    di = float(np.mean(pre.start_mm))
-    if target.tau_s is not None:  # a validation trajectory: its own recorded shape, from the state reached
-        tau, delay = target.tau_s, float(target.delay_s or 0.0)
-    else:  # a new target: the τ-model's feasible shape
-        tau, delay = (float(v[0]) for v in tau_predict(job["tau"], di, target.df_mm, target.previous_move))
-    desired = plan(di, target.df_mm, target.duration_s, job["points"], tau, delay)
-    members = ensemble.predict_members(desired[None])[0]
-    out = {"target": target.name, "kind": target.kind, "p_before_w": target.p_before_w,
-           "p_from_w": target.p_from_w, "previous_move": target.previous_move, "di_mm": di,
-           "df_mm": target.df_mm, "duration_s": target.duration_s, "tau_s": tau, "delay_s": delay,
-           "direction": "heating" if target.df_mm > di else "cooling", "member_powers_w": members,
-           "desired_mm": desired[:, 1], "times_s": desired[:, 0], "status": "ok"}
-    lo, hi = job["displacement_range"]
-    margin = job["margin_mm"]
-    power_lo, power_hi = job["power_range"]
-    if not (lo - margin <= di <= hi + margin and lo - margin <= target.df_mm <= hi + margin):
-        out["status"] = f"outside the training envelope (displacement {lo:.2f}–{hi:.2f} mm)"
-    elif not power_lo - job["margin_w"] <= members.mean() <= power_hi + job["margin_w"]:
-        out["status"] = f"ensemble asks {members.mean():.2f} W, outside the trained {power_lo:g}–{power_hi:g} W"
-    if out["status"] != "ok":  # reported, never extrapolated
-        if progress:
-            progress(1)
-        return out
-    powers = {"ensemble": float(members.mean()), "static": job["static"].power(di, target.df_mm),
-              "branch": job["branch"].power(di, target.df_mm)}
-    tracker = job["tracker"]
-    for c in CONTROLLERS:
-        power = float(np.clip(powers[c], 0.0, power_hi))
-        runs = run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0], run_seeds,
-                         job["measure"], tracker)
-        out[f"{c}_power_w"] = power
-        out[f"{c}_runs_mm"] = runs
-        out.update({f"{c}_{k}": v for k, v in trajectory_metrics(desired[:, 1], runs).items()})
+def _target_job(job: TargetJob, progress: Progress | None) -> dict:
+    result = evaluate_target(job)
     if progress:
         progress(1)
-    return out
+    return result
 
 
-def inference_ms(ensemble: NumpyEnsemble, trajectory: np.ndarray, repeats: int = 300) -> float:
+def _program_job(job: dict, progress: Progress | None) -> list[ProgramRun]:
+    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"], job["plugin"])
+    cfg = job["cfg"]
+    root = np.random.SeedSequence([cfg.sequences.seed, job["index"]])
+    seeds = [child_seed(root, r) for r in range(cfg.runs)]
+    start = start_program(actuator, job["program"], cfg.runs, cfg.precondition_s, 1.0 / camera.fps, seeds,
+                          job["error_model"])
+    runs = [run_program(actuator, camera, job["bundle"], job["program"], start, model, cfg.precondition_s, seeds,
+                        job["error_model"]) for model in job["controllers"]]
+    if progress:
+        progress(1)
+    return runs
+
+
+def inference_ms(controller: ControllerArtifact, trajectory: np.ndarray, repeats: int = 300) -> float:
     """Median wall time of one ensemble inference for one trajectory."""
-    times = []
-    x = trajectory[None]
+    ensemble, x, times = controller.ensemble, trajectory[None], []
     for _ in range(repeats):
         start = time.perf_counter()
         ensemble.predict(x)
@@ -115,97 +116,157 @@ def inference_ms(ensemble: NumpyEnsemble, trajectory: np.ndarray, repeats: int =
     return float(np.median(times) * 1000)
 
 
-def gate(metrics: dict, cfg: EvaluateSection) -> list[str]:
-    """The conditions that fail (empty: promote)."""
-    failed = []
-    if not metrics["ratio"] <= cfg.gate.max_ratio:
-        failed.append(f"ratio {metrics['ratio']:.2f} > gate.max_ratio {cfg.gate.max_ratio}")
-    limit = cfg.gate.max_rmse_fraction * metrics["stroke_mm"]
-    if not metrics["rmse_mm"] <= limit:
-        failed.append(f"rmse {metrics['rmse_mm']:.3f} mm > {cfg.gate.max_rmse_fraction} × stroke = {limit:.3f} mm")
-    for name in ("static", "branch"):
-        if not metrics["rmse_mm"] < metrics[f"baseline_{name}_rmse_mm"]:
-            failed.append(f"does not beat the {name} baseline ({metrics['rmse_mm']:.3f} ≥ "
-                          f"{metrics[f'baseline_{name}_rmse_mm']:.3f} mm)")
-    return failed
+def runner_bundle(controller: ControllerArtifact, params: Params, paths: MaterialPaths) -> Bundle:
+    """The runner's view of the controller, as ``deploy`` would write it: so the plan evaluated is the plan deployed."""
+    env = controller.envelope
+    max_power = params.deploy.max_power_w if params.deploy.max_power_w is not None else float(env["power_w"][1])
+    manifest = {"material": params.bench.material, "registered_model": controller.metadata.get("registered_model"),
+                "registered_version": controller.metadata.get("registered_version"), "max_power_w": max_power,
+                "max_std_w": params.deploy.max_std_w, "envelope_margin": params.evaluate.envelope_margin}
+    return Bundle(paths.model, manifest, controller.ensemble, controller.tau, env)
 
 
 def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
     material, cfg = params.bench.material, params.evaluate
+    timings: dict[str, float] = {}
+    started = time.perf_counter()
     controller = ControllerArtifact.load(paths.model)
-    ensemble, tau_spec, env, meta = controller.ensemble, controller.tau, controller.envelope, controller.metadata
+    env, meta = controller.envelope, controller.metadata
     train, val = read_dataset(paths.dataset / "train.parquet"), read_dataset(paths.dataset / "val.parquet")
-    static = StaticInverse().fit(train.context)
-    branch = BranchInverse().fit(train.context)
-    targets = make_targets(cfg, val.context, static, env["dwells_s"], tuple(env["power_w"]))
-    if not targets:
-        raise StageError("no targets to evaluate (evaluate.validation_targets and offgrid_targets are both 0)")
-    stroke = env["displacement_mm"][1] - env["displacement_mm"][0]
-    common = {"material": material, "plugin": params.bench.plugin, "overrides": params.bench.overrides,
-              "camera": params.bench.camera, "arrays": controller.arrays, "tau": tau_spec,
-              "points": env["points"], "runs": cfg.runs, "precondition_s": cfg.precondition_s, "seed": cfg.seed,
-              "static": static, "branch": branch, "measure": cfg.measure, "tracker": params.track,
-              "displacement_range": env["displacement_mm"], "margin_mm": cfg.envelope_margin * stroke,
-              "margin_w": cfg.envelope_margin * (env["power_w"][1] - env["power_w"][0]), "power_range": env["power_w"]}
-    jobs = [{**common, "target": t, "index": i} for i, t in enumerate(targets)]
-    results = run_parallel(_evaluate_target, jobs, len(jobs), "evaluate", "target", cfg.workers, show_progress)
+    if len(val) == 0:
+        raise StageError(f"{paths.dataset / 'val.parquet'}: no held-out moves to evaluate on")
+    data = model_data(train, meta)
+    power_range = (float(env["power_w"][0]), float(env["power_w"][1]))
+    baselines = fit_baselines(params, paths, data, power_range)
+    timings["fit_baselines_s"] = time.perf_counter() - started
 
-    ok = [r for r in results if r["status"] == "ok"]
-    if not ok:
-        raise StageError("every target lies outside the training envelope: " + "; ".join(
-            f"{r['target']}: {r['status']}" for r in results[:5]))
-    scores = {c: aggregate([r["desired_mm"] for r in ok], [r[f"{c}_runs_mm"] for r in ok]) for c in CONTROLLERS}
-    metrics = {**{k: round(v, 5) for k, v in scores["ensemble"].items()}, "stroke_mm": round(stroke, 4),
-               "baseline_static_rmse_mm": round(scores["static"]["rmse_mm"], 5),
-               "baseline_branch_rmse_mm": round(scores["branch"]["rmse_mm"], 5),
-               "baseline_static_ratio": round(scores["static"]["ratio"], 4),
-               "baseline_branch_ratio": round(scores["branch"]["ratio"], 4),
-               "inference_ms": round(inference_ms(ensemble, np.stack([ok[0]["times_s"], ok[0]["desired_mm"]], -1)), 4),
-               "targets": len(results), "evaluated_targets": len(ok),
-               "outside_envelope_targets": len(results) - len(ok), "runs": cfg.runs, "measure": cfg.measure,
-               "by_kind": {kind: {c: round(aggregate([r["desired_mm"] for r in ok if r["kind"] == kind],
-                                                     [r[f"{c}_runs_mm"] for r in ok if r["kind"] == kind]
-                                                     )["rmse_mm"], 5)
-                                  for c in CONTROLLERS}
-                           for kind in sorted({r["kind"] for r in ok})}}
-    failed = gate(metrics, cfg)
-    metrics["gate_passed"] = not failed
-    metrics["gate_failures"] = failed
+    started = time.perf_counter()
+    actuator, _ = build_bench(material, params.bench.overrides, params.bench.camera, params.bench.plugin)
+    _, camera = build_bench(material, params.bench.overrides, params.bench.camera, params.bench.plugin)
+    levels = np.unique(np.round(np.concatenate([data.context.p_from_w, data.context.target_power_w]), 6))
+    error_model = identify_camera_error(actuator, camera, params.track,
+                                        [levels[0], levels[-1], levels[len(levels) // 2], levels[0]], seed=cfg.seeds[0])
+    timings["camera_model_s"] = time.perf_counter() - started
+
+    bundle = runner_bundle(controller, params, paths)
+    static = baselines["static"]
+    targets = [t for seed in cfg.seeds for t in make_targets(cfg, seed, val.context, levels, (static.p_, static.d_),
+                                                             env["dwells_s"])]
+    jobs = [TargetJob(i, t, material, params.bench.plugin, params.bench.overrides, params.bench.camera, bundle,
+                      baselines, cfg, params.track, error_model, power_range,
+                      camera_check=i < cfg.camera_check_targets, seed=t.seed) for i, t in enumerate(targets)]
+    started = time.perf_counter()
+    results = run_parallel(_target_job, jobs, len(jobs), "evaluate", "target", cfg.workers, show_progress)
+    timings["targets_s"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    programs = make_programs(env, cfg.sequences.programs, cfg.sequences.setpoints, cfg.sequences.seed, power_range[0])
+    models = [EnsemblePower(bundle.ensemble)] + [baselines[c] for c in DEPLOYABLE if c != "ensemble"]
+    program_jobs = [{"index": i, "program": p, "material": material, "plugin": params.bench.plugin,
+                     "overrides": params.bench.overrides, "camera": params.bench.camera, "cfg": cfg, "bundle": bundle,
+                     "controllers": models, "error_model": error_model} for i, p in enumerate(programs)]
+    sequences = run_parallel(_program_job, program_jobs, len(program_jobs), "sequences", "program", cfg.workers,
+                             show_progress) if program_jobs else []
+    timings["sequences_s"] = time.perf_counter() - started
+
+    metrics = _metrics(results, sequences, cfg, env, params, error_model, controller, baselines)
+    metrics["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
     metrics["evaluated_version"] = meta.get("registered_version")
+    _write(results, sequences, metrics, paths, meta, cfg)
+    return metrics
 
-    table = pd.DataFrame([{k: v for k, v in r.items() if not isinstance(v, np.ndarray)} for r in results])
-    run_rows = [{"target": r["target"], "controller": c, "run": i, "t_s": t, "displacement_mm": d,
-                 "desired_mm": want}
-                for r in ok for c in CONTROLLERS for i, run in enumerate(r[f"{c}_runs_mm"])
+
+def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, env: dict, params: Params,
+             error_model: CameraErrorModel, controller: ControllerArtifact, baselines: dict) -> dict:
+    scored = score(results, cfg)
+    paper = paper_view(results)
+    stroke = env["displacement_mm"][1] - env["displacement_mm"][0]
+    by_seed = {}
+    for seed in cfg.seeds:
+        part = [r for r in results if r["seed"] == seed]
+        s = score(part, cfg)
+        by_seed[str(seed)] = {"targets": len(part), "rmse_mm": s["rmse_mm"], "rmse_ci_mm": s["rmse_ci_mm"],
+                              "floor_ratio": s["floor_ratio"], "gate_passed": s["gate_passed"],
+                              "gate_failures": s["gate_failures"]}
+    by_kind = {kind: {c: round(float(np.sqrt(np.mean([r[f"{c}_error_mm"] ** 2 for r in results
+                                                      if r["kind"] == kind]))), 5) for c in ALL}
+               for kind in sorted({r["kind"] for r in results})}
+    seq: dict[str, dict] = {}
+    for i, name in enumerate(DEPLOYABLE):
+        program_runs = [runs[i] for runs in sequences]
+        if program_runs:
+            seq[name] = {"rmse_mm": round(float(np.sqrt(np.mean([p.rmse_mm ** 2 for p in program_runs]))), 5),
+                         "final_error_rms_mm": round(float(np.sqrt(np.mean(
+                             np.concatenate([p.final_errors_mm for p in program_runs]) ** 2))), 5),
+                         "refused": int(sum(p.refused for p in program_runs))}
+    metrics = {**{k: round(v, 5) for k, v in paper["ensemble"].items()}, "stroke_mm": round(stroke, 4),
+               "baseline_static_rmse_mm": round(paper["static"]["rmse_mm"], 5),
+               "baseline_branch_rmse_mm": round(paper["branch"]["rmse_mm"], 5),
+               "baseline_static_ratio": round(paper["static"]["ratio"], 4),
+               "baseline_branch_ratio": round(paper["branch"]["ratio"], 4),
+               "inference_ms": round(inference_ms(controller, np.stack([results[0]["times_s"],
+                                                                        results[0]["desired_mm"]], -1)), 4),
+               **scored, "evaluated_targets": len(results), "outside_envelope_targets": 0, "runs": cfg.runs,
+               "measure": cfg.measure, "seeds": list(cfg.seeds), "split_group": params.split.group,
+               "sequence": seq, "by_seed": by_seed, "by_kind": by_kind,
+               "verdict_by_seed": {s: v["gate_passed"] for s, v in by_seed.items()},
+               "camera_error_model": error_model.summary(), "camera_check": camera_agreement(results),
+               "model_baseline": baselines["model"].model_.summary(),
+               "data_samples": int(sum(1 for _ in controller.metadata.get("data_ids") or []))}
+    return metrics
+
+
+def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict, paths: MaterialPaths, meta: dict,
+           cfg: Any) -> None:
+    scalar = {k for k, v in results[0].items() if not isinstance(v, np.ndarray)}
+    table = pd.DataFrame([{k: r[k] for k in scalar if k in r} for r in results])
+    run_rows = [{"target": r["target"], "controller": c, "run": i, "t_s": t, "displacement_mm": d, "desired_mm": want}
+                for r in results for c in ALL for i, run in enumerate(r[f"{c}_runs_mm"])
                 for t, d, want in zip(r["times_s"], run, r["desired_mm"])]
+    seq_rows = [{"program": k, "controller": p.controller, "run": i, "t_s": t, "displacement_mm": d, "planned_mm": want}
+                for k, runs in enumerate(sequences) for p in runs for i, run in enumerate(p.runs_mm)
+                for t, d, want in zip(p.times_s[::5], run[::5], p.planned_mm[::5])]
     with atomic_dir(paths.evaluate) as out, atomic_dir(paths.plots("evaluate")) as plots:
+        runs, programs = pd.DataFrame(run_rows), pd.DataFrame(seq_rows)
         table.to_parquet(out / "targets.parquet", index=False)
-        pd.DataFrame(run_rows).to_parquet(out / "runs.parquet", index=False)
-        shown = ok[: min(6, len(ok))]
-        save(figures.fig5b_members(shown), plots / "fig5b_members.png")
-        save(figures.fig5c_runs(shown), plots / "fig5c_runs.png")
-        done = table[table.status == "ok"].reset_index(drop=True)
-        save(figures.error_per_target(done, CONTROLLERS), plots / "error_per_target.png")
-        done[["target", "kind"] + [f"{c}_rmse_mm" for c in CONTROLLERS]].to_csv(
-            plots / "error_per_target.csv", index=True, index_label="i", float_format="%.6g")
-        experiment.log_evaluation(meta, metrics, failed, cfg.promote_alias, plots)
+        runs.to_parquet(out / "runs.parquet", index=False)
+        programs.to_parquet(out / "sequences.parquet", index=False)
+        shown = results[: min(6, len(results))]
+        names = [r["target"] for r in shown]
+        save(figures.fig5b_members(names, [r["member_powers_w"] for r in shown]), plots / "fig5b_members.png")
+        save(figures.fig5c_runs(runs, names, {r["target"]: r["ensemble_power_w"] for r in shown}),
+             plots / "fig5c_runs.png")
+        save(figures.forest(metrics), plots / "forest.png")
+        save(figures.error_vs_move(table, ALL), plots / "error_vs_move.png")
+        if sequences:
+            best = min((c for c in DEPLOYABLE if c != "ensemble"), key=lambda c: metrics["sequence"][c]["rmse_mm"])
+            save(figures.sequence(programs, 0, ["ensemble", best]), plots / "sequence.png")
+        table[["target", "kind"] + [f"{c}_error_mm" for c in ALL]].reset_index(names="i").to_csv(
+            plots / "error_per_target.csv", index=False, float_format="%.6g")
+        experiment.log_evaluation(meta, metrics, metrics["gate_failures"], cfg.promote_alias, plots)
         # the verdict alone, without timings: what the stages downstream of the registry (finetune, deploy)
         # depend on, so that a re-evaluation with the same verdict does not re-run them
         write_json(out / "verdict.json", {"registered_model": meta.get("registered_model"),
                                           "evaluated_version": meta.get("registered_version"),
-                                          "gate_passed": not failed, "gate_failures": failed,
+                                          "gate_passed": metrics["gate_passed"],
+                                          "gate_failures": metrics["gate_failures"],
                                           "promote_alias": cfg.promote_alias})
     write_json(paths.metrics("evaluate"), metrics)
-    return metrics
 
 
 def main(argv: list[str] | None = None) -> int:
     def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
         m = evaluate(params, paths, show_progress=not args.quiet)
-        print(f"evaluate: {m['evaluated_targets']} targets × {m['runs']} runs ({m['measure']}): rmse "
-              f"{m['rmse_mm']:.3f} mm, spread {m['spread_mm']:.3f} mm, ratio {m['ratio']:.2f}; baselines static "
-              f"{m['baseline_static_rmse_mm']:.3f} mm, branch {m['baseline_branch_rmse_mm']:.3f} mm; inference "
-              f"{m['inference_ms']:.3f} ms")
+        print(f"evaluate: {m['targets']} targets × {m['runs']} runs ({m['measure']}, seeds {m['seeds']}): ensemble "
+              f"{m['rmse_mm']:.3f} mm [{m['rmse_ci_mm'][0]:.3f}, {m['rmse_ci_mm'][1]:.3f}], oracle "
+              f"{m['oracle_rmse_mm']:.3f} mm, floor ratio {m['floor_ratio']:.2f}, paper ratio {m['ratio']:.2f}")
+        for name, b in m["baselines"].items():
+            print(f"evaluate:   {name:7s} {b['rmse_mm']:.3f} mm [{b['rmse_ci_mm'][0]:.3f}, {b['rmse_ci_mm'][1]:.3f}]; "
+                  f"{name} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
+                  f"{b['paired_diff_ci_mm'][1]:+.3f}] mm; wins {b['win_fraction']:.0%}")
+        for name, s in m["sequence"].items():
+            print(f"evaluate:   sequence {name:7s} {s['rmse_mm']:.3f} mm along, {s['final_error_rms_mm']:.3f} mm final")
+        print(f"evaluate: verdict per seed {m['verdict_by_seed']}; time {m['timings_s']}")
         if m["gate_passed"]:
             print(f"evaluate: gate passed: version {m['evaluated_version']} is @{params.evaluate.promote_alias}")
         else:

@@ -39,8 +39,9 @@ def subset(data: Dataset, fraction: float, seed: int) -> Dataset:
     for _, idx in data.context.groupby("direction").indices.items():
         n = max(1, int(round(fraction * len(idx))))
         keep.extend(rng.choice(idx, n, replace=False).tolist())
-    order = np.sort(np.asarray(keep))
-    return Dataset(data.inputs[order], data.targets[order], data.context.iloc[order].reset_index(drop=True))
+    chosen = np.zeros(len(data), dtype=bool)
+    chosen[np.asarray(keep, dtype=int)] = True
+    return data.rows(chosen)
 
 
 def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
@@ -50,8 +51,9 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     train_set, val_set = training.load_datasets(paths.dataset)
     training.check_datasets(train_set, val_set, 1)
     few = subset(train_set, cfg.data_fraction, cfg.seed)
-    if len(few) < cfg.min_samples:
-        raise StageError(f"finetune.data_fraction {cfg.data_fraction} leaves {len(few)} transitions (fewer than "
+    if int((few.context.fold == "fit").sum()) < cfg.min_samples:
+        raise StageError(f"finetune.data_fraction {cfg.data_fraction} leaves {len(few.fold('fit'))} transitions to "
+                         f"train on (fewer than "
                          f"finetune.min_samples = {cfg.min_samples}); raise it or record more")
     training.setup_tensorflow(tcfg.seed, tcfg.deterministic)
     from pipeline.model.ensemble import ensemble_from_arrays
@@ -84,7 +86,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     results: dict[str, dict] = {}
 
     # 1. fine-tune the source's weights on the fraction
-    members = training.draw_members(tcfg.model_copy(update={"members": src_members}), len(few), cfg.seed)
+    few_fit, few_inner = few.fold("fit"), few.fold("inner")
+    members = training.draw_members(tcfg.model_copy(update={"members": src_members}), len(few_fit), cfg.seed)
     if src_l2 is not None and len(src_l2) == src_members:
         members.l2 = np.asarray(src_l2, dtype=float)  # every member keeps its own regularization
     model = ensemble_from_arrays(warm, members.l2, tcfg.seed)
@@ -93,10 +96,11 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
         mlflow.set_tags({**common_tags, "role": "ensemble", "variant": "finetune",
                          "source_model": f"{source_name}/{src.version}"})
         mlflow.log_params({"data_fraction": cfg.data_fraction, "epochs": cfg.epochs, "learning_rate": cfg.learning_rate,
-                           "train_samples": len(few), "val_samples": len(val_set), "seed": cfg.seed,
+                           "train_samples": len(few_fit), "inner_samples": len(few_inner),
+                           "val_samples": len(val_set), "seed": cfg.seed,
                            "source_model": source_name, "source_version": src.version})
-        fitted = training.fit(model, few, val_set, members.counts, tcfg, cfg.epochs, cfg.learning_rate,
-                              f"finetune {material} from {cfg.source_material}", show_progress)
+        fitted = training.fit(model, few_fit, val_set, members.counts, tcfg, cfg.epochs, cfg.learning_rate,
+                              f"finetune {material} from {cfg.source_material}", show_progress, inner=few_inner)
         tau_model = TauModel().fit(few.context, params.denoise.max_delay_s)
         fitted.metrics.update({f"tau_model_{k}": v for k, v in tau_model.evaluate(val_set.context).items()})
         version, _ = experiment.publish(fitted, members, few, val_set, tau_model, paths, "finetune", cfg.registry,
@@ -104,20 +108,22 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                                         {"widths": [int(k.shape[2]) for k in kernels(warm)[:-1]],
                                          "features": 2 * points, "epochs": cfg.epochs, "seed": cfg.seed,
                                          "data_hash": data_hash, "data_fraction": cfg.data_fraction,
-                                         "origin": f"fine-tuned from {source_name} v{src.version}"})
+                                         "origin": f"fine-tuned from {source_name} v{src.version}",
+                                         "data_ids": few.sample_ids})
         results["finetune"] = {**fitted.metrics, "seconds": fitted.seconds, "samples": len(few)}
     moved = float(np.abs(np.asarray(fitted.model.get_layer("hidden_0").get_weights()[0]) - start_kernels[0]).max())
 
     # 2. and 3. from scratch, the train section's full schedule: on the same fraction, on all the data
     for variant, data in (("scratch_same_data", few), ("scratch_all_data", train_set)):
-        draws = training.draw_members(tcfg, len(data), tcfg.seed)
-        scratch_model = training.fresh_model(tcfg, data, draws.l2, tcfg.seed)
+        data_fit, data_inner = data.fold("fit"), data.fold("inner")
+        draws = training.draw_members(tcfg, len(data_fit), tcfg.seed)
+        scratch_model = training.fresh_model(tcfg, data_fit, draws.l2, tcfg.seed)
         with mlflow.start_run(experiment_id=experiment_id, run_name=f"{variant.replace('_', '-')}-{material}"):
             mlflow.set_tags({**common_tags, "role": "comparison", "variant": variant})
             mlflow.log_params({"epochs": tcfg.epochs, "learning_rate": tcfg.learning_rate, "train_samples": len(data),
                                "val_samples": len(val_set), "members": tcfg.members})
-            scratch = training.fit(scratch_model, data, val_set, draws.counts, tcfg, tcfg.epochs, tcfg.learning_rate,
-                                   f"{variant.replace('_', ' ')}", show_progress)
+            scratch = training.fit(scratch_model, data_fit, val_set, draws.counts, tcfg, tcfg.epochs,
+                                   tcfg.learning_rate, f"{variant.replace('_', ' ')}", show_progress, inner=data_inner)
             mlflow.log_metrics({**scratch.metrics, "train_seconds": scratch.seconds})
         results[variant] = {**scratch.metrics, "seconds": scratch.seconds, "samples": len(data)}
 

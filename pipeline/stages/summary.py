@@ -24,6 +24,7 @@ from pipeline.stages._cli import run_stage
 HEADLINES: dict[str, tuple[tuple[str, str], ...]] = {
     "val_rmse_w": (("train", "val_rmse_w"), ("finetune", "finetune_val_rmse_w")),
     "rmse_mm": (("evaluate", "rmse_mm"),),
+    "floor_ratio": (("evaluate", "floor_ratio"),),
     "ratio": (("evaluate", "ratio"),),
     "gate": (("evaluate", "gate_passed"),),
     "stroke_mm": (("evaluate", "stroke_mm"),),

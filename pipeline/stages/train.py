@@ -23,10 +23,11 @@ from pipeline.stages._cli import run_stage
 def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
     material, cfg = params.bench.material, params.train
     train_set, val_set = training.load_datasets(paths.dataset)
-    training.check_datasets(train_set, val_set, cfg.members)
+    fit_set, inner_set = train_set.fold("fit"), train_set.fold("inner")
+    training.check_datasets(fit_set, val_set, cfg.members)
     training.setup_tensorflow(cfg.seed, cfg.deterministic)
-    members = training.draw_members(cfg, len(train_set), cfg.seed)
-    model = training.fresh_model(cfg, train_set, members.l2, cfg.seed)
+    members = training.draw_members(cfg, len(fit_set), cfg.seed)
+    model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
 
     experiment.configure_mlflow()
     import mlflow
@@ -39,23 +40,25 @@ def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> d
                          "role": "ensemble"})
         flat = cfg.model_dump(exclude={"widths", "registry"})
         mlflow.log_params({**flat, "registered_model": cfg.registry.name, "alias": cfg.registry.alias,
-                           "widths": ",".join(map(str, cfg.widths)), "train_samples": len(train_set),
-                           "val_samples": len(val_set), "points": train_set.inputs.shape[1],
+                           "widths": ",".join(map(str, cfg.widths)), "train_samples": len(fit_set),
+                           "inner_samples": len(inner_set), "val_samples": len(val_set),
+                           "points": train_set.inputs.shape[1],
                            "data_hash": data_hash or "unrecorded"})
-        fitted = training.fit(model, train_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,
-                              f"train {cfg.members} members", show_progress)
+        fitted = training.fit(model, fit_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,
+                              f"train {cfg.members} members", show_progress, inner=inner_set)
         tau_model = TauModel().fit(train_set.context, params.denoise.max_delay_s)
         fitted.metrics.update({f"tau_model_{k}": v for k, v in tau_model.evaluate(val_set.context).items()})
         version, _ = experiment.publish(fitted, members, train_set, val_set, tau_model, paths, "train", cfg.registry,
                                         experiment_id, parent.info.run_id,
                                         {"widths": cfg.widths, "features": int(train_set.inputs[0].size),
                                          "epochs": cfg.epochs, "seed": cfg.seed, "data_hash": data_hash,
-                                         "origin": "trained from scratch"})
+                                         "origin": "trained from scratch", "data_ids": train_set.sample_ids})
         mlflow.log_metric("train_seconds", fitted.seconds)
 
     out = {"material": material, **{k: round(v, 6) for k, v in fitted.metrics.items()},
            "train_seconds": round(fitted.seconds, 2), "members": cfg.members, "epochs": cfg.epochs,
-           "train_samples": len(train_set), "val_samples": len(val_set), "registered_model": registered,
+           "train_samples": len(fit_set), "inner_samples": len(inner_set), "val_samples": len(val_set),
+           "registered_model": registered,
            "registered_version": version, "alias": cfg.registry.alias}
     write_json(paths.metrics("train"), out)
     return out

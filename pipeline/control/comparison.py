@@ -1,0 +1,214 @@
+"""The comparison the evaluate stage runs: targets, every controller on every target, the oracle floor, the
+statistics and the gate's verdict.
+
+Everything a target needs travels in one picklable :class:`TargetJob`, so targets run in parallel processes;
+:func:`evaluate_target` is the whole per-target experiment, :func:`score` turns the per-target results into the
+evaluation's metrics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from pipeline.bench import build_bench
+from pipeline.config import BASELINES, EvaluateSection, TrackSection
+from pipeline.control.evaluation import (
+    CameraErrorModel,
+    Target,
+    aggregate,
+    child_seed,
+    oracle_power,
+    precondition,
+    run_power,
+    trajectory_metrics,
+)
+from pipeline.control.statistics import (
+    GateSettings,
+    Interval,
+    best_fraction,
+    gate_failures,
+    paired_difference_ci,
+    rms,
+    score_ci,
+    target_error,
+    win_fraction,
+)
+from pipeline.deploy.runner import Bundle, EnsemblePower, Setpoint, make_plan
+
+DEPLOYABLE = ("ensemble", *BASELINES)
+ALL = (*DEPLOYABLE, "oracle")
+
+
+def make_targets(cfg: EvaluateSection, seed: int, val_context: pd.DataFrame, levels: np.ndarray,
+                 static_curve: tuple[np.ndarray, np.ndarray], dwells: list[float]) -> list[Target]:
+    """One draw of targets: held-out validation moves (their recorded start state, target and duration) plus
+    off-grid moves between the trained power levels (state and target from midpoints, the target displacement the
+    static curve gives there)."""
+    rng = np.random.default_rng(seed)
+    n_val = min(cfg.validation_targets, len(val_context))
+    pick = val_context.iloc[np.sort(rng.choice(len(val_context), n_val, replace=False))] if n_val else val_context[:0]
+    targets = [Target(f"s{seed}:val:{row.sample_id}", "validation", seed, float(row.p_before_w), float(row.p_from_w),
+                      float(row.df_mm), float(row.duration_s)) for row in pick.itertuples()]
+    mids = (levels[:-1] + levels[1:]) / 2
+    p_curve, d_curve = static_curve
+    for k in range(cfg.offgrid_targets if len(mids) >= 3 else 0):
+        p_before, p_from, p_to = rng.choice(mids, 3, replace=False)
+        targets.append(Target(f"s{seed}:offgrid:{k}", "off-grid", seed, float(p_before), float(p_from),
+                              float(np.interp(p_to, p_curve, d_curve)), float(rng.choice(dwells))))
+    return targets
+
+
+@dataclass
+class TargetJob:
+    """Everything one target's experiment needs (picklable, for a worker process)."""
+
+    index: int
+    target: Target
+    material: str
+    plugin: str | None
+    overrides: dict
+    camera: dict
+    bundle: Bundle
+    controllers: dict[str, Any]  # name → power model (the ensemble's is built from the bundle)
+    cfg: EvaluateSection
+    tracker: TrackSection
+    error_model: CameraErrorModel
+    power_range_w: tuple[float, float]
+    camera_check: bool = False
+    seed: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def _plan(job: TargetJob, di: float, model: Any) -> Any:
+    steps = make_plan(job.bundle, [Setpoint(job.target.df_mm, job.target.duration_s)], di, power_model=model,
+                      history=job.target.history(job.cfg.precondition_s), previous=job.target.previous_move,
+                      strict=False)
+    return steps[0]
+
+
+def evaluate_target(job: TargetJob) -> dict:
+    """Precondition five states, plan the move for every controller, apply each power to the same states with the
+    same noise, find the oracle; every error and power comes back."""
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core already: OpenCV's own threads would only contend
+    actuator, camera = build_bench(job.material, job.overrides, job.camera, job.plugin)
+    cfg, target = job.cfg, job.target
+    dt = 1.0 / camera.fps
+    root = np.random.SeedSequence([job.seed, job.index])
+    pre_seeds = [child_seed(root, r) for r in range(cfg.runs)]
+    run_seeds = [child_seed(root, 1000 + r) for r in range(cfg.runs)]  # shared by every controller: paired runs
+    measured = None if cfg.measure == "direct" else job.error_model
+    pre = precondition(actuator, target, cfg.runs, cfg.precondition_s, dt, pre_seeds, measured)
+    di = float(np.mean(pre.measured_start_mm))
+    models = {"ensemble": EnsemblePower(job.bundle.ensemble), **job.controllers}
+    out: dict[str, Any] = {"target": target.name, "kind": target.kind, "seed": target.seed,
+                           "p_before_w": target.p_before_w, "p_from_w": target.p_from_w,
+                           "previous_move": target.previous_move, "di_mm": di,
+                           "true_di_mm": float(np.mean(pre.start_mm)), "df_mm": target.df_mm,
+                           "duration_s": target.duration_s, "direction": "heating" if target.df_mm > di else "cooling",
+                           "move_mm": abs(target.df_mm - di)}
+    started = time.perf_counter()
+    desired = None
+    for name, model in models.items():
+        step = _plan(job, di, model)
+        desired = step.trajectory if desired is None else desired
+        refused = bool(step.refusals)
+        power = target.p_from_w if refused else step.power_w  # refused: the runner sends nothing, the power stays
+        runs = run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
+                         job.tracker, job.error_model)
+        out.update({f"{name}_power_w": power, f"{name}_requested_w": step.power_mean_w, f"{name}_refused": refused,
+                    f"{name}_clamped": step.clamped, f"{name}_refusal": "; ".join(step.refusals),
+                    f"{name}_runs_mm": runs, f"{name}_error_mm": target_error(desired[:, 1], runs)})
+        out.update({f"{name}_{k}": v for k, v in trajectory_metrics(desired[:, 1], runs).items()})
+        if name == "ensemble":
+            out["member_powers_w"] = job.bundle.ensemble.predict_members(desired[None])[0]
+            out["ensemble_std_w"] = step.power_std_w
+    assert desired is not None
+    out["times_s"], out["desired_mm"], out["tau_s"] = desired[:, 0], desired[:, 1], float("nan")
+    out["controllers_s"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    lo, hi = job.power_range_w
+
+    def direct_error(power: float) -> float:
+        return target_error(desired[:, 1], run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0],
+                                                     run_seeds, "direct", job.tracker))
+
+    p_oracle, _ = oracle_power(direct_error, (lo, hi), cfg.oracle_tolerance * (hi - lo))
+    runs = run_power(actuator, camera, pre, p_oracle, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
+                     job.tracker, job.error_model)
+    out.update({"oracle_power_w": p_oracle, "oracle_refused": False, "oracle_clamped": False, "oracle_runs_mm": runs,
+                "oracle_error_mm": target_error(desired[:, 1], runs)})
+    out.update({f"oracle_{k}": v for k, v in trajectory_metrics(desired[:, 1], runs).items()})
+    out["oracle_s"] = time.perf_counter() - started
+
+    if job.camera_check and cfg.measure != "camera":
+        started = time.perf_counter()
+        for name in ALL:
+            runs = run_power(actuator, camera, pre, out[f"{name}_power_w"], target.duration_s, desired[:, 0],
+                             run_seeds, "camera", job.tracker)
+            out[f"{name}_camera_error_mm"] = target_error(desired[:, 1], runs)
+        out["camera_check_s"] = time.perf_counter() - started
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------- scoring
+
+def _interval(ci: Interval, digits: int = 5) -> dict:
+    return {"value": round(ci.value, digits), "ci": ci.as_list(digits)}
+
+
+def score(results: list[dict], cfg: EvaluateSection) -> dict:
+    """The evaluation's statistics over ``results`` (one dict per target): every controller's RMSE with its CI, the
+    paired differences against the ensemble, wins, refusals, the floor ratio and the gate."""
+    conf, res = cfg.gate.confidence, cfg.gate.resamples
+    errors = {c: np.array([r[f"{c}_error_mm"] for r in results]) for c in ALL}
+    scores = {c: score_ci(errors[c], conf, res, seed=i) for i, c in enumerate(ALL)}
+    paired = {c: paired_difference_ci(errors[c], errors["ensemble"], conf, res, seed=10 + i)
+              for i, c in enumerate(ALL) if c != "ensemble"}
+    oracle = scores["oracle"].value
+    floor_ratio = scores["ensemble"].value / oracle if oracle > 0 else float("inf")
+    gate = GateSettings(cfg.gate.max_floor_ratio, tuple(cfg.gate.must_beat), tuple(cfg.gate.not_worse_than))
+    failures = gate_failures(paired, floor_ratio, gate, conf)
+    best = best_fraction(errors, DEPLOYABLE)
+    baselines = {c: {"rmse_mm": round(scores[c].value, 5), "rmse_ci_mm": scores[c].as_list(),
+                     "paired_diff_mm": round(paired[c].value, 5), "paired_diff_ci_mm": paired[c].as_list(),
+                     "win_fraction": round(win_fraction(errors[c], errors["ensemble"]), 4),
+                     "best_fraction": round(best.get(c, float("nan")), 4) if c in best else None,
+                     "refused": int(sum(r[f"{c}_refused"] for r in results)),
+                     "clamped": int(sum(r[f"{c}_clamped"] for r in results))}
+                 for c in ALL if c != "ensemble"}
+    return {"rmse_mm": round(scores["ensemble"].value, 5), "rmse_ci_mm": scores["ensemble"].as_list(),
+            "oracle_rmse_mm": round(oracle, 5), "floor_ratio": round(floor_ratio, 4),
+            "win_fraction": round(best["ensemble"], 4),
+            "refused": int(sum(r["ensemble_refused"] for r in results)),
+            "clamped": int(sum(r["ensemble_clamped"] for r in results)),
+            "baselines": baselines, "gate_passed": not failures, "gate_failures": failures, "targets": len(results)}
+
+
+def camera_agreement(results: list[dict]) -> dict:
+    """How the error model's per-target errors agree with the camera path's on the targets measured both ways."""
+    checked = [r for r in results if "ensemble_camera_error_mm" in r]
+    if not checked:
+        return {"targets": 0}
+    model = np.array([[r[f"{c}_error_mm"] for c in ALL] for r in checked])
+    camera = np.array([[r[f"{c}_camera_error_mm"] for c in ALL] for r in checked])
+    diff = np.abs(model - camera)
+    return {"targets": len(checked), "runs": len(ALL) * len(checked),
+            "mean_abs_diff_mm": round(float(diff.mean()), 5), "max_abs_diff_mm": round(float(diff.max()), 5),
+            "rmse_model_mm": {c: round(float(rms(model[:, i])), 5) for i, c in enumerate(ALL)},
+            "rmse_camera_mm": {c: round(float(rms(camera[:, i])), 5) for i, c in enumerate(ALL)},
+            "correlation": round(float(np.corrcoef(model.ravel(), camera.ravel())[0, 1]), 4)
+            if model.size > 2 and np.ptp(camera) > 0 else None}
+
+
+def paper_view(results: list[dict]) -> dict:
+    """Today's metrics, the paper's view: rmse, spread of the five runs and their ratio, per controller."""
+    desired = [r["desired_mm"] for r in results]
+    return {c: aggregate(desired, [r[f"{c}_runs_mm"] for r in results]) for c in ALL}
