@@ -83,7 +83,8 @@ evaluate:                   # every controller on the same targets, states and n
   envelope_margin: 0.02     # targets beyond the trained displacement range ± this share of the stroke are refused
   oracle_tolerance: 0.002   # the oracle's power search stops within this share of the trained power range
   gp_restarts: 2            # the Gaussian-process baseline's kernel fit restarts
-  model_levels: 12          # Preisach grid of the identified-model baseline
+  model_radii: 5            # the identified-model baseline's play operators (besides r = 0) …
+  model_knots: 8            # … and the hinges of its nonlinear map
   sequences: {programs: 3, setpoints: 12, seed: 5}   # programs through the runner's planner, five runs each
   gate:                     # promote when the ensemble is significantly better than must_beat, not significantly
     max_floor_ratio: 1.5    #   worse than not_worse_than (paired 95 % CIs) and within this of the oracle's RMSE
@@ -106,10 +107,10 @@ deploy:                     # the registered model → a self-contained runner b
 
 finetune:                   # adapt a trained controller to another material (runs for nitinol, from nylon)
   source_material: nylon
-  source:                   # only the promoted source controller is fine-tuned, unless forced: then its fallback
-    name: controller-{material}
-    alias: champion
-    force: false
+  source:                   # the promoted source controller is fine-tuned; when the source's gate failed, its
+    name: controller-{material}   # fallback is (force: true), and finetune.json says so (source_forced), so the
+    alias: champion         #   second material's results are still made and read for what they are
+    force: true
     fallback_alias: candidate
   registry: {name: "controller-{material}", alias: candidate}
   data_fraction: 0.25       # share of the new material's training transitions used

@@ -45,6 +45,8 @@ class BenchSection(_Section):
 
     material: str = Field("nylon", pattern=NAME_PATTERN)
     plugin: str | None = Field(None, pattern=r"^[A-Za-z_][A-Za-z0-9_.]*$")
+    profile: Literal["realistic", "ideal"] = "realistic"  # ideal: the quiet bench of earlier versions (known answers)
+    specimen: int = Field(0, ge=0)  # which muscle of the material's production batch (realistic profile)
     overrides: dict[str, Any] = Field(default_factory=dict)
     camera: dict[str, Any] = Field(default_factory=dict)
 
@@ -106,10 +108,26 @@ class CycleProtocol(_Section):
 
 
 class SourceComparison(_Section):
-    """Constant power, voltage and current set to deliver ``power_w`` at ambient, held for ``duration_s``."""
+    """Constant power, voltage and current set to deliver ``power_w`` at ambient, held for ``duration_s``; and
+    again at the paper's high power, where constant voltage runs away."""
 
     power_w: float = Field(2.0, gt=0)
-    duration_s: float = Field(120.0, gt=0)
+    high_power_w: float = Field(6.0, gt=0)
+    duration_s: float = Field(180.0, gt=0)
+
+
+class VariabilityCheck(_Section):
+    """How non-deterministic the bench is: repeats of one move, a held position's jitter, specimens' strokes."""
+
+    move_mm: float = Field(4.0, gt=0)
+    p_from_w: float = Field(1.0, ge=0)
+    runs: int = Field(5, ge=2)
+    precondition_s: float = Field(60.0, ge=0)
+    dwell_s: float = Field(30.0, gt=0)
+    hold_power_w: float = Field(2.0, ge=0)
+    hold_s: float = Field(20.0, gt=0)
+    specimens: int = Field(8, ge=2)
+    stroke_power_w: float = Field(4.0, gt=0)
 
 
 class CharacterizeSection(_Section):
@@ -117,6 +135,7 @@ class CharacterizeSection(_Section):
     training: TrainingProtocol = TrainingProtocol()
     cycle: CycleProtocol = CycleProtocol()
     sources: SourceComparison = SourceComparison()
+    variability: VariabilityCheck = VariabilityCheck()
 
 
 class TrackSection(_Section):
@@ -236,10 +255,12 @@ class EvaluateSection(_Section):
     offgrid_targets: int = Field(12, ge=0)  # per seed, between the trained power levels
     measure: Literal["camera", "model", "direct"] = "model"
     camera_check_targets: int = Field(4, ge=0)  # measured through the camera path too, to check the error model
+    transfer_specimen: int | None = Field(1, ge=0)  # the data's specimen's twin from the same batch (None: skip)
     envelope_margin: float = Field(0.02, ge=0, le=1)
     oracle_tolerance: float = Field(0.002, gt=0, lt=0.1)  # of the trained power range
     gp_restarts: int = Field(2, ge=0)
-    model_levels: int = Field(12, ge=2, le=40)  # Preisach grid of the model baseline
+    model_radii: int = Field(5, ge=0, le=40)  # play operators of the model baseline (besides r = 0)
+    model_knots: int = Field(8, ge=1, le=40)  # hinges of its nonlinear map
     sequences: SequenceSection = SequenceSection()
     gate: GateSection = GateSection()
     promote_alias: str = Field("champion", pattern=ALIAS_PATTERN)

@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from pipeline.bench import build_bench
 from pipeline.bench import thermal as heat
 from pipeline.bench.characterization import compare_sources, hysteresis_width_w, staircase_loop
 from pipeline.bench.materials import nylon
@@ -17,14 +18,22 @@ from pipeline.bench.simulate import simulate
 DT = 1 / 30
 
 
+def ideal() -> NylonActuator:
+    """The quiet bench (``bench.profile: ideal``): one thermal node, one creep time, nominal parameters."""
+    actuator, _ = build_bench("nylon", profile="ideal")
+    assert isinstance(actuator, NylonActuator)
+    return actuator
+
+
 def quiet(actuator: NylonActuator, **strain: float) -> NylonActuator:
     """The actuator without random drifts (and with strain overrides), for known-answer tests."""
-    var = dataclasses.replace(actuator.variability, ambient_drift_k=0.0, gain_jitter=0.0, convection_jitter=0.0)
+    var = dataclasses.replace(actuator.variability, ambient_drift_k=0.0, gain_jitter=0.0, convection_jitter=0.0,
+                              air_current_jitter=0.0)
     return dataclasses.replace(actuator, variability=var, strain=dataclasses.replace(actuator.strain, **strain))
 
 
 def test_steady_state_matches_analytic_value_without_radiation() -> None:
-    base = quiet(NylonActuator())
+    base = quiet(ideal())
     thermal = dataclasses.replace(base.thermal, emissivity=0.0, h_exponent=0.0)
     act = dataclasses.replace(base, thermal=thermal)
     power = 2.0
@@ -42,7 +51,7 @@ def test_steady_state_matches_analytic_value_without_radiation() -> None:
 
 
 def test_energy_balance_closes() -> None:
-    act = quiet(NylonActuator())
+    act = quiet(ideal())
     sched = Schedule(np.array([3.0, 0.5, 4.0]), np.array([40.0, 30.0, 30.0]))
     run = simulate(act, sched, DT, np.random.default_rng(1))
     th = act.thermal
@@ -54,7 +63,7 @@ def test_energy_balance_closes() -> None:
 
 
 def test_equilibrium_strain_is_monotone_and_accelerates_above_tg() -> None:
-    p = NylonActuator().strain
+    p = ideal().strain
     temps = np.linspace(0, 200, 2001)
     strain = np.array([nylon.equilibrium_strain(p, t) for t in temps])
     assert np.all(np.diff(strain) > 0)
@@ -72,15 +81,15 @@ def _loop_width(act: NylonActuator, dwell_s: float = 30.0) -> float:
 
 
 def test_hysteresis_width_positive_when_enabled_and_vanishes_when_disabled() -> None:
-    enabled = _loop_width(quiet(NylonActuator()))
+    enabled = _loop_width(quiet(ideal()))
     # long dwells remove the thermal lag, so what remains is the material's own hysteresis
-    disabled = _loop_width(quiet(NylonActuator(), hysteresis_width_k=0.0, creep_fraction=0.0), dwell_s=90.0)
+    disabled = _loop_width(quiet(ideal(), hysteresis_width_k=0.0, creep_fraction=0.0), dwell_s=90.0)
     assert 0.5 <= enabled <= 1.5  # the paper saw ≈1 W
     assert disabled < 0.01
 
 
 def test_play_operators_give_the_configured_branch_gap() -> None:
-    p = dataclasses.replace(NylonActuator().strain, hysteresis_width_k=10.0)
+    p = dataclasses.replace(ideal().strain, hysteresis_width_k=10.0)
     radii = nylon.play_radii(p).tolist()
     states = [0.0] * len(radii)
     nylon.play_update(states, radii, 100.0)
@@ -91,7 +100,7 @@ def test_play_operators_give_the_configured_branch_gap() -> None:
 
 
 def test_constant_current_feeds_back_while_constant_power_holds_temperature() -> None:
-    act = NylonActuator()
+    act = ideal()
     runs = compare_sources(act, 2.0, 120.0, DT, seed=3)
     final = runs.groupby("source").last()
     cp_analytic = heat.steady_temperature_c(act.thermal, 2.0)
@@ -105,7 +114,7 @@ def test_constant_current_feeds_back_while_constant_power_holds_temperature() ->
 
 def test_constant_current_runs_away_past_the_critical_current() -> None:
     """With loop gain I²·R0·α above the loss slope, constant current has no stable state below damage."""
-    base = quiet(NylonActuator())
+    base = quiet(ideal())
     act = dataclasses.replace(base, electrical=dataclasses.replace(base.electrical, contact_drop=0.0))
     from pipeline.bench.sources import ConstantCurrentSource
 
@@ -120,7 +129,7 @@ def test_constant_current_runs_away_past_the_critical_current() -> None:
 
 
 def test_resistance_rises_then_falls_in_a_high_power_step() -> None:
-    act = quiet(NylonActuator())
+    act = quiet(ideal())
     run = simulate(act, Schedule(np.array([0.1, 6.0]), np.array([30.0, 30.0])), DT, np.random.default_rng(5))
     step = run.resistance_ohm[run.t_s >= 30.0]
     peak = int(np.argmax(step))
@@ -129,7 +138,7 @@ def test_resistance_rises_then_falls_in_a_high_power_step() -> None:
 
 
 def test_identical_seeds_give_identical_runs_and_different_seeds_differ() -> None:
-    act = NylonActuator()
+    act = ideal()
     sched = Schedule(np.array([0.0, 2.0, 1.0]), np.array([10.0, 20.0, 20.0]))
     a = simulate(act, sched, DT, np.random.default_rng(42))
     b = simulate(act, sched, DT, np.random.default_rng(42))
@@ -140,7 +149,7 @@ def test_identical_seeds_give_identical_runs_and_different_seeds_differ() -> Non
 
 def test_a_run_continued_from_a_state_carries_on_without_a_jump() -> None:
     """Continuing from a state continues its temperature, hysteresis, creep and slow drifts (repeat runs rely on it)."""
-    act = NylonActuator()
+    act = ideal()
     var = dataclasses.replace(act.variability, gain_jitter=0.05)  # exaggerated, so a fresh draw would show
     act = dataclasses.replace(act, variability=var)
     first = simulate(act, Schedule(np.array([2.5]), np.array([60.0])), DT, np.random.default_rng(1))

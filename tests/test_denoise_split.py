@@ -24,13 +24,19 @@ SERIES = Path("data/interim/nylon/timeseries")
 def test_segments_trajectories_and_figures(tiny_pipeline: Path) -> None:
     segments = pd.read_parquet(tiny_pipeline / "data/processed/nylon/denoise/segments.parquet")
     assert list(segments.columns) == list(SEGMENT_COLUMNS)
-    assert len(segments) == 40 and (segments.status == "ok").all()  # 20 transitions in each of 2 sessions
+    assert len(segments) == 40  # 20 transitions in each of 2 sessions
+    # the realistic bench's air currents and swinging load make a small move's samples wander: such a move may be
+    # rejected as not monotone, but most are accepted
+    rejected = segments[segments.status != "ok"]
+    assert len(rejected) <= 4 and set(rejected.reason.str.split(" [(]").str[0]) <= {"not monotone enough"}
+    segments = segments[segments.status == "ok"]
     assert set(segments.direction) == {"heating", "cooling"}
     heating = segments.direction == "heating"
     assert (segments.df_mm[heating] > segments.di_mm[heating]).all()
     assert set(segments.dwell_s) == {15.0, 25.0}
     traj = pd.read_parquet(tiny_pipeline / "data/processed/nylon/denoise/trajectories.parquet")
     assert traj.groupby(["session", "index"]).ngroups == 40
+    traj = traj.merge(segments[["session", "index"]], on=["session", "index"])
     # the exponential is a denoiser, not a perfect model (heating from cold starts slowly below Tg): within 5 %
     assert (segments.rmse_mm < 0.05 * (segments.df_mm - segments.di_mm).abs()).all()
     rmse = traj.assign(err=(traj.measured_mm - traj.fitted_mm) ** 2).groupby(["session", "index"]).err.mean() ** 0.5
@@ -38,13 +44,15 @@ def test_segments_trajectories_and_figures(tiny_pipeline: Path) -> None:
     for png in ("fig3a_fit", "fig3b_tau", "fig3c_power", "fig3d_trajectories"):
         assert (tiny_pipeline / f"plots/nylon/denoise/{png}.png").stat().st_size > 10_000
     metrics = json.loads((tiny_pipeline / "metrics/nylon/denoise.json").read_text())
-    assert metrics["rejected_fraction"] == 0 and set(metrics["tau_by_direction"]) == {"heating", "cooling"}
+    assert metrics["rejected_fraction"] <= 0.1 and set(metrics["tau_by_direction"]) == {"heating", "cooling"}
 
 
 def test_dataset_schema_and_split(tiny_pipeline: Path, tiny_params) -> None:
     train = read_dataset(tiny_pipeline / "data/processed/nylon/dataset/train.parquet")
     val = read_dataset(tiny_pipeline / "data/processed/nylon/dataset/val.parquet")
-    assert train.inputs.shape == (28, 100, 2) and val.inputs.shape == (12, 100, 2)
+    accepted = json.loads((tiny_pipeline / "metrics/nylon/denoise.json").read_text())["accepted"]
+    assert len(train) + len(val) == accepted and 0.2 <= len(val) / accepted <= 0.4
+    assert train.inputs.shape[1:] == val.inputs.shape[1:] == (100, 2)
     assert set(train.context.sample_id).isdisjoint(val.context.sample_id)
     assert list(train.context.columns) + ["time_s", "displacement_mm"] == list(DATASET_COLUMNS)
     assert set(train.context.fold) == {"fit", "inner"} and set(val.context.fold) == {"val"}
@@ -74,7 +82,8 @@ def test_split_refuses_impossible_stratification(pipeline_copy: Path, tiny_param
     with pytest.raises(DatasetError, match="set split.stratify: false"):
         split(parse_params(by_transition), ws(pipeline_copy))
     params = dict(tiny_params_dict, split=dict(tiny_params_dict["split"], group="none", stratify=False))
-    assert split(parse_params(params), ws(pipeline_copy))["val"] == 12
+    kept = int((segments.status == "ok").sum())
+    assert abs(split(parse_params(params), ws(pipeline_copy))["val"] - 0.3 * kept) <= 1
 
 
 def test_the_grouped_split_holds_out_whole_pairs_and_the_inner_set_too(pipeline_copy: Path,
@@ -118,12 +127,12 @@ def test_nan_gaps_reject_their_transitions_and_fail_past_the_share(pipeline_copy
         return series
 
     _rewrite(pipeline_copy, "dwell25s", gap)
-    assert denoise_main(cli(pipeline_copy)) == 2  # 4 of 40 rejected is above the tiny profile's 5 %
+    assert denoise_main(cli(pipeline_copy)) == 2  # 4 or more of 40 rejected is above the tiny profile's 5 %
     err = capsys.readouterr().err
     assert "dwell25s/" in err and "too many missing samples" in err and "denoise.max_rejected_fraction" in err
     params = dict(tiny_params_dict, denoise=dict(tiny_params_dict["denoise"], max_rejected_fraction=0.2))
     metrics = denoise(parse_params(params), ws(pipeline_copy))
-    assert list(metrics["rejected_by_reason"]) == ["too many missing samples"]
+    assert set(metrics["rejected_by_reason"]) <= {"too many missing samples", "not monotone enough"}
     assert metrics["rejected_by_reason"]["too many missing samples"] >= 3
 
 

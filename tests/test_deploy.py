@@ -140,15 +140,20 @@ def test_dry_run_works_from_the_bundle_folder_alone(deployed: Path, tmp_path: Pa
 def test_deploy_refuses_an_unpromoted_version_unless_forced(tiny_trained: Path, tiny_params_dict: dict,
                                                             tmp_path: Path) -> None:
     from pipeline.config import deep_merge, parse_params
-    from pipeline.model.artifact import ArtifactError
     from pipeline.stages.deploy import deploy
 
     shutil.copytree(tiny_trained, tmp_path, dirs_exist_ok=True)
     strict = deep_merge(tiny_params_dict, {"deploy": {"registry": {"alias": "never-promoted", "force": False},
                                                       "target": "out/{material}"}})
-    with pytest.raises(ArtifactError, match="no version of 'controller-nylon' carries the alias 'never-promoted'"):
-        deploy(parse_params(strict), ws(tmp_path))
-    assert not (tmp_path / "out").exists()
+    refused = deploy(parse_params(strict), ws(tmp_path))  # a result, not a crash: nothing deployable is written
+    assert not refused["deployed"] and "no version of 'controller-nylon' carries the alias 'never-promoted'" in \
+        refused["refused"]
+    record = json.loads((tmp_path / "out" / "nylon" / "bundle.json").read_text())
+    assert record["deployable"] is False and sorted(p.name for p in (tmp_path / "out" / "nylon").iterdir()) == \
+        ["bundle.json"]
+    blocked = load_runner(REPO / "pipeline" / "deploy")
+    with pytest.raises(blocked.RunnerError, match="holds no controller: deploy refused it"):
+        blocked.Bundle.load(tmp_path / "out" / "nylon")
     out = deploy(parse_params(deep_merge(strict, {"deploy": {"registry": {"force": True}}})), ws(tmp_path))
     assert out["forced"] and out["alias"] == "candidate"
     assert json.loads((tmp_path / "out" / "nylon" / "bundle.json").read_text())["forced"] is True

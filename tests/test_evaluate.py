@@ -151,7 +151,7 @@ def test_baselines_invert_their_curves_and_the_gp_learns_a_known_map() -> None:
 
 
 def test_camera_path_agrees_with_the_bench_and_its_error_model_is_small(tiny_params) -> None:
-    actuator, camera = build_bench("nylon")
+    actuator, camera = build_bench("nylon", profile="ideal")
     target = Target("t", "validation", 0, 0.0, 1.0, 4.0, 10.0)
     seeds = np.random.SeedSequence(5).spawn(3)
     pre = precondition(actuator, target, 3, 20.0, 1 / 30, seeds)
@@ -163,7 +163,11 @@ def test_camera_path_agrees_with_the_bench_and_its_error_model_is_small(tiny_par
     assert np.abs(camera_runs - direct).max() < 0.02  # mm: the tracking path's error
     assert direct[:, -1].mean() > direct[:, 0].mean() + 1.0  # 1 → 3 W contracts the actuator
     model = identify_camera_error(actuator, camera, settings, [0.0, 3.0, 1.0], seed=2, step_s=5.0)
-    assert abs(model.scale) < 0.01 and model.sigma_mm < 0.01
+    assert abs(model.scale) < 0.003 and model.sigma_mm < 0.01
+    real_actuator, real_camera = build_bench("nylon")  # the ruler's 1 % and the load's own motion, identified
+    real = identify_camera_error(real_actuator, real_camera, settings, [0.0, 3.0, 1.0], seed=2, step_s=5.0)
+    assert real.scale == pytest.approx(1 / real_camera.ruler_magnification - 1, abs=0.003)
+    assert 0.002 < real.sigma_mm < 0.03
     noisy = CameraErrorModel(0.01, 0.005, 0.5).measure(np.linspace(0, 4, 20000), np.random.default_rng(0))
     resid = noisy - 1.01 * np.linspace(0, 4, 20000)
     assert np.std(resid) == pytest.approx(0.005, rel=0.05)

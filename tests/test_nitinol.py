@@ -24,8 +24,10 @@ DT = 1 / 30
 
 
 def quiet() -> NitinolActuator:
-    act = NitinolActuator()
-    var = dataclasses.replace(act.variability, ambient_drift_k=0.0, gain_jitter=0.0, convection_jitter=0.0)
+    act, _ = build_bench("nitinol", profile="ideal")
+    assert isinstance(act, NitinolActuator)
+    var = dataclasses.replace(act.variability, ambient_drift_k=0.0, gain_jitter=0.0, convection_jitter=0.0,
+                              air_current_jitter=0.0)
     return dataclasses.replace(act, variability=var)
 
 

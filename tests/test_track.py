@@ -13,6 +13,7 @@ import pytest
 import yaml
 from conftest import cli, ws
 
+from pipeline.bench.camera import CameraParams
 from pipeline.config import TrackSection, parse_params
 from pipeline.contract import ContractError, find_sessions, load_session
 from pipeline.stages.track import main as track_main
@@ -44,9 +45,14 @@ def test_tracking_matches_ground_truth_to_a_tenth_of_a_pixel(tiny_workspace: Pat
         assert summary.lost == 0 and len(table) == len(truth)
         err = table.y_px.to_numpy() - truth.marker_y_px.to_numpy()
         err -= np.median(err)  # the template origin sits a constant offset from the marker centre
-        assert np.sqrt(np.mean(err**2)) < 0.1
-        moved = truth.displacement_mm - truth.displacement_mm.iloc[0]
-        assert np.abs(table.displacement_mm - moved).max() < 0.05  # mm, contraction positive
+        assert np.sqrt(np.mean(err**2)) < 0.1  # the budget, on the realistic camera with the load swinging
+        # what the camera reports is the load (the actuator plus the load's own bounce) at the ruler's scale, which
+        # stands a little in front of the marker: about 1 % short
+        load = truth.load_y_mm - truth.load_y_mm.iloc[0]
+        scale = CameraParams().ruler_magnification
+        assert np.abs(table.displacement_mm - load / scale).max() < 0.05  # mm, contraction positive
+        actuator = truth.displacement_mm - truth.displacement_mm.iloc[0]
+        assert float(np.polyfit(actuator, table.displacement_mm, 1)[0]) == pytest.approx(1 / scale, abs=0.004)
         assert list(table.columns) == list(TRACK_COLUMNS)
         np.testing.assert_allclose(table.t_s, table.frame / 30.0)
 

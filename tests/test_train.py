@@ -118,7 +118,7 @@ def _empty(path: Path) -> None:
 @pytest.mark.parametrize(("breaker", "which", "message"), [
     (_drop_column, "train", "missing columns ['target_power_w']"),
     (_nan_target, "train", "NaN or infinite values in 1 samples"),
-    (_few, "train", "5 training samples for 20 members: fewer samples than members"),
+    (_few, "train", "training samples for 20 members: fewer samples than members"),
     (_empty, "val", "the validation set is empty"),
 ])
 def test_bad_datasets_stop_before_training(tiny_trained: Path, workspace: Path, breaker, which: str, message: str,

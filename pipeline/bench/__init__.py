@@ -9,10 +9,14 @@ sources, seeded variability, and a camera that renders real video files. Materia
 from __future__ import annotations
 
 import importlib
+import math
 import pkgutil
+import zlib
 from typing import Any
 
-from pipeline.bench.camera import CameraParams
+import numpy as np
+
+from pipeline.bench.camera import CAMERA_IDEAL, CameraParams
 from pipeline.bench.material import Material
 from pipeline.bench.params import with_overrides
 from pipeline.errors import PipelineError
@@ -46,16 +50,55 @@ def material_class(material: str, plugin: str | None = None) -> type:
     return cls
 
 
-def build_bench(material: str, overrides: dict[str, Any] | None = None, camera: dict[str, Any] | None = None,
-                plugin: str | None = None) -> tuple[Material, CameraParams]:
-    """The actuator and camera records with ``params.yaml`` overrides applied.
+def _get(record: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        record = getattr(record, part)
+    return record
 
-    Raises :class:`BenchError` naming an unknown material or a bad override key or value.
+
+def specimen_overrides(record: Any, material: str, specimen: int) -> dict[str, float]:
+    """One specimen of the material's production batch: every parameter its ``BATCH`` lists, drawn around the
+    nominal value (relative: log-normal, median the nominal; absolute: normal). Seeded by material and index only, so
+    a specimen is the same muscle in every stage and every run."""
+    batch = getattr(type(record), "BATCH", {})
+    rng = np.random.default_rng(np.random.SeedSequence([zlib.crc32(material.encode()), specimen]))
+    out = {}
+    for name in sorted(batch):
+        kind, std, _ = batch[name]
+        nominal = float(_get(record, name))
+        z = float(rng.standard_normal())
+        out[name] = nominal * math.exp(std * z) if kind == "relative" else nominal + std * z
+    return out
+
+
+def build_bench(material: str, overrides: dict[str, Any] | None = None, camera: dict[str, Any] | None = None,
+                plugin: str | None = None, profile: str = "realistic",
+                specimen: int = 0) -> tuple[Material, CameraParams]:
+    """The actuator and camera records: the ``realistic`` profile draws ``specimen`` from the material's batch, the
+    ``ideal`` one is the quiet bench of earlier versions (nominal values, the material's and camera's ``IDEAL``
+    overrides); then the ``params.yaml`` overrides apply.
+
+    Raises :class:`BenchError` naming an unknown material or profile, or a bad override key or value.
     """
     cls = material_class(material, plugin)
+    if profile not in ("realistic", "ideal"):
+        raise BenchError(f"unknown bench profile '{profile}' (realistic or ideal)")
     try:
-        actuator = with_overrides(cls(), overrides or {})
-        cam = with_overrides(CameraParams(), camera or {})
+        actuator, cam = cls(), CameraParams()
+        if profile == "ideal":
+            actuator = with_overrides(actuator, getattr(cls, "IDEAL", {}))
+            cam = with_overrides(cam, CAMERA_IDEAL)
+        else:
+            actuator = with_overrides(actuator, specimen_overrides(actuator, material, specimen))
+        actuator = with_overrides(actuator, overrides or {})
+        cam = with_overrides(cam, camera or {})
     except (KeyError, TypeError) as exc:
         raise BenchError(str(exc).strip("'\"")) from None
     return actuator, cam
+
+
+def bench_for(section: Any, specimen: int | None = None) -> tuple[Material, CameraParams]:
+    """:func:`build_bench` from ``params.yaml``'s bench section (``specimen`` overrides its ``specimen``)."""
+    return build_bench(section.material, section.overrides, section.camera, section.plugin, section.profile,
+                       section.specimen if specimen is None else specimen)
+

@@ -2,9 +2,15 @@
 
 The scene is what a 30 fps camera beside the actuator sees: a textured backdrop with a ruler whose two
 fiducials are a calibration reference of known length, the actuator's thread, and the 100 g load carrying a
-bullseye marker that moves up as the actuator contracts. Each frame composites the moving parts with exact
-area coverage at sub-pixel positions (edges as linear ramps, softened by optical and motion blur), then
-applies illumination flicker, sensor read noise and the codec's compression.
+bullseye marker that moves up as the actuator contracts (and sideways as it swings). Each frame composites the
+moving parts with exact area coverage at sub-pixel positions (edges as linear ramps, softened by optical and motion
+blur over the exposure), bends it through the lens's radial distortion, then applies illumination flicker (mains
+light aliased by the frame rate), sensor noise and the codec's compression. The ruler stands a few millimetres in
+front of the marker's plane, as a ruler held beside a hanging weight does: it images slightly larger, so a
+calibration from it carries a small scale error.
+
+``CAMERA_IDEAL`` is the camera of earlier versions (no distortion, the ruler in the marker's plane, a short
+exposure, little noise): for known-answer tests.
 
 The video is written with ``cv2.VideoWriter`` (MPEG-4 Part 2, ``mp4v``: the encoder every OpenCV wheel
 ships); OpenCV exposes no bitrate control for it, and the static scene compresses to ~0.3 kB per frame.
@@ -42,27 +48,72 @@ class CameraParams:
     reference_x_px: float = param(36.0, "px", "column of the ruler fiducials")
     reference_top_y_px: float = param(40.0, "px", "row of the upper fiducial")
     optical_blur_px: float = param(1.3, "px", "edge ramp width from defocus and lens blur")
-    exposure_s: float = param(1 / 120, "s", "exposure time; sets motion blur")
-    read_noise_dn: float = param(1.5, "DN", "sensor read noise std (8-bit)")
-    flicker: float = param(0.01, "1", "amplitude of the illumination beat")
-    flicker_hz: float = param(0.7, "Hz", "beat of mains lighting against the frame rate")
-    flicker_jitter: float = param(0.003, "1", "frame-to-frame illumination noise")
+    exposure_s: float = param(1 / 60, "s", "exposure time: a 30 fps camera indoors exposes 1/60 s (motion blur)")
+    read_noise_dn: float = param(1.8, "DN", "read plus shot noise std of a well-lit 8-bit industrial sensor "
+                                 "(~40 e⁻/DN at mid-grey: √(128·40)/40 ≈ 1.8 DN)")
+    flicker: float = param(0.02, "1", "amplitude of mains light flicker left after a 1/60 s exposure (LED drivers "
+                           "2–5 % at 100/120 Hz)")
+    flicker_hz: float = param(10.0, "Hz", "100 Hz flicker aliased by 30 fps sampling: |100 − 3·30| = 10 Hz")
+    flicker_jitter: float = param(0.004, "1", "frame-to-frame illumination noise")
+    focal_px: float = param(800.0, "px", "focal length in pixels of the cropped view (a 16 mm lens at ~300 mm)")
+    distortion_k1: float = param(-0.08, "1", "radial distortion k1 (barrel): 0.3 % at the edge of the crop, a "
+                                 "machine-vision lens's datasheet range")
+    ruler_offset_mm: float = param(3.0, "mm", "the ruler stands this far in front of the marker's plane (a ruler "
+                                   "held beside a 44 mm-wide weight, assumption)")
+    working_distance_mm: float = param(300.0, "mm", "camera to the marker's plane")
     codec: str = param("mp4v", "fourcc", "MPEG-4 Part 2, available in every OpenCV build")
 
     @property
+    def ruler_magnification(self) -> float:
+        """How much larger the ruler images than the marker's plane (it is closer to the camera)."""
+        return self.working_distance_mm / (self.working_distance_mm - self.ruler_offset_mm)
+
+    def distort(self, x_px: ArrayLike, y_px: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Where the lens images an ideal (pinhole) pixel position: radial distortion about the image centre."""
+        cx, cy = self.width_px / 2, self.height_px / 2
+        xn, yn = (np.asarray(x_px, float) - cx) / self.focal_px, (np.asarray(y_px, float) - cy) / self.focal_px
+        k = 1.0 + self.distortion_k1 * (xn * xn + yn * yn)
+        return cx + self.focal_px * xn * k, cy + self.focal_px * yn * k
+
+    def undistort(self, x_px: ArrayLike, y_px: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """The inverse of :meth:`distort` (fixed-point iteration; k1 is small)."""
+        cx, cy = self.width_px / 2, self.height_px / 2
+        xd, yd = (np.asarray(x_px, float) - cx) / self.focal_px, (np.asarray(y_px, float) - cy) / self.focal_px
+        xn, yn = xd, yd
+        for _ in range(8):
+            k = 1.0 + self.distortion_k1 * (xn * xn + yn * yn)
+            xn, yn = xd / k, yd / k
+        return cx + self.focal_px * xn, cy + self.focal_px * yn
+
+    @property
+    def ideal_reference_points_px(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The fiducials in the pinhole image: about the image centre, magnified by the ruler's nearer plane."""
+        cy, m = self.height_px / 2, self.ruler_magnification
+        y1 = cy + (self.reference_top_y_px - cy) * m
+        y2 = y1 + self.reference_length_mm * self.px_per_mm * m
+        return (self.reference_x_px, y1), (self.reference_x_px, y2)
+
+    @property
     def reference_points_px(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """The two fiducials (x, y) whose distance is ``reference_length_mm``."""
-        y2 = self.reference_top_y_px + self.reference_length_mm * self.px_per_mm
-        return (self.reference_x_px, self.reference_top_y_px), (self.reference_x_px, y2)
+        """The two fiducials (x, y) as they appear in the video (what a user clicks to calibrate)."""
+        (x1, y1), (x2, y2) = self.ideal_reference_points_px
+        xs, ys = self.distort([x1, x2], [y1, y2])
+        return (float(xs[0]), float(ys[0])), (float(xs[1]), float(ys[1]))
 
     def marker_y_px(self, displacement_mm: ArrayLike) -> np.ndarray:
-        """Marker centre row for a contraction (positive displacement moves the load up)."""
+        """Marker centre row in the pinhole image for a contraction (positive displacement moves the load up)."""
         return self.rest_y_px - np.asarray(displacement_mm) * self.px_per_mm
 
-    def marker_roi_px(self, y_px: float) -> tuple[int, int, int, int]:
-        """Region (x, y, w, h) that holds the load and marker at marker row ``y_px``."""
+    def apparent_marker_px(self, x_offset_mm: ArrayLike, displacement_mm: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Where the marker's centre appears in the video (through the lens)."""
+        x = self.marker_x_px + np.asarray(x_offset_mm, float) * self.px_per_mm
+        return self.distort(x, self.marker_y_px(displacement_mm))
+
+    def marker_roi_px(self, y_px: float, x_px: float | None = None) -> tuple[int, int, int, int]:
+        """Region (x, y, w, h) that holds the load and marker with its centre at (``x_px``, ``y_px``)."""
         hw, hh = self.load_half_width_px + 4, self.load_half_height_px + 4
-        return (int(round(self.marker_x_px - hw)), int(round(y_px - hh)), int(round(2 * hw)), int(round(2 * hh)))
+        x = self.marker_x_px if x_px is None else x_px
+        return (int(round(x - hw)), int(round(y_px - hh)), int(round(2 * hw)), int(round(2 * hh)))
 
 
 def _ramp(signed_inside: np.ndarray, blur: float) -> np.ndarray:
@@ -70,12 +121,17 @@ def _ramp(signed_inside: np.ndarray, blur: float) -> np.ndarray:
     return np.clip(signed_inside / blur + 0.5, 0.0, 1.0)
 
 
+#: the camera of earlier versions: for known-answer tests (``bench.profile: ideal``)
+CAMERA_IDEAL = {"exposure_s": 1 / 120, "read_noise_dn": 1.5, "flicker": 0.01, "flicker_hz": 0.7,
+                "flicker_jitter": 0.003, "distortion_k1": 0.0, "ruler_offset_mm": 0.0}
+
+
 class SceneRenderer:
     """Pre-renders the static backdrop once and composites the moving load per frame."""
 
     BACKDROP, THREAD, LOAD, MARKER, DOT = 128.0, 55.0, 196.0, 28.0, 235.0
 
-    def __init__(self, cam: CameraParams, rng: np.random.Generator, top_y_px: float) -> None:
+    def __init__(self, cam: CameraParams, rng: np.random.Generator, top_y_px: float, sway_px: float = 0.0) -> None:
         self.cam = cam
         h, w = cam.height_px, cam.width_px
         texture = cv2.GaussianBlur(rng.normal(0, 6, (h, w)).astype(np.float32), (0, 0), 3.0)
@@ -90,26 +146,39 @@ class SceneRenderer:
         thread = _ramp(1.0 - np.abs(cols), cam.optical_blur_px)
         bg[: self.thread_end] = bg[: self.thread_end] * (1 - thread) + self.THREAD * thread
         self.background = bg
-        self.x_lo = int(math.floor(x0 - cam.load_half_width_px - 4))
-        self.x_hi = int(math.ceil(x0 + cam.load_half_width_px + 4)) + 1
-        self.xs = (np.arange(self.x_lo, self.x_hi) - x0)[None, :]
+        reach = cam.load_half_width_px + 4 + sway_px
+        self.x_lo = max(0, int(math.floor(x0 - reach)))
+        self.x_hi = min(w, int(math.ceil(x0 + reach)) + 1)
+        self.columns = np.arange(self.x_lo, self.x_hi)[None, :]
+        self.xs = (self.columns - x0).astype(float)
+        self.maps = self._distortion_maps() if cam.distortion_k1 != 0 else None
+
+    def _distortion_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """For every pixel of the distorted image, where to sample the pinhole image (cv2.remap's maps)."""
+        cam = self.cam
+        yy, xx = np.mgrid[0: cam.height_px, 0: cam.width_px].astype(np.float64)
+        ux, uy = cam.undistort(xx, yy)
+        return ux.astype(np.float32), uy.astype(np.float32)
 
     def _draw_ruler(self, bg: np.ndarray) -> None:
         cam = self.cam
         x = int(cam.reference_x_px)
         bg[:, x - 10: x + 10] = 215.0  # a white ruler strip
-        for mm in range(0, int(cam.height_px / cam.px_per_mm) + 1):  # millimetre ticks
-            y = int(round(mm * cam.px_per_mm + (cam.reference_top_y_px % cam.px_per_mm)))
+        step = cam.px_per_mm * cam.ruler_magnification
+        top = cam.ideal_reference_points_px[0][1]
+        for mm in range(0, int(cam.height_px / step) + 1):  # millimetre ticks
+            y = int(round(mm * step + (top % step)))
             if 0 <= y < cam.height_px:
                 bg[y, x + 4: x + 10] = 90.0 if mm % 5 else 60.0
-        (fx1, fy1), (fx2, fy2) = cam.reference_points_px
+        (fx1, fy1), (fx2, fy2) = cam.ideal_reference_points_px
         yy, xx = np.mgrid[0: cam.height_px, x - 10: x + 10]
         for fx, fy in ((fx1, fy1), (fx2, fy2)):  # two dark fiducial dots on the ruler
             dot = _ramp(3.0 - np.hypot(xx - fx, yy - fy), cam.optical_blur_px)
             bg[:, x - 10: x + 10] = bg[:, x - 10: x + 10] * (1 - dot) + 20.0 * dot
 
-    def render(self, y_px: float, speed_px_s: float) -> np.ndarray:
-        """One noiseless float frame with the marker centre at (marker_x_px, ``y_px``)."""
+    def render(self, y_px: float, speed_px_s: float, dx_px: float = 0.0) -> np.ndarray:
+        """One noiseless float frame with the marker centre at (marker_x_px + ``dx_px``, ``y_px``) in the pinhole
+        image, seen through the lens."""
         cam = self.cam
         blur = math.hypot(cam.optical_blur_px, speed_px_s * cam.exposure_s)
         frame = self.background.copy()
@@ -117,7 +186,7 @@ class SceneRenderer:
         y_hi = min(cam.height_px, int(math.ceil(y_px + cam.load_half_height_px + 3)))
         win = frame[y_lo:y_hi, self.x_lo:self.x_hi]
         ys = (np.arange(y_lo, y_hi) - y_px)[:, None]
-        xs = self.xs
+        xs = self.xs - dx_px
         thread = _ramp(1.0 - np.abs(xs), blur) * _ramp(-ys - cam.load_half_height_px, blur)
         win += (self.THREAD - win) * thread
         load = _ramp(cam.load_half_width_px - np.abs(xs), blur) * _ramp(cam.load_half_height_px - np.abs(ys), blur)
@@ -125,7 +194,10 @@ class SceneRenderer:
         radius = np.sqrt(xs * xs + ys * ys)
         win += (self.MARKER - win) * _ramp(cam.marker_radius_px - radius, blur)
         win += (self.DOT - win) * _ramp(cam.dot_radius_px - radius, blur)
-        return frame
+        if self.maps is None:
+            return frame
+        return np.asarray(cv2.remap(frame, self.maps[0], self.maps[1], cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_REPLICATE))
 
 
 @dataclass
@@ -143,15 +215,18 @@ def noise_bank(cam: CameraParams, rng: np.random.Generator, size: int = 61) -> t
 
 def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.random.Generator,
                 progress: Callable[[int], None] | None = None,
-                bank: tuple[np.ndarray, np.ndarray] | None = None) -> VideoInfo:
-    """Render and encode one frame per entry of ``marker_y_px``; ``progress(n)`` is told every 1000 frames.
+                bank: tuple[np.ndarray, np.ndarray] | None = None, marker_dx_px: np.ndarray | None = None) -> VideoInfo:
+    """Render and encode one frame per entry of ``marker_y_px`` (pinhole rows; ``marker_dx_px`` the load's
+    sideways offsets); ``progress(n)`` is told every 1000 frames.
 
     ``bank`` reuses noise fields from :func:`noise_bank` across many short videos (drawing them costs more than
     rendering a short clip); by default each video draws its own.
     """
     n = len(marker_y_px)
-    renderer = SceneRenderer(cam, rng, float(np.min(marker_y_px)) if n else cam.rest_y_px)
-    speed = np.abs(np.gradient(marker_y_px)) * cam.fps if n > 1 else np.zeros(n)
+    dx = np.zeros(n) if marker_dx_px is None else np.asarray(marker_dx_px, float)
+    sway = float(np.max(np.abs(dx))) if n else 0.0
+    renderer = SceneRenderer(cam, rng, float(np.min(marker_y_px)) if n else cam.rest_y_px, sway)
+    speed = np.hypot(np.gradient(marker_y_px), np.gradient(dx)) * cam.fps if n > 1 else np.zeros(n)
     t = np.arange(n) / cam.fps
     gain = 1.0 + cam.flicker * np.sin(2 * np.pi * cam.flicker_hz * t + rng.uniform(0, 2 * np.pi)) \
         + cam.flicker_jitter * rng.standard_normal(n)
@@ -167,7 +242,7 @@ def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.
         raise RuntimeError(f"OpenCV cannot open a '{cam.codec}' video writer for {path}")
     try:
         for k in range(n):
-            frame = renderer.render(float(marker_y_px[k]), float(speed[k]))
+            frame = renderer.render(float(marker_y_px[k]), float(speed[k]), float(dx[k]))
             img = cv2.convertScaleAbs(frame, alpha=float(gain[k]))
             cv2.add(img, noise_pos[pick[k]], dst=img)
             cv2.subtract(img, noise_neg[pick[k]], dst=img)

@@ -12,16 +12,20 @@ from __future__ import annotations
 
 from typing import Any, ClassVar, Protocol
 
-from pipeline.bench.thermal import ThermalParams, VariabilityParams
+from pipeline.bench.load import LoadParams
+from pipeline.bench.thermal import AgeingParams, ThermalParams, VariabilityParams
 
 
 class MaterialState(Protocol):
-    """What an actuator remembers between steps; the loop reads and writes the temperature and the drifts."""
+    """What an actuator remembers between steps; the loop reads and writes the temperatures (surface and core:
+    ``core_c`` None means the surface's), the energy dissipated so far (its age), and the drifts."""
 
     temperature_c: float
-    # the slow random processes' current values (ambient offset K, stroke-gain offset, convection offset): a run
-    # that continues from this state continues them too, instead of jumping to a fresh draw at the boundary
-    drift: tuple[float, float, float] | None
+    core_c: float | None
+    dose_j: float
+    # the random processes' current values (ambient offset K, stroke-gain offset, convection offset, air currents): a
+    # run that continues from this state continues them too, instead of jumping to a fresh draw at the boundary
+    drift: tuple[float, ...] | None
 
     def copy(self) -> Any: ...
 
@@ -38,7 +42,7 @@ class Dynamics(Protocol):
         ...
 
     def step(self, state: Any, temperature_c: float, previous_c: float, gain: float) -> float:
-        """Advance the material's memory to the new temperature; returns the new strain."""
+        """Advance the material's memory to the new (core) temperature; returns the new strain."""
         ...
 
 
@@ -54,6 +58,14 @@ class Material(Protocol):
     def variability(self) -> VariabilityParams: ...
 
     @property
+    def ageing(self) -> AgeingParams: ...
+
+    @property
+    def load(self) -> LoadParams:
+        """How the hanging load swings and bounces (:mod:`pipeline.bench.load`)."""
+        ...
+
+    @property
     def load_g(self) -> float: ...
 
     @property
@@ -61,8 +73,8 @@ class Material(Protocol):
         """Displacement per unit strain: the actuator's active length."""
         ...
 
-    def rest_state(self, ambient_c: float | None = None) -> Any:
-        """The state at room temperature, unpowered (what a run starts from by default)."""
+    def rest_state(self, ambient_c: float | None = None, dose_j: float = 0.0) -> Any:
+        """The state at room temperature, unpowered, after ``dose_j`` of use (what a run starts from by default)."""
         ...
 
     def dynamics(self, dt_s: float) -> Dynamics: ...

@@ -33,7 +33,8 @@ def documented(record: type[T], prefix: str, **values: tuple[Any, str]) -> tuple
 def describe(record: Any, prefix: str = "", sources: dict[str, str] | None = None) -> list[dict[str, Any]]:
     """Flatten a (nested) parameter record into rows of name, value, unit and source.
 
-    A field's source is its own metadata's, else the one ``sources`` (or the record's ``SOURCES``) names.
+    A field's source is the one ``sources`` (or the record's ``SOURCES``) names for it, else its own metadata's: a
+    material documents the values it sets in a shared record.
     """
     sources = {**getattr(record, "SOURCES", {}), **(sources or {})}
     rows: list[dict[str, Any]] = []
@@ -44,7 +45,7 @@ def describe(record: Any, prefix: str = "", sources: dict[str, str] | None = Non
             rows.extend(describe(value, prefix=f"{name}.", sources=sources))
         else:
             rows.append({"name": name, "value": value, "unit": f.metadata.get("unit", ""),
-                         "source": f.metadata.get("source") or sources.get(name, "")})
+                         "source": sources.get(name) or f.metadata.get("source", "")})
     return rows
 
 

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.config import AcquireSection
+
 
 @dataclass(frozen=True)
 class Schedule:
@@ -86,3 +88,39 @@ def transitions(levels: np.ndarray, dwell_s: float, seed: int, precondition_s: f
     durations = np.full(len(sequence), float(dwell_s))
     durations[0] = float(precondition_s) if precondition_s > 0 else float(dwell_s)
     return Schedule(sequence.astype(float), durations)
+
+
+@dataclass(frozen=True)
+class RecordingSession:
+    """One session of the training-data recording: its name, noise seed and schedule (protocol (c) at one dwell)."""
+
+    name: str
+    seed: int
+    schedule: Schedule
+    dwell_s: float
+
+
+def recording(levels: np.ndarray, dwells_s: list[float], seed: int, precondition_s: float) -> list[RecordingSession]:
+    """The training-data recording: one session per dwell, in the order a rig records them."""
+    sessions = []
+    for i, dwell in enumerate(dwells_s):
+        session_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
+        sessions.append(RecordingSession(f"dwell{dwell:g}s", session_seed,
+                                         transitions(levels, dwell, session_seed, precondition_s), float(dwell)))
+    return sessions
+
+
+def energy_j(schedule: Schedule) -> float:
+    """The electrical energy a constant-power schedule dissipates (its setpoints are watts)."""
+    return float(np.sum(np.asarray(schedule.levels, float) * np.asarray(schedule.durations_s, float)))
+
+
+def recording_plan(acq: AcquireSection) -> list[RecordingSession]:
+    """``params.yaml: acquire``'s training-data recording, session by session."""
+    levels = power_levels(acq.levels_w.min, acq.levels_w.max, acq.levels_w.step)
+    return recording(levels, acq.dwells_s, acq.seed, acq.precondition_s)
+
+
+def recording_dose_j(acq: AcquireSection) -> float:
+    """The energy the specimen dissipates over the whole recording (how much recording it ages it)."""
+    return sum(energy_j(s.schedule) for s in recording_plan(acq))

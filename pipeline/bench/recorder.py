@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline.bench.camera import CameraParams, write_video
+from pipeline.bench.load import load_motion
 from pipeline.bench.material import Material
 from pipeline.bench.params import param
 from pipeline.bench.protocols import Schedule
@@ -47,16 +48,26 @@ class SessionResult:
 
 def record_session(name: str, material: str, actuator: Material, camera: CameraParams,
                    schedule: Schedule, protocol: dict, seed: int, raw_folder: Path, truth_folder: Path,
-                   instrument: Instrument, progress: Callable[[int], None] | None = None) -> SessionResult:
-    """Simulate ``schedule`` and write one session folder (atomically) plus its ground truth."""
-    phys_rng, cam_rng, inst_rng, clock_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
-    run = simulate(actuator, schedule, 1.0 / camera.fps, phys_rng)
+                   instrument: Instrument, progress: Callable[[int], None] | None = None,
+                   start_dose_j: float = 0.0) -> SessionResult:
+    """Simulate ``schedule`` and write one session folder (atomically) plus its ground truth.
+
+    ``start_dose_j`` is the energy the specimen has dissipated before this session (its age).
+    """
+    phys_rng, cam_rng, inst_rng, clock_rng, load_rng = (np.random.default_rng(s)
+                                                        for s in np.random.SeedSequence(seed).spawn(5))
+    dt = 1.0 / camera.fps
+    run = simulate(actuator, schedule, dt, phys_rng, start_dose_j=start_dose_j)
+    motion = load_motion(run.displacement_mm, dt, actuator.load, load_rng)
 
     video_start = float(np.round(clock_rng.uniform(0.5, 2.0), 4))
     n_frames = int(np.floor((schedule.total_s - video_start - 0.5) * camera.fps))
     t_frames = video_start + np.arange(n_frames) / camera.fps
     displacement = np.interp(t_frames, run.t_s, run.displacement_mm)
-    marker_y = camera.marker_y_px(displacement)
+    load_y = displacement + np.interp(t_frames, run.t_s, motion.y_mm)
+    load_x = np.interp(t_frames, run.t_s, motion.x_mm)
+    marker_y = camera.marker_y_px(load_y)
+    apparent_x, apparent_y = camera.apparent_marker_px(load_x, load_y)
 
     t_log = np.arange(0.0, schedule.total_s, 1.0 / instrument.log_rate_hz)
     idx = np.clip(np.searchsorted(run.t_s, t_log), 0, len(run.t_s) - 1)
@@ -75,17 +86,20 @@ def record_session(name: str, material: str, actuator: Material, camera: CameraP
         "resolution_px": [camera.width_px, camera.height_px], "video": VIDEO_FILE, "power_log": POWER_LOG_FILE,
         "video_start_in_log_s": video_start,
         "calibration": {"p1_px": list(p1), "p2_px": list(p2), "length_mm": camera.reference_length_mm},
-        "marker_roi_px": list(camera.marker_roi_px(float(marker_y[0]))), "contraction": "up",
+        "marker_roi_px": list(camera.marker_roi_px(float(apparent_y[0]), float(apparent_x[0]))),
+        "contraction": "up",
         "protocol": protocol, "seed": seed, "bench": {"camera": asdict(camera), "log_rate_hz": instrument.log_rate_hz},
     }
     with atomic_dir(raw_folder) as tmp:
         log.to_csv(tmp / POWER_LOG_FILE, index=False, float_format="%.6g")
-        info = write_video(tmp / VIDEO_FILE, camera, marker_y, cam_rng, progress)
+        info = write_video(tmp / VIDEO_FILE, camera, marker_y, cam_rng, progress,
+                           marker_dx_px=load_x * camera.px_per_mm)
         (tmp / METADATA_FILE).write_text(json.dumps(meta, indent=2) + "\n")
 
     truth = pd.DataFrame({
         "frame": np.arange(n_frames), "t_video_s": t_frames - video_start, "t_log_s": t_frames,
-        "displacement_mm": displacement, "marker_x_px": np.full(n_frames, camera.marker_x_px), "marker_y_px": marker_y,
+        "displacement_mm": displacement, "load_y_mm": load_y, "load_x_mm": load_x,
+        "marker_x_px": apparent_x, "marker_y_px": apparent_y,
         "temperature_c": np.interp(t_frames, run.t_s, run.temperature_c),
         "power_w": np.interp(t_frames, run.t_s, run.power_w),
         "resistance_ohm": np.interp(t_frames, run.t_s, run.resistance_ohm),

@@ -37,6 +37,7 @@ class BenchRun:
     displacement_mm: np.ndarray
     final_state: Any
     overheated: bool
+    core_c: np.ndarray | None = None  # the core node's temperature (the surface's is temperature_c)
 
     @property
     def power_w(self) -> np.ndarray:
@@ -65,15 +66,16 @@ def ou_process(rng: np.random.Generator, n: int, dt: float, sigma: float, tau: f
 
 @dataclass
 class _Drives:
-    """The per-step inputs every material shares: setpoints, slow drifts, source ripple."""
+    """The per-step inputs every material shares: setpoints, the room's drifts, source ripple."""
 
     t: np.ndarray
     setpoint: np.ndarray
     ambient_dev: np.ndarray
     gain_dev: np.ndarray
-    conv_dev: np.ndarray
+    conv_dev: np.ndarray  # slow convection changes
+    air_dev: np.ndarray  # air currents: convection noise of a few seconds
     ripple: np.ndarray
-    drift0: tuple[float | None, float | None, float | None]
+    drift0: tuple[float | None, ...]
 
     def initial_gain(self) -> float:
         """The stroke gain in force before the first step: the continued drift's, else the path's first value."""
@@ -81,27 +83,31 @@ class _Drives:
             return 1.0 + self.drift0[1]
         return 1.0 + float(self.gain_dev[0]) if len(self.t) else 1.0
 
-    def final_drift(self, fallback: tuple[float, float, float] | None) -> tuple[float, float, float] | None:
+    def final_drift(self, fallback: tuple[float, ...] | None) -> tuple[float, ...] | None:
         if not len(self.t):
             return fallback
-        return float(self.ambient_dev[-1]), float(self.gain_dev[-1]), float(self.conv_dev[-1])
+        return (float(self.ambient_dev[-1]), float(self.gain_dev[-1]), float(self.conv_dev[-1]),
+                float(self.air_dev[-1]))
 
 
 def _drives(var: thermal.VariabilityParams, schedule: Schedule, dt_s: float, rng: np.random.Generator,
-            drift: tuple[float, float, float] | None) -> _Drives:
+            drift: tuple[float, ...] | None) -> _Drives:
     n = int(round(schedule.total_s / dt_s))
     t = np.arange(n) * dt_s
-    drift0 = drift if drift is not None else (None, None, None)
-    return _Drives(t, schedule.at(t),
-                   ou_process(rng, n, dt_s, var.ambient_drift_k, var.ambient_drift_time_s, drift0[0]),
-                   ou_process(rng, n, dt_s, var.gain_jitter, var.jitter_time_s, drift0[1]),
-                   ou_process(rng, n, dt_s, var.convection_jitter, var.jitter_time_s, drift0[2]),
-                   rng.standard_normal(n), drift0)
+    drift0: tuple[float | None, ...] = tuple(drift) + (None,) * (4 - len(drift)) if drift is not None else (None,) * 4
+    ambient = ou_process(rng, n, dt_s, var.ambient_drift_k, var.ambient_drift_time_s, drift0[0])
+    gain = ou_process(rng, n, dt_s, var.gain_jitter, var.jitter_time_s, drift0[1])
+    conv = ou_process(rng, n, dt_s, var.convection_jitter, var.jitter_time_s, drift0[2])
+    ripple = rng.standard_normal(n)  # the source's
+    # drawn last, so that without air currents (nothing drawn) a seed gives the quiet bench's exact paths
+    air = ou_process(rng, n, dt_s, var.air_current_jitter, var.air_current_time_s, drift0[3])
+    return _Drives(t, schedule.at(t), ambient, gain, conv, air, ripple, drift0)
 
 
 def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random.Generator,
-             source: Source | None = None, state: Any = None) -> BenchRun:
-    """Run ``schedule`` (setpoints in the source's unit) on the actuator from ``state`` (default: at rest).
+             source: Source | None = None, state: Any = None, start_dose_j: float = 0.0) -> BenchRun:
+    """Run ``schedule`` (setpoints in the source's unit) on the actuator from ``state`` (default: at rest, after
+    ``start_dose_j`` of use).
 
     ``state`` is not modified; the run's ``final_state`` is a new one that a later run can continue from.
     """
@@ -109,24 +115,34 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
     th = actuator.thermal
     d = _drives(actuator.variability, schedule, dt_s, rng, state.drift if state is not None else None)
     n, setpoint, ripple = len(d.t), d.setpoint, d.ripple
-    ambient, gain, conv = th.ambient_c + d.ambient_dev, 1.0 + d.gain_dev, 1.0 + d.conv_dev
-    s = state.copy() if state is not None else actuator.rest_state(float(ambient[0]) if n else None)
+    ambient, gain = th.ambient_c + d.ambient_dev, 1.0 + d.gain_dev
+    conv = 1.0 + d.conv_dev + d.air_dev
+    s = state.copy() if state is not None else actuator.rest_state(float(ambient[0]) if n else None, start_dose_j)
     dynamics = actuator.dynamics(dt_s)
-    mcp = thermal.heat_capacity_j_per_k(th)
-    temp = s.temperature_c
-    strain = dynamics.start(s, d.initial_gain())
-    out = {k: np.empty(n) for k in ("v", "i", "r", "temp", "strain")}
+    heat = thermal.TwoNode.of(th)
+    surface = s.temperature_c
+    core = s.core_c if s.core_c is not None else surface
+    dose = s.dose_j
+    age = actuator.ageing
+    age_gain, age_offset = thermal.ageing(age, dose)
+    strain = dynamics.start(s, d.initial_gain() * age_gain) + age_offset
+    out = {k: np.empty(n) for k in ("v", "i", "r", "temp", "core", "strain")}
     overheated = False
     for k in range(n):
-        r = dynamics.resistance(s, temp, strain)
+        r = dynamics.resistance(s, surface, strain)
         v, i = supply.drive(setpoint[k], r, ripple[k])
-        out["v"][k], out["i"][k], out["r"][k], out["temp"][k], out["strain"][k] = v, i, r, temp, strain
-        prev = temp
-        temp += dt_s * (v * i - thermal.heat_loss_w(th, temp, ambient[k], conv[k])) / mcp
-        if temp > th.damage_c:
+        o = out
+        o["v"][k], o["i"][k], o["r"][k], o["temp"][k], o["core"][k], o["strain"][k] = v, i, r, surface, core, strain
+        prev = core
+        power = v * i
+        surface, core = heat.step(surface, core, power, ambient[k], conv[k], dt_s)
+        if surface > th.damage_c or core > th.damage_c:
             overheated = True
-        strain = dynamics.step(s, temp, prev, gain[k])
-    s.temperature_c = temp
+        if age.dose_scale_j > 0:
+            dose += power * dt_s
+            age_gain, age_offset = thermal.ageing(age, dose)
+        strain = dynamics.step(s, core, prev, gain[k] * age_gain) + age_offset
+    s.temperature_c, s.core_c, s.dose_j = surface, core, dose
     s.drift = d.final_drift(state.drift if state is not None else None)
     return BenchRun(d.t, setpoint, out["v"], out["i"], out["r"], out["temp"], ambient, out["strain"],
-                    out["strain"] * actuator.length_mm, s, overheated)
+                    out["strain"] * actuator.length_mm, s, overheated, out["core"])

@@ -1,4 +1,12 @@
-"""What every material on the bench shares: the lumped heat balance (paper eq. 2) and the seeded slow drifts.
+"""What every material on the bench shares: the heat balance (paper eq. 2), the seeded drifts of the room, and
+ageing.
+
+The heat balance has two nodes: a *surface* that exchanges heat with the room (convection and radiation, the
+paper's eq. 2) and a *core* coupled to it by a conductance G. Joule heat enters either (``core_heating``: the share
+generated in the core; a silver coating heats the nylon from outside, a wire heats in its bulk). The core is what
+moves the material, so a fast heating step reaches the strain later than the surface's temperature says: a
+rate-dependent lag that no rate-independent hysteresis operator captures. At steady state the surface temperature is
+the one-node model's (the losses balance the power), and ``core_fraction = 0`` is the one-node model itself.
 
 The records name their fields and units once; each material module documents its own values and their sources
 (:func:`pipeline.bench.params.documented`). The functions are pure, so tests can check each law on its own
@@ -7,6 +15,7 @@ The records name their fields and units once; each material module documents its
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from pipeline.bench.params import quantity
@@ -29,17 +38,41 @@ class ThermalParams:
     emissivity: float = quantity("1")
     ambient_c: float = quantity("°C")
     damage_c: float = quantity("°C")
+    core_fraction: float = quantity("1")  # share of the heat capacity in the core node (0: one node)
+    core_conductance_w_per_k: float = quantity("W/K")  # surface ↔ core
+    core_heating: float = quantity("1")  # share of the Joule heat generated in the core
 
 
 @dataclass(frozen=True)
 class VariabilityParams:
-    """Seeded randomness: ambient drift and slow changes of stroke gain and convection, so repeated runs differ."""
+    """Seeded randomness, each an Ornstein–Uhlenbeck process (std, correlation time): the room's temperature, slow
+    changes of the stroke gain and of convection, and air currents (convection noise of a few seconds)."""
 
     ambient_drift_k: float = quantity("K")
     ambient_drift_time_s: float = quantity("s")
     gain_jitter: float = quantity("1")
     convection_jitter: float = quantity("1")
     jitter_time_s: float = quantity("s")
+    air_current_jitter: float = quantity("1")
+    air_current_time_s: float = quantity("s")
+
+
+@dataclass(frozen=True)
+class AgeingParams:
+    """Ageing with use: the stroke shrinks and the zero point creeps with the electrical energy the element has
+    dissipated (at constant power, a measure of its cycles and hot time), saturating over ``dose_scale_j``."""
+
+    stroke_loss: float = quantity("1")  # asymptotic relative loss of stroke gain
+    zero_creep: float = quantity("1")  # asymptotic strain of lengthening under the load (reduces contraction)
+    dose_scale_j: float = quantity("J")
+
+
+def ageing(p: AgeingParams, dose_j: float) -> tuple[float, float]:
+    """(stroke gain factor, strain offset) after ``dose_j`` of dissipated energy."""
+    if p.dose_scale_j <= 0:
+        return 1.0, 0.0
+    used = 1.0 - math.exp(-max(dose_j, 0.0) / p.dose_scale_j)
+    return 1.0 - p.stroke_loss * used, -p.zero_creep * used
 
 
 def convection_coefficient(p: ThermalParams, delta_t_k: float) -> float:
@@ -59,6 +92,37 @@ def heat_loss_w(p: ThermalParams, temperature_c: float, ambient_c: float, convec
 
 def heat_capacity_j_per_k(p: ThermalParams) -> float:
     return p.mass_kg * p.specific_heat_j_per_kg_k
+
+
+@dataclass(frozen=True)
+class TwoNode:
+    """The two-node heat balance of one element, its constants precomputed; ``step`` advances (surface, core)."""
+
+    p: ThermalParams
+    surface_capacity: float
+    core_capacity: float
+
+    @classmethod
+    def of(cls, p: ThermalParams) -> TwoNode:
+        mcp = heat_capacity_j_per_k(p)
+        return cls(p, mcp * (1.0 - p.core_fraction), mcp * p.core_fraction)
+
+    @property
+    def two_nodes(self) -> bool:
+        return self.core_capacity > 0
+
+    def step(self, surface_c: float, core_c: float, power_w: float, ambient_c: float, convection: float,
+             dt_s: float) -> tuple[float, float]:
+        """Forward Euler over ``dt_s`` (the core's exchange time C_s/G is several steps: stable)."""
+        loss = heat_loss_w(self.p, surface_c, ambient_c, convection)
+        if not self.two_nodes:
+            surface_c += dt_s * (power_w - loss) / self.surface_capacity
+            return surface_c, surface_c
+        flow = self.p.core_conductance_w_per_k * (surface_c - core_c)
+        into_core = self.p.core_heating * power_w
+        surface_c += dt_s * (power_w - into_core - flow - loss) / self.surface_capacity
+        core_c += dt_s * (into_core + flow) / self.core_capacity
+        return surface_c, core_c
 
 
 def steady_temperature_c(p: ThermalParams, power_w: float, ambient_c: float | None = None) -> float:

@@ -8,7 +8,7 @@ ensemble had (its ``data_ids``), each answering the runner's move request (:clas
 - :class:`GPInverse`: a Gaussian-process regression from the scalar state a user knows (start, target, direction,
   previous move, duration) to the power (scikit-learn's ``GaussianProcessRegressor``, anisotropic RBF plus noise,
   hyperparameters by marginal likelihood on the training data alone).
-- :class:`ModelInverse`: the identified heat balance + Preisach model (:mod:`pipeline.control.identified`),
+- :class:`ModelInverse`: the identified heat balance + Prandtl–Ishlinskii model (:mod:`pipeline.control.identified`),
   inverted for each move by replaying the power history the runner knows.
 
 Every class follows scikit-learn's shape (``fit`` returns ``self``, fitted attributes end in ``_``) and has
@@ -27,7 +27,7 @@ from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
-from pipeline.control.identified import HeatPreisachModel, SessionSeries
+from pipeline.control.identified import HeatHysteresisModel, SessionSeries
 from pipeline.deploy.runner import MoveRequest
 
 
@@ -116,15 +116,15 @@ class GPInverse:
 
 
 class ModelInverse:
-    """The identified heat balance + Preisach model, inverted along the runner's power history."""
+    """The identified heat balance + hysteresis model, inverted along the runner's power history."""
 
     name = "model"
 
-    def __init__(self, levels: int = 12) -> None:
-        self.levels = levels
+    def __init__(self, radii: int = 5, knots: int = 8) -> None:
+        self.radii, self.knots = radii, knots
 
     def fit(self, sessions: list[SessionSeries], power_range_w: tuple[float, float], tau0_s: float) -> ModelInverse:
-        self.model_ = HeatPreisachModel(self.levels).fit(sessions, power_range_w, tau0_s)
+        self.model_ = HeatHysteresisModel(self.radii, self.knots).fit(sessions, power_range_w, tau0_s)
         return self
 
     def power(self, request: MoveRequest) -> tuple[float, float]:

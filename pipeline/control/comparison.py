@@ -9,14 +9,14 @@ evaluation's metrics.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from pipeline.bench import build_bench
-from pipeline.config import BASELINES, EvaluateSection, TrackSection
+from pipeline.bench import bench_for
+from pipeline.config import BASELINES, BenchSection, EvaluateSection, TrackSection
 from pipeline.control.evaluation import (
     CameraErrorModel,
     Target,
@@ -69,10 +69,9 @@ class TargetJob:
 
     index: int
     target: Target
-    material: str
-    plugin: str | None
-    overrides: dict
-    camera: dict
+    bench: BenchSection
+    specimen: int  # which muscle of the batch is run
+    start_dose_j: float  # how much it has been used (its age) when the runs start
     bundle: Bundle
     controllers: dict[str, Any]  # name → power model (the ensemble's is built from the bundle)
     cfg: EvaluateSection
@@ -81,7 +80,6 @@ class TargetJob:
     power_range_w: tuple[float, float]
     camera_check: bool = False
     seed: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 def _plan(job: TargetJob, di: float, model: Any) -> Any:
@@ -97,14 +95,14 @@ def evaluate_target(job: TargetJob) -> dict:
     import cv2
 
     cv2.setNumThreads(1)  # one process per core already: OpenCV's own threads would only contend
-    actuator, camera = build_bench(job.material, job.overrides, job.camera, job.plugin)
+    actuator, camera = bench_for(job.bench, job.specimen)
     cfg, target = job.cfg, job.target
     dt = 1.0 / camera.fps
     root = np.random.SeedSequence([job.seed, job.index])
     pre_seeds = [child_seed(root, r) for r in range(cfg.runs)]
     run_seeds = [child_seed(root, 1000 + r) for r in range(cfg.runs)]  # shared by every controller: paired runs
     measured = None if cfg.measure == "direct" else job.error_model
-    pre = precondition(actuator, target, cfg.runs, cfg.precondition_s, dt, pre_seeds, measured)
+    pre = precondition(actuator, target, cfg.runs, cfg.precondition_s, dt, pre_seeds, measured, job.start_dose_j)
     di = float(np.mean(pre.measured_start_mm))
     models = {"ensemble": EnsemblePower(job.bundle.ensemble), **job.controllers}
     out: dict[str, Any] = {"target": target.name, "kind": target.kind, "seed": target.seed,
@@ -140,7 +138,8 @@ def evaluate_target(job: TargetJob) -> dict:
         return target_error(desired[:, 1], run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0],
                                                      run_seeds, "direct", job.tracker))
 
-    p_oracle, _ = oracle_power(direct_error, (lo, hi), cfg.oracle_tolerance * (hi - lo))
+    tried = [out[f"{name}_power_w"] for name in models]
+    p_oracle, _ = oracle_power(direct_error, (lo, hi), cfg.oracle_tolerance * (hi - lo), candidates=tried)
     runs = run_power(actuator, camera, pre, p_oracle, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
                      job.tracker, job.error_model)
     out.update({"oracle_power_w": p_oracle, "oracle_refused": False, "oracle_clamped": False, "oracle_runs_mm": runs,

@@ -31,6 +31,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from pipeline.bench.camera import CameraParams, noise_bank, write_video
+from pipeline.bench.load import LoadParams, load_motion
 from pipeline.bench.material import Material
 from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import simulate
@@ -112,18 +113,25 @@ def mm_per_px(camera: CameraParams) -> float:
 
 
 def camera_track(camera: CameraParams, rest_mm: float, displacement_mm: np.ndarray, seed: int,
-                 tracker: TrackSection) -> np.ndarray:
-    """Render a rest frame and then ``displacement_mm`` (absolute, per frame) to a video file, track it; the
-    displacement relative to rest per frame (mm), NaN where the marker is lost."""
-    absolute = np.concatenate([[rest_mm], displacement_mm])
+                 tracker: TrackSection, load: LoadParams | None = None) -> np.ndarray:
+    """Render a rest frame and then ``displacement_mm`` (the actuator's, absolute, per frame) to a video file, with
+    the hanging load's swing and bounce (``load``), and track it; the displacement relative to rest per frame (mm),
+    NaN where the marker is lost."""
+    rng = np.random.default_rng(seed)
+    # the rest frame was taken long before (the load still); the run's frames carry the load's own motion
+    motion = load_motion(np.asarray(displacement_mm, float), 1.0 / camera.fps, load, rng) if load is not None \
+        else None
+    y = np.concatenate([[rest_mm], displacement_mm + (motion.y_mm if motion is not None else 0.0)])
+    dx = np.concatenate([[0.0], motion.x_mm]) * camera.px_per_mm if motion is not None else None
+    x0, y0 = camera.apparent_marker_px(0.0, y[0])
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "run.mp4"
-        write_video(path, camera, camera.marker_y_px(absolute), np.random.default_rng(seed), bank=_bank(camera))
+        write_video(path, camera, camera.marker_y_px(y), rng, bank=_bank(camera), marker_dx_px=dx)
         cap = cv2.VideoCapture(str(path))
         ys = []
         ok, frame = cap.read()
         gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-        trk = MarkerTracker(gray, camera.marker_roi_px(float(camera.marker_y_px(rest_mm))), tracker)
+        trk = MarkerTracker(gray, camera.marker_roi_px(float(y0), float(x0)), tracker)
         while ok:
             m = trk.locate(gray)
             ys.append(np.nan if m.flag == LOST else m.y)
@@ -131,20 +139,20 @@ def camera_track(camera: CameraParams, rest_mm: float, displacement_mm: np.ndarr
             if ok:
                 gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
         cap.release()
-    y = np.asarray(ys)
-    return (y[0] - y[1:]) * mm_per_px(camera)  # contraction moves the load up: y decreases
+    rows = np.asarray(ys)
+    return (rows[0] - rows[1:]) * mm_per_px(camera)  # contraction moves the load up: y decreases
 
 
 def identify_camera_error(actuator: Material, camera: CameraParams, tracker: TrackSection, powers_w: Sequence[float],
                           seed: int, step_s: float = 15.0) -> CameraErrorModel:
-    """Render and track a calibration run (rest, then a staircase over ``powers_w``), compare with the bench's
-    truth, and fit the scale error (least squares of the error on the truth) and the residual's std and lag-1
-    autocorrelation."""
+    """Render and track a calibration run (rest, then a staircase over ``powers_w``) with the load's own motion,
+    compare with the actuator's truth, and fit the scale error (least squares of the error on the truth) and the
+    residual's std and lag-1 autocorrelation: everything between the actuator and the number the camera reports."""
     dt = 1.0 / camera.fps
     schedule = Schedule(np.asarray(powers_w, float), np.full(len(powers_w), step_s))
     run = simulate(actuator, schedule, dt, np.random.default_rng(seed))
     rest = float(run.displacement_mm[0])
-    measured = camera_track(camera, rest, run.displacement_mm, seed + 1, tracker)
+    measured = camera_track(camera, rest, run.displacement_mm, seed + 1, tracker, actuator.load)
     true = run.displacement_mm - rest
     good = np.isfinite(measured)
     err, x = measured[good] - true[good], true[good]
@@ -166,13 +174,14 @@ class Preconditioned:
 
 
 def precondition(actuator: Material, target: Target, runs: int, hold_s: float, dt: float,
-                 seeds: list[np.random.SeedSequence], camera: CameraErrorModel | None = None) -> Preconditioned:
-    """Bring the actuator ``runs`` times from rest to the target's documented start state; ``camera`` (the error
-    model) gives each run's measured start (else the true one)."""
+                 seeds: list[np.random.SeedSequence], camera: CameraErrorModel | None = None,
+                 start_dose_j: float = 0.0) -> Preconditioned:
+    """Bring the actuator ``runs`` times from rest (after ``start_dose_j`` of use: its age) to the target's
+    documented start state; ``camera`` (the error model) gives each run's measured start (else the true one)."""
     states, rest, start, measured = [], [], [], []
     for seed in seeds[:runs]:
         schedule = Schedule(np.array([target.p_before_w, target.p_from_w]), np.array([hold_s, target.duration_s]))
-        run = simulate(actuator, schedule, dt, np.random.default_rng(child_seed(seed, 0)))
+        run = simulate(actuator, schedule, dt, np.random.default_rng(child_seed(seed, 0)), start_dose_j=start_dose_j)
         states.append(run.final_state)
         rest.append(float(run.displacement_mm[0]))
         true = float(run.displacement_mm[-1] - run.displacement_mm[0])
@@ -201,7 +210,8 @@ def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, pow
                        np.random.default_rng(phys), state=state.copy())
         truth = np.interp(frame_t, run.t_s, run.displacement_mm) - pre.rest_mm[r]
         if measure == "camera":
-            measured = camera_track(camera, pre.rest_mm[r], truth + pre.rest_mm[r], seed_int(cam), tracker)
+            measured = camera_track(camera, pre.rest_mm[r], truth + pre.rest_mm[r], seed_int(cam), tracker,
+                                    actuator.load)
         elif measure == "model":
             assert error_model is not None
             measured = error_model.measure(truth, np.random.default_rng(cam))
@@ -213,16 +223,24 @@ def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, pow
 
 
 def oracle_power(evaluate_error: Callable[[float], float], power_range_w: tuple[float, float],
-                 tolerance_w: float) -> tuple[float, float]:
-    """The constant power in the range minimizing ``evaluate_error`` (bounded Brent search) and its error.
+                 tolerance_w: float, candidates: Sequence[float] = (), grid: int = 9) -> tuple[float, float]:
+    """The constant power in the range minimizing ``evaluate_error``, and its error.
 
-    The error of a constant power over the five states is unimodal in practice (more power, more contraction); the
-    ends of the range are checked too, so a floor at an end is found.
+    A grid over the range (its ends included) and the ``candidates`` (the controllers' own powers, so the floor is
+    never above what any of them reached) are evaluated; a bounded Brent search then refines within the grid cells
+    around the best, since the error need not be unimodal over the whole range (a delayed response, a floor at an
+    end of the range).
     """
     lo, hi = power_range_w
-    found = minimize_scalar(evaluate_error, bounds=(lo, hi), method="bounded", options={"xatol": tolerance_w})
-    candidates = [(float(found.fun), float(found.x)), (evaluate_error(lo), lo), (evaluate_error(hi), hi)]
-    error, power = min(candidates)
+    points = sorted({*np.linspace(lo, hi, grid).tolist(), *(float(np.clip(c, lo, hi)) for c in candidates)})
+    tried = [(evaluate_error(p), p) for p in points]
+    error, power = min(tried)
+    i = points.index(power)
+    left, right = points[max(i - 1, 0)], points[min(i + 1, len(points) - 1)]
+    if right - left > tolerance_w:
+        found = minimize_scalar(evaluate_error, bounds=(left, right), method="bounded", options={"xatol": tolerance_w})
+        if float(found.fun) < error:
+            error, power = float(found.fun), float(found.x)
     return power, error
 
 

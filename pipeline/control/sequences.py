@@ -100,11 +100,12 @@ class ProgramStart:
 
 
 def start_program(actuator: Material, program: Program, runs: int, hold_s: float, dt: float,
-                  seeds: list[np.random.SeedSequence], error_model: CameraErrorModel) -> ProgramStart:
+                  seeds: list[np.random.SeedSequence], error_model: CameraErrorModel,
+                  start_dose_j: float = 0.0) -> ProgramStart:
     states, rest, measured = [], [], []
     for seed in seeds[:runs]:
         run = simulate(actuator, Schedule(np.array([program.start_power_w]), np.array([hold_s])), dt,
-                       np.random.default_rng(child_seed(seed, 0)))
+                       np.random.default_rng(child_seed(seed, 0)), start_dose_j=start_dose_j)
         states.append(run.final_state)
         rest.append(float(run.displacement_mm[0]))
         true = float(run.displacement_mm[-1] - run.displacement_mm[0])

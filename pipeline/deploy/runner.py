@@ -92,6 +92,8 @@ class Bundle:
         if not (folder / MANIFEST).is_file():
             raise RunnerError(f"{folder} is not a deployed bundle: missing {MANIFEST}")
         manifest = json.loads((folder / MANIFEST).read_text())
+        if manifest.get("deployable") is False:
+            raise RunnerError(f"{folder} holds no controller: deploy refused it ({manifest.get('refused')})")
         files = manifest.get("files") or {}
         if not {"ensemble", "tau_model", "envelope"} <= set(files):
             raise RunnerError(f"{folder / MANIFEST} names no model files (a bundle from an older deploy stage: "

@@ -30,6 +30,10 @@ class ArtifactError(PipelineError):
     """A model folder or registered model lacks a file, or the registry has no version to use."""
 
 
+class NotPromoted(ArtifactError):
+    """No version carries the alias asked for, and a fallback was not allowed (``force`` is false)."""
+
+
 @dataclass(frozen=True)
 class ArtifactFile:
     """One file of the artifact: its MLflow artifact name, its file name, and where it goes beyond the folder."""
@@ -155,8 +159,8 @@ def resolve(client: Any, name: str, alias: str, force: bool, fallback: str, forc
         pass
     reason = f" ({why})" if why else ""
     if not force:
-        raise ArtifactError(f"no version of '{name}' carries the alias '{alias}'{reason}. Using an unpromoted model "
-                            f"is refused; set {force_key}: true to use the '{fallback}' version anyway")
+        raise NotPromoted(f"no version of '{name}' carries the alias '{alias}'{reason}. Using an unpromoted model "
+                          f"is refused; set {force_key}: true to use the '{fallback}' version anyway")
     try:
         found = client.get_model_version_by_alias(name, fallback)
     except MlflowException:

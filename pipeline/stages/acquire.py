@@ -14,10 +14,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
-from pipeline.bench import build_bench, protocols
+from pipeline.bench import bench_for, protocols
 from pipeline.bench.recorder import Instrument, SessionResult, record_session
 from pipeline.config import AcquireSection, BenchSection, Params
 from pipeline.contract import ContractError, load_session
@@ -28,35 +27,40 @@ from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
 
 
-def session_name(dwell_s: float) -> str:
-    return f"dwell{dwell_s:g}s"
-
-
 def _record_one(job: dict, progress: Progress | None) -> SessionResult:
-    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"], job["plugin"])
-    return record_session(job["name"], job["material"], actuator, camera, job["schedule"], job["protocol"],
+    actuator, camera = bench_for(job["bench"])
+    return record_session(job["name"], job["bench"].material, actuator, camera, job["schedule"], job["protocol"],
                           job["seed"], Path(job["raw"]), Path(job["truth"]),
-                          Instrument(log_rate_hz=job["log_rate_hz"]), progress)
+                          Instrument(log_rate_hz=job["log_rate_hz"]), progress, job["start_dose_j"])
+
+
+def recording_sessions(acq: AcquireSection) -> list[protocols.RecordingSession]:
+    """The default protocol's sessions (one per dwell), in recording order."""
+    sessions = protocols.recording_plan(acq)
+    if len({s.name for s in sessions}) != len(sessions):
+        raise StageError(f"acquire.dwells_s has repeated values {acq.dwells_s}; each dwell is one session")
+    return sessions
 
 
 def simulate_sessions(bench: BenchSection, acq: AcquireSection, raw_root: Path, truth_root: Path,
                       show_progress: bool = True) -> list[SessionResult]:
-    """Record one bench session per dwell into ``raw_root`` / ``truth_root`` (both already empty)."""
-    _, camera = build_bench(bench.material, bench.overrides, bench.camera, bench.plugin)  # validate before forking
-    levels = protocols.power_levels(acq.levels_w.min, acq.levels_w.max, acq.levels_w.step)
+    """Record one bench session per dwell into ``raw_root`` / ``truth_root`` (both already empty).
+
+    The sessions are one specimen recorded one after another: each starts as old as the ones before made it.
+    """
+    _, camera = bench_for(bench)  # validate before forking
     jobs: list[dict[str, Any]] = []
-    for i, dwell in enumerate(acq.dwells_s):
-        name = session_name(dwell)
-        seed = int(np.random.SeedSequence([acq.seed, i]).generate_state(1)[0])
-        schedule = protocols.transitions(levels, dwell, seed, acq.precondition_s)
-        protocol = {"name": "transitions", "levels_w": levels.tolist(), "dwell_s": dwell,
-                    "precondition_s": acq.precondition_s, "sequence_w": schedule.levels.tolist()}
-        jobs.append({"name": name, "material": bench.material, "plugin": bench.plugin, "overrides": bench.overrides,
-                     "camera": bench.camera,
-                     "schedule": schedule, "protocol": protocol, "seed": seed, "log_rate_hz": acq.log_rate_hz,
-                     "raw": str(raw_root / name), "truth": str(truth_root / name)})
-    if len({j["name"] for j in jobs}) != len(jobs):
-        raise StageError(f"acquire.dwells_s has repeated values {acq.dwells_s}; each dwell is one session")
+    dose = 0.0
+    for session in recording_sessions(acq):
+        schedule = session.schedule
+        protocol = {"name": "transitions", "levels_w": sorted(set(schedule.levels.tolist())),
+                    "dwell_s": session.dwell_s, "precondition_s": acq.precondition_s,
+                    "sequence_w": schedule.levels.tolist(), "start_dose_j": round(dose, 3),
+                    "specimen": bench.specimen, "bench_profile": bench.profile}
+        jobs.append({"name": session.name, "bench": bench, "schedule": schedule, "protocol": protocol,
+                     "seed": session.seed, "log_rate_hz": acq.log_rate_hz, "start_dose_j": dose,
+                     "raw": str(raw_root / session.name), "truth": str(truth_root / session.name)})
+        dose += protocols.energy_j(schedule)
     jobs.sort(key=lambda j: -j["schedule"].total_s)  # longest first balances the workers
     total_frames = int(sum(j["schedule"].total_s for j in jobs) * camera.fps)
     return run_parallel(_record_one, jobs, total_frames, "acquire", "frame", acq.workers, show_progress)

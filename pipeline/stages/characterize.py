@@ -1,10 +1,12 @@
 """characterize: the bench's actuator characterization (paper Fig. 1A and 1B) and the source comparison.
 
-(a) a fresh sample trained with 30 s constant-power steps from 0.1 W to 1…6 W, resistance logged (Fig. 1A);
-(b) the trained sample on a 0 → 6 → 0 W staircase, strain vs power loop and its hysteresis width (Fig. 1B);
-plus constant power vs constant voltage vs constant current at the same initial power
-(``characterize.sources``). Writes PNG figures, DVC plot data and ``metrics/nylon/characterize.json``
-(``hysteresis_w``, ``stroke_mm``).
+(a) a fresh sample trained with 30 s constant-power steps from 0.1 W to 1…6 W, resistance logged (Fig. 1A; the
+resistance rises and then falls in the highest step); (b) the trained sample on a 0 → 6 → 0 W staircase, strain vs
+power loop and its hysteresis width (Fig. 1B); constant power vs constant voltage vs constant current at the same
+initial power, and at the paper's high power, where constant voltage runs away (``characterize.sources``); and how
+non-deterministic the bench is (``characterize.variability``): the run-to-run spread of five repeats of a 4 mm
+move, the camera-measured jitter of a held position, and the stroke's variation between specimens of the batch.
+Writes PNG figures, DVC plot data and ``metrics/nylon/characterize.json``.
 """
 
 from __future__ import annotations
@@ -15,11 +17,22 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from pipeline.bench import build_bench, protocols
-from pipeline.bench.characterization import compare_sources, hysteresis_width_w, staircase_loop
+from pipeline.bench import bench_for, protocols
+from pipeline.bench.characterization import (
+    compare_sources,
+    hold_jitter,
+    hysteresis_width_w,
+    repeat_spread,
+    response_tau,
+    rise_then_fall,
+    source_runaway,
+    specimen_stroke_cv,
+    staircase_loop,
+)
 from pipeline.bench.materials.nylon import NylonActuator
 from pipeline.bench.simulate import simulate
 from pipeline.config import Params
+from pipeline.control.evaluation import camera_track
 from pipeline.errors import StageError
 from pipeline.io import atomic_path, write_json
 from pipeline.paths import MaterialPaths
@@ -30,12 +43,11 @@ from pipeline.stages._cli import run_stage
 
 def characterize(params: Params, paths: MaterialPaths) -> dict:
     cfg = params.characterize
-    actuator, camera = build_bench(params.bench.material, params.bench.overrides, params.bench.camera,
-                                   params.bench.plugin)
+    actuator, bench_camera = bench_for(params.bench)
     if not isinstance(actuator, NylonActuator):
         raise StageError(f"characterize reproduces the paper's Fig. 1 of the nylon muscle; the {params.bench.material} "
                          "bench is calibrated by python -m pipeline.bench.calibrate_nitinol")
-    dt = 1.0 / camera.fps
+    dt = 1.0 / bench_camera.fps
     seeds = np.random.SeedSequence(cfg.seed).spawn(3)
 
     # (a) a fresh (untrained) sample on the training protocol
@@ -53,6 +65,19 @@ def characterize(params: Params, paths: MaterialPaths) -> dict:
 
     sources = compare_sources(actuator, cfg.sources.power_w, cfg.sources.duration_s, dt,
                               int(seeds[2].generate_state(1)[0]))
+    runaway = source_runaway(actuator, cfg.sources.high_power_w, cfg.sources.duration_s, dt, cfg.seed)
+    tau = response_tau(actuator, params.denoise, dt)
+    v = cfg.variability
+    spread = repeat_spread(actuator, v.move_mm, v.p_from_w, cfg.training.amplitudes_w[-1], v.precondition_s,
+                           v.dwell_s, v.runs, dt, cfg.seed)
+
+    def camera(rest_mm: float, displacement_mm: np.ndarray, seed: int) -> np.ndarray:
+        return camera_track(camera_params, rest_mm, displacement_mm, seed, params.track, actuator.load)
+
+    camera_params = bench_camera
+    jitter = hold_jitter(actuator, camera, v.hold_power_w, v.precondition_s, v.hold_s, dt, cfg.seed)
+    strokes = specimen_stroke_cv(params.bench.material, lambda k: bench_for(params.bench, k)[0], v.specimens,
+                                 v.stroke_power_w, 4 * v.dwell_s, dt) if params.bench.profile == "realistic" else None
 
     out = paths.plots("characterize")
     every = max(1, int(round(0.5 / dt)))  # DVC plot data at 2 Hz
@@ -68,9 +93,16 @@ def characterize(params: Params, paths: MaterialPaths) -> dict:
     save(figures.sources(sources), out / "sources.png", dpi=120)
 
     final = sources.groupby("source", sort=False).temperature_c.last()
+    fig1a_shape = rise_then_fall(run_a, training)
     metrics = {"hysteresis_w": round(width, 4), "stroke_mm": round(stroke, 4),
                "fresh_resistance_rise_ohm": round(float(run_a.resistance_ohm.max() - run_a.resistance_ohm[0]), 3),
+               "fig1a_rise_then_fall": fig1a_shape["rise_then_fall"], "fig1a_highest_step": fig1a_shape,
                "final_temperature_c": {k: round(float(v), 2) for k, v in final.items()},
+               "cv_runaway": runaway["cv_runaway"], "high_power_sources": runaway,
+               "tau_s": tau, "repeat_spread_fraction": spread["repeat_spread_fraction"], "repeat_move": spread,
+               "hold_jitter_um": jitter["hold_jitter_um"], "hold": jitter,
+               "specimen_stroke_cv": strokes["specimen_stroke_cv"] if strokes else None, "specimens": strokes,
+               "bench_profile": params.bench.profile, "specimen": params.bench.specimen,
                "overheated": bool(run_a.overheated or run_b.overheated)}
     write_json(paths.metrics("characterize"), metrics)
     return metrics
@@ -79,7 +111,11 @@ def characterize(params: Params, paths: MaterialPaths) -> dict:
 def main(argv: list[str] | None = None) -> int:
     def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
         m = characterize(params, paths)
-        print(f"characterize: hysteresis {m['hysteresis_w']} W, stroke {m['stroke_mm']} mm")
+        print(f"characterize: hysteresis {m['hysteresis_w']} W, stroke {m['stroke_mm']} mm, "
+              f"τ {m['tau_s']['median_s']} s, constant-voltage runaway at {m['high_power_sources']['power_w']:g} W: "
+              f"{m['cv_runaway']}, Fig. 1A "
+              f"rise then fall: {m['fig1a_rise_then_fall']}; repeat spread {m['repeat_spread_fraction']:.3f} of the "
+              f"move, hold jitter {m['hold_jitter_um']} µm, specimen stroke CV {m['specimen_stroke_cv']}")
 
     return run_stage("characterize", __doc__.split("\n")[0], body, argv)
 

@@ -11,8 +11,9 @@ the registered version's artifacts (not the working copy in ``models/<material>/
 - ``bundle.json``: registry name, version, alias and run id, material, power limit, std threshold, the model files
   by artifact name and every file's SHA-256 (the runner checks them when it loads the bundle).
 
-A version without the alias is refused unless ``deploy.registry.force`` is set; the bundle then records that it was
-forced and which gate conditions had failed.
+A version without the alias is not deployed unless ``deploy.registry.force`` is set (the bundle then records that it
+was forced and which gate conditions had failed). A refusal is a result, not a crash: the target then holds only
+``bundle.json`` with ``"deployable": false`` and the reasons (no weights, no runner), and the stage says so.
 """
 
 from __future__ import annotations
@@ -45,9 +46,17 @@ def deploy(params: Params, paths: MaterialPaths) -> dict:
 
     cfg, material = params.deploy, params.bench.material
     reg = cfg.registry
-    resolved = artifact.resolve(mlflow.MlflowClient(), reg.model_name(material), reg.alias, reg.force,
-                                reg.fallback_alias, "deploy.registry.force", experiment.gate_report(paths.verdict))
     target = paths.deployed(cfg.target)
+    try:
+        resolved = artifact.resolve(mlflow.MlflowClient(), reg.model_name(material), reg.alias, reg.force,
+                                    reg.fallback_alias, "deploy.registry.force", experiment.gate_report(paths.verdict))
+    except artifact.NotPromoted as refusal:
+        with atomic_dir(target) as out:
+            (out / "bundle.json").write_text(json.dumps({
+                "material": material, "registered_model": reg.model_name(material), "deployable": False,
+                "refused": str(refusal), "gate_failures": experiment.gate_failures(paths.verdict)}, indent=2) + "\n")
+        return {"target": str(target), "deployed": False, "refused": str(refusal),
+                "registered_model": reg.model_name(material)}
     with atomic_dir(target) as out:
         scratch = out / ".download"
         scratch.mkdir()
@@ -61,7 +70,8 @@ def deploy(params: Params, paths: MaterialPaths) -> dict:
         envelope = json.loads((out / artifact.filename("envelope")).read_text())
         max_power = cfg.max_power_w if cfg.max_power_w is not None else float(envelope["power_w"][1])
         manifest = {
-            "material": material, "registered_model": resolved.name, "registered_version": resolved.version,
+            "material": material, "deployable": True, "registered_model": resolved.name,
+            "registered_version": resolved.version,
             "alias": resolved.alias, "forced": resolved.forced,
             "gate": ("failed: " + "; ".join(experiment.gate_failures(paths.verdict))) if resolved.forced else "passed",
             "run_id": resolved.run_id,
@@ -75,13 +85,17 @@ def deploy(params: Params, paths: MaterialPaths) -> dict:
     lo, hi = envelope["displacement_mm"]
     hold = envelope["duration_s"][1]
     example = f"{lo + 0.6 * (hi - lo):.2f}:{hold:g},{lo + 0.2 * (hi - lo):.2f}:{hold:g}"  # two moves it was trained for
-    return {"target": str(target), "example": example,
+    return {"target": str(target), "example": example, "deployed": True,
             **{k: manifest[k] for k in ("registered_model", "registered_version", "alias", "forced", "max_power_w")}}
 
 
 def main(argv: list[str] | None = None) -> int:
     def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
         out = deploy(params, paths)
+        if not out["deployed"]:
+            print(f"deploy: NOT DEPLOYED: {out['refused']}")
+            print(f"deploy: {out['target']}/bundle.json records the refusal; the runner will not load it")
+            return
         note = " (FORCED: not promoted by the evaluation gate)" if out["forced"] else ""
         print(f"deploy: {out['registered_model']} v{out['registered_version']} @{out['alias']}{note} → "
               f"{out['target']}/ (P_max {out['max_power_w']:g} W)")

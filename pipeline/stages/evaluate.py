@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from pipeline import experiment
-from pipeline.bench import build_bench
+from pipeline.bench import bench_for, protocols
 from pipeline.config import Params
 from pipeline.control.baselines import BranchInverse, GPInverse, ModelInverse, StaticInverse
 from pipeline.control.comparison import (
@@ -82,7 +83,8 @@ def fit_baselines(params: Params, paths: MaterialPaths, data: Dataset, power_ran
         sessions.append(session_series(name, series, list(zip(group.t0_s, group.duration_s))))
     return {"static": StaticInverse().fit(ctx), "branch": BranchInverse().fit(ctx),
             "gp": GPInverse(cfg.gp_restarts).fit(ctx),
-            "model": ModelInverse(cfg.model_levels).fit(sessions, power_range, float(ctx.tau_s.median()))}
+            "model": ModelInverse(cfg.model_radii, cfg.model_knots).fit(sessions, power_range,
+                                                                        float(ctx.tau_s.median()))}
 
 
 def _target_job(job: TargetJob, progress: Progress | None) -> dict:
@@ -93,17 +95,49 @@ def _target_job(job: TargetJob, progress: Progress | None) -> dict:
 
 
 def _program_job(job: dict, progress: Progress | None) -> list[ProgramRun]:
-    actuator, camera = build_bench(job["material"], job["overrides"], job["camera"], job["plugin"])
+    actuator, camera = bench_for(job["bench"], job["specimen"])
     cfg = job["cfg"]
     root = np.random.SeedSequence([cfg.sequences.seed, job["index"]])
     seeds = [child_seed(root, r) for r in range(cfg.runs)]
     start = start_program(actuator, job["program"], cfg.runs, cfg.precondition_s, 1.0 / camera.fps, seeds,
-                          job["error_model"])
+                          job["error_model"], job["start_dose_j"])
     runs = [run_program(actuator, camera, job["bundle"], job["program"], start, model, cfg.precondition_s, seeds,
                         job["error_model"]) for model in job["controllers"]]
     if progress:
         progress(1)
     return runs
+
+
+@dataclass
+class Experiment:
+    """Everything the targets and programs of one specimen share."""
+
+    params: Params
+    bundle: Bundle
+    baselines: dict
+    error_model: CameraErrorModel
+    power_range: tuple[float, float]
+
+
+def run_specimen(exp: Experiment, specimen: int, dose_j: float, targets: list, programs: list, label: str,
+                 camera_check: int, show_progress: bool) -> tuple[list[dict], list[list[ProgramRun]], dict]:
+    """Every target and program on one specimen of the batch, as old as ``dose_j`` made it."""
+    cfg, timings = exp.params.evaluate, {}
+    jobs = [TargetJob(i, t, exp.params.bench, specimen, dose_j, exp.bundle, exp.baselines, cfg, exp.params.track,
+                      exp.error_model, exp.power_range, camera_check=i < camera_check, seed=t.seed + 1000 * specimen)
+            for i, t in enumerate(targets)]
+    started = time.perf_counter()
+    results = run_parallel(_target_job, jobs, len(jobs), label, "target", cfg.workers, show_progress)
+    timings["targets_s"] = time.perf_counter() - started
+    started = time.perf_counter()
+    models = [EnsemblePower(exp.bundle.ensemble)] + [exp.baselines[c] for c in DEPLOYABLE if c != "ensemble"]
+    program_jobs = [{"index": i, "program": p, "bench": exp.params.bench, "specimen": specimen, "start_dose_j": dose_j,
+                     "cfg": cfg, "bundle": exp.bundle, "controllers": models, "error_model": exp.error_model}
+                    for i, p in enumerate(programs)]
+    sequences = run_parallel(_program_job, program_jobs, len(program_jobs), f"{label} sequences", "program",
+                             cfg.workers, show_progress) if program_jobs else []
+    timings["sequences_s"] = time.perf_counter() - started
+    return results, sequences, timings
 
 
 def inference_ms(controller: ControllerArtifact, trajectory: np.ndarray, repeats: int = 300) -> float:
@@ -127,7 +161,7 @@ def runner_bundle(controller: ControllerArtifact, params: Params, paths: Materia
 
 
 def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
-    material, cfg = params.bench.material, params.evaluate
+    cfg = params.evaluate
     timings: dict[str, float] = {}
     started = time.perf_counter()
     controller = ControllerArtifact.load(paths.model)
@@ -141,35 +175,37 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     timings["fit_baselines_s"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    actuator, _ = build_bench(material, params.bench.overrides, params.bench.camera, params.bench.plugin)
-    _, camera = build_bench(material, params.bench.overrides, params.bench.camera, params.bench.plugin)
+    actuator, camera = bench_for(params.bench)
     levels = np.unique(np.round(np.concatenate([data.context.p_from_w, data.context.target_power_w]), 6))
     error_model = identify_camera_error(actuator, camera, params.track,
                                         [levels[0], levels[-1], levels[len(levels) // 2], levels[0]], seed=cfg.seeds[0])
     timings["camera_model_s"] = time.perf_counter() - started
 
-    bundle = runner_bundle(controller, params, paths)
+    exp = Experiment(params, runner_bundle(controller, params, paths), baselines, error_model, power_range)
     static = baselines["static"]
     targets = [t for seed in cfg.seeds for t in make_targets(cfg, seed, val.context, levels, (static.p_, static.d_),
                                                              env["dwells_s"])]
-    jobs = [TargetJob(i, t, material, params.bench.plugin, params.bench.overrides, params.bench.camera, bundle,
-                      baselines, cfg, params.track, error_model, power_range,
-                      camera_check=i < cfg.camera_check_targets, seed=t.seed) for i, t in enumerate(targets)]
-    started = time.perf_counter()
-    results = run_parallel(_target_job, jobs, len(jobs), "evaluate", "target", cfg.workers, show_progress)
-    timings["targets_s"] = time.perf_counter() - started
-
-    started = time.perf_counter()
     programs = make_programs(env, cfg.sequences.programs, cfg.sequences.setpoints, cfg.sequences.seed, power_range[0])
-    models = [EnsemblePower(bundle.ensemble)] + [baselines[c] for c in DEPLOYABLE if c != "ensemble"]
-    program_jobs = [{"index": i, "program": p, "material": material, "plugin": params.bench.plugin,
-                     "overrides": params.bench.overrides, "camera": params.bench.camera, "cfg": cfg, "bundle": bundle,
-                     "controllers": models, "error_model": error_model} for i, p in enumerate(programs)]
-    sequences = run_parallel(_program_job, program_jobs, len(program_jobs), "sequences", "program", cfg.workers,
-                             show_progress) if program_jobs else []
-    timings["sequences_s"] = time.perf_counter() - started
+    # the specimen the data came from, as old as the recording made it (a bench recording: the dose is known)
+    dose = protocols.recording_dose_j(params.acquire) if params.acquire.source == "bench" else 0.0
+    results, sequences, spent = run_specimen(exp, params.bench.specimen, dose, targets, programs, "evaluate",
+                                             cfg.camera_check_targets, show_progress)
+    timings.update(spent)
+    transfer = None
+    if cfg.transfer_specimen is not None and cfg.transfer_specimen != params.bench.specimen:
+        # its twin from the same batch, fresh from training: one draw of targets, one program
+        first = [t for t in targets if t.seed == cfg.seeds[0]]
+        started = time.perf_counter()
+        t_results, t_sequences, _ = run_specimen(exp, cfg.transfer_specimen, 0.0, first, programs[:1], "transfer", 0,
+                                                 show_progress)
+        transfer = _metrics(t_results, t_sequences, cfg, env, params, error_model, controller, baselines,
+                            seeds=[cfg.seeds[0]])
+        transfer["specimen"] = cfg.transfer_specimen
+        timings["transfer_s"] = time.perf_counter() - started
 
     metrics = _metrics(results, sequences, cfg, env, params, error_model, controller, baselines)
+    metrics["specimen"], metrics["start_dose_j"] = params.bench.specimen, round(dose, 1)
+    metrics["specimen_transfer"] = transfer
     metrics["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
     metrics["evaluated_version"] = meta.get("registered_version")
     _write(results, sequences, metrics, paths, meta, cfg)
@@ -177,12 +213,14 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
 
 
 def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, env: dict, params: Params,
-             error_model: CameraErrorModel, controller: ControllerArtifact, baselines: dict) -> dict:
+             error_model: CameraErrorModel, controller: ControllerArtifact, baselines: dict,
+             seeds: list[int] | None = None) -> dict:
+    seeds = list(cfg.seeds) if seeds is None else seeds
     scored = score(results, cfg)
     paper = paper_view(results)
     stroke = env["displacement_mm"][1] - env["displacement_mm"][0]
     by_seed = {}
-    for seed in cfg.seeds:
+    for seed in seeds:
         part = [r for r in results if r["seed"] == seed]
         s = score(part, cfg)
         by_seed[str(seed)] = {"targets": len(part), "rmse_mm": s["rmse_mm"], "rmse_ci_mm": s["rmse_ci_mm"],
@@ -207,7 +245,7 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
                "inference_ms": round(inference_ms(controller, np.stack([results[0]["times_s"],
                                                                         results[0]["desired_mm"]], -1)), 4),
                **scored, "evaluated_targets": len(results), "outside_envelope_targets": 0, "runs": cfg.runs,
-               "measure": cfg.measure, "seeds": list(cfg.seeds), "split_group": params.split.group,
+               "measure": cfg.measure, "seeds": seeds, "split_group": params.split.group,
                "sequence": seq, "by_seed": by_seed, "by_kind": by_kind,
                "verdict_by_seed": {s: v["gate_passed"] for s, v in by_seed.items()},
                "camera_error_model": error_model.summary(), "camera_check": camera_agreement(results),

@@ -94,7 +94,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     start_kernels = [np.asarray(w) for w in model.get_layer("hidden_0").get_weights()]
     with mlflow.start_run(experiment_id=experiment_id, run_name=f"finetune-from-{cfg.source_material}") as run:
         mlflow.set_tags({**common_tags, "role": "ensemble", "variant": "finetune",
-                         "source_model": f"{source_name}/{src.version}"})
+                         "source_model": f"{source_name}/{src.version}",
+                         "source_alias": src.alias + (" (forced: not promoted)" if src.forced else "")})
         mlflow.log_params({"data_fraction": cfg.data_fraction, "epochs": cfg.epochs, "learning_rate": cfg.learning_rate,
                            "train_samples": len(few_fit), "inner_samples": len(few_inner),
                            "val_samples": len(val_set), "seed": cfg.seed,
@@ -108,7 +109,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                                         {"widths": [int(k.shape[2]) for k in kernels(warm)[:-1]],
                                          "features": 2 * points, "epochs": cfg.epochs, "seed": cfg.seed,
                                          "data_hash": data_hash, "data_fraction": cfg.data_fraction,
-                                         "origin": f"fine-tuned from {source_name} v{src.version}",
+                                         "origin": f"fine-tuned from {source_name} v{src.version} "
+                                                   f"@{src.alias}" + (" (forced: not promoted)" if src.forced else ""),
                                          "data_ids": few.sample_ids})
         results["finetune"] = {**fitted.metrics, "seconds": fitted.seconds, "samples": len(few)}
     moved = float(np.abs(np.asarray(fitted.model.get_layer("hidden_0").get_weights()[0]) - start_kernels[0]).max())
@@ -128,6 +130,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
         results[variant] = {**scratch.metrics, "seconds": scratch.seconds, "samples": len(data)}
 
     out = {"material": material, "source_model": source_name, "source_version": src.version,
+           "source_alias": src.alias, "source_forced": src.forced,
+           "source_gate": experiment.gate_report(source_paths.verdict) or "passed",
            "data_fraction": cfg.data_fraction,
            "finetune_val_rmse_w": round(results["finetune"]["val_rmse_w"], 6),
            "scratch_same_data_val_rmse_w": round(results["scratch_same_data"]["val_rmse_w"], 6),
@@ -143,6 +147,9 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
 def main(argv: list[str] | None = None) -> int:
     def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
         m = finetune(params, paths, show_progress=not args.quiet)
+        if m["source_forced"]:
+            print(f"finetune: WARNING: the source {m['source_model']} is not promoted ({m['source_gate']}); "
+                  f"fine-tuning its @{m['source_alias']} version")
         print(f"finetune: {m['material']} from {m['source_model']} v{m['source_version']} on "
               f"{m['data_fraction']:.0%} of the data: validation RMSE {m['finetune_val_rmse_w']:.4f} W; from scratch "
               f"on the same data {m['scratch_same_data_val_rmse_w']:.4f} W, on all the data "

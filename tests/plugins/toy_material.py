@@ -6,30 +6,37 @@ a constant resistance. It exists to prove that the bench, the recorder and the d
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
+from pipeline.bench.load import LoadParams
 from pipeline.bench.params import documented, param
-from pipeline.bench.thermal import ThermalParams, VariabilityParams
+from pipeline.bench.thermal import AgeingParams, ThermalParams, VariabilityParams
 
 THERMAL, _THERMAL = documented(
     ThermalParams, "thermal",
     mass_kg=(1.0e-4, "toy"), specific_heat_j_per_kg_k=(900.0, "toy"), area_m2=(5.0e-4, "toy"),
     h_base_w_per_m2_k=(10.0, "toy"), h_natural_w_per_m2_k=(20.0, "toy"), h_exponent=(0.25, "toy"),
-    h_reference_dt_k=(50.0, "toy"), emissivity=(0.2, "toy"), ambient_c=(22.0, "toy"), damage_c=(300.0, "toy"))
+    h_reference_dt_k=(50.0, "toy"), emissivity=(0.2, "toy"), ambient_c=(22.0, "toy"), damage_c=(300.0, "toy"),
+    core_fraction=(0.0, "toy"), core_conductance_w_per_k=(0.0, "toy"), core_heating=(1.0, "toy"))
 VARIABILITY, _VARIABILITY = documented(
     VariabilityParams, "variability",
     ambient_drift_k=(0.1, "toy"), ambient_drift_time_s=(900.0, "toy"), gain_jitter=(0.002, "toy"),
-    convection_jitter=(0.005, "toy"), jitter_time_s=(300.0, "toy"))
+    convection_jitter=(0.005, "toy"), jitter_time_s=(300.0, "toy"), air_current_jitter=(0.0, "toy"),
+    air_current_time_s=(3.0, "toy"))
+AGEING, _AGEING = documented(AgeingParams, "ageing", stroke_loss=(0.0, "toy"), zero_creep=(0.0, "toy"),
+                             dose_scale_j=(0.0, "toy: no ageing"))
 
 
 @dataclass
 class ToyState:
     temperature_c: float
-    drift: tuple[float, float, float] | None = None
+    drift: tuple[float, ...] | None = None
+    core_c: float | None = None
+    dose_j: float = 0.0
 
     def copy(self) -> ToyState:
-        return ToyState(self.temperature_c, self.drift)
+        return ToyState(self.temperature_c, self.drift, self.core_c, self.dose_j)
 
 
 class ToyDynamics:
@@ -53,16 +60,18 @@ class ToyDynamics:
 class ToyActuator:
     """A toy thermal bimorph strip"""
 
-    SOURCES: ClassVar[dict[str, str]] = {**_THERMAL, **_VARIABILITY}
+    SOURCES: ClassVar[dict[str, str]] = {**_THERMAL, **_VARIABILITY, **_AGEING}
     thermal: ThermalParams = THERMAL
     variability: VariabilityParams = VARIABILITY
+    ageing: AgeingParams = AGEING
+    load: LoadParams = field(default_factory=lambda: LoadParams(sway=False))
     strain_per_k: float = param(3.0e-4, "1/K", "toy")
     length_mm: float = param(50.0, "mm", "toy")
     resistance_ohm: float = param(10.0, "Ω", "toy")
     load_g: float = param(20.0, "g", "toy")
 
-    def rest_state(self, ambient_c: float | None = None) -> ToyState:
-        return ToyState(self.thermal.ambient_c if ambient_c is None else ambient_c)
+    def rest_state(self, ambient_c: float | None = None, dose_j: float = 0.0) -> ToyState:
+        return ToyState(self.thermal.ambient_c if ambient_c is None else ambient_c, dose_j=dose_j)
 
     def dynamics(self, dt_s: float) -> ToyDynamics:
         return ToyDynamics(self)

@@ -17,14 +17,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 from pipeline.bench import sma
+from pipeline.bench.load import LoadParams
 from pipeline.bench.params import documented, param
 from pipeline.bench.sma import Transformation, TransformationParams
-from pipeline.bench.thermal import ThermalParams, VariabilityParams
+from pipeline.bench.thermal import AgeingParams, ThermalParams, VariabilityParams
 
 _D = 150e-6  # wire diameter (m) and length (m), for the derived thermal values below
 _L = 0.1
@@ -42,14 +43,28 @@ THERMAL, _THERMAL_SOURCES = documented(
     emissivity=(0.3, "oxidized NiTi 0.2–0.4 (assumption)"),
     ambient_c=(22.0, "laboratory room temperature (assumption)"),
     damage_c=(180.0, "Flexinol loses its memory when overheated well above Af (Dynalloy)"),
+    core_fraction=(0.0, "one node: a 150 µm wire heats in its bulk and its Biot number hd/4k ≈ 1e-4 leaves no "
+                        "radial gradient"),
+    core_conductance_w_per_k=(0.0, "unused with one node"),
+    core_heating=(1.0, "the current flows through the whole wire"),
 )
 VARIABILITY, _VARIABILITY_SOURCES = documented(
     VariabilityParams, "variability",
-    ambient_drift_k=(0.3, "std of the slow ambient temperature drift (lab HVAC)"),
-    ambient_drift_time_s=(900.0, "correlation time of the ambient drift"),
-    gain_jitter=(0.003, "std of the slow drift of the recoverable strain"),
-    convection_jitter=(0.02, "std of the drift of convection (air currents matter on a thin wire)"),
+    ambient_drift_k=(1.0, "std of the room temperature: ±1–2 K over an hour (HVAC cycling, sun, people)"),
+    ambient_drift_time_s=(2400.0, "correlation time of the room temperature (tens of minutes)"),
+    gain_jitter=(0.006, "std of the slow drift of the recoverable strain"),
+    convection_jitter=(0.04, "std of the slow drift of convection (a thin wire is sensitive to the room's flow)"),
     jitter_time_s=(300.0, "correlation time of the strain and convection drifts"),
+    air_current_jitter=(0.08, "std of convection noise from air currents (±8 % of h on a 150 µm wire)"),
+    air_current_time_s=(3.0, "correlation time of air currents: a few seconds"),
+)
+AGEING, _AGEING_SOURCES = documented(
+    AgeingParams, "ageing",
+    stroke_loss=(0.03, "functional fatigue: Flexinol's recoverable strain settles a few % lower over its first "
+                       "cycles (Dynalloy: train before use)"),
+    zero_creep=(0.001, "accumulated plastic strain under 100 MPa, ~0.1 % early in life (assumption)"),
+    dose_scale_j=(1500.0, "assumption: settles after ~1.5 kJ (a few hundred full cycles of ~3 J); the default "
+                          "recording (≈0.45 kJ) ages the wire by about a quarter of that"),
 )
 
 
@@ -79,10 +94,12 @@ class WireState:
 
     temperature_c: float
     transformation: Transformation
-    drift: tuple[float, float, float] | None = None
+    drift: tuple[float, ...] | None = None
+    core_c: float | None = None
+    dose_j: float = 0.0
 
     def copy(self) -> WireState:
-        return WireState(self.temperature_c, self.transformation.copy(), self.drift)
+        return WireState(self.temperature_c, self.transformation.copy(), self.drift, self.core_c, self.dose_j)
 
 
 class WireDynamics:
@@ -108,16 +125,51 @@ class WireDynamics:
         return gain * self.eps_l * (1.0 - s.transformation.xi)  # contraction from the cold, fully martensite length
 
 
+_LOT = "Dynalloy Flexinol lot-to-lot variation (assumption within the datasheet's tolerances)"
+#: a specimen's parameters within its production lot: dotted name → (relative or absolute, std, source)
+BATCH: dict[str, tuple[str, float, str]] = {
+    "thermal.mass_kg": ("relative", 0.02, "wire diameter ±1 % (mass ∝ d²)"),
+    "thermal.area_m2": ("relative", 0.01, "wire diameter ±1 %"),
+    "thermal.h_natural_w_per_m2_k": ("relative", 0.04, "mounting and orientation"),
+    "transformation.austenite_start_c": ("absolute", 1.5, _LOT),
+    "transformation.austenite_finish_c": ("absolute", 1.5, _LOT),
+    "transformation.martensite_start_c": ("absolute", 1.5, _LOT),
+    "transformation.martensite_finish_c": ("absolute", 1.5, _LOT),
+    "transformation.strain_ref": ("relative", 0.03, _LOT),
+    "electrical.resistivity_martensite_uohm_cm": ("relative", 0.02, _LOT),
+    "electrical.resistivity_austenite_uohm_cm": ("relative", 0.02, _LOT),
+    "wire.length_mm": ("relative", 0.01, "cut and crimped by hand"),
+}
+
+#: the quiet bench of earlier versions: for known-answer tests (``bench.profile: ideal``)
+IDEAL: dict[str, Any] = {
+    "variability.ambient_drift_k": 0.3, "variability.ambient_drift_time_s": 900.0,
+    "variability.gain_jitter": 0.003, "variability.convection_jitter": 0.02, "variability.jitter_time_s": 300.0,
+    "variability.air_current_jitter": 0.0,
+    "ageing.dose_scale_j": 0.0,
+    "load.sway": False,
+}
+
+
 @dataclass(frozen=True)
 class NitinolActuator:
     """All parameters of the simulated nitinol wire actuator."""
 
-    SOURCES: ClassVar[dict[str, str]] = {**_THERMAL_SOURCES, **_VARIABILITY_SOURCES}
+    SOURCES: ClassVar[dict[str, str]] = {
+        **_THERMAL_SOURCES, **_VARIABILITY_SOURCES, **_AGEING_SOURCES,
+        "load.bounce_hz": "the 180 g weight on the wire's spring: EA/L ≈ 5 kN/m gives √(k/m)/2π ≈ 27 Hz",
+        "load.bounce_damping": "a metal wire rings longer than a polymer coil (assumption)",
+        "load.untwist_gain": "a straight wire does not untwist as it contracts"}
+    BATCH: ClassVar[dict[str, tuple[str, float, str]]] = BATCH
+    IDEAL: ClassVar[dict[str, Any]] = IDEAL
     thermal: ThermalParams = THERMAL
     transformation: TransformationParams = field(default_factory=TransformationParams)
     wire: WireParams = field(default_factory=WireParams)
     electrical: NitinolElectricalParams = field(default_factory=NitinolElectricalParams)
     variability: VariabilityParams = VARIABILITY
+    ageing: AgeingParams = AGEING
+    load: LoadParams = field(default_factory=lambda: LoadParams(
+        bounce_hz=27.0, bounce_damping=0.02, untwist_gain=0.0))
 
     @property
     def load_g(self) -> float:
@@ -129,10 +181,10 @@ class NitinolActuator:
     def length_mm(self) -> float:
         return self.wire.length_mm
 
-    def rest_state(self, ambient_c: float | None = None) -> WireState:
+    def rest_state(self, ambient_c: float | None = None, dose_j: float = 0.0) -> WireState:
         """Cold and fully martensite, as after cooling to the room."""
         ambient = self.thermal.ambient_c if ambient_c is None else ambient_c
-        return WireState(ambient, Transformation(1.0, False, ambient, 1.0))
+        return WireState(ambient, Transformation(1.0, False, ambient, 1.0), core_c=ambient, dose_j=dose_j)
 
     def dynamics(self, dt_s: float) -> WireDynamics:
         return WireDynamics(self)

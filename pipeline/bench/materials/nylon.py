@@ -4,22 +4,31 @@ Geometry follows the paper's Methods: 1 m of Shieldex 235/34 silver-coated nylon
 twisted under a 100 g load until fully coiled, then trained by constant-power cycling. Values that the paper
 does not state are literature values or stated assumptions, each named in its ``source``.
 
-Strain: contraction vs temperature is a glassy slope plus a rubbery slope switched on smoothly above Tg, of a
-hysteretic temperature from Prandtl–Ishlinskii play operators; a share of it follows through first-order creep;
-a fresh (untrained) sample contracts for good the first time it reaches a new hottest temperature. Resistance:
-R0(1+αΔT) (paper eq. 3) times the drop when adjacent coils touch at high contraction.
+Heat: the silver coating carries the current, so the Joule heat is generated at the surface and reaches the nylon
+core by conduction (the two-node balance of :mod:`pipeline.bench.thermal`); the core's temperature moves the coil,
+the coating's sets the resistance. Strain: contraction vs temperature is a glassy slope plus a rubbery slope
+switched on smoothly above Tg, of a hysteretic temperature from Prandtl–Ishlinskii play operators; part of it follows
+through a spectrum of creep (three relaxation times, seconds to a quarter of an hour); a fresh (untrained) sample
+contracts for good the first time it reaches a new hottest temperature; use shrinks the stroke and creeps the zero
+(ageing). Resistance: R0(1+αΔT) (paper eq. 3) times the drop when adjacent coils touch at high contraction, which is
+what runs a constant-voltage drive away (the paper's reason for constant power).
+
+``BATCH`` lists how a specimen of one production batch differs from the nominal values (relative or absolute
+standard deviations); ``IDEAL`` is the quiet bench of earlier versions (one thermal node, one creep time, no air
+currents, no ageing) that unit tests use for known answers.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
+from pipeline.bench.load import LoadParams
 from pipeline.bench.params import documented, param
-from pipeline.bench.thermal import ThermalParams, VariabilityParams
+from pipeline.bench.thermal import AgeingParams, ThermalParams, VariabilityParams
 
 THERMAL, _THERMAL_SOURCES = documented(
     ThermalParams, "thermal",
@@ -33,14 +42,29 @@ THERMAL, _THERMAL_SOURCES = documented(
     emissivity=(0.1, "silver coating 0.02–0.1, partly exposed nylon; upper end taken"),
     ambient_c=(22.0, "laboratory room temperature (assumption)"),
     damage_c=(200.0, "coiled nylon 6,6 loses its training above ~180–200 °C (melts at 260 °C)"),
+    core_fraction=(0.8, "the nylon core holds ~80 % of the heat capacity, the silver coating and surface the rest"),
+    core_conductance_w_per_k=(0.18, "surface → core exchange time C_core/G ≈ 1.5 s: conduction across the 34-filament "
+                                    "yarn (one 30 µm filament: r²/α ≈ 2 ms; the twisted bundle with air gaps "
+                                    "~1–2 s, assumption)"),
+    core_heating=(0.0, "the current flows in the silver coating: all Joule heat is generated at the surface"),
 )
 VARIABILITY, _VARIABILITY_SOURCES = documented(
     VariabilityParams, "variability",
-    ambient_drift_k=(0.3, "std of the slow ambient temperature drift (lab HVAC)"),
-    ambient_drift_time_s=(900.0, "correlation time of the ambient drift"),
-    gain_jitter=(0.005, "std of the slow drift of stroke gain (intrinsic nylon changes)"),
-    convection_jitter=(0.01, "std of the slow drift of convection (air currents)"),
+    ambient_drift_k=(1.0, "std of the room temperature: ±1–2 K over an hour (HVAC cycling, sun, people)"),
+    ambient_drift_time_s=(2400.0, "correlation time of the room temperature (tens of minutes)"),
+    gain_jitter=(0.012, "std of the slow drift of stroke gain (intrinsic nylon changes, humidity uptake)"),
+    convection_jitter=(0.03, "std of the slow drift of convection (doors, HVAC flow)"),
     jitter_time_s=(300.0, "correlation time of the intrinsic and convection drifts"),
+    air_current_jitter=(0.04, "std of convection noise from room air currents (±4 % of h)"),
+    air_current_time_s=(3.0, "correlation time of air currents: a few seconds"),
+)
+AGEING, _AGEING_SOURCES = documented(
+    AgeingParams, "ageing",
+    stroke_loss=(0.06, "assumption: a few % of stroke lost early in a TCP's life (literature reports stable strokes "
+                       "after the first thousands of cycles)"),
+    zero_creep=(0.004, "assumption: 0.4 % lengthening under the 100 g load, i.e. ~0.4 mm over the coil's first hours"),
+    dose_scale_j=(60000.0, "assumption: the stroke settles after ~60 kJ (8 h at 2 W); the default recording "
+                           "(≈20 kJ) ages the coil by about a quarter of that"),
 )
 
 
@@ -54,11 +78,15 @@ class StrainParams:
     transition_width_k: float = param(8.0, "K", "softness of the glass transition (assumption)")
     glassy_slope_per_k: float = param(2.0e-4, "1/K", "≈2 % contraction below Tg + 60 K in coil data")
     rubbery_slope_per_k: float = param(7.5e-4, "1/K", "≈10 % contraction between 100 and 160 °C in coil data")
-    hysteresis_width_k: float = param(12.0, "K",
-                                      "gap between heating and cooling branches of the play model; 0 disables")
+    hysteresis_width_k: float = param(20.0, "K", "gap between heating and cooling branches of the play model, set so "
+                                      "that the 0–6–0 W loop is ≈1 W wide (paper Fig. 1B); 0 disables")
     play_operators: int = param(8, "1", "Prandtl–Ishlinskii play operators, radii uniform up to the width")
-    creep_fraction: float = param(0.05, "1", "share of contraction that follows temperature through slow creep")
-    creep_time_s: float = param(30.0, "s", "viscoelastic relaxation time of nylon coils (assumption)")
+    creep_fast_fraction: float = param(0.02, "1", "share of contraction that follows temperature with the fast creep")
+    creep_fast_time_s: float = param(5.0, "s", "fast viscoelastic relaxation of the coil (assumption)")
+    creep_fraction: float = param(0.04, "1", "share of contraction that follows temperature with the middle creep")
+    creep_time_s: float = param(60.0, "s", "viscoelastic relaxation time of nylon coils (assumption)")
+    creep_slow_fraction: float = param(0.03, "1", "share of contraction that follows temperature with the slow creep")
+    creep_slow_time_s: float = param(900.0, "s", "slow relaxation of the polymer network (assumption)")
     load_g: float = param(100.0, "g", "paper: 100 g load")
     reference_load_g: float = param(100.0, "g", "load at which the slopes above apply")
     load_exponent: float = param(0.3, "1", "stroke grows sub-linearly with load (assumption)")
@@ -72,9 +100,11 @@ class ElectricalParams:
     r0_ohm: float = param(28.0, "Ω", "Shieldex 235/34 silver-coated yarn, tens of Ω per metre (assumption)")
     alpha_per_k: float = param(3.8e-3, "1/K", "temperature coefficient of silver")
     reference_c: float = param(20.0, "°C", "temperature at which R = R0")
-    contact_strain: float = param(0.05, "1", "contraction at which coils touch (assumption)")
+    contact_strain: float = param(0.07, "1", "contraction at which coils touch (assumption: above the 0–4 W "
+                                  "training range's middle, reached towards the paper's 6 W)")
     contact_width: float = param(0.01, "1", "spread of the contact onset (assumption)")
-    contact_drop: float = param(0.35, "1", "fraction of the path shorted when coils are fully in contact")
+    contact_drop: float = param(0.6, "1", "fraction of the path shorted when coils are fully in contact: enough "
+                                "that constant voltage runs away at 6 W (the paper's observation)")
 
 
 def softplus(x: float) -> float:
@@ -129,19 +159,31 @@ def resistance_ohm(p: ElectricalParams, temperature_c: float, contraction: float
     return p.r0_ohm * (1.0 + p.alpha_per_k * (temperature_c - p.reference_c)) * (1.0 - p.contact_drop * contact)
 
 
+def creep_spectrum(p: StrainParams) -> list[tuple[float, float]]:
+    """The (share, relaxation time) of every creep component with a share above zero."""
+    parts = [(p.creep_fast_fraction, p.creep_fast_time_s), (p.creep_fraction, p.creep_time_s),
+             (p.creep_slow_fraction, p.creep_slow_time_s)]
+    return [(f, t) for f, t in parts if f > 0]
+
+
 @dataclass
 class BenchState:
-    """Everything the nylon coil remembers between steps (so a run can continue from a preconditioned state)."""
+    """Everything the nylon coil remembers between steps (so a run can continue from a preconditioned state).
+
+    ``creep_strain`` holds one creep component's state per entry of :func:`creep_spectrum`.
+    """
 
     temperature_c: float
     play: list[float]
-    creep_strain: float
+    creep_strain: list[float]
     set_strain: float
     hottest_c: float
-    drift: tuple[float, float, float] | None = None
+    drift: tuple[float, ...] | None = None
+    core_c: float | None = None
+    dose_j: float = 0.0
 
     def copy(self) -> BenchState:
-        return replace(self, play=list(self.play))
+        return replace(self, play=list(self.play), creep_strain=list(self.creep_strain))
 
 
 class NylonDynamics:
@@ -150,11 +192,21 @@ class NylonDynamics:
     def __init__(self, actuator: NylonActuator, dt_s: float) -> None:
         self.st, self.el = actuator.strain, actuator.electrical
         self.radii = play_radii(self.st).tolist()
-        self.creep_c, self.creep_rate = self.st.creep_fraction, dt_s / self.st.creep_time_s
+        spectrum = creep_spectrum(self.st)
+        self.creep_shares = [f for f, _ in spectrum]
+        self.creep_rates = [dt_s / t for _, t in spectrum]
+        self.creep_total = sum(self.creep_shares)
+
+    def _strain(self, s: BenchState, eq: float) -> float:
+        creep = 0.0
+        for share, c in zip(self.creep_shares, s.creep_strain):
+            creep += share * c
+        return (1 - self.creep_total) * eq + creep + s.set_strain
 
     def start(self, s: BenchState, gain: float) -> float:
-        eq0 = equilibrium_strain(self.st, play_update(s.play, self.radii, s.temperature_c))
-        return (1 - self.creep_c) * gain * eq0 + self.creep_c * s.creep_strain + s.set_strain
+        eq0 = equilibrium_strain(self.st, play_update(s.play, self.radii, s.core_c if s.core_c is not None
+                                                      else s.temperature_c))
+        return self._strain(s, gain * eq0)
 
     def resistance(self, s: BenchState, temperature_c: float, strain: float) -> float:
         return resistance_ohm(self.el, temperature_c, strain)
@@ -164,19 +216,57 @@ class NylonDynamics:
             s.set_strain += self.st.training_set_per_k * (temperature_c - s.hottest_c)
             s.hottest_c = temperature_c
         eq = gain * equilibrium_strain(self.st, play_update(s.play, self.radii, temperature_c))
-        s.creep_strain += self.creep_rate * (eq - s.creep_strain)
-        return (1 - self.creep_c) * eq + self.creep_c * s.creep_strain + s.set_strain
+        creep = s.creep_strain
+        for j, rate in enumerate(self.creep_rates):
+            creep[j] += rate * (eq - creep[j])
+        return self._strain(s, eq)
+
+
+#: a specimen's parameters within its production batch: dotted name → (relative or absolute, std, source)
+_BATCH_SOURCE = "assumption: batch-to-batch variation of commercial coated yarn and hand-coiled muscles"
+BATCH: dict[str, tuple[str, float, str]] = {
+    "thermal.mass_kg": ("relative", 0.03, "yarn linear density ±3 % (Shieldex tolerance)"),
+    "thermal.area_m2": ("relative", 0.04, "coil pitch and exposed surface"),
+    "thermal.h_natural_w_per_m2_k": ("relative", 0.04, "coil geometry changes the boundary layer"),
+    "electrical.r0_ohm": ("relative", 0.06, "silver coating thickness"),
+    "electrical.alpha_per_k": ("relative", 0.03, "coating purity"),
+    "electrical.contact_strain": ("relative", 0.05, "coil pitch"),
+    "strain.coil_length_mm": ("relative", 0.02, "coiling under load"),
+    "strain.glass_transition_c": ("absolute", 1.5, "moisture content and crystallinity"),
+    "strain.glassy_slope_per_k": ("relative", 0.05, _BATCH_SOURCE),
+    "strain.rubbery_slope_per_k": ("relative", 0.05, "twist density: the stroke gain"),
+    "strain.hysteresis_width_k": ("relative", 0.08, _BATCH_SOURCE),
+    "strain.creep_fraction": ("relative", 0.10, _BATCH_SOURCE),
+    "strain.creep_slow_fraction": ("relative", 0.10, _BATCH_SOURCE),
+}
+
+#: the quiet bench of earlier versions: for known-answer tests (``bench.profile: ideal``)
+IDEAL: dict[str, Any] = {
+    "thermal.core_fraction": 0.0,
+    "variability.ambient_drift_k": 0.3, "variability.ambient_drift_time_s": 900.0,
+    "variability.gain_jitter": 0.005, "variability.convection_jitter": 0.01, "variability.jitter_time_s": 300.0,
+    "variability.air_current_jitter": 0.0,
+    "ageing.dose_scale_j": 0.0,
+    "strain.hysteresis_width_k": 12.0, "strain.creep_fast_fraction": 0.0, "strain.creep_fraction": 0.05,
+    "strain.creep_time_s": 30.0, "strain.creep_slow_fraction": 0.0,
+    "electrical.contact_strain": 0.05, "electrical.contact_drop": 0.35,
+    "load.sway": False,
+}
 
 
 @dataclass(frozen=True)
 class NylonActuator:
     """All parameters of the simulated twisted-coiled nylon actuator."""
 
-    SOURCES: ClassVar[dict[str, str]] = {**_THERMAL_SOURCES, **_VARIABILITY_SOURCES}
+    SOURCES: ClassVar[dict[str, str]] = {**_THERMAL_SOURCES, **_VARIABILITY_SOURCES, **_AGEING_SOURCES}
+    BATCH: ClassVar[dict[str, tuple[str, float, str]]] = BATCH
+    IDEAL: ClassVar[dict[str, Any]] = IDEAL
     thermal: ThermalParams = THERMAL
     strain: StrainParams = field(default_factory=StrainParams)
     electrical: ElectricalParams = field(default_factory=ElectricalParams)
     variability: VariabilityParams = VARIABILITY
+    ageing: AgeingParams = AGEING
+    load: LoadParams = field(default_factory=LoadParams)
     trained: bool = param(True, "bool", "paper: samples are trained by power cycling before tests")
     training_temperature_c: float = param(175.0, "°C", "hottest state reached while training (assumption)")
 
@@ -188,12 +278,13 @@ class NylonActuator:
     def length_mm(self) -> float:
         return self.strain.coil_length_mm
 
-    def rest_state(self, ambient_c: float | None = None) -> BenchState:
+    def rest_state(self, ambient_c: float | None = None, dose_j: float = 0.0) -> BenchState:
         ambient = self.thermal.ambient_c if ambient_c is None else ambient_c
         radii = play_radii(self.strain)
         eq = equilibrium_strain(self.strain, ambient)
         hottest = self.training_temperature_c if self.trained else ambient
-        return BenchState(ambient, [ambient] * len(radii), eq, 0.0, hottest)
+        return BenchState(ambient, [ambient] * len(radii), [eq] * len(creep_spectrum(self.strain)), 0.0, hottest,
+                          core_c=ambient, dose_j=dose_j)
 
     def dynamics(self, dt_s: float) -> NylonDynamics:
         return NylonDynamics(self, dt_s)
