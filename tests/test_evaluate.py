@@ -165,7 +165,7 @@ def test_camera_path_agrees_with_the_bench_and_its_error_model_is_small(tiny_par
     model = identify_camera_error(actuator, camera, settings, [0.0, 3.0, 1.0], seed=2, step_s=5.0)
     assert abs(model.scale) < 0.003 and model.sigma_mm < 0.01
     real_actuator, real_camera = build_bench("nylon")  # the ruler's 1 % and the load's own motion, identified
-    real = identify_camera_error(real_actuator, real_camera, settings, [0.0, 3.0, 1.0], seed=2, step_s=5.0)
+    real = identify_camera_error(real_actuator, real_camera, settings, [0.0, 4.0, 2.0, 0.0], seed=2)
     assert real.scale == pytest.approx(1 / real_camera.ruler_magnification - 1, abs=0.003)
     assert 0.002 < real.sigma_mm < 0.03
     noisy = CameraErrorModel(0.01, 0.005, 0.5).measure(np.linspace(0, 4, 20000), np.random.default_rng(0))
