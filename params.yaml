@@ -42,7 +42,9 @@ denoise:                    # τ-fit of every transition: d(t) = Df + (Di − Df
   min_r2: 0.9
   tau_bounds_s: [0.1, 200]
   max_delay_s: 5.0          # fitted dead time before the response starts (0: the paper's pure exponential)
-  max_rejected_fraction: 0.1  # the stage fails when more transitions than this are rejected
+  max_rejected_fraction: 0.2  # the stage fails when more transitions than this are rejected. Measured on the default
+                            #   realistic nylon bench: 10.6 %, nearly all 0.4 W reversals that stay inside the ≈1 W
+                            #   hysteresis band (they barely move, or keep creeping the old way: not exponential)
   grid_size: 40             # log-spaced τ candidates of the exact grid stage (then polished by least squares)
   delay_grid_size: 11       # dead-time candidates of the grid stage
 

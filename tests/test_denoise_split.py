@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from conftest import cli, ws
 
 from pipeline.config import parse_params
@@ -127,7 +128,9 @@ def test_nan_gaps_reject_their_transitions_and_fail_past_the_share(pipeline_copy
         return series
 
     _rewrite(pipeline_copy, "dwell25s", gap)
-    assert denoise_main(cli(pipeline_copy)) == 2  # 4 or more of 40 rejected is above the tiny profile's 5 %
+    strict = dict(tiny_params_dict, denoise=dict(tiny_params_dict["denoise"], max_rejected_fraction=0.05))
+    (pipeline_copy / "params.yaml").write_text(yaml.safe_dump(strict))
+    assert denoise_main(cli(pipeline_copy)) == 2  # 4 or more of 40 rejected is above 5 %
     err = capsys.readouterr().err
     assert "dwell25s/" in err and "too many missing samples" in err and "denoise.max_rejected_fraction" in err
     params = dict(tiny_params_dict, denoise=dict(tiny_params_dict["denoise"], max_rejected_fraction=0.2))

@@ -26,7 +26,8 @@ def parameter_table() -> str:
         lines += [f"| `{name}` | {kind} | {std:g} | {source} |" for name, (kind, std, source) in sorted(batch.items())]
         lines.append("")
     ideal = [(m, getattr(material_class(m), "IDEAL", {})) for m in builtin_materials()] + [("camera", CAMERA_IDEAL)]
-    lines += ["### The ideal profile (`bench.profile: ideal`)", "", "| record | parameter | value |", "| --- | --- | --- |"]
+    lines += ["### The ideal profile (`bench.profile: ideal`)", "", "| record | parameter | value |",
+              "| --- | --- | --- |"]
     lines += [f"| {m} | `{k}` | {v:.6g} |" if isinstance(v, float) else f"| {m} | `{k}` | {v} |"
               for m, overrides in ideal for k, v in overrides.items()]
     lines.append("")

@@ -49,12 +49,13 @@ class CameraParams:
     reference_top_y_px: float = param(40.0, "px", "row of the upper fiducial")
     optical_blur_px: float = param(1.3, "px", "edge ramp width from defocus and lens blur")
     exposure_s: float = param(1 / 60, "s", "exposure time: a 30 fps camera indoors exposes 1/60 s (motion blur)")
-    read_noise_dn: float = param(1.8, "DN", "read plus shot noise std of a well-lit 8-bit industrial sensor "
-                                 "(~40 e⁻/DN at mid-grey: √(128·40)/40 ≈ 1.8 DN)")
+    read_noise_dn: float = param(1.7, "DN", "read plus shot noise std of a well-lit 8-bit industrial sensor "
+                                 "(~45 e⁻/DN at mid-grey: √(128·45)/45 ≈ 1.7 DN)")
     flicker: float = param(0.02, "1", "amplitude of mains light flicker left after a 1/60 s exposure (LED drivers "
-                           "2–5 % at 100/120 Hz)")
-    flicker_hz: float = param(10.0, "Hz", "100 Hz flicker aliased by 30 fps sampling: |100 − 3·30| = 10 Hz")
-    flicker_jitter: float = param(0.004, "1", "frame-to-frame illumination noise")
+                           "2–5 % at 120 Hz)")
+    flicker_hz: float = param(0.7, "Hz", "120 Hz (60 Hz mains) light sampled at 30 fps: the camera's clock against the "
+                              "mains' leaves a slow beat")
+    flicker_jitter: float = param(0.002, "1", "frame-to-frame illumination noise")
     focal_px: float = param(800.0, "px", "focal length in pixels of the cropped view (a 16 mm lens at ~300 mm)")
     distortion_k1: float = param(-0.08, "1", "radial distortion k1 (barrel): 0.3 % at the edge of the crop, a "
                                  "machine-vision lens's datasheet range")

@@ -304,6 +304,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{b['paired_diff_ci_mm'][1]:+.3f}] mm; wins {b['win_fraction']:.0%}")
         for name, s in m["sequence"].items():
             print(f"evaluate:   sequence {name:7s} {s['rmse_mm']:.3f} mm along, {s['final_error_rms_mm']:.3f} mm final")
+        if m["specimen_transfer"]:
+            t = m["specimen_transfer"]
+            print(f"evaluate: specimen transfer (its twin, specimen {t['specimen']}): ensemble {t['rmse_mm']:.3f} mm "
+                  f"[{t['rmse_ci_mm'][0]:.3f}, {t['rmse_ci_mm'][1]:.3f}], floor ratio {t['floor_ratio']:.2f}; "
+                  + ", ".join(f"{k} {b['rmse_mm']:.3f}" for k, b in t["baselines"].items()))
         print(f"evaluate: verdict per seed {m['verdict_by_seed']}; time {m['timings_s']}")
         if m["gate_passed"]:
             print(f"evaluate: gate passed: version {m['evaluated_version']} is @{params.evaluate.promote_alias}")
