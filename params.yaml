@@ -42,9 +42,12 @@ denoise:                    # τ-fit of every transition: d(t) = Df + (Di − Df
   min_r2: 0.9
   tau_bounds_s: [0.1, 200]
   max_delay_s: 5.0          # fitted dead time before the response starts (0: the paper's pure exponential)
+  max_tau_rel_se: 0.3       # τ's standard error above 30 % of τ: the segment saw too little of the exponential and its
+                            #   asymptote is an extrapolation (rejected: "tau not identified")
   max_rejected_fraction: 0.2  # the stage fails when more transitions than this are rejected. Measured on the default
-                            #   realistic nylon bench: 10.6 %, nearly all 0.4 W reversals that stay inside the ≈1 W
-                            #   hysteresis band (they barely move, or keep creeping the old way: not exponential)
+                            #   realistic nylon bench: 12.1 % (40 of 330), nearly all 0.4 W reversals that stay inside
+                            #   the ≈1 W hysteresis band (they barely move, or keep creeping the old way: not
+                            #   exponential), and 5 short dwells whose τ is not identified
   grid_size: 40             # log-spaced τ candidates of the exact grid stage (then polished by least squares)
   delay_grid_size: 11       # dead-time candidates of the grid stage
 
@@ -135,7 +138,8 @@ materials:                  # what differs per material; merged onto the section
       max_delay_s: 3.0
       # inside the ≈20 K hysteresis many moves do not move the wire at all (rejected as flat): that is the
       # material, not a failed fit, so more rejections are expected than for nylon
-      max_rejected_fraction: 0.3   # measured: 18.5 % on the default protocol (45 of 61 rejections flat)
+      max_rejected_fraction: 0.35  # measured on the default realistic bench: 29.4 % (97 of 330: 42 flat, 22 reversed
+                                   #   inside the band, 11 not monotone, 10 poor fit, 8 τ not identified, 4 τ at a bound)
     evaluate:
       precondition_s: 20
     # the fine-tuned nitinol controller does not pass its evaluation gate on the default bench (the branch-aware

@@ -163,6 +163,7 @@ class DenoiseSection(_Section):
     min_r2: float = Field(0.9, ge=0, le=1)
     tau_bounds_s: tuple[float, float] = (0.1, 200.0)
     max_delay_s: float = Field(5.0, ge=0)
+    max_tau_rel_se: float = Field(0.3, gt=0)  # τ's standard error above this fraction of τ: not identified
     max_rejected_fraction: float = Field(0.1, ge=0, le=1)
     grid_size: int = Field(40, ge=2, le=1000)        # log-spaced τ candidates of the exact grid stage of the fit
     delay_grid_size: int = Field(11, ge=1, le=1000)  # dead-time candidates (one when max_delay_s is 0)

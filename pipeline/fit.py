@@ -31,11 +31,13 @@ REJECT_REVERSED = "reversed"
 REJECT_NOT_MONOTONE = "not monotone enough"
 REJECT_TAU_BOUND = "tau at a bound"
 REJECT_POOR_FIT = "poor fit"
+REJECT_UNIDENTIFIED = "tau not identified"
 
 #: The denoise stage's table (``segments.parquet``): one row per transition, its fit, status and rejection reason.
 SEGMENT_COLUMNS = ("session", "dwell_s", "index", "t0_s", "duration_s", "p_before_w", "p_from_w", "p_to_w",
                    "direction", "prev_direction", "di_mm", "df_mm", "tau_s", "tau_se_s", "delay_s", "rmse_mm", "r2",
-                   "n_points", "monotonicity", "status", "reason")
+                   "n_points", "monotonicity", "status", "reason", "r_start_ohm", "r_prev_start_ohm", "r_rest_ohm",
+                   "history_w", "history_s")
 
 
 def exponential(t: np.ndarray, di: float, df: float, tau: float, delay: float = 0.0) -> np.ndarray:
@@ -211,6 +213,11 @@ def fit_segments(segments: list[Segment], settings: DenoiseSection) -> list[FitR
             res.status, res.reason = "rejected", f"{REJECT_NOT_MONOTONE} ({res.monotonicity:.2f})"
         elif res.tau <= settings.tau_bounds_s[0] * 1.01 or res.tau >= settings.tau_bounds_s[1] * 0.99:
             res.status, res.reason = "rejected", f"{REJECT_TAU_BOUND} (τ = {res.tau:.3g} s)"
+        elif res.tau_se > settings.max_tau_rel_se * res.tau:
+            # a segment that covers a small fraction of τ fits a near-straight line: its asymptote Df is an
+            # extrapolation (measured: −4.1 mm for a move that ended at +0.2 mm) and would poison the envelope
+            res.status = "rejected"
+            res.reason = f"{REJECT_UNIDENTIFIED} (τ = {res.tau:.3g} ± {res.tau_se:.2g} s)"
         elif res.r2 < settings.min_r2:
             res.status, res.reason = "rejected", f"{REJECT_POOR_FIT} (R² = {res.r2:.3f} < {settings.min_r2})"
     return results

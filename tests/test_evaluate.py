@@ -168,6 +168,12 @@ def test_camera_path_agrees_with_the_bench_and_its_error_model_is_small(tiny_par
     real = identify_camera_error(real_actuator, real_camera, settings, [0.0, 4.0, 2.0, 0.0], seed=2)
     assert real.scale == pytest.approx(1 / real_camera.ruler_magnification - 1, abs=0.003)
     assert 0.002 < real.sigma_mm < 0.03
+    # from a state far from rest (4 W held: ≈5 mm up), the rest still and the run are two takes: tracked throughout
+    far = precondition(real_actuator, Target("far", "validation", 0, 0.0, 4.0, 3.0, 10.0), 2, 20.0, 1 / 30, seeds)
+    far_direct = run_power(real_actuator, real_camera, far, 3.0, 10.0, times, run_seeds, "direct", settings)
+    far_camera = run_power(real_actuator, real_camera, far, 3.0, 10.0, times, run_seeds, "camera", settings)
+    assert far_direct[:, 0].min() > 3.0 and np.isfinite(far_camera).all()
+    assert np.abs(far_camera - far_direct).max() < 0.15  # mm: the ruler's 1 %, the load's swing, the sensor noise
     noisy = CameraErrorModel(0.01, 0.005, 0.5).measure(np.linspace(0, 4, 20000), np.random.default_rng(0))
     resid = noisy - 1.01 * np.linspace(0, 4, 20000)
     assert np.std(resid) == pytest.approx(0.005, rel=0.05)

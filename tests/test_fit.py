@@ -14,6 +14,7 @@ from pipeline.fit import (
     REJECT_NOT_MONOTONE,
     REJECT_REVERSED,
     REJECT_TAU_BOUND,
+    REJECT_UNIDENTIFIED,
     Segment,
     exponential,
     fit_segments,
@@ -105,3 +106,14 @@ def test_split_transitions_cuts_at_power_changes() -> None:
     assert [(s.p_from, s.p_to) for s in segments] == [(0.0, 2.0), (2.0, 1.0)]
     assert segments[0].t0_s == pytest.approx(10.0) and segments[0].t[0] == 0.0 and len(segments[0].t) == 100
     assert split_transitions(t, np.ones_like(t), np.zeros_like(t), "s") == []
+
+
+def test_a_segment_that_sees_little_of_its_exponential_is_not_identified() -> None:
+    """τ = 120 s seen for 20 s is a near-straight line: its asymptote is an extrapolation, not a measurement."""
+    rng = np.random.default_rng(5)
+    short = synthetic(1.2, -3.0, 120.0, 20.0, rng, noise=0.03, p_from=1.2, p_to=0.0)
+    long = synthetic(1.2, 0.2, 12.0, 40.0, rng, noise=0.03, p_from=1.2, p_to=0.0)
+    bad, good = fit_segments([short, long], DenoiseSection())
+    assert bad.status == "rejected" and bad.reason.startswith(REJECT_UNIDENTIFIED)
+    assert bad.tau_se > 0.3 * bad.tau
+    assert good.status == "ok" and good.tau_se < 0.1 * good.tau

@@ -214,20 +214,31 @@ def noise_bank(cam: CameraParams, rng: np.random.Generator, size: int = 61) -> t
     return np.clip(np.rint(noise), 0, 255).astype(np.uint8), np.clip(np.rint(-noise), 0, 255).astype(np.uint8)
 
 
+def marker_speed(marker_y_px: np.ndarray, marker_dx_px: np.ndarray, fps: float) -> np.ndarray:
+    """The marker's speed (px/s) at every frame of one continuous take, for the motion blur of its exposure."""
+    if len(marker_y_px) < 2:
+        return np.zeros(len(marker_y_px))
+    return np.hypot(np.gradient(marker_y_px), np.gradient(marker_dx_px)) * fps
+
+
 def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.random.Generator,
                 progress: Callable[[int], None] | None = None,
-                bank: tuple[np.ndarray, np.ndarray] | None = None, marker_dx_px: np.ndarray | None = None) -> VideoInfo:
+                bank: tuple[np.ndarray, np.ndarray] | None = None, marker_dx_px: np.ndarray | None = None,
+                speed_px_s: np.ndarray | None = None) -> VideoInfo:
     """Render and encode one frame per entry of ``marker_y_px`` (pinhole rows; ``marker_dx_px`` the load's
     sideways offsets); ``progress(n)`` is told every 1000 frames.
 
     ``bank`` reuses noise fields from :func:`noise_bank` across many short videos (drawing them costs more than
-    rendering a short clip); by default each video draws its own.
+    rendering a short clip); by default each video draws its own. ``speed_px_s`` (the marker's speed per frame,
+    for the motion blur) defaults to :func:`marker_speed` of the positions; pass it when the frames are not one
+    continuous take (a still taken long before, then a run).
     """
     n = len(marker_y_px)
     dx = np.zeros(n) if marker_dx_px is None else np.asarray(marker_dx_px, float)
     sway = float(np.max(np.abs(dx))) if n else 0.0
     renderer = SceneRenderer(cam, rng, float(np.min(marker_y_px)) if n else cam.rest_y_px, sway)
-    speed = np.hypot(np.gradient(marker_y_px), np.gradient(dx)) * cam.fps if n > 1 else np.zeros(n)
+    speed = marker_speed(np.asarray(marker_y_px, float), dx, cam.fps) if speed_px_s is None \
+        else np.asarray(speed_px_s, float)
     t = np.arange(n) / cam.fps
     gain = 1.0 + cam.flicker * np.sin(2 * np.pi * cam.flicker_hz * t + rng.uniform(0, 2 * np.pi)) \
         + cam.flicker_jitter * rng.standard_normal(n)

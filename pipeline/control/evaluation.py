@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from pipeline.bench.camera import CameraParams, noise_bank, write_video
+from pipeline.bench.camera import CameraParams, marker_speed, noise_bank, write_video
 from pipeline.bench.load import LoadParams, load_motion
 from pipeline.bench.material import Material
 from pipeline.bench.protocols import Schedule
@@ -124,9 +124,13 @@ def camera_track(camera: CameraParams, rest_mm: float, displacement_mm: np.ndarr
     y = np.concatenate([[rest_mm], displacement_mm + (motion.y_mm if motion is not None else 0.0)])
     dx = np.concatenate([[0.0], motion.x_mm]) * camera.px_per_mm if motion is not None else None
     x0, y0 = camera.apparent_marker_px(0.0, y[0])
+    rows_px = camera.marker_y_px(y)
+    # the rest still and the run are two takes: the jump between them is no motion and blurs neither
+    sideways = dx if dx is not None else np.zeros(len(y))
+    speed = np.concatenate([[0.0], marker_speed(rows_px[1:], sideways[1:], camera.fps)])
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "run.mp4"
-        write_video(path, camera, camera.marker_y_px(y), rng, bank=_bank(camera), marker_dx_px=dx)
+        write_video(path, camera, rows_px, rng, bank=_bank(camera), marker_dx_px=dx, speed_px_s=speed)
         cap = cv2.VideoCapture(str(path))
         ys = []
         ok, frame = cap.read()

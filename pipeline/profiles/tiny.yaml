@@ -4,7 +4,7 @@ acquire:
   dwells_s: [15, 25]
   precondition_s: 15
 denoise:
-  max_rejected_fraction: 0.15  # the realistic bench rejects a small reversal now and then (2 of 40 measured)
+  max_rejected_fraction: 0.15  # measured 4 of 40: two small reversals, two 15 s dwells whose τ is not identified
 characterize:
   training: {amplitudes_w: [2, 6], step_s: 20}
   cycle: {max_w: 6.0, step_w: 1.5, dwell_s: 20, cycles: 1}
