@@ -28,7 +28,13 @@ run: $(STAMP)
 	@echo "  $(BIN)/dvc metrics show                                   # the headline numbers per material"
 	@echo "  $(BIN)/dvc plots show                                     # the figures, in dvc_plots/index.html"
 	@echo "  $(BIN)/mlflow ui --backend-store-uri sqlite:///mlflow.db  # runs and registry: http://127.0.0.1:5000"
-	@echo "  $(BIN)/python models/deployed/nylon/runner.py --driver dry-run --targets 3.0:30,1.0:40"
+	@for m in nylon nitinol; do \
+	    if [ -f models/deployed/$$m/runner.py ]; then \
+	        echo "  $(BIN)/python models/deployed/$$m/runner.py --driver dry-run --targets MM:S,MM:S   # $$m (deploy printed an example above)"; \
+	    else \
+	        echo "  $$m: not deployed, the evaluation gate refused it (see models/deployed/$$m/bundle.json)"; \
+	    fi; \
+	done
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 --dist loadgroup
