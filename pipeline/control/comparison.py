@@ -29,7 +29,6 @@ from pipeline.control.evaluation import (
 )
 from pipeline.control.statistics import (
     GateSettings,
-    Interval,
     best_fraction,
     gate_failures,
     paired_difference_ci,
@@ -158,10 +157,6 @@ def evaluate_target(job: TargetJob) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------------- scoring
-
-def _interval(ci: Interval, digits: int = 5) -> dict:
-    return {"value": round(ci.value, digits), "ci": ci.as_list(digits)}
-
 
 def score(results: list[dict], cfg: EvaluateSection) -> dict:
     """The evaluation's statistics over ``results`` (one dict per target): every controller's RMSE with its CI, the

@@ -32,6 +32,8 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import brentq, minimize
 
+from pipeline.hysteresis import play_step
+
 #: (power W, duration s): a piecewise-constant power history, oldest first
 History = Sequence[tuple[float, float]]
 
@@ -75,14 +77,8 @@ def _plays(theta: np.ndarray, radii: Sequence[float], start: Sequence[float]) ->
     out = np.empty((len(theta), len(radii)))
     states = list(start)
     for k, value in enumerate(theta.tolist()):
-        for j, r in enumerate(radii):
-            z = states[j]
-            if z < value - r:
-                z = value - r
-            elif z > value + r:
-                z = value + r
-            states[j] = z
-            out[k, j] = z
+        play_step(states, radii, value)
+        out[k] = states
     return out, states
 
 

@@ -49,17 +49,6 @@ def fig5c_runs(runs: pd.DataFrame, names: Sequence[str], powers: dict[str, float
     return fig
 
 
-def error_per_target(done: pd.DataFrame, controllers: Sequence[str]) -> Figure:
-    fig = new_figure(9, 3.4)
-    ax = fig.subplots()
-    for c, marker in zip(controllers, ("o", "s", "^", "v", "D", "x")):
-        ax.plot(done.index, done[f"{c}_rmse_mm"], marker, ms=4, label=c)
-    ax.set(xlabel="target", ylabel="RMSE vs desired (mm)", yscale="log", title="error per target")
-    ax.legend()
-    fig.tight_layout()
-    return fig
-
-
 def forest(metrics: dict) -> Figure:
     """Paired differences (controller − ensemble) with their confidence intervals: right of zero, the ensemble is
     better; the gate wants the must-beat baselines' intervals entirely right of zero."""

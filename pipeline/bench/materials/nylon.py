@@ -29,6 +29,7 @@ import numpy as np
 from pipeline.bench.load import LoadParams
 from pipeline.bench.params import documented, param
 from pipeline.bench.thermal import AgeingParams, ThermalParams, VariabilityParams
+from pipeline.hysteresis import play_step
 
 THERMAL, _THERMAL_SOURCES = documented(
     ThermalParams, "thermal",
@@ -141,16 +142,8 @@ def play_update(states: list[float], radii: list[float], value: float) -> float:
     """Advance play operators in place to ``value``; returns their mean (the hysteretic temperature)."""
     if not radii:
         return value
-    total = 0.0
-    for j, r in enumerate(radii):
-        z = states[j]
-        if z < value - r:
-            z = value - r
-        elif z > value + r:
-            z = value + r
-        states[j] = z
-        total += z
-    return total / len(radii)
+    play_step(states, radii, value)
+    return sum(states) / len(radii)
 
 
 def resistance_ohm(p: ElectricalParams, temperature_c: float, contraction: float) -> float:
