@@ -171,6 +171,13 @@ def test_targets_outside_the_envelope_are_refused_unless_allowed(runner, bundle)
         runner.make_plan(bundle, [runner.Setpoint(hi + 5.0, 30.0)])
     steps = runner.make_plan(bundle, [runner.Setpoint(hi + 5.0, 30.0)], allow_extrapolation=True, force=True)
     assert any("outside the trained range" in n for n in steps[0].notes)
+    # the planner's range is the trained one widened by the margin (a share of the stroke): known edges
+    lo, hi = bundle.envelope["displacement_mm"]
+    margin = bundle.manifest.get("envelope_margin", 0.02) * (hi - lo)
+    assert bundle.within_envelope(hi + 0.99 * margin) and not bundle.within_envelope(hi + 1.01 * margin)
+    assert bundle.within_envelope(lo - 0.99 * margin) and not bundle.within_envelope(lo - 1.01 * margin)
+    edge = runner.make_plan(bundle, [runner.Setpoint(hi + 1.01 * margin, 30.0)], strict=False)[0]
+    assert any("outside the trained range" in r for r in edge.refusals)
 
 
 def test_a_plan_the_members_disagree_on_is_refused_unless_forced(runner, bundle) -> None:

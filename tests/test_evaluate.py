@@ -221,6 +221,10 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
     assert verdict["gate_passed"] is False and verdict["gate_failures"] == metrics["gate_failures"]
     table = pd.read_parquet(evaluated_copy / "data/processed/nylon/evaluate/targets.parquet")
     assert len(table) == 6 and {"ensemble_error_mm", "oracle_power_w", "gp_refused", "move_mm"} <= set(table.columns)
+    # a target outside the trained range is counted, and every deployable controller's plan refuses it
+    assert metrics["outside_envelope_targets"] == int(table.outside_envelope.sum())
+    outside = table[table.outside_envelope]
+    assert all(outside[f"{c}_refused"].all() for c in ("ensemble", "static", "branch", "gp", "model"))
     runs = pd.read_parquet(evaluated_copy / "data/processed/nylon/evaluate/runs.parquet")
     assert set(runs.controller) == {"ensemble", "static", "branch", "gp", "model", "oracle"}
     assert set(runs.run) == set(range(5))

@@ -109,7 +109,9 @@ def evaluate_target(job: TargetJob) -> dict:
                            "previous_move": target.previous_move, "di_mm": di,
                            "true_di_mm": float(np.mean(pre.start_mm)), "df_mm": target.df_mm,
                            "duration_s": target.duration_s, "direction": "heating" if target.df_mm > di else "cooling",
-                           "move_mm": abs(target.df_mm - di)}
+                           "move_mm": abs(target.df_mm - di),
+                           "outside_envelope": not (job.bundle.within_envelope(di)
+                                                    and job.bundle.within_envelope(target.df_mm))}
     started = time.perf_counter()
     desired = None
     for name, model in models.items():
@@ -127,7 +129,7 @@ def evaluate_target(job: TargetJob) -> dict:
             out["member_powers_w"] = job.bundle.ensemble.predict_members(desired[None])[0]
             out["ensemble_std_w"] = step.power_std_w
     assert desired is not None
-    out["times_s"], out["desired_mm"], out["tau_s"] = desired[:, 0], desired[:, 1], float("nan")
+    out["times_s"], out["desired_mm"] = desired[:, 0], desired[:, 1]
     out["controllers_s"] = time.perf_counter() - started
 
     started = time.perf_counter()

@@ -117,6 +117,13 @@ class Bundle:
     def points(self) -> int:
         return int(self.envelope["points"])
 
+    def within_envelope(self, displacement_mm: float) -> bool:
+        """Whether a displacement lies in the trained range, widened by the manifest's ``envelope_margin`` (a share
+        of the stroke): what the planner accepts as a start or a target."""
+        lo, hi = self.envelope["displacement_mm"]
+        margin = self.manifest.get("envelope_margin", 0.02) * (hi - lo)
+        return lo - margin <= displacement_mm <= hi + margin
+
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
@@ -248,7 +255,6 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
     env = bundle.envelope
     model = power_model if power_model is not None else EnsemblePower(bundle.ensemble)
     lo, hi = env["displacement_mm"]
-    margin = bundle.manifest.get("envelope_margin", 0.02) * (hi - lo)
     dwell_lo, dwell_hi = env["duration_s"]
     max_std = bundle.manifest["max_std_w"] if max_std_w is None else max_std_w
     current = float(lo if start_mm is None else start_mm)
@@ -259,7 +265,7 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
         notes: list[str] = []
         refusals: list[str] = []
         for label, value in (("start", current), ("target", sp.displacement_mm)):
-            if not lo - margin <= value <= hi + margin:
+            if not bundle.within_envelope(value):
                 msg = f"move {k}: {label} {value:.3f} mm is outside the trained range {lo:.2f}–{hi:.2f} mm"
                 (notes if allow_extrapolation else refusals).append(msg)
         if sp.hold_s < dwell_lo - 1e-6:
