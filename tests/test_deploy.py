@@ -180,6 +180,29 @@ def test_targets_outside_the_envelope_are_refused_unless_allowed(runner, bundle)
     assert any("outside the trained range" in r for r in edge.refusals)
 
 
+def test_a_refused_move_leaves_the_power_before_it_in_the_history_of_the_next(runner, bundle) -> None:
+    class Recording:
+        name = "recording"
+
+        def __init__(self) -> None:
+            self.histories: list[tuple] = []
+
+        def power(self, request):  # each move asks 0.5 W more than the last
+            self.histories.append(request.history)
+            return 0.5 * request.index, 0.0
+
+    lo, hi = bundle.envelope["displacement_mm"]
+    short = bundle.envelope["duration_s"][0] / 2  # shorter than any trained move: refused
+    model = Recording()
+    steps = runner.make_plan(bundle, [runner.Setpoint(lo + 0.5 * (hi - lo), 30.0),
+                                      runner.Setpoint(lo + 0.7 * (hi - lo), short),
+                                      runner.Setpoint(lo + 0.3 * (hi - lo), 30.0)],
+                             power_model=model, history=((0.0, 60.0),), strict=False)
+    assert [bool(s.refusals) for s in steps] == [False, True, False]
+    # move 2 was refused, so move 1's 0.5 W stayed on through its hold, not the 1.0 W it would have asked for
+    assert model.histories[2] == ((0.0, 60.0), (0.5, 30.0), (0.5, short))
+
+
 def test_a_plan_the_members_disagree_on_is_refused_unless_forced(runner, bundle) -> None:
     sp = [runner.Setpoint(2.0, 30.0)]
     with pytest.raises(runner.RunnerError, match="exceeds --max-std-w"):

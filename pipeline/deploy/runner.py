@@ -287,7 +287,9 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
         problems += refusals
         steps.append(Step(k, current, sp.displacement_mm, sp.hold_s, move_s, previous, tau, delay, mean, std, power,
                           trajectory, notes, refusals))
-        applied.append((power, sp.hold_s))
+        # a refused move sends nothing: the power before it stays on (what a non-strict caller runs)
+        held = applied[-1][0] if applied else 0.0
+        applied.append((held if refusals else power, sp.hold_s))
         previous = "heating" if sp.displacement_mm > current else "cooling"
         current = sp.displacement_mm
     if problems and strict:
