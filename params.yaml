@@ -67,9 +67,10 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   learning_rate: 0.002      # Adam, with an exponential schedule:
   lr_decay_rate: 0.5        #   × 0.5 …
   lr_decay_epochs: 2000     #   … every 2000 epochs
-  l2_mean: 6.0e-4           # each member's L2 weight ~ N(mean, std²), redrawn while negative; the loss is in units
-  l2_std: 6.0e-4            #   of the targets' std. Chosen on nylon's validation set: RMSE 0.056/0.044/0.042/0.046/
-                            #   0.049/0.085 W at mean = std = 0.6/3/6/12/18/60 × 1e-4
+  l2_mean: 1.2e-3           # each member's L2 weight ~ N(mean, std²), redrawn while negative; the loss is in units
+  l2_std: 1.2e-3            #   of the targets' std. Chosen on nylon's inner validation set (never the held-out one):
+                            #   inner RMSE 0.1361/0.1211/0.1197/0.1266 W at mean = std = 2/6/12/24 × 1e-4
+                            #   (python benchmarks/l2_sweep.py, realistic bench)
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
   early_stopping: true      # each member keeps its weights from its best logged epoch on the inner validation set

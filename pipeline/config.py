@@ -200,8 +200,8 @@ class TrainSection(_Section):
     learning_rate: float = Field(0.002, gt=0, le=1)
     lr_decay_rate: float = Field(0.5, gt=0, le=1)
     lr_decay_epochs: int = Field(2000, ge=1)
-    l2_mean: float = Field(6e-4, ge=0)
-    l2_std: float = Field(6e-4, ge=0)
+    l2_mean: float = Field(1.2e-3, ge=0)
+    l2_std: float = Field(1.2e-3, ge=0)
     seed: int = Field(2024, ge=0)
     log_every: int = Field(100, ge=1)
     early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set

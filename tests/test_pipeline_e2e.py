@@ -163,7 +163,7 @@ def test_outputs_round_trip_through_a_dvc_remote(reproduced: Path, tmp_path: Pat
 def test_queued_sweep_logs_to_the_repository_store(reproduced: Path) -> None:
     import mlflow
 
-    queued = _dvc(reproduced, "exp", "run", "--queue", "-n", "l2-sweep", "-S", "train.l2_mean=0.0012")
+    queued = _dvc(reproduced, "exp", "run", "--queue", "-n", "l2-sweep", "-S", "train.l2_mean=0.0024")
     assert queued.returncode == 0, queued.stderr
     started = _dvc(reproduced, "queue", "start")
     assert started.returncode == 0, started.stderr
@@ -179,7 +179,7 @@ def test_queued_sweep_logs_to_the_repository_store(reproduced: Path) -> None:
     experiment = client.get_experiment_by_name("nylon")
     runs = client.search_runs([experiment.experiment_id], "tags.dvc_experiment = 'l2-sweep'")
     assert [r.data.tags["role"] for r in runs] == ["ensemble"]
-    assert float(runs[0].data.params["l2_mean"]) == pytest.approx(0.0012)
+    assert float(runs[0].data.params["l2_mean"]) == pytest.approx(0.0024)
     shown = _dvc(reproduced, "exp", "show", "--json")
     assert shown.returncode == 0 and "l2-sweep" in shown.stdout
     compared = _dvc(reproduced, "exp", "show", "--only-changed", "--md")
