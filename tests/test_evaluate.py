@@ -272,3 +272,31 @@ def test_baselines_are_fitted_on_exactly_the_data_the_model_had(evaluated_copy: 
     assert sorted(model_data(train, meta).sample_ids) == sorted(meta["data_ids"]) == sorted(train.sample_ids)
     quarter = {**meta, "data_ids": train.sample_ids[::4]}
     assert model_data(train, quarter).sample_ids == train.sample_ids[::4]
+
+
+@pytest.mark.parametrize("damage, message", [
+    ("segments", "segments.parquet: missing (run the denoise stage first)"),
+    ("data_ids", "none of its data_ids is in the training set (retrain)"),
+])
+def test_bad_inputs_are_refused_clearly_and_the_previous_evaluation_is_kept(
+        evaluated_copy: Path, tiny_params_dict: dict, capsys: pytest.CaptureFixture[str], damage: str,
+        message: str) -> None:
+    import yaml
+    from conftest import cli
+
+    from pipeline.stages.evaluate import main
+
+    (evaluated_copy / "params.yaml").write_text(yaml.safe_dump(tiny_params_dict, sort_keys=False))
+    previous = evaluated_copy / "metrics/nylon/evaluate.json"
+    previous.parent.mkdir(parents=True, exist_ok=True)
+    previous.write_text('{"rmse_mm": 0.123}\n')  # the last good evaluation
+    if damage == "segments":
+        (evaluated_copy / "data/processed/nylon/denoise/segments.parquet").unlink()
+    else:
+        meta = evaluated_copy / "models/nylon/metadata.json"
+        meta.write_text(json.dumps({**json.loads(meta.read_text()), "data_ids": ["nowhere/0"]}))
+    assert main(cli(evaluated_copy)) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert previous.read_text() == '{"rmse_mm": 0.123}\n'
+    assert not (evaluated_copy / "data/processed/nylon/evaluate").exists()
