@@ -48,6 +48,7 @@ denoise:                    # τ-fit of every transition: d(t) = Df + (Di − Df
                             #   realistic nylon bench: 12.1 % (40 of 330), nearly all 0.4 W reversals that stay inside
                             #   the ≈1 W hysteresis band (they barely move, or keep creeping the old way: not
                             #   exponential), and 5 short dwells whose τ is not identified
+  history_moves: 3          # the holds before each transition (power, duration), recorded for state-aware inputs
   grid_size: 40             # log-spaced τ candidates of the exact grid stage (then polished by least squares)
   delay_grid_size: 11       # dead-time candidates of the grid stage
 
@@ -70,7 +71,12 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   l2_mean: 1.2e-3           # each member's L2 weight ~ N(mean, std²), redrawn while negative; the loss is in units
   l2_std: 1.2e-3            #   of the targets' std. Chosen on nylon's inner validation set (never the held-out one):
                             #   inner RMSE 0.1361/0.1211/0.1197/0.1266 W at mean = std = 2/6/12/24 × 1e-4
-                            #   (python benchmarks/l2_sweep.py, realistic bench)
+                            #   (python benchmarks/model_sweep.py --l2 …, realistic bench)
+  inputs: [paper]           # what the network is given, in this order (any of): paper (the 100 desired (t, d) points),
+                            #   compact (Di, Df, τ, dead time, duration), history (the powers and durations of the
+                            #   denoise.history_moves holds before the move), resistance (R/R_rest − 1 just before the
+                            #   command, and its change over the previous move: the runner reads it before each move)
+  loss: power               # power: the paper's W²; displacement: power errors weighted by (dD/dP)² (millimetres)
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
   early_stopping: true      # each member keeps its weights from its best logged epoch on the inner validation set

@@ -22,6 +22,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from pipeline.errors import PipelineError
+from pipeline.model.numpy_ensemble import INPUT_KINDS  # numpy only: the runner bundle's own list
 from pipeline.paths import PACKAGE_ROOT, PARAMS_FILE
 
 PROFILES_DIR = Path(__file__).parent / "profiles"
@@ -165,6 +166,7 @@ class DenoiseSection(_Section):
     max_delay_s: float = Field(5.0, ge=0)
     max_tau_rel_se: float = Field(0.3, gt=0)  # τ's standard error above this fraction of τ: not identified
     max_rejected_fraction: float = Field(0.1, ge=0, le=1)
+    history_moves: int = Field(3, ge=0, le=20)  # the earlier holds (power, duration) recorded with each transition
     grid_size: int = Field(40, ge=2, le=1000)        # log-spaced τ candidates of the exact grid stage of the fit
     delay_grid_size: int = Field(11, ge=1, le=1000)  # dead-time candidates (one when max_delay_s is 0)
 
@@ -204,12 +206,17 @@ class TrainSection(_Section):
     l2_std: float = Field(1.2e-3, ge=0)
     seed: int = Field(2024, ge=0)
     log_every: int = Field(100, ge=1)
+    inputs: list[str] = Field(default_factory=lambda: ["paper"], min_length=1)  # what the network is given
+    loss: Literal["power", "displacement"] = "power"  # displacement: power errors weighted by (dD/dP)²
     early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set
     deterministic: bool = True
     registry: RegistrySection = RegistrySection()
 
     @model_validator(mode="after")
     def _widths(self) -> TrainSection:
+        unknown = sorted(set(self.inputs) - set(INPUT_KINDS))
+        if unknown:
+            raise ValueError(f"inputs names {unknown}; the kinds are {list(INPUT_KINDS)}")
         for i, w in enumerate(self.widths):
             if w < 1:
                 raise ValueError(f"widths[{i}] = {w}: every hidden layer needs at least one unit")

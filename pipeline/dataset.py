@@ -17,12 +17,16 @@ Parquet schema of ``train.parquet`` / ``val.parquet`` (one row per transition):
 | ``target_power_w`` | float | the power that produced the trajectory (the network's target) |
 | ``fold`` | str | ``fit`` or ``inner`` (training rows: learned from, or the inner validation set that every model
   choice is made on), ``val`` (the held-out validation set, never used to choose anything) |
+| ``r_start_ohm``, ``r_prev_start_ohm``, ``r_rest_ohm`` | float | the resistance the supply read just before this
+  command, before the previous one, and at rest (it carries the temperature, the coil contact, nitinol's phase) |
+| ``history_w``, ``history_s`` | list<float> | the holds before this command, most recent first (power W, seconds) |
 | ``time_s`` | list<float64>[points] | from 0 to ``duration_s`` |
 | ``displacement_mm`` | list<float64>[points] | the denoised trajectory at those times |
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,7 +42,8 @@ from pipeline.fit import exponential
 from pipeline.io import read_checked_parquet
 
 CONTEXT_COLUMNS = ("sample_id", "session", "index", "dwell_s", "direction", "p_before_w", "p_from_w",
-                   "prev_direction", "di_mm", "df_mm", "tau_s", "delay_s", "duration_s", "target_power_w", "fold")
+                   "prev_direction", "di_mm", "df_mm", "tau_s", "delay_s", "duration_s", "target_power_w", "fold",
+                   "r_start_ohm", "r_prev_start_ohm", "r_rest_ohm", "history_w", "history_s")
 FOLDS = ("fit", "inner", "val")
 DATASET_COLUMNS = CONTEXT_COLUMNS + ("time_s", "displacement_mm")
 
@@ -67,6 +72,9 @@ def make_samples(segments: pd.DataFrame, points: int) -> pd.DataFrame:
                      "di_mm": float(seg.di_mm), "df_mm": float(seg.df_mm), "tau_s": float(seg.tau_s),
                      "delay_s": float(seg.delay_s),
                      "duration_s": float(seg.duration_s), "target_power_w": float(seg.p_to_w), "fold": "fit",
+                     "r_start_ohm": float(seg.r_start_ohm), "r_prev_start_ohm": float(seg.r_prev_start_ohm),
+                     "r_rest_ohm": float(seg.r_rest_ohm),
+                     "history_w": [float(v) for v in seg.history_w], "history_s": [float(v) for v in seg.history_s],
                      "time_s": t, "displacement_mm": d})
     return pd.DataFrame(rows, columns=list(DATASET_COLUMNS))
 
@@ -104,6 +112,17 @@ class Dataset:
     @property
     def sample_ids(self) -> list[str]:
         return self.context.sample_id.tolist()
+
+    @property
+    def history_moves(self) -> int:
+        """How many earlier holds each sample records (``history_w``)."""
+        return len(self.context.history_w.iloc[0]) if len(self) else 0
+
+    def matrix(self, inputs: Sequence[str] = ("paper",)) -> np.ndarray:
+        """(n, features): the chosen kinds of input (:func:`pipeline.model.numpy_ensemble.move_inputs`)."""
+        from pipeline.model.numpy_ensemble import move_inputs
+
+        return move_inputs(list(inputs), self.context, self.inputs)
 
 
 def read_dataset(path: str | Path) -> Dataset:

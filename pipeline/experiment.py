@@ -136,14 +136,13 @@ def publish(fitted: Fitted, members: Members, train: Dataset, val: Dataset, tau_
 
     Returns the registered version and the artifact as written."""
     import mlflow
-    from mlflow.models import infer_signature
 
-    from pipeline.model.pyfunc import EnsembleController, summary_frame, to_frame
+    from pipeline.model.pyfunc import EnsembleController, move_frame, signature
     from pipeline.plots import save
     from pipeline.plots import training as training_plots
 
     name = registry.model_name(paths.material)
-    env = training_envelope(train)
+    env = training_envelope(train, fitted.inputs)
     controller = ControllerArtifact(fitted.arrays, tau_model.to_dict(), env, {
         "material": paths.material, "members": len(members.l2), "l2": members.l2.tolist(),
         "bootstrap_seeds": members.bootstrap_seeds, "train_samples": int((train.context.fold == "fit").sum()),
@@ -164,11 +163,11 @@ def publish(fitted: Fitted, members: Members, train: Dataset, val: Dataset, tau_
         mlflow.log_metrics(fitted.metrics)
         mlflow.log_artifacts(str(plots), artifact_path="plots")
         mlflow.log_dict(env, "envelope.json")
-        example = to_frame(val.inputs[:2])
+        example = move_frame(val.context[:2])
         info = mlflow.pyfunc.log_model(
             name="controller", python_model=EnsembleController(),
             artifacts=ControllerArtifact.registered_paths(folder),
-            signature=infer_signature(example, summary_frame(fitted.members_val[:2])),
+            signature=signature(),
             input_example=example, code_paths=[str(Path(__file__).resolve().parent)],
             pip_requirements=["mlflow", "numpy", "pandas"], registered_model_name=name)
         version = str(info.registered_model_version)

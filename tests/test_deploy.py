@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from conftest import REPO, ws
 
@@ -106,11 +107,11 @@ def test_runner_forward_pass_matches_the_registered_pyfunc_model(runner, bundle,
     import mlflow.pyfunc
 
     from pipeline.dataset import read_dataset
-    from pipeline.model.pyfunc import to_frame
 
     val = read_dataset(tiny_trained / "data" / "processed" / "nylon" / "dataset" / "val.parquet")
     version = bundle.manifest["registered_version"]
-    registered = mlflow.pyfunc.load_model(f"models:/controller-nylon/{version}").predict(to_frame(val.inputs))
+    rows = pd.read_parquet(tiny_trained / "data" / "processed" / "nylon" / "dataset" / "val.parquet")
+    registered = mlflow.pyfunc.load_model(f"models:/controller-nylon/{version}").predict(rows)
     mean, std = bundle.ensemble.predict(val.inputs)
     np.testing.assert_allclose(mean, registered["power_w_mean"], atol=1e-5)
     np.testing.assert_allclose(std, registered["power_w_std"], atol=1e-5)

@@ -103,7 +103,7 @@ def test_numpy_forward_pass_equals_the_keras_model() -> None:
                    jit_compile=False)
     numpy_twin = NumpyEnsemble(export_arrays(stack))
     np.testing.assert_allclose(numpy_twin.predict_members(x), np.asarray(stack(x.astype("float32"))), atol=1e-5)
-    with pytest.raises(ValueError, match="expected 6"):
+    with pytest.raises(ValueError, match="takes 12 features per move, got 20"):
         numpy_twin.predict_members(np.zeros((2, 20)))
 
 

@@ -182,7 +182,7 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
 def test_the_warm_start_is_the_nylon_ensemble_in_nitinol_units(tiny_trained: Path) -> None:
     """Before any training, the transferred ensemble maps a nitinol trajectory exactly as nylon's maps the same
     trajectory in nylon units, with the power rescaled."""
-    from pipeline.model.numpy_ensemble import NumpyEnsemble
+    from pipeline.model.numpy_ensemble import NumpyEnsemble, feature_units
     from pipeline.model.transfer import MaterialScale, input_map, transfer_scaling
 
     with np.load(tiny_trained / "models/nylon/ensemble.npz") as data:
@@ -190,10 +190,12 @@ def test_the_warm_start_is_the_nylon_ensemble_in_nitinol_units(tiny_trained: Pat
     nylon_env = json.loads((tiny_trained / "models/nylon/envelope.json").read_text())
     src = MaterialScale.from_envelope(nylon_env)
     dst = MaterialScale((0.0, 4.0), 10.0, (0.06, 0.26))
-    warm = NumpyEnsemble(transfer_scaling(arrays, src, dst, 100))
+    units = feature_units(nylon_env["features"])
+    assert units[:4] == ["s", "mm", "s", "mm"]
+    warm = NumpyEnsemble(transfer_scaling(arrays, src, dst, units))
     rng = np.random.default_rng(0)
     x_nit = np.stack([np.tile(np.linspace(0, 8, 100), (5, 1)), rng.uniform(0, 4, (5, 100))], -1).reshape(5, -1)
-    a, b = input_map(src, dst, 100)
+    a, b = input_map(src, dst, units)
     p_nyl = NumpyEnsemble(arrays).predict_members(x_nit * a + b)
     expected = dst.power_w[0] + (p_nyl - src.power_w[0]) * (dst.power_w[1] - dst.power_w[0]) / (
         src.power_w[1] - src.power_w[0])

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from servers import mlflow_server, postgres_bin, postgres_cluster
 
@@ -24,7 +25,6 @@ def test_train_logs_and_registers_on_a_postgres_backed_server(tiny_pipeline: Pat
     import mlflow.pyfunc
 
     from pipeline.dataset import read_dataset
-    from pipeline.model.pyfunc import to_frame
 
     work = tmp_path / "work"
     shutil.copytree(tiny_pipeline, work)
@@ -51,7 +51,7 @@ def test_train_logs_and_registers_on_a_postgres_backed_server(tiny_pipeline: Pat
             mlflow.set_tracking_uri(old)
             mlflow.set_registry_uri(old)
         val = read_dataset(work / "data/processed/nylon/dataset/val.parquet")
-        served = model.predict(to_frame(val.inputs))
+        served = model.predict(pd.read_parquet(work / "data/processed/nylon/dataset/val.parquet"))
         from pipeline.model.numpy_ensemble import NumpyEnsemble
 
         mean, _ = NumpyEnsemble.load(work / "models/nylon/ensemble.npz").predict(val.inputs)

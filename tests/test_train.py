@@ -15,7 +15,6 @@ from conftest import cli, ws
 from pipeline.config import parse_params
 from pipeline.dataset import read_dataset
 from pipeline.model.numpy_ensemble import NumpyEnsemble
-from pipeline.model.pyfunc import to_frame
 from pipeline.stages.train import main as train_main
 
 DATASET = Path("data/processed/nylon/dataset")
@@ -66,7 +65,7 @@ def test_mlflow_parent_with_twenty_children_and_registered_candidate(tiny_traine
     assert str(version.version) == "1" and version.run_id == parent.info.run_id
     model = mlflow.pyfunc.load_model("models:/controller-nylon@candidate")
     val = read_dataset(tiny_trained / DATASET / "val.parquet")
-    served = model.predict(to_frame(val.inputs))
+    served = model.predict(pd.read_parquet(tiny_trained / DATASET / "val.parquet"))  # its rows, as they are
     mean, std = NumpyEnsemble.load(tiny_trained / "models/nylon/ensemble.npz").predict(val.inputs)
     np.testing.assert_allclose(served.power_w_mean, mean, atol=1e-9)
     np.testing.assert_allclose(served.power_w_std, std, atol=1e-9)

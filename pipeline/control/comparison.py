@@ -37,7 +37,7 @@ from pipeline.control.statistics import (
     target_error,
     win_fraction,
 )
-from pipeline.deploy.runner import Bundle, EnsemblePower, Setpoint, make_plan
+from pipeline.deploy.runner import Bundle, EnsemblePower, Resistance, Setpoint, make_plan
 
 DEPLOYABLE = ("ensemble", *BASELINES)
 ALL = (*DEPLOYABLE, "oracle")
@@ -81,10 +81,10 @@ class TargetJob:
     seed: int = 0
 
 
-def _plan(job: TargetJob, di: float, model: Any) -> Any:
+def _plan(job: TargetJob, di: float, model: Any, resistance: Resistance) -> Any:
     steps = make_plan(job.bundle, [Setpoint(job.target.df_mm, job.target.duration_s)], di, power_model=model,
                       history=job.target.history(job.cfg.precondition_s), previous=job.target.previous_move,
-                      strict=False)
+                      strict=False, resistance=resistance)
     return steps[0]
 
 
@@ -103,19 +103,23 @@ def evaluate_target(job: TargetJob) -> dict:
     measured = None if cfg.measure == "direct" else job.error_model
     pre = precondition(actuator, target, cfg.runs, cfg.precondition_s, dt, pre_seeds, measured, job.start_dose_j)
     di = float(np.mean(pre.measured_start_mm))
-    models = {"ensemble": EnsemblePower(job.bundle.ensemble), **job.controllers}
+    resistance = Resistance(*np.mean(pre.resistance_ohm, axis=0).tolist())  # one plan for the five runs, as for Di
+    ensemble = EnsemblePower(job.bundle.ensemble, job.bundle.envelope)
+    models = {"ensemble": ensemble, **job.controllers}
     out: dict[str, Any] = {"target": target.name, "kind": target.kind, "seed": target.seed,
                            "p_before_w": target.p_before_w, "p_from_w": target.p_from_w,
                            "previous_move": target.previous_move, "di_mm": di,
                            "true_di_mm": float(np.mean(pre.start_mm)), "df_mm": target.df_mm,
-                           "duration_s": target.duration_s, "direction": "heating" if target.df_mm > di else "cooling",
+                           "duration_s": target.duration_s, "r_start_ohm": resistance.start_ohm,
+                           "r_rest_ohm": resistance.rest_ohm,
+                           "direction": "heating" if target.df_mm > di else "cooling",
                            "move_mm": abs(target.df_mm - di),
                            "outside_envelope": not (job.bundle.within_envelope(di)
                                                     and job.bundle.within_envelope(target.df_mm))}
     started = time.perf_counter()
     desired = None
     for name, model in models.items():
-        step = _plan(job, di, model)
+        step = _plan(job, di, model, resistance)
         desired = step.trajectory if desired is None else desired
         refused = bool(step.refusals)
         power = target.p_from_w if refused else step.power_w  # refused: the runner sends nothing, the power stays
@@ -126,7 +130,7 @@ def evaluate_target(job: TargetJob) -> dict:
                     f"{name}_runs_mm": runs, f"{name}_error_mm": target_error(desired[:, 1], runs)})
         out.update({f"{name}_{k}": v for k, v in trajectory_metrics(desired[:, 1], runs).items()})
         if name == "ensemble":
-            out["member_powers_w"] = job.bundle.ensemble.predict_members(desired[None])[0]
+            out["member_powers_w"] = job.bundle.ensemble.predict_members(ensemble.features(step.request))[0]
             out["ensemble_std_w"] = step.power_std_w
     assert desired is not None
     out["times_s"], out["desired_mm"] = desired[:, 0], desired[:, 1]

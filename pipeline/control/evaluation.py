@@ -175,6 +175,23 @@ class Preconditioned:
     rest_mm: list[float]
     start_mm: list[float]  # true displacement relative to rest at the end of preconditioning, per run
     measured_start_mm: list[float]  # what the camera reads there
+    resistance_ohm: list[tuple[float, float, float]]  # what the supply reads per run: before the move, before the
+    #   previous command, at rest (the runner's Resistance)
+
+
+#: the supply's read-back: relative std of V and I per reading (the recorder's :class:`Instrument`), and how many
+#: readings (10 Hz, one second) the runner's median takes
+READ_NOISE, READINGS = 5e-4, 10
+
+
+def read_resistance(run: Any, t_end_s: float, rng: np.random.Generator) -> float:
+    """The supply's reading of the element's resistance over the second before ``t_end_s`` (median of noisy V/I; at
+    the run's first sample, the element as it was before any command)."""
+    sel = (run.t_s > t_end_s - 1.0) & (run.t_s <= t_end_s)
+    r = run.resistance_ohm[sel] if sel.any() else run.resistance_ohm[:1]
+    picks = r[np.linspace(0, len(r) - 1, READINGS).astype(int)]
+    noise = (1 + READ_NOISE * rng.standard_normal(READINGS)) / (1 + READ_NOISE * rng.standard_normal(READINGS))
+    return float(np.median(picks * noise))
 
 
 def precondition(actuator: Material, target: Target, runs: int, hold_s: float, dt: float,
@@ -182,10 +199,13 @@ def precondition(actuator: Material, target: Target, runs: int, hold_s: float, d
                  start_dose_j: float = 0.0) -> Preconditioned:
     """Bring the actuator ``runs`` times from rest (after ``start_dose_j`` of use: its age) to the target's
     documented start state; ``camera`` (the error model) gives each run's measured start (else the true one)."""
-    states, rest, start, measured = [], [], [], []
+    states, rest, start, measured, resistance = [], [], [], [], []
     for seed in seeds[:runs]:
         schedule = Schedule(np.array([target.p_before_w, target.p_from_w]), np.array([hold_s, target.duration_s]))
         run = simulate(actuator, schedule, dt, np.random.default_rng(child_seed(seed, 0)), start_dose_j=start_dose_j)
+        reads = np.random.default_rng(child_seed(seed, 2))
+        resistance.append((read_resistance(run, float(run.t_s[-1]), reads), read_resistance(run, hold_s, reads),
+                           read_resistance(run, float(run.t_s[0]), reads)))  # at rest: before the first command
         states.append(run.final_state)
         rest.append(float(run.displacement_mm[0]))
         true = float(run.displacement_mm[-1] - run.displacement_mm[0])
@@ -193,7 +213,7 @@ def precondition(actuator: Material, target: Target, runs: int, hold_s: float, d
         reading = camera.measure(np.full(15, true), np.random.default_rng(child_seed(seed, 1))).mean() \
             if camera is not None else true  # half a second of frames, averaged, as a user reads a still load
         measured.append(float(reading))
-    return Preconditioned(states, rest, start, measured)
+    return Preconditioned(states, rest, start, measured, resistance)
 
 
 def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float, duration_s: float,

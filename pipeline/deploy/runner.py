@@ -185,9 +185,20 @@ def read_targets_csv(path: str | Path) -> list[Setpoint]:
 # ----------------------------------------------------------------------------------------------- planning
 
 @dataclass(frozen=True)
+class Resistance:
+    """The element's resistance as the supply read it: just before this command, before the previous one, and at
+    rest (the session's first reading), in Ω."""
+
+    start_ohm: float
+    previous_ohm: float
+    rest_ohm: float
+
+
+@dataclass(frozen=True)
 class MoveRequest:
     """What a controller is asked for one move: where the actuator is (as measured or planned), where it should go,
-    over which trajectory, and the power history the runner has applied before it (oldest first, from rest)."""
+    over which trajectory, the power history the runner has applied before it (oldest first, from rest) and, when it
+    has been measured, the element's resistance just before the command."""
 
     index: int
     di_mm: float
@@ -197,6 +208,9 @@ class MoveRequest:
     previous: str  # the previous move's direction: heating, cooling or rest
     trajectory: np.ndarray = field(repr=False)  # (points, 2) time, displacement
     history: tuple[tuple[float, float], ...] = ()  # (power W, seconds)
+    tau_s: float = math.nan  # the planned trajectory's shape (the τ-model's)
+    delay_s: float = math.nan
+    resistance: Resistance | None = None
 
     @property
     def direction(self) -> str:
@@ -204,15 +218,38 @@ class MoveRequest:
 
 
 class EnsemblePower:
-    """The deployed ensemble as a power model: the members' mean power for the planned trajectory, and their std."""
+    """The deployed ensemble as a power model: the members' mean power for the planned move, and their std.
+
+    It builds exactly the inputs the controller was trained on (the envelope's ``inputs``) with the function the
+    dataset uses (``move_inputs``). Where the resistance has not been measured (planning ahead, a dry run) it plans
+    with the training data's typical one; the executor asks again with the measured value before each move.
+    """
 
     name = "ensemble"
 
-    def __init__(self, ensemble: Any) -> None:
+    def __init__(self, ensemble: Any, envelope: dict | None = None) -> None:
+        env = envelope or {}
         self.ensemble = ensemble
+        self.inputs = list(env.get("inputs", ["paper"]))
+        self.depth = int(env.get("history_moves", 0))
+        typical = env.get("resistance", {})
+        rise, change = float(typical.get("rise_median", 0.0)), float(typical.get("change_median", 0.0))
+        self.typical = Resistance(1.0 + rise, 1.0 + rise - change, 1.0)
+
+    @property
+    def needs_resistance(self) -> bool:
+        return "resistance" in self.inputs
+
+    def features(self, request: MoveRequest) -> np.ndarray:
+        powers, seconds = _ne.recent_holds(request.history, self.depth)
+        r = request.resistance or self.typical
+        move = {"di_mm": request.di_mm, "df_mm": request.df_mm, "tau_s": request.tau_s, "delay_s": request.delay_s,
+                "duration_s": request.move_s, "history_w": [powers], "history_s": [seconds],
+                "r_start_ohm": r.start_ohm, "r_prev_start_ohm": r.previous_ohm, "r_rest_ohm": r.rest_ohm}
+        return _ne.move_inputs(self.inputs, move, request.trajectory[None])
 
     def power(self, request: MoveRequest) -> tuple[float, float]:
-        mean, std = self.ensemble.predict(request.trajectory[None])
+        mean, std = self.ensemble.predict(self.features(request))
         return float(mean[0]), float(std[0])
 
 
@@ -232,6 +269,8 @@ class Step:
     trajectory: np.ndarray = field(repr=False)
     notes: list[str] = field(default_factory=list)
     refusals: list[str] = field(default_factory=list)  # why this move would not be run (strict plans raise)
+    request: MoveRequest | None = field(default=None, repr=False)  # what the controller was asked (re-asked with
+    #   the measured resistance just before the move, when the controller takes it)
 
     @property
     def direction(self) -> str:
@@ -245,15 +284,17 @@ class Step:
 def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None = None,
               max_std_w: float | None = None, allow_extrapolation: bool = False, force: bool = False,
               power_model: Any = None, history: tuple[tuple[float, float], ...] = (),
-              previous: str = "rest", strict: bool = True) -> list[Step]:
+              previous: str = "rest", strict: bool = True, resistance: Resistance | None = None) -> list[Step]:
     """Plan every transition with the τ-model and ask ``power_model`` (default: the bundle's ensemble) for each
     move's constant power; refuse (with every reason at once) what the controller was not trained for.
 
     ``history`` is the power applied before the first move (oldest first, from rest), extended by every planned move,
-    for controllers that replay it. With ``strict=False`` nothing is raised: each step lists its ``refusals``.
+    for controllers that replay it; ``resistance`` is what the supply read before the first move (later moves are
+    planned with the controller's typical value, and re-asked at execution). With ``strict=False`` nothing is
+    raised: each step lists its ``refusals``.
     """
     env = bundle.envelope
-    model = power_model if power_model is not None else EnsemblePower(bundle.ensemble)
+    model = power_model if power_model is not None else EnsemblePower(bundle.ensemble, env)
     lo, hi = env["displacement_mm"]
     dwell_lo, dwell_hi = env["duration_s"]
     max_std = bundle.manifest["max_std_w"] if max_std_w is None else max_std_w
@@ -275,7 +316,8 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
         move_s = float(min(sp.hold_s, dwell_hi))
         tau, delay = (float(v[0]) for v in _ne.tau_predict(bundle.tau, current, sp.displacement_mm, previous))
         trajectory = _ne.plan(current, sp.displacement_mm, move_s, bundle.points, tau, delay)
-        request = MoveRequest(k, current, sp.displacement_mm, move_s, sp.hold_s, previous, trajectory, tuple(applied))
+        request = MoveRequest(k, current, sp.displacement_mm, move_s, sp.hold_s, previous, trajectory, tuple(applied),
+                              tau, delay, resistance if k == 1 else None)
         mean, std = model.power(request)
         power = min(max(mean, 0.0), bundle.max_power_w)
         if power != mean:
@@ -286,7 +328,7 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
             (notes if force else refusals).append(msg)
         problems += refusals
         steps.append(Step(k, current, sp.displacement_mm, sp.hold_s, move_s, previous, tau, delay, mean, std, power,
-                          trajectory, notes, refusals))
+                          trajectory, notes, refusals, request))
         # a refused move sends nothing: the power before it stays on (what a non-strict caller runs)
         held = applied[-1][0] if applied else 0.0
         applied.append((held if refusals else power, sp.hold_s))
@@ -310,6 +352,12 @@ def format_plan(bundle: Bundle, steps: list[Step]) -> str:
                      f"{s.delay_s:>7.2f} {s.power_w:>8.3f} {s.power_std_w:>8.3f}")
         lines.extend(f"     note: {n}" for n in s.notes)
     lines.append(f"total {sum(s.hold_s for s in steps):.1f} s")
+    inputs = bundle.envelope.get("inputs", ["paper"])
+    lines.append(f"inputs: {', '.join(inputs)}")
+    if "resistance" in inputs:
+        lines.append("before every move the runner reads the element's resistance (V/I; a low-power probe when the "
+                     "output carries too little current) and asks the ensemble again; the powers above assume the "
+                     "training data's typical resistance")
     return "\n".join(lines)
 
 
@@ -367,6 +415,11 @@ class Driver:
 
     def measure(self) -> dict[str, float]:
         return {}
+
+    def read_resistance(self) -> float | None:
+        """The element's resistance now (Ω), probing at low power if the output carries too little current to
+        tell; None where the driver cannot measure (a dry run)."""
+        return None
 
     def regulate(self) -> None:
         """Called after every measurement (a software constant-power loop re-aims here)."""
@@ -450,6 +503,14 @@ class SimDriver(Driver):
     def measure(self) -> dict[str, float]:
         return dict(self.last)
 
+    def read_resistance(self) -> float | None:
+        """V/I of the bench's supply (its sense current keeps it readable at 0 W); one frame is simulated first when
+        nothing has run yet."""
+        if not self.last.get("current_a"):
+            self.wait(self.dt)
+        v, i = self.last.get("voltage_v", 0.0), self.last.get("current_a", 0.0)
+        return v / i if i > 0 else None
+
     def now(self) -> float:
         return self.t
 
@@ -482,6 +543,8 @@ class VisaDriver(Driver):
         self.max_v, self.max_i = float(limits.get("voltage_v", 30.0)), float(limits.get("current_a", 3.0))
         cp = profile.get("software_cp", {})
         self.probe_v = float(cp.get("probe_voltage_v", 0.2))
+        self.probe_w = float(cp.get("probe_power_w", 0.005))
+        self.probe_s = float(cp.get("probe_s", 0.05))
         self.min_current = float(cp.get("min_current_a", 0.005))
         self.resistance: float | None = None
         self.target_w = 0.0
@@ -569,6 +632,28 @@ class VisaDriver(Driver):
             self.resistance = v / i
         return {"voltage_v": v, "current_a": i, "power_w": v * i}
 
+    def read_resistance(self) -> float | None:
+        """V/I now; when the output carries less than ``min_current_a`` (off, or at 0 W), a probe: the probe voltage
+        (or, on a constant-power supply, ``software_cp.probe_power_w``) for ``software_cp.probe_s``, read, and the
+        previous setting restored. The probe dissipates milliwatts: it does not move the muscle."""
+        values = self.measure()
+        if values["current_a"] > self.min_current:
+            return values["voltage_v"] / values["current_a"]
+        if self.software_cp:
+            self._write(self.commands["set_voltage"].format(volts=self.probe_v))
+        else:
+            self._write(self.commands["set_power"].format(watts=self.probe_w))
+        self.sleep(self.probe_s)
+        values = self.measure()
+        if self.software_cp:
+            self._apply_software_cp()
+        else:
+            self._write(self.commands["set_power"].format(watts=self.target_w))
+        if values["current_a"] <= self.min_current:
+            self.log("error", f"resistance probe: {values['current_a']:.4g} A is below min_current_a")
+            return None
+        return values["voltage_v"] / values["current_a"]
+
     def regulate(self) -> None:
         """Software constant power: re-aim the voltage at the last measured resistance."""
         if self.software_cp:
@@ -608,17 +693,28 @@ def load_profile(path: str | Path) -> dict:
 
 # ----------------------------------------------------------------------------------------------- execution
 
-def execute(steps: list[Step], driver: Driver, log: RunLog, max_power_w: float, period_s: float = 0.1) -> None:
-    """Apply every step's power for its hold time, measuring every ``period_s``; the output ends off, always."""
+def execute(steps: list[Step], driver: Driver, log: RunLog, max_power_w: float, period_s: float = 0.1,
+            controller: EnsemblePower | None = None, max_std_w: float = math.inf) -> None:
+    """Apply every step's power for its hold time, measuring every ``period_s``; the output ends off, always.
+
+    A ``controller`` that takes the resistance is asked again just before each move, with the resistance the driver
+    reads then and the powers actually applied; a move it is then unsure of (std above ``max_std_w``) stops the run
+    (:class:`RunnerError`, output off).
+    """
     try:
         driver.open(log)
         driver.set_power(0.0)
         driver.output(True)
+        readings: list[float] = []
+        applied = list(steps[0].request.history) if steps and steps[0].request is not None else []
         for step in steps:
+            if controller is not None and controller.needs_resistance and step.request is not None:
+                reask(step, driver, controller, readings, tuple(applied), log, max_power_w, max_std_w)
             power = min(max(step.power_w, 0.0), max_power_w)  # the last line of defence, whatever the plan says
             log("step", f"move {step.index}: {step.di_mm:.3f} → {step.df_mm:.3f} mm", step=step.index,
                 power_set_w=power)
             driver.set_power(power)
+            applied.append((power, step.hold_s))
             end = driver.now() + step.hold_s
             while (left := end - driver.now()) > 1e-9:
                 driver.wait(min(period_s, left))
@@ -628,6 +724,28 @@ def execute(steps: list[Step], driver: Driver, log: RunLog, max_power_w: float, 
                 driver.regulate()
     finally:
         switch_off(driver, log)
+
+
+def reask(step: Step, driver: Driver, controller: EnsemblePower, readings: list[float],
+          applied: tuple[tuple[float, float], ...], log: RunLog, max_power_w: float, max_std_w: float) -> None:
+    """Update ``step``'s power from the resistance read now (the first reading of the session is the rest one)."""
+    assert step.request is not None
+    r = driver.read_resistance()
+    if r is None or not math.isfinite(r) or r <= 0:
+        log("resistance", f"move {step.index}: not measured; the planned {step.power_w:.4f} W stands", step=step.index)
+        return
+    readings.append(r)
+    rest, previous = readings[0], readings[-2] if len(readings) > 1 else r
+    request = MoveRequest(**{**step.request.__dict__, "resistance": Resistance(r, previous, rest),
+                             "history": applied})
+    mean, std = controller.power(request)
+    log("resistance", f"move {step.index}: R {r:.5g} Ω (rest {rest:.5g} Ω): {mean:.4f} ± {std:.4f} W "
+        f"(planned {step.power_w:.4f} W)", step=step.index)
+    if std > max_std_w:
+        raise RunnerError(f"move {step.index}: with the measured resistance the ensemble std is {std:.3f} W, above "
+                          f"--max-std-w {max_std_w:.3f} W (members disagree); stopped, output off")
+    step.request, step.power_mean_w, step.power_std_w = request, mean, std
+    step.power_w = min(max(mean, 0.0), max_power_w)
 
 
 def switch_off(driver: Driver, log: RunLog) -> None:
@@ -701,7 +819,10 @@ def main(argv: list[str] | None = None) -> int:
     log = RunLog(log_path, driver.now)
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        execute(steps, driver, log, bundle.max_power_w, args.period_s)
+        controller = EnsemblePower(bundle.ensemble, bundle.envelope)
+        max_std = math.inf if args.force else (bundle.manifest["max_std_w"] if args.max_std_w is None
+                                                else args.max_std_w)
+        execute(steps, driver, log, bundle.max_power_w, args.period_s, controller, max_std)
         if isinstance(driver, SimDriver):
             print(f"sim: final displacement {driver.last.get('displacement_mm', float('nan')):.3f} mm "
                   f"(target {steps[-1].df_mm:.3f} mm)")
@@ -709,6 +830,9 @@ def main(argv: list[str] | None = None) -> int:
     except WatchdogTripped as exc:
         print(f"runner: watchdog: {exc}; output switched off", file=sys.stderr)
         return 3
+    except RunnerError as exc:
+        print(f"runner: {exc}", file=sys.stderr)
+        return 2
     except (KeyboardInterrupt, Terminated):
         print("runner: interrupted; output switched off", file=sys.stderr)
         return 130

@@ -165,7 +165,7 @@ class _Monitor(keras.callbacks.Callback):
 
     def __init__(self, x: np.ndarray, y: np.ndarray, counts: np.ndarray, x_val: np.ndarray, y_val: np.ndarray,
                  log_every: int, on_log: Callable[[int, np.ndarray, np.ndarray], None] | None,
-                 inner: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                 inner: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
         super().__init__()
         self.x, self.y, self.counts, self.x_val, self.y_val = x, y, counts, x_val, y_val
         self.log_every, self.on_log, self.inner = log_every, on_log, inner
@@ -187,7 +187,7 @@ class _Monitor(keras.callbacks.Callback):
         self.history.val_rmse.append(val_rmse)
         if self.inner is not None:
             inner = np.asarray(self.model(self.inner[0], training=False))
-            inner_rmse = np.sqrt(((inner - self.inner[1][:, None]) ** 2).mean(axis=0))
+            inner_rmse = np.sqrt((self.inner[2][:, None] * (inner - self.inner[1][:, None]) ** 2).mean(axis=0))
             self.history.inner_rmse.append(inner_rmse)
             self._keep_best(inner_rmse, done)
         if self.on_log:
@@ -219,11 +219,12 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
                    y_val: np.ndarray, epochs: int, batch_size: int | None, learning_rate: float,
                    decay_rate: float, decay_epochs: int, log_every: int, seed: int, jit_compile: bool = True,
                    on_log: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
-                   inner: tuple[np.ndarray, np.ndarray] | None = None) -> History:
+                   inner: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None) -> History:
     """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes.
 
-    With ``inner`` (inputs, targets: the inner validation set), every member keeps the weights of the logged epoch
-    at which its inner error was lowest (early stopping, chosen per member, on data it did not train on).
+    With ``inner`` (inputs, targets, per-sample weights or None: the inner validation set), every member keeps the
+    weights of the logged epoch at which its (weighted) inner error was lowest (early stopping, chosen per member, on
+    data it did not train on).
 
     The squared error is measured in the model's own output unit (its ``to_watts`` scale, the training targets'
     std), so an L2 weight means the same for nylon's 0–4 W as for nitinol's 0.06–0.26 W: in watts, the penalty
@@ -245,7 +246,8 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     else:
         data = tf.data.Dataset.from_tensor_slices((x32, packed)).shuffle(n, seed=seed, reshuffle_each_iteration=True) \
             .batch(batch).repeat()
-    inner32 = (inner[0].astype("float32"), inner[1]) if inner is not None and len(inner[1]) else None
+    inner32 = (inner[0].astype("float32"), inner[1], np.ones(len(inner[1])) if inner[2] is None else inner[2]) \
+        if inner is not None and len(inner[1]) else None
     monitor = _Monitor(x32, y, counts, x_val.astype("float32"), y_val, log_every, on_log, inner32)
     model.fit(data, epochs=max(1, epochs // log_every), steps_per_epoch=log_every * steps_per_epoch, verbose=0,
               shuffle=False, callbacks=[monitor])

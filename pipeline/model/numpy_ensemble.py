@@ -57,11 +57,12 @@ class NumpyEnsemble:
         return self.kernels[0].shape[1]
 
     def predict_members(self, trajectories: np.ndarray) -> np.ndarray:
-        """(n, points, 2) or (n, 2·points) trajectories → (n, members) powers in W."""
+        """(n, features) inputs (:func:`move_inputs`; for the paper's input also (n, points, 2) trajectories) →
+        (n, members) powers in W."""
         x = np.asarray(trajectories, dtype=np.float64).reshape(len(trajectories), -1)
         if x.shape[1] != self.features:
-            raise ValueError(f"expected {self.features // 2} (time, displacement) points per trajectory, "
-                             f"got {x.shape[1] // 2}")
+            raise ValueError(f"the ensemble takes {self.features} features per move, got {x.shape[1]} (the paper's "
+                             f"input is {self.features // 2} (time, displacement) points)")
         h = (x - self.x_mean) / self.x_std
         h = np.einsum("bi,mio->mbo", h, self.kernels[0]) + self.biases[0]
         for kernel, bias in zip(self.kernels[1:], self.biases[1:]):
@@ -117,3 +118,111 @@ def is_finite_number(value: Any) -> bool:
         return math.isfinite(float(value))
     except (TypeError, ValueError):
         return False
+
+
+# ----------------------------------------------------------------------------------------------------- inputs
+
+#: the kinds of input a controller can take (``train.inputs``), in the order they are concatenated
+INPUT_KINDS = ("paper", "compact", "history", "resistance")
+#: what each kind reads from a move description (a dataset row, or what the runner knows before a command)
+INPUT_FIELDS = {"paper": ("time_s", "displacement_mm"), "compact": ("di_mm", "df_mm", "tau_s", "delay_s", "duration_s"),
+                "history": ("history_w", "history_s"), "resistance": ("r_start_ohm", "r_prev_start_ohm", "r_rest_ohm")}
+
+
+def input_names(inputs: list[str] | tuple[str, ...], points: int, history_moves: int) -> list[str]:
+    """The name of every feature, in order (what the bundle records and the transfer maps column by column)."""
+    names: list[str] = []
+    for kind in _kinds(inputs):
+        if kind == "paper":
+            names += [f"{c}_{i:03d}" for i in range(points) for c in ("t", "d")]
+        elif kind == "compact":
+            names += list(INPUT_FIELDS["compact"])
+        elif kind == "history":
+            names += [f"history_w_{k}" for k in range(history_moves)] + [f"history_s_{k}" for k in range(history_moves)]
+        else:
+            names += ["r_rise", "r_change"]
+    return names
+
+
+def feature_units(names: list[str]) -> list[str]:
+    """Each feature's unit kind: ``s`` (a time), ``mm`` (a displacement), ``W`` (a power) or ``1`` (dimensionless),
+    which says how a feature maps from one material to another."""
+    def unit(name: str) -> str:
+        if name.startswith(("t_", "history_s_")) or name in ("tau_s", "delay_s", "duration_s"):
+            return "s"
+        if name.startswith("d_") or name in ("di_mm", "df_mm"):
+            return "mm"
+        if name.startswith("history_w_"):
+            return "W"
+        return "1"
+
+    return [unit(n) for n in names]
+
+
+def _kinds(inputs: list[str] | tuple[str, ...]) -> list[str]:
+    unknown = sorted(set(inputs) - set(INPUT_KINDS))
+    if unknown or not inputs:
+        raise ValueError(f"inputs {list(inputs)}: expected some of {list(INPUT_KINDS)}")
+    return [k for k in INPUT_KINDS if k in inputs]
+
+
+def _column(moves: Any, key: str, n: int) -> np.ndarray:
+    try:
+        value = moves[key]
+    except KeyError:
+        raise ValueError(f"the move description lacks {key!r}") from None
+    return np.broadcast_to(np.asarray(value, dtype=float), (n,))
+
+
+def _ragged(moves: Any, key: str, n: int) -> np.ndarray:
+    """(n, k) from a column of equal-length lists (a dataset column) or an (n, k) array."""
+    try:
+        value = moves[key]
+    except KeyError:
+        raise ValueError(f"the move description lacks {key!r}") from None
+    rows = [np.asarray(v, dtype=float).ravel() for v in (value.tolist() if hasattr(value, "tolist") else value)]
+    if len({len(r) for r in rows}) > 1:
+        raise ValueError(f"{key}: every move needs the same number of entries")
+    return np.array(rows, dtype=float).reshape(n, -1)
+
+
+def move_inputs(inputs: list[str] | tuple[str, ...], moves: Any, trajectories: np.ndarray | None = None) -> np.ndarray:
+    """(n, features): the chosen kinds of input for ``n`` moves, the one definition training, the registered model
+    and the runner share.
+
+    ``moves`` maps field names (:data:`INPUT_FIELDS`, the dataset's own column names) to one value per move (a
+    DataFrame, or a dict of arrays); ``trajectories`` is the (n, points, 2) desired trajectory (``paper``).
+
+    - ``paper``: the 100 (time, displacement) points of the desired trajectory (the paper's input);
+    - ``compact``: its five numbers, start Di, target Df, τ, dead time, duration;
+    - ``history``: the powers (W) and durations (s) of the holds before the move, most recent first;
+    - ``resistance``: the resistance just before the command relative to the element's resting one (R/R_rest − 1:
+      temperature, coil contact, nitinol's phase; free of a specimen's own R0) and its change over the previous move
+      (the same units).
+    """
+    kinds = _kinds(inputs)
+    n = len(trajectories) if trajectories is not None else len(np.atleast_1d(np.asarray(moves["di_mm"])))
+    parts = []
+    for kind in kinds:
+        if kind == "paper":
+            if trajectories is None:
+                raise ValueError("the paper input needs the desired trajectories")
+            parts.append(np.asarray(trajectories, float).reshape(n, -1))
+        elif kind == "compact":
+            parts.append(np.column_stack([_column(moves, k, n) for k in INPUT_FIELDS["compact"]]))
+        elif kind == "history":
+            parts.append(np.hstack([_ragged(moves, "history_w", n), _ragged(moves, "history_s", n)]))
+        else:
+            start, prev, rest = (_column(moves, k, n) for k in INPUT_FIELDS["resistance"])
+            parts.append(np.column_stack([start / rest - 1.0, (start - prev) / rest]))
+    return np.hstack(parts)
+
+
+def recent_holds(history: Any, depth: int) -> tuple[list[float], list[float]]:
+    """The last ``depth`` holds of a power history (oldest first, (W, s) pairs), most recent first, padded with the
+    earliest level held for 0 s: the way the dataset records a session's first moves (``history_w``,
+    ``history_s``)."""
+    recent = [(float(p), float(s)) for p, s in list(history)[::-1][:depth]]
+    pad = recent[-1][0] if recent else 0.0
+    recent += [(pad, 0.0)] * (depth - len(recent))
+    return [p for p, _ in recent], [d for _, d in recent]

@@ -8,6 +8,7 @@ stage's input checks should answer at once.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ def load_datasets(folder: Path) -> tuple[Dataset, Dataset]:
     return read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
 
 
-def check_datasets(train: Dataset, val: Dataset, members: int) -> None:
+def check_datasets(train: Dataset, val: Dataset, members: int, inputs: Sequence[str] = ("paper",)) -> None:
     """Refuse, before any training, data the ensemble cannot be trained or judged on."""
     if len(val) == 0:
         raise DatasetError("the validation set is empty: nothing to judge the ensemble on")
@@ -36,15 +37,62 @@ def check_datasets(train: Dataset, val: Dataset, members: int) -> None:
         if data.inputs.shape[1:] != train.inputs.shape[1:]:
             raise DatasetError(f"the {name} trajectories have {data.inputs.shape[1]} points, training has "
                                f"{train.inputs.shape[1]}")
-        bad = ~np.isfinite(data.inputs).all(axis=(1, 2)) | ~np.isfinite(data.targets)
+        bad = ~np.isfinite(data.matrix(inputs)).all(axis=1) | ~np.isfinite(data.targets)
         if bad.any():
             ids = data.context.sample_id[bad].head(5).tolist()
             raise DatasetError(f"the {name} set holds NaN or infinite values in {int(bad.sum())} samples, e.g. {ids}")
 
 
-def training_envelope(train: Dataset) -> dict:
-    """The envelope (:func:`pipeline.model.artifact.envelope`) of a training set."""
-    return artifact.envelope(train.context, train.targets, train.inputs.shape[1])
+def training_envelope(train: Dataset, inputs: Sequence[str] = ("paper",)) -> dict:
+    """The envelope (:func:`pipeline.model.artifact.envelope`) of a training set, with the inputs the controller
+    takes: their kinds, the feature names and the history depth (what a runner must supply), and for the resistance
+    input the training data's typical values (what a dry run, which measures nothing, plans with)."""
+    from pipeline.model.numpy_ensemble import input_names
+
+    env = artifact.envelope(train.context, train.targets, train.inputs.shape[1])
+    depth = train.history_moves if "history" in inputs else 0
+    env.update({"inputs": list(inputs), "history_moves": depth,
+                "features": input_names(list(inputs), train.inputs.shape[1], depth)})
+    if "resistance" in inputs:
+        m = train.matrix(["resistance"])
+        env["resistance"] = {"rise_median": float(np.median(m[:, 0])), "change_median": float(np.median(m[:, 1]))}
+    return env
+
+
+@dataclass(frozen=True)
+class Sensitivity:
+    """How many millimetres a watt is worth at each power: |dD/dP| of the training data's steady-state curve (the
+    end point Df against the power that produced it, averaged per level, made monotone).
+
+    A watt moves nitinol ~25 mm on its steep transformation and nylon ~2 mm, so a squared power error weighted by
+    (dD/dP)² is, to first order, the squared displacement error the user sees.
+    """
+
+    power_w: np.ndarray
+    slope_mm_per_w: np.ndarray
+
+    @classmethod
+    def from_dataset(cls, train: Dataset) -> Sensitivity:
+        frame = train.context.assign(p=np.round(train.targets, 6)).groupby("p").df_mm.mean()
+        p, d = frame.index.to_numpy(float), np.maximum.accumulate(frame.to_numpy(float))
+        if len(p) < 2:
+            return cls(np.array([0.0, 1.0]), np.ones(2))
+        slope = np.abs(np.gradient(d, p))
+        floor = 0.1 * float(np.mean(slope))  # a flat stretch of the curve still costs something
+        return cls(p, np.maximum(slope, floor))
+
+    def at(self, power_w: np.ndarray) -> np.ndarray:
+        """|dD/dP| (mm/W) at each power (held constant beyond the trained levels)."""
+        return np.interp(np.asarray(power_w, float), self.power_w, self.slope_mm_per_w)
+
+    def weights(self, power_w: np.ndarray, reference_w: np.ndarray) -> np.ndarray:
+        """(dD/dP)² at ``power_w``, in units of its mean over ``reference_w`` (the training targets): the loss keeps
+        its scale, so the L2 weights mean what they meant for the power loss."""
+        return self.at(power_w) ** 2 / float(np.mean(self.at(reference_w) ** 2))
+
+    def rmse_mm(self, predicted_w: np.ndarray, target_w: np.ndarray) -> float:
+        """The first-order displacement RMSE (mm) of power errors."""
+        return float(np.sqrt(np.mean((self.at(target_w) * (np.asarray(predicted_w) - target_w)) ** 2)))
 
 
 def ensemble_metrics(members: np.ndarray, targets: np.ndarray) -> dict:
@@ -92,7 +140,7 @@ def fresh_model(cfg: TrainSection, train: Dataset, l2: np.ndarray, seed: int) ->
     """A new ensemble whose input standardization and output scaling come from ``train``."""
     from pipeline.model.ensemble import build_ensemble
 
-    x = train.inputs.reshape(len(train), -1)
+    x = train.matrix(cfg.inputs)
     x_var = x.var(axis=0)
     x_var[x_var < 1e-12] = 1.0  # constant features (t = 0) pass through unscaled
     return build_ensemble(cfg.members, x.shape[1], cfg.widths, l2, x.mean(axis=0), x_var,
@@ -107,6 +155,7 @@ class Fitted:
     seconds: float
     members_val: np.ndarray
     metrics: dict
+    inputs: list[str]
 
 
 def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: TrainSection, epochs: int,
@@ -127,22 +176,29 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
         bar.set_postfix(val_rmse_w=f"{np.median(val_rmse):.3f}")
 
     start = time.perf_counter()
-    history = train_ensemble(model, train.inputs.reshape(len(train), -1), train.targets, counts,
-                             val.inputs.reshape(len(val), -1), val.targets, epochs, cfg.batch_size or None,
+    sens = Sensitivity.from_dataset(train)
+    inner_data = None
+    if inner is not None and len(inner) and cfg.early_stopping:
+        inner_data = (inner.matrix(cfg.inputs), inner.targets,
+                      sens.weights(inner.targets, train.targets) if cfg.loss == "displacement" else None)
+    if cfg.loss == "displacement":  # each member's epoch is then also chosen on the inner displacement error
+        counts = counts * sens.weights(train.targets, train.targets)[:, None]
+    history = train_ensemble(model, train.matrix(cfg.inputs), train.targets, counts,
+                             val.matrix(cfg.inputs), val.targets, epochs, cfg.batch_size or None,
                              learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, min(cfg.log_every, epochs),
                              cfg.seed, jit_compile=not cfg.deterministic, on_log=on_log,
-                             inner=(inner.inputs.reshape(len(inner), -1), inner.targets)
-                             if inner is not None and len(inner) and cfg.early_stopping else None)
+                             inner=inner_data)
     seconds = time.perf_counter() - start
     bar.close()
     arrays = export_arrays(model)
     from pipeline.model.numpy_ensemble import NumpyEnsemble
 
-    members_val = NumpyEnsemble(arrays).predict_members(val.inputs)
+    members_val = NumpyEnsemble(arrays).predict_members(val.matrix(cfg.inputs))
     metrics = ensemble_metrics(members_val, val.targets)
+    metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets)
     if inner is not None and len(inner):
-        members_inner = NumpyEnsemble(arrays).predict_members(inner.inputs)
+        members_inner = NumpyEnsemble(arrays).predict_members(inner.matrix(cfg.inputs))
         metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner.targets) ** 2)))
     if history.best_epoch is not None:
         metrics["best_epoch_median"] = float(np.median(history.best_epoch))
-    return Fitted(model, arrays, history, seconds, members_val, metrics)
+    return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs))

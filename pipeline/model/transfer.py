@@ -31,24 +31,32 @@ class MaterialScale:
         return cls((float(lo), float(hi)), float(envelope["duration_s"][1]), (float(p_lo), float(p_hi)))
 
 
-def input_map(source: MaterialScale, target: MaterialScale, points: int) -> tuple[np.ndarray, np.ndarray]:
-    """(a, b) with x_source = a·x_target + b for the flattened (time, displacement) features."""
+def input_map(source: MaterialScale, target: MaterialScale, units: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(a, b) with x_source = a·x_target + b for every feature, by its unit
+    (:func:`pipeline.model.numpy_ensemble.feature_units`): times scale with the longest move, displacements and
+    powers map range onto range, dimensionless features (the resistance's relative rise) pass unchanged."""
     s_lo, s_hi = source.displacement_mm
     t_lo, t_hi = target.displacement_mm
     d_gain = (s_hi - s_lo) / (t_hi - t_lo)
-    a = np.tile([source.duration_s / target.duration_s, d_gain], points)
-    b = np.tile([0.0, s_lo - t_lo * d_gain], points)
+    p_gain = (source.power_w[1] - source.power_w[0]) / (target.power_w[1] - target.power_w[0])
+    maps = {"s": (source.duration_s / target.duration_s, 0.0), "mm": (d_gain, s_lo - t_lo * d_gain),
+            "W": (p_gain, source.power_w[0] - target.power_w[0] * p_gain), "1": (1.0, 0.0)}
+    a = np.array([maps[u][0] for u in units], dtype=float)
+    b = np.array([maps[u][1] for u in units], dtype=float)
     return a, b
 
 
 def transfer_scaling(arrays: dict[str, np.ndarray], source: MaterialScale, target: MaterialScale,
-                     points: int) -> dict[str, np.ndarray]:
-    """A source-material ensemble's arrays re-expressed for the target material (hidden weights unchanged).
+                     units: list[str]) -> dict[str, np.ndarray]:
+    """A source-material ensemble's arrays re-expressed for the target material (hidden weights unchanged);
+    ``units`` names each input feature's unit (:func:`input_map`).
 
     Input: (x_src − μ)/σ with x_src = a·x + b  →  (x − (μ − b)/a) / (σ/a).
     Output: P_tgt = p_lo' + (P_src − p_lo)·r with r the ratio of power ranges.
     """
-    a, b = input_map(source, target, points)
+    if len(units) != np.asarray(arrays["x_mean"]).size:
+        raise ValueError(f"{len(units)} feature units for an ensemble of {np.asarray(arrays['x_mean']).size} inputs")
+    a, b = input_map(source, target, units)
     ratio = (target.power_w[1] - target.power_w[0]) / (source.power_w[1] - source.power_w[0])
     out: dict[str, np.ndarray] = dict(arrays)
     out["x_mean"] = (np.asarray(arrays["x_mean"]) - b) / a

@@ -43,6 +43,32 @@ def load_series(paths: MaterialPaths) -> dict[str, tuple[pd.DataFrame, float | N
     return out
 
 
+def move_state(series: pd.DataFrame, segments: list[Segment], durations: np.ndarray,
+               depth: int) -> dict[tuple[str, int], dict]:
+    """What the runner knows at each command: the resistance the supply read just before it (the median of V/I over
+    the last second, also at rest through the sense current), at the previous command and at rest (the session's
+    first second), and the ``depth`` holds before it (power, duration; most recent first; the first hold is the
+    session's start)."""
+    t, r = series.t_s.to_numpy(), series.resistance_ohm.to_numpy()
+
+    def reading(t0: float) -> float:
+        sel = (t >= t0 - 1.0) & (t < t0)
+        return float(np.median(r[sel])) if sel.any() else float("nan")
+
+    holds = [(segments[0].p_from, float(segments[0].t0_s))] + [(s.p_to, float(d)) for s, d in zip(segments, durations)]
+    rest = float(np.median(r[t <= t[0] + 1.0]))  # the session's first second: the element at rest
+    out, previous_r = {}, float("nan")
+    for k, seg in enumerate(segments):
+        now = reading(seg.t0_s)
+        earlier = holds[: k + 1][::-1][:depth]
+        earlier += [(earlier[-1][0] if earlier else seg.p_from, 0.0)] * (depth - len(earlier))  # pad: the same level
+        out[(seg.session, seg.index)] = {"r_start_ohm": now, "r_prev_start_ohm": previous_r if k else now,
+                                         "r_rest_ohm": rest,
+                                         "history_w": [p for p, _ in earlier], "history_s": [d for _, d in earlier]}
+        previous_r = now
+    return out
+
+
 def denoise(params: Params, paths: MaterialPaths) -> dict:
     material, cfg = params.bench.material, params.denoise
     rows: list[dict] = []
@@ -50,6 +76,7 @@ def denoise(params: Params, paths: MaterialPaths) -> dict:
     warnings: list[str] = []
     all_segments: list[Segment] = []
     all_dwells: list[float] = []
+    state: dict[tuple[str, int], dict] = {}
     for name, (series, dwell) in load_series(paths).items():
         displacement = series.displacement_mm.where(series.valid).to_numpy()
         found = split_transitions(series.t_s.to_numpy(), series.set_power_w.to_numpy(), displacement, name)
@@ -60,6 +87,7 @@ def denoise(params: Params, paths: MaterialPaths) -> dict:
         nominal = float(dwell) if dwell else float(np.median(durations))
         all_segments += found
         all_dwells += [nominal] * len(found)
+        state.update(move_state(series, found, durations, cfg.history_moves))
     if not all_segments:
         raise StageError("no transitions in any session: " + "; ".join(warnings))
     results = fit_segments(all_segments, cfg)
@@ -74,7 +102,8 @@ def denoise(params: Params, paths: MaterialPaths) -> dict:
                      "prev_direction": before.direction if before else "rest", "di_mm": res.di, "df_mm": res.df,
                      "tau_s": res.tau, "tau_se_s": res.tau_se, "delay_s": res.delay, "rmse_mm": res.rmse,
                      "r2": res.r2, "n_points": res.n_points,
-                     "monotonicity": res.monotonicity, "status": res.status, "reason": res.reason})
+                     "monotonicity": res.monotonicity, "status": res.status, "reason": res.reason,
+                     **state[(seg.session, seg.index)]})
         fitted = exponential(seg.t, res.di, res.df, res.tau, res.delay) if res.status == "ok" \
             else np.full(len(seg.t), np.nan)
         traj.append(pd.DataFrame({"session": seg.session, "index": seg.index, "t_s": seg.t, "measured_mm": seg.y,

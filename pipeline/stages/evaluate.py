@@ -44,7 +44,7 @@ from pipeline.control.evaluation import CameraErrorModel, child_seed, identify_c
 from pipeline.control.identified import session_series
 from pipeline.control.sequences import ProgramRun, make_programs, run_program, start_program
 from pipeline.dataset import Dataset, read_dataset
-from pipeline.deploy.runner import Bundle, EnsemblePower
+from pipeline.deploy.runner import Bundle, EnsemblePower, Setpoint, make_plan
 from pipeline.errors import StageError
 from pipeline.fit import SEGMENT_COLUMNS
 from pipeline.io import atomic_dir, read_checked_parquet, write_json
@@ -130,7 +130,8 @@ def run_specimen(exp: Experiment, specimen: int, dose_j: float, targets: list, p
     results = run_parallel(_target_job, jobs, len(jobs), label, "target", cfg.workers, show_progress)
     timings["targets_s"] = time.perf_counter() - started
     started = time.perf_counter()
-    models = [EnsemblePower(exp.bundle.ensemble)] + [exp.baselines[c] for c in DEPLOYABLE if c != "ensemble"]
+    models = [EnsemblePower(exp.bundle.ensemble, exp.bundle.envelope)]
+    models += [exp.baselines[c] for c in DEPLOYABLE if c != "ensemble"]
     program_jobs = [{"index": i, "program": p, "bench": exp.params.bench, "specimen": specimen, "start_dose_j": dose_j,
                      "cfg": cfg, "bundle": exp.bundle, "controllers": models, "error_model": exp.error_model}
                     for i, p in enumerate(programs)]
@@ -140,12 +141,15 @@ def run_specimen(exp: Experiment, specimen: int, dose_j: float, targets: list, p
     return results, sequences, timings
 
 
-def inference_ms(controller: ControllerArtifact, trajectory: np.ndarray, repeats: int = 300) -> float:
-    """Median wall time of one ensemble inference for one trajectory."""
-    ensemble, x, times = controller.ensemble, trajectory[None], []
+def inference_ms(bundle: Bundle, result: dict, repeats: int = 300) -> float:
+    """Median wall time of what the runner computes for one move: the controller's inputs and the ensemble's
+    inference (the move of ``result``, one evaluated target)."""
+    step = make_plan(bundle, [Setpoint(result["df_mm"], result["duration_s"])], result["di_mm"], strict=False)[0]
+    model, request, times = EnsemblePower(bundle.ensemble, bundle.envelope), step.request, []
+    assert request is not None
     for _ in range(repeats):
         start = time.perf_counter()
-        ensemble.predict(x)
+        model.power(request)
         times.append(time.perf_counter() - start)
     return float(np.median(times) * 1000)
 
@@ -204,6 +208,7 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
         timings["transfer_s"] = time.perf_counter() - started
 
     metrics = _metrics(results, sequences, cfg, env, params, error_model, controller, baselines)
+    metrics["inference_ms"] = round(inference_ms(exp.bundle, results[0]), 4)
     metrics["specimen"], metrics["start_dose_j"] = params.bench.specimen, round(dose, 1)
     metrics["specimen_transfer"] = transfer
     metrics["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
@@ -242,8 +247,6 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
                "baseline_branch_rmse_mm": round(paper["branch"]["rmse_mm"], 5),
                "baseline_static_ratio": round(paper["static"]["ratio"], 4),
                "baseline_branch_ratio": round(paper["branch"]["ratio"], 4),
-               "inference_ms": round(inference_ms(controller, np.stack([results[0]["times_s"],
-                                                                        results[0]["desired_mm"]], -1)), 4),
                **scored, "evaluated_targets": len(results),
                "outside_envelope_targets": int(sum(r["outside_envelope"] for r in results)), "runs": cfg.runs,
                "measure": cfg.measure, "seeds": seeds, "split_group": params.split.group,

@@ -26,7 +26,7 @@ from pipeline.errors import StageError
 from pipeline.io import write_json
 from pipeline.model import artifact, training
 from pipeline.model.artifact import ControllerArtifact
-from pipeline.model.numpy_ensemble import kernels
+from pipeline.model.numpy_ensemble import feature_units, input_names, kernels
 from pipeline.model.tau_model import TauModel
 from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
@@ -69,15 +69,20 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                            experiment.gate_report(source_paths.verdict))
     with tempfile.TemporaryDirectory() as tmp:
         source = ControllerArtifact.from_files(artifact.download(src, Path(tmp)))
-    points = train_set.inputs.shape[1]
-    if source.arrays["x_mean"].size != 2 * points:
-        raise StageError(f"{source_name} takes {source.arrays['x_mean'].size // 2} points, {material}'s dataset has "
-                         f"{points}")
+    # the source's own inputs (an older model without the record took the paper's): the target data must supply
+    # exactly those features, in the same order
+    source_inputs = list(source.envelope.get("inputs", ["paper"]))
+    tcfg = tcfg.model_copy(update={"inputs": source_inputs})
+    training.check_datasets(train_set, val_set, 1, source_inputs)
+    features = source.envelope.get("features") or input_names(source_inputs, train_set.inputs.shape[1], 0)
+    target_env = training.training_envelope(train_set, source_inputs)
+    if target_env["features"] != features:
+        raise StageError(f"{source_name} takes the inputs {source_inputs} as {len(features)} features; "
+                         f"{material}'s dataset gives {len(target_env['features'])} (points or history depth differ)")
     # the normalization constants: the ranges of the material's protocol (its power levels, dwells and the stroke
     # they produce), which the whole training set spans; the fine-tuning itself sees only the fraction
-    target_env = training.training_envelope(train_set)
     warm = transfer_scaling(source.arrays, MaterialScale.from_envelope(source.envelope),
-                            MaterialScale.from_envelope(target_env), points)
+                            MaterialScale.from_envelope(target_env), feature_units(features))
     src_members = source.arrays["kernel_0"].shape[0]
     src_l2 = source.metadata.get("l2")
     experiment_id = experiment.get_or_create_experiment(material)
@@ -107,7 +112,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
         version, _ = experiment.publish(fitted, members, few, val_set, tau_model, paths, "finetune", cfg.registry,
                                         experiment_id, run.info.run_id,
                                         {"widths": [int(k.shape[2]) for k in kernels(warm)[:-1]],
-                                         "features": 2 * points, "epochs": cfg.epochs, "seed": cfg.seed,
+                                         "features": len(features), "epochs": cfg.epochs, "seed": cfg.seed,
                                          "data_hash": data_hash, "data_fraction": cfg.data_fraction,
                                          "origin": f"fine-tuned from {source_name} v{src.version} "
                                                    f"@{src.alias}" + (" (forced: not promoted)" if src.forced else ""),

@@ -24,7 +24,7 @@ def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> d
     material, cfg = params.bench.material, params.train
     train_set, val_set = training.load_datasets(paths.dataset)
     fit_set, inner_set = train_set.fold("fit"), train_set.fold("inner")
-    training.check_datasets(fit_set, val_set, cfg.members)
+    training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
     training.setup_tensorflow(cfg.seed, cfg.deterministic)
     members = training.draw_members(cfg, len(fit_set), cfg.seed)
     model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
@@ -38,9 +38,10 @@ def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> d
     with mlflow.start_run(experiment_id=experiment_id, run_name=f"ensemble-{material}") as parent:
         mlflow.set_tags({**experiment.provenance_tags("train", material), "dvc_data_hash": data_hash or "unrecorded",
                          "role": "ensemble"})
-        flat = cfg.model_dump(exclude={"widths", "registry"})
+        flat = cfg.model_dump(exclude={"widths", "registry", "inputs"})
         mlflow.log_params({**flat, "registered_model": cfg.registry.name, "alias": cfg.registry.alias,
-                           "widths": ",".join(map(str, cfg.widths)), "train_samples": len(fit_set),
+                           "widths": ",".join(map(str, cfg.widths)), "inputs": ",".join(cfg.inputs),
+                           "train_samples": len(fit_set),
                            "inner_samples": len(inner_set), "val_samples": len(val_set),
                            "points": train_set.inputs.shape[1],
                            "data_hash": data_hash or "unrecorded"})
@@ -50,7 +51,7 @@ def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> d
         fitted.metrics.update({f"tau_model_{k}": v for k, v in tau_model.evaluate(val_set.context).items()})
         version, _ = experiment.publish(fitted, members, train_set, val_set, tau_model, paths, "train", cfg.registry,
                                         experiment_id, parent.info.run_id,
-                                        {"widths": cfg.widths, "features": int(train_set.inputs[0].size),
+                                        {"widths": cfg.widths, "features": int(fitted.arrays["x_mean"].size),
                                          "epochs": cfg.epochs, "seed": cfg.seed, "data_hash": data_hash,
                                          "origin": "trained from scratch", "data_ids": train_set.sample_ids})
         mlflow.log_metric("train_seconds", fitted.seconds)

@@ -1,0 +1,88 @@
+"""Model selection, not speed: the ensemble's inputs, loss and L2 weight chosen on the inner validation set.
+
+Trains the full ensemble (``params.yaml: train``) once per candidate — every combination of ``--inputs`` (each a
+comma-separated list of input kinds), ``--loss`` and ``--l2`` (``train.l2_mean``, with ``l2_std`` equal to it) — on
+the split's ``fit`` rows and scores each on the ``inner`` rows, the set every model choice is made on. The score is
+the first-order displacement error on the inner set (mm: power errors times the training data's dD/dP), what the
+user feels whatever the loss; the power RMSE is reported beside it. The held-out validation set and the
+evaluation's targets play no part in the choice; the validation errors are printed only to show what the choice
+would have looked like there. Needs the split stage's output (``dvc repro split@nylon``). Writes
+``benchmarks/results/model_sweep-<material>.json``.
+
+Run: .venv/bin/python benchmarks/model_sweep.py [--root .] [--material nylon] [--inputs paper compact,history]
+     [--loss power displacement] [--l2 1.2e-3] [--epochs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+from pathlib import Path
+
+from _common import machine, save
+
+from pipeline.config import load_params
+from pipeline.model import training
+from pipeline.paths import MaterialPaths
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--root", type=Path, default=REPO, help="the workspace whose split output is swept")
+    ap.add_argument("--material", default="nylon")
+    ap.add_argument("--inputs", nargs="+", default=None, help="candidates, e.g. paper compact,history")
+    ap.add_argument("--loss", nargs="+", default=None, choices=("power", "displacement"))
+    ap.add_argument("--l2", type=float, nargs="+", default=None)
+    ap.add_argument("--epochs", type=int, default=None, help="override train.epochs (a quicker, rougher sweep)")
+    args = ap.parse_args()
+    params = load_params(args.root / "params.yaml", material=args.material)
+    base = params.train
+    paths = MaterialPaths(args.material, args.root)
+    train_set, val_set = training.load_datasets(paths.dataset)
+    fit_set, inner_set = train_set.fold("fit"), train_set.fold("inner")
+    if len(inner_set) == 0:
+        raise SystemExit("the split has no inner rows (split.inner_fraction is 0): nothing to choose on")
+    grid = itertools.product([s.split(",") for s in args.inputs] if args.inputs else [base.inputs],
+                             args.loss or [base.loss], args.l2 or [base.l2_mean])
+    sens = training.Sensitivity.from_dataset(fit_set)
+    rows = []
+    for inputs, loss, l2 in grid:
+        update = {"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2}
+        cfg = base.model_copy(update=update | ({"epochs": args.epochs} if args.epochs else {}))
+        training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
+        training.setup_tensorflow(cfg.seed, cfg.deterministic)
+        members = training.draw_members(cfg, len(fit_set), cfg.seed)
+        model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
+        started = time.perf_counter()
+        fitted = training.fit(model, fit_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,
+                              f"{'+'.join(inputs)} {loss} l2 {l2:g}", True, inner=inner_set)
+        from pipeline.model.numpy_ensemble import NumpyEnsemble
+
+        inner_mean = NumpyEnsemble(fitted.arrays).predict_members(inner_set.matrix(cfg.inputs)).mean(axis=1)
+        rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2,
+                     "inner_rmse_mm": round(sens.rmse_mm(inner_mean, inner_set.targets), 5),
+                     "inner_rmse_w": round(fitted.metrics["inner_rmse_w"], 5),
+                     "val_rmse_mm": round(fitted.metrics["val_rmse_mm_first_order"], 5),
+                     "val_rmse_w": round(fitted.metrics["val_rmse_w"], 5),
+                     "val_within_2sigma": round(fitted.metrics["val_within_2sigma"], 4),
+                     "seconds": round(time.perf_counter() - started, 1)})
+        print(rows[-1], flush=True)
+    best = min(rows, key=lambda r: r["inner_rmse_mm"])
+    result = {"benchmark": "model_sweep", "command": "python benchmarks/model_sweep.py " + " ".join(
+                  f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items()
+                  if v is not None and k != "root"),
+              "machine": machine(), "material": args.material, "fit_samples": len(fit_set),
+              "inner_samples": len(inner_set), "epochs": args.epochs or base.epochs, "members": base.members,
+              "rows": rows, "chosen_on_inner": {k: best[k] for k in ("inputs", "loss", "l2_mean")},
+              "configured": {"inputs": base.inputs, "loss": base.loss, "l2_mean": base.l2_mean}}
+    path = save(f"model_sweep-{args.material}", result)
+    print(f"chosen on the inner set: {result['chosen_on_inner']} (inner {best['inner_rmse_mm']:.4f} mm, "
+          f"{best['inner_rmse_w']:.4f} W); params.yaml has {result['configured']}; saved {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

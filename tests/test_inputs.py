@@ -1,0 +1,295 @@
+"""The controller's inputs (#15): what the dataset records, how each kind is built, that the runner supplies the
+same values the training saw, the resistance the runner reads, and the sensitivity-weighted loss."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import ws
+
+from pipeline.dataset import read_dataset
+from pipeline.deploy.runner import (
+    Bundle,
+    EnsemblePower,
+    MoveRequest,
+    Resistance,
+    RunLog,
+    Setpoint,
+    VisaDriver,
+    execute,
+    make_plan,
+)
+from pipeline.model.numpy_ensemble import INPUT_KINDS, NumpyEnsemble, input_names, move_inputs, recent_holds
+from pipeline.model.training import Sensitivity
+
+
+def _request_from_row(row: pd.Series, trajectory: np.ndarray) -> MoveRequest:
+    """What the runner knows before the command the row recorded: the holds before it (oldest first, as the
+    runner keeps them), the planned shape and the resistance readings."""
+    history = tuple((float(p), float(s)) for p, s in zip(row.history_w[::-1], row.history_s[::-1]))
+    return MoveRequest(1, float(row.di_mm), float(row.df_mm), float(row.duration_s), float(row.duration_s),
+                       str(row.prev_direction), trajectory, history, float(row.tau_s), float(row.delay_s),
+                       Resistance(float(row.r_start_ohm), float(row.r_prev_start_ohm), float(row.r_rest_ohm)))
+
+
+@pytest.mark.parametrize("inputs", [["paper"], ["compact"], ["compact", "history"], ["paper", "resistance"],
+                                    list(INPUT_KINDS)])
+def test_the_runner_builds_the_inputs_the_training_saw(tiny_pipeline: Path, inputs: list[str]) -> None:
+    data = read_dataset(ws(tiny_pipeline).dataset / "train.parquet")
+    depth = data.history_moves
+    assert depth == 3 and np.isfinite(data.matrix(list(INPUT_KINDS))).all()
+    x = data.matrix(inputs)
+    assert x.shape == (len(data), len(input_names(inputs, data.inputs.shape[1], depth)))
+    envelope = {"inputs": inputs, "history_moves": depth if "history" in inputs else 0}
+    arrays = {"x_mean": np.zeros(x.shape[1]), "x_std": np.ones(x.shape[1]),
+              "kernel_0": np.ones((2, x.shape[1], 1)), "bias_0": np.zeros((2, 1)), "y_scale": np.array(1.0),
+              "y_offset": np.array(0.0)}
+    power = EnsemblePower(NumpyEnsemble(arrays), envelope)
+    for k in range(0, len(data), max(1, len(data) // 7)):
+        row = data.context.iloc[k]
+        np.testing.assert_allclose(power.features(_request_from_row(row, data.inputs[k])), x[k:k + 1], rtol=1e-12)
+
+
+def test_each_kind_of_input_is_what_it_says() -> None:
+    t = np.linspace(0, 20, 5)
+    moves = {"di_mm": [1.0], "df_mm": [3.0], "tau_s": [4.0], "delay_s": [0.5], "duration_s": [20.0],
+             "history_w": [[2.0, 0.5, 0.0]], "history_s": [[30.0, 60.0, 0.0]],
+             "r_start_ohm": [10.5], "r_prev_start_ohm": [10.2], "r_rest_ohm": [10.0]}
+    trajectory = np.stack([t, 3.0 - 2.0 * np.exp(-t / 4.0)], -1)[None]
+    np.testing.assert_allclose(move_inputs(["paper"], moves, trajectory), trajectory.reshape(1, -1))
+    np.testing.assert_allclose(move_inputs(["compact"], moves), [[1.0, 3.0, 4.0, 0.5, 20.0]])
+    np.testing.assert_allclose(move_inputs(["history"], moves), [[2.0, 0.5, 0.0, 30.0, 60.0, 0.0]])
+    np.testing.assert_allclose(move_inputs(["resistance"], moves), [[0.05, 0.03]])  # R/R_rest − 1, ΔR/R_rest
+    both = move_inputs(["resistance", "compact"], moves)  # always in INPUT_KINDS order, whatever the list's
+    np.testing.assert_allclose(both, [[1.0, 3.0, 4.0, 0.5, 20.0, 0.05, 0.03]])
+    assert input_names(["compact", "resistance"], 5, 0)[-2:] == ["r_rise", "r_change"]
+    with pytest.raises(ValueError, match="expected some of"):
+        move_inputs(["trajectory"], moves, trajectory)
+    with pytest.raises(ValueError, match="lacks 'r_rest_ohm'"):
+        move_inputs(["resistance"], {k: v for k, v in moves.items() if k != "r_rest_ohm"})
+    # the runner's history (oldest first) as the dataset records it: most recent first, padded like a session start
+    assert recent_holds(((0.5, 60.0), (2.0, 30.0)), 3) == ([2.0, 0.5, 0.5], [30.0, 60.0, 0.0])
+    assert recent_holds((), 2) == ([0.0, 0.0], [0.0, 0.0])
+
+
+def test_denoise_records_the_resistance_and_holds_before_each_command() -> None:
+    """A known series: R steps with the power; the readings are the medians of the second before each command."""
+    from pipeline.fit import Segment
+    from pipeline.stages.denoise import move_state
+
+    t = np.arange(0.0, 90.0, 0.1)
+    power = np.where(t < 30, 0.0, np.where(t < 60, 2.0, 1.0))
+    resistance = 10.0 + 0.25 * power
+    series = pd.DataFrame({"t_s": t, "resistance_ohm": resistance})
+    segs = [Segment("s", 0, 30.0, t[:300], np.zeros(300), 0.0, 2.0), Segment("s", 1, 60.0, t[:300], np.zeros(300),
+                                                                                2.0, 1.0)]
+    state = move_state(series, segs, np.array([30.0, 30.0]), depth=3)
+    first, second = state[("s", 0)], state[("s", 1)]
+    assert first["r_start_ohm"] == pytest.approx(10.0) and first["r_rest_ohm"] == pytest.approx(10.0)
+    assert second["r_start_ohm"] == pytest.approx(10.5) and second["r_prev_start_ohm"] == pytest.approx(10.0)
+    assert first["history_w"] == [0.0, 0.0, 0.0] and first["history_s"] == [30.0, 0.0, 0.0]
+    assert second["history_w"] == [2.0, 0.0, 0.0] and second["history_s"] == [30.0, 30.0, 0.0]
+
+
+def test_the_evaluation_reads_the_resistance_as_the_supply_does() -> None:
+    from pipeline.control.evaluation import read_resistance
+
+    t = np.arange(0.0, 10.0, 1 / 30)
+    run = SimpleNamespace(t_s=t, resistance_ohm=np.where(t < 5, 10.0, 11.0))
+    rng = np.random.default_rng(0)
+    assert read_resistance(run, 4.99, rng) == pytest.approx(10.0, rel=2e-3)
+    assert read_resistance(run, 10.0, rng) == pytest.approx(11.0, rel=2e-3)
+    assert read_resistance(run, 10.0, rng) != read_resistance(run, 10.0, rng)  # the read-back noise
+
+
+def test_the_sensitivity_weighted_loss_counts_millimetres() -> None:
+    """Levels 0, 1, 2 W ending at 0, 2, 10 mm: |dD/dP| = 2, 5, 8 mm/W (central differences), so a 0.1 W error at
+    2 W is 0.8 mm and at 0 W 0.2 mm."""
+    context = pd.DataFrame({"df_mm": [0.0, 2.0, 10.0, 10.0]})
+    data = SimpleNamespace(context=context, targets=np.array([0.0, 1.0, 2.0, 2.0]))
+    sens = Sensitivity.from_dataset(data)  # type: ignore[arg-type]
+    np.testing.assert_allclose(sens.at(np.array([0.0, 1.0, 2.0, 0.5])), [2.0, 5.0, 8.0, 3.5])
+    targets = np.array([0.0, 2.0])
+    assert sens.rmse_mm(targets + 0.1, targets) == pytest.approx(math.sqrt((0.2**2 + 0.8**2) / 2))
+    weights = sens.weights(targets, data.targets)
+    assert weights[1] / weights[0] == pytest.approx(16.0)  # (8/2)²
+    assert np.mean(sens.weights(data.targets, data.targets)) == pytest.approx(1.0)  # the loss keeps its scale
+
+
+# ------------------------------------------------------------------------------------- the runner reads R
+
+def _linear_bundle(tmp_path: Path) -> Bundle:
+    """A one-layer 'ensemble' whose power is 1 W + 10 W per unit of resistance rise, on compact + resistance."""
+    inputs = ["compact", "resistance"]
+    n = len(input_names(inputs, 5, 0))
+    kernel = np.zeros((2, n, 1))
+    kernel[:, -2, 0] = 10.0  # r_rise
+    arrays = {"x_mean": np.zeros(n), "x_std": np.ones(n), "kernel_0": kernel, "bias_0": np.array([[1.0], [1.0]]),
+              "y_scale": np.array(1.0), "y_offset": np.array(0.0)}
+    tau = {"powers": [[0, 0, 0, 0, 0]], "mean": [0.0], "scale": [1.0], "coef_log_tau": [0.0],
+           "intercept_log_tau": math.log(5.0), "coef_delay": [0.0], "intercept_delay": 0.0, "tau_range_s": [1, 50],
+           "max_delay_s": 1.0}
+    envelope = {"displacement_mm": [0.0, 5.0], "power_w": [0.0, 4.0], "duration_s": [10.0, 40.0], "points": 5,
+                "inputs": inputs, "history_moves": 0, "resistance": {"rise_median": 0.02, "change_median": 0.0}}
+    manifest = {"material": "nylon", "registered_model": "controller-nylon", "registered_version": "1",
+                "max_power_w": 4.0, "max_std_w": 0.5}
+    return Bundle(tmp_path, manifest, NumpyEnsemble(arrays), tau, envelope)
+
+
+class _ReadingDriver:
+    """A driver whose element reads ``readings`` in turn; it records what it was told."""
+
+    name = "fake"
+
+    def __init__(self, readings: list[float]) -> None:
+        self.readings, self.powers, self.t = list(readings), [], 0.0
+
+    def open(self, log):
+        self.log = log
+
+    def set_power(self, watts: float) -> None:
+        self.powers.append(watts)
+
+    def output(self, on: bool) -> None:
+        pass
+
+    def read_resistance(self) -> float:
+        return self.readings.pop(0)
+
+    def measure(self) -> dict:
+        return {}
+
+    def regulate(self) -> None:
+        pass
+
+    def wait(self, seconds: float) -> None:
+        self.t += seconds
+
+    def now(self) -> float:
+        return self.t
+
+    def close(self) -> None:
+        pass
+
+
+def test_the_runner_asks_again_with_the_resistance_it_reads_before_every_move(tmp_path: Path) -> None:
+    bundle = _linear_bundle(tmp_path)
+    steps = make_plan(bundle, [Setpoint(3.0, 20.0), Setpoint(1.0, 20.0)], 0.5)
+    assert [s.power_w for s in steps] == pytest.approx([1.2, 1.2])  # planned with the typical 2 % rise
+    driver = _ReadingDriver([10.0, 10.5])  # the first reading is the rest one: 0 %, then 5 %
+    log = RunLog(None, driver.now)
+    execute(steps, driver, log, bundle.max_power_w, 1.0, EnsemblePower(bundle.ensemble, bundle.envelope))
+    assert driver.powers[1:3] == pytest.approx([1.0, 1.5])  # set_power(0) first; then 1 W + 10 × rise
+    assert driver.powers[-1] == 0.0
+    said = [r["detail"] for r in log.rows if r["event"] == "resistance"]
+    assert len(said) == 2 and "R 10.5 Ω (rest 10 Ω)" in said[1]
+    # a reading the ensemble is unsure of stops the run, output off
+    unsure = _linear_bundle(tmp_path)
+    unsure.ensemble.kernels[0][1, -2, 0] = 30.0  # the members disagree once R rises
+    steps = make_plan(unsure, [Setpoint(3.0, 20.0), Setpoint(1.0, 20.0)], 0.5, force=True)
+    driver = _ReadingDriver([10.0, 12.0])  # move 2 at a 20 % rise: 3 W and 7 W
+    from pipeline.deploy.runner import RunnerError
+
+    with pytest.raises(RunnerError, match="std .* above --max-std-w"):
+        execute(steps, driver, RunLog(None, driver.now), 4.0, 1.0, EnsemblePower(unsure.ensemble, unsure.envelope),
+                0.5)
+    assert driver.powers[-1] == 0.0
+
+
+def test_the_dry_run_says_what_the_runner_will_measure(tmp_path: Path) -> None:
+    from pipeline.deploy.runner import format_plan
+
+    bundle = _linear_bundle(tmp_path)
+    text = format_plan(bundle, make_plan(bundle, [Setpoint(3.0, 20.0)], 0.5))
+    assert "inputs: compact, resistance" in text and "reads the element's resistance" in text
+
+
+class _Supply:
+    """An instrument that answers the software constant-power commands: a 10 Ω element."""
+
+    def __init__(self) -> None:
+        self.volts, self.sent = 0.0, []
+
+    def write(self, command: str) -> None:
+        self.sent.append(command)
+        if command.startswith("VOLT "):
+            self.volts = float(command.split()[1])
+
+    def query(self, command: str) -> str:
+        self.sent.append(command)
+        return f"{self.volts:.6f}" if command == "MEAS:VOLT?" else f"{self.volts / 10.0:.6f}"
+
+    def close(self) -> None:
+        pass
+
+
+def test_the_visa_driver_probes_the_resistance_when_no_current_flows() -> None:
+    profile = {"commands": {"output_on": "OUTP ON", "output_off": "OUTP OFF", "set_voltage": "VOLT {volts:.4f}",
+                            "measure_voltage": "MEAS:VOLT?", "measure_current": "MEAS:CURR?"},
+               "software_cp": {"probe_voltage_v": 0.2, "probe_s": 0.0, "min_current_a": 0.005}}
+    supply = _Supply()
+    driver = VisaDriver("FAKE::INSTR", profile, opener=lambda name: supply, sleep=lambda s: None)
+    driver.open(RunLog(None, driver.clock))
+    assert driver.read_resistance() == pytest.approx(10.0)
+    assert supply.sent[-6:] == ["MEAS:VOLT?", "MEAS:CURR?", "VOLT 0.2000", "MEAS:VOLT?", "MEAS:CURR?", "VOLT 0.0000"]
+    assert supply.volts == 0.0  # the probe is undone: 0 W was asked
+
+
+# ------------------------------------------------------------------------ a state-aware model end to end
+
+@pytest.fixture(scope="module")
+def state_aware(tmp_path_factory: pytest.TempPathFactory, tiny_pipeline: Path, tiny_params_dict: dict) -> Path:
+    """The tiny pipeline trained on every kind of input, with the displacement loss."""
+    import shutil
+
+    from pipeline.config import deep_merge, parse_params
+    from pipeline.stages.train import train
+
+    root = tmp_path_factory.mktemp("state_aware")
+    shutil.copytree(tiny_pipeline, root, dirs_exist_ok=True)
+    params = parse_params(deep_merge(tiny_params_dict, {"train": {"inputs": list(INPUT_KINDS), "loss": "displacement",
+                                                                  "epochs": 100, "members": 4}}))
+    train(params, ws(root), show_progress=False)
+    return root
+
+
+def test_a_state_aware_model_records_its_inputs_and_serves_both_forms(state_aware: Path) -> None:
+    import json
+
+    import mlflow
+
+    from pipeline.model.artifact import ControllerArtifact
+    from pipeline.model.pyfunc import move_frame
+
+    controller = ControllerArtifact.load(ws(state_aware).model)
+    env = controller.envelope
+    assert env["inputs"] == list(INPUT_KINDS) and env["history_moves"] == 3
+    assert len(env["features"]) == controller.ensemble.features == 200 + 5 + 6 + 2
+    assert set(env["resistance"]) == {"rise_median", "change_median"}
+    metrics = json.loads((state_aware / "metrics/nylon/train.json").read_text())
+    assert metrics["val_rmse_mm_first_order"] > 0
+    rows = pd.read_parquet(ws(state_aware).dataset / "val.parquet")
+    model = mlflow.pyfunc.load_model(f"models:/controller-nylon/{controller.metadata['registered_version']}")
+    served = model.predict(rows)  # the dataset's rows as they are
+    val = read_dataset(ws(state_aware).dataset / "val.parquet")
+    mean, std = controller.ensemble.predict(val.matrix(env["inputs"]))
+    np.testing.assert_allclose(served.power_w_mean, mean, atol=1e-9)
+    np.testing.assert_allclose(served.power_w_std, std, atol=1e-9)
+    # a plain move description: the model plans the trajectory as the runner's planner does
+    plain = model.predict(move_frame(val.context))
+    bundle = Bundle(ws(state_aware).model, {"max_power_w": 4.0, "max_std_w": 9.0}, controller.ensemble,
+                    controller.tau, env)
+    for k, row in val.context.iterrows():
+        history = tuple((float(p), float(s)) for p, s in zip(row.history_w[::-1], row.history_s[::-1]))
+        step = make_plan(bundle, [Setpoint(float(row.df_mm), float(row.duration_s))], float(row.di_mm),
+                         history=history, previous=str(row.prev_direction), strict=False,
+                         resistance=Resistance(float(row.r_start_ohm), float(row.r_prev_start_ohm),
+                                               float(row.r_rest_ohm)))[0]
+        assert plain.power_w_mean[k] == pytest.approx(step.power_mean_w, abs=1e-9)
+    with pytest.raises(Exception, match="r_start_ohm"):
+        model.predict(move_frame(val.context).drop(columns=["r_start_ohm", "r_prev_start_ohm", "r_rest_ohm"]))
