@@ -259,6 +259,11 @@ plots:
       x: target_power_w
       y:
         plots/nylon/train/pred_vs_true.csv: predicted_power_w
+  - Reliability of the ensemble's sigma (validation; the diagonal is calibrated):
+      template: linear
+      x: nominal
+      y:
+        plots/nylon/train/reliability.csv: [observed_raw, observed_calibrated]
   - Error per target (mm), every controller:
       template: scatter
       x: i
@@ -272,6 +277,7 @@ plots:
   - plots/nylon/evaluate/fig5c_runs.png
   - plots/nylon/train/loss.png
   - plots/nylon/train/pred_vs_true.png
+  - plots/nylon/train/reliability.png
   - plots/nylon/denoise/fig3a_fit.png
   - plots/nylon/denoise/fig3b_tau.png
   - plots/nylon/denoise/fig3c_power.png

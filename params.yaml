@@ -79,6 +79,8 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   loss: power               # power: the paper's W²; displacement: power errors weighted by (dD/dP)² (millimetres)
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
+  calibration_coverage: 0.95  # the members' spread is scaled so that ±2σ covers this share of the inner set (the
+                            #   runner's refusal threshold reads the calibrated σ; 0 keeps the raw spread)
   early_stopping: true      # each member keeps its weights from its best logged epoch on the inner validation set
   deterministic: true       # bit-identical models for a seed (TensorFlow op determinism; rules out XLA)
   registry: {name: "controller-{material}", alias: candidate}
@@ -130,6 +132,10 @@ finetune:                   # adapt a trained controller to another material (ru
   epochs: 3000              # fine-tuning epochs (Adam at learning_rate, the train section's decay schedule)
   learning_rate: 5.0e-4
   seed: 7                   # which transitions make up the fraction
+  strategies: [l2sp, frozen]  # each trained on the fraction, the one with the lowest inner error kept: l2sp (L2
+                            #   toward the source's weights), frozen (the body kept, the last head_layers refitted);
+                            #   l2 (toward zero: the prior can be erased) is the earlier behaviour
+  head_layers: 2
 
 transfer_report:            # metrics/finetune.json: did fine-tuning pay off
   baseline_factor: 2.0      # goal: on the new material's bench, beat the static baseline by this factor

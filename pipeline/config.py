@@ -208,6 +208,7 @@ class TrainSection(_Section):
     log_every: int = Field(100, ge=1)
     inputs: list[str] = Field(default_factory=lambda: ["paper"], min_length=1)  # what the network is given
     loss: Literal["power", "displacement"] = "power"  # displacement: power errors weighted by (dD/dP)²
+    calibration_coverage: float = Field(0.95, ge=0, lt=1)  # ±2σ covers this share of the inner set (0: raw spread)
     early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set
     deterministic: bool = True
     registry: RegistrySection = RegistrySection()
@@ -297,6 +298,11 @@ class FinetuneSection(_Section):
     epochs: int = Field(3000, ge=1)
     learning_rate: float = Field(5e-4, gt=0, le=1)
     seed: int = Field(7, ge=0)
+    # how the source's weights are adapted, each candidate trained and the one with the lowest inner error kept:
+    # l2sp (L2 toward the source's weights), frozen (the body kept, the last head_layers refitted), l2 (toward zero)
+    strategies: list[Literal["l2sp", "frozen", "l2"]] = Field(default_factory=lambda: ["l2sp", "frozen"],  # type: ignore[arg-type]
+                                                               min_length=1)
+    head_layers: int = Field(2, ge=1)
 
 
 class TransferReportSection(_Section):

@@ -154,9 +154,13 @@ def publish(fitted: Fitted, members: Members, train: Dataset, val: Dataset, tau_
         curves = training_plots.curves_frame(fitted.history)
         training_plots.mean_curve(curves).to_csv(plots / "loss.csv", index=False, float_format="%.6g")
         save(training_plots.loss(curves), plots / "loss.png")
-        training_plots.predictions_frame(fitted.members_val, val).to_csv(plots / "pred_vs_true.csv", index=False,
-                                                                        float_format="%.6g")
-        save(training_plots.pred_vs_true(fitted.members_val, val), plots / "pred_vs_true.png")
+        scale = float(fitted.arrays.get("std_scale", 1.0))
+        training_plots.predictions_frame(fitted.members_val, val, scale).to_csv(plots / "pred_vs_true.csv",
+                                                                               index=False, float_format="%.6g")
+        save(training_plots.pred_vs_true(fitted.members_val, val, scale), plots / "pred_vs_true.png")
+        reliability = training_plots.reliability_frame(fitted.members_val, val.targets, scale)
+        reliability.to_csv(plots / "reliability.csv", index=False, float_format="%.6g")
+        save(training_plots.reliability(reliability, scale), plots / "reliability.png")
 
         member_rmse = np.sqrt(((fitted.members_val - val.targets[:, None]) ** 2).mean(axis=0))
         log_members(experiment_id, parent_id, curves, members.l2, members.bootstrap_seeds, member_rmse)

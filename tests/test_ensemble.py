@@ -140,3 +140,35 @@ def test_tau_model_learns_a_known_relation_and_exports_exactly() -> None:
         5.0 - 4.0 * np.exp(-28.5 / 8.0))
     with pytest.raises(ValueError, match="at least 6"):
         TauModel().fit(frame.head(3), 5.0)
+
+
+def test_l2sp_pulls_toward_the_source_weights_and_a_frozen_body_stays() -> None:
+    """The same data and weights: with L2 toward zero the kernels shrink, with L2-SP they stay near where they
+    started; a frozen body is bit-identical after training while its head moves."""
+    from pipeline.model.ensemble import MemberL2SP, anchor_to_current, ensemble_from_arrays, export_arrays, freeze_body
+
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(size=(40, 6)), rng.normal(size=40)
+    center = rng.normal(size=(2, 6, 4))
+    kernel = center + 0.5
+    penalty = MemberL2SP([0.1, 0.3], center)(kernel.astype("float32"))
+    assert float(penalty) == pytest.approx((0.1 + 0.3) * 24 * 0.25, rel=1e-5)
+    assert float(MemberL2SP([0.1, 0.3], center)(center.astype("float32"))) == 0.0
+
+    source = export_arrays(build(2, x, y, np.full(2, 0.0)))
+    moved = {}
+    for name in ("l2", "l2sp", "frozen"):
+        model = ensemble_from_arrays(source, np.full(2, 0.5), seed=0)
+        if name == "l2sp":
+            anchor_to_current(model)
+        if name == "frozen":
+            freeze_body(model, 1)
+        counts = np.ones((len(x), 2))
+        train_ensemble(model, x, y, counts, x, y, 200, None, 0.01, 0.5, 1000, 100, 0, jit_compile=False)
+        after = export_arrays(model)
+        last = len(WIDTHS)  # the output layer's kernel
+        moved[name] = [float(np.linalg.norm(after[f"kernel_{i}"] - source[f"kernel_{i}"])) for i in (0, last)]
+        if name == "l2":
+            assert np.linalg.norm(after["kernel_0"]) < np.linalg.norm(source["kernel_0"])  # shrunk toward zero
+    assert moved["l2sp"][0] < 0.5 * moved["l2"][0]
+    assert moved["frozen"][0] == 0.0 and moved["frozen"][1] > 0

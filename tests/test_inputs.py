@@ -293,3 +293,31 @@ def test_a_state_aware_model_records_its_inputs_and_serves_both_forms(state_awar
         assert plain.power_w_mean[k] == pytest.approx(step.power_mean_w, abs=1e-9)
     with pytest.raises(Exception, match="r_start_ohm"):
         model.predict(move_frame(val.context).drop(columns=["r_start_ohm", "r_prev_start_ohm", "r_rest_ohm"]))
+
+
+def test_the_spread_is_calibrated_on_the_inner_set() -> None:
+    from pipeline.model.training import calibrate_std, ensemble_metrics
+
+    rng = np.random.default_rng(0)
+    targets = np.zeros(2000)
+    errors = rng.normal(0, 3.0, 2000)  # the mean is off by N(0, 3²) while the members spread by 1: too narrow
+    members = errors[:, None] + np.array([-1.0, 1.0])[None, :]  # std over two members = 1
+    scale = calibrate_std(members, targets, 0.95)
+    assert scale == pytest.approx(1.96 * 3.0 / 2, rel=0.05)  # the 95 % point of |N(0, 3²)| is 1.96·3 = 2·scale
+    m = ensemble_metrics(members, targets, scale)
+    assert m["val_within_2sigma"] == pytest.approx(0.95, abs=0.01) and m["val_within_2sigma_uncalibrated"] < 0.55
+    arrays = {"x_mean": np.zeros(1), "x_std": np.ones(1), "kernel_0": np.ones((2, 1, 1)),
+              "bias_0": np.array([[0.0], [2.0]]), "y_scale": np.array(1.0), "y_offset": np.array(0.0),
+              "std_scale": np.array(2.5)}
+    assert NumpyEnsemble(arrays).predict(np.zeros((1, 1)))[1][0] == pytest.approx(2.5)  # spread 1 × 2.5
+
+
+def test_training_reports_coverage_and_a_reliability_diagram(tiny_trained: Path) -> None:
+    import json
+
+    metrics = json.loads((tiny_trained / "metrics/nylon/train.json").read_text())
+    assert metrics["std_scale"] > 0 and 0 <= metrics["val_within_2sigma_uncalibrated"] <= 1
+    table = pd.read_csv(tiny_trained / "plots/nylon/train/reliability.csv")
+    assert list(table.columns) == ["nominal", "observed_raw", "observed_calibrated"]
+    assert (np.diff(table.observed_calibrated) >= 0).all()  # wider intervals never cover less
+    assert (tiny_trained / "plots/nylon/train/reliability.png").stat().st_size > 1000

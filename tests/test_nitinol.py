@@ -167,14 +167,24 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
     metrics = json.loads((nitinol_trained / "metrics/nitinol/finetune.json").read_text())
     assert metrics["source_model"] == "controller-nylon"
     meta = json.loads((nitinol_trained / "models/nitinol/metadata.json").read_text())
-    assert meta["origin"].startswith("fine-tuned from controller-nylon")
+    chosen = metrics["strategy"]
+    assert meta["origin"].startswith(f"fine-tuned ({chosen}) from controller-nylon") and meta["strategy"] == chosen
+    assert set(metrics["strategies"]) == {"l2sp", "frozen"}
+    # the one kept has the lowest inner error of the candidates (the first listed when the fraction has no inner rows)
+    inner = {k: v["inner_rmse_mm_first_order"] for k, v in metrics["strategies"].items()}
+    if None in inner.values():
+        assert chosen == "l2sp" and metrics["strategy_chosen_by"].startswith("first listed")
+    else:
+        assert inner[chosen] == min(inner.values()) and metrics["strategy_chosen_by"].startswith("lowest inner")
+    assert metrics["strategies"]["frozen"]["weights_moved_from_source"] == 0.0  # its body is the source's
+    assert metrics["strategies"]["l2sp"]["weights_moved_from_source"] > 0
     with np.load(nitinol_trained / "models/nylon/ensemble.npz") as nylon, \
             np.load(nitinol_trained / "models/nitinol/ensemble.npz") as nitinol:
-        # moved by fine-tuning, but still close to the nylon weights (a fresh init would be unrelated)
-        for key in ("kernel_0", "kernel_3"):
-            change = np.linalg.norm(nitinol[key] - nylon[key]) / np.linalg.norm(nylon[key])
-            assert 0 < change < 0.5, key
-    assert metrics["weights_moved_from_source"] > 0
+        # the head moved by fine-tuning, but still close to the nylon weights (a fresh init would be unrelated)
+        last = max(int(k.split("_")[1]) for k in nylon.files if k.startswith("kernel_"))
+        change = np.linalg.norm(nitinol[f"kernel_{last}"] - nylon[f"kernel_{last}"]) / np.linalg.norm(
+            nylon[f"kernel_{last}"])
+        assert 0 < change < 0.5
     for variant in ("finetune", "scratch_same_data", "scratch_all_data"):
         assert np.isfinite(metrics["variants"][variant]["val_rmse_w"])
 

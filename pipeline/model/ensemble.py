@@ -45,6 +45,46 @@ class MemberL2(keras.regularizers.Regularizer):
 
 
 @keras.saving.register_keras_serializable("thermal_muscle")
+class MemberL2SP(MemberL2):
+    """L2-SP (Li, Grandvalet & Davoine 2018, "Explicit inductive bias for transfer learning"): Σ_m λ_m·Σ (W_m − W⁰_m)²,
+    toward the starting (source) weights W⁰ instead of zero, so fine-tuning keeps what the source taught where the
+    new data says nothing.
+
+    The anchor is not part of the saved configuration (it is as large as the kernel): a reloaded model, which is
+    for inference, regularizes toward zero.
+    """
+
+    def __init__(self, l2: Sequence[float], center: np.ndarray | None = None) -> None:
+        super().__init__(l2)
+        self.center = None if center is None else np.asarray(center, dtype="float32")
+
+    def __call__(self, kernel: Any) -> Any:
+        if self.center is None:
+            return super().__call__(kernel)
+        weights = ops.convert_to_tensor(self.l2, dtype=kernel.dtype)
+        center = ops.convert_to_tensor(self.center, dtype=kernel.dtype)
+        return ops.sum(weights * ops.sum(ops.square(kernel - center), axis=(1, 2)))
+
+
+def anchor_to_current(model: keras.Model) -> None:
+    """Every kernel's L2 penalty pulls toward its present value (L2-SP), with each member's own weight."""
+    for layer in dense_layers(model):
+        if layer.l2 is not None:
+            layer.kernel.regularizer = MemberL2SP(layer.l2, np.asarray(layer.kernel))
+
+
+def freeze_body(model: keras.Model, head_layers: int) -> None:
+    """Only the last ``head_layers`` dense layers stay trainable: the body's features are kept, the head refitted."""
+    layers = dense_layers(model)
+    for layer in layers[: max(len(layers) - head_layers, 0)]:
+        layer.trainable = False
+
+
+def dense_layers(model: keras.Model) -> list[EnsembleDense]:
+    return [layer for layer in model.layers if isinstance(layer, EnsembleDense)]
+
+
+@keras.saving.register_keras_serializable("thermal_muscle")
 class MemberHeNormal(keras.initializers.Initializer):
     """He-normal initialization computed per member (fan-in = the layer's input width, not members × width)."""
 
@@ -174,7 +214,7 @@ class _Monitor(keras.callbacks.Callback):
         self.snapshot: list[tuple[np.ndarray, np.ndarray]] = []
 
     def _dense(self) -> list[EnsembleDense]:
-        return [layer for layer in self.model.layers if isinstance(layer, EnsembleDense)]
+        return dense_layers(self.model)
 
     def on_epoch_end(self, epoch: int, logs: dict | None = None) -> None:
         train = np.asarray(self.model(self.x, training=False))
@@ -266,8 +306,7 @@ def export_arrays(model: keras.Model) -> dict[str, np.ndarray]:
         "y_scale": np.asarray(rescale.scale, dtype=np.float64),
         "y_offset": np.asarray(rescale.offset, dtype=np.float64),
     }
-    dense = [layer for layer in model.layers if isinstance(layer, EnsembleDense)]
-    for i, layer in enumerate(dense):
+    for i, layer in enumerate(dense_layers(model)):
         arrays[f"kernel_{i}"] = np.asarray(layer.kernel).astype(np.float64)
         arrays[f"bias_{i}"] = np.asarray(layer.bias)[:, 0, :].astype(np.float64)
     return arrays
@@ -286,8 +325,7 @@ def ensemble_from_arrays(arrays: dict[str, np.ndarray], l2: Sequence[float] | np
     x_std = np.asarray(arrays["x_std"], dtype=np.float64)
     model = build_ensemble(members, features, widths, l2, np.asarray(arrays["x_mean"]), x_std ** 2,
                            float(arrays["y_offset"]), float(arrays["y_scale"]), seed)
-    dense = [layer for layer in model.layers if isinstance(layer, EnsembleDense)]
-    for layer, kernel, bias in zip(dense, weights, biases(arrays)):
+    for layer, kernel, bias in zip(dense_layers(model), weights, biases(arrays)):
         layer.kernel.assign(np.asarray(kernel, dtype="float32"))
         layer.bias.assign(np.asarray(bias, dtype="float32")[:, None, :])
     return model

@@ -5,7 +5,8 @@ MLflow pyfunc wrapper can serve predictions without TensorFlow. Its arithmetic i
 standardization, per-member affine layers with ReLU, the output rescaled to watts.
 
 Bundle arrays (``ensemble.npz``): ``x_mean``, ``x_std`` (features = the flattened (time, displacement) pairs),
-``kernel_<l>`` (members, in, out), ``bias_<l>`` (members, out), ``y_scale``, ``y_offset``.
+``kernel_<l>`` (members, in, out), ``bias_<l>`` (members, out), ``y_scale``, ``y_offset`` and, optionally,
+``std_scale`` (the members' spread times it is the calibrated standard deviation; 1 when absent).
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ class NumpyEnsemble:
         self.x_std = np.asarray(arrays["x_std"], dtype=np.float64)
         self.y_scale = float(arrays["y_scale"])
         self.y_offset = float(arrays["y_offset"])
+        # the members' spread times this is the calibrated standard deviation (chosen on the inner set in training)
+        self.std_scale = float(arrays["std_scale"]) if "std_scale" in arrays else 1.0
 
     @classmethod
     def load(cls, path: str | Path) -> NumpyEnsemble:
@@ -71,9 +74,9 @@ class NumpyEnsemble:
         return h[..., 0].T * self.y_scale + self.y_offset
 
     def predict(self, trajectories: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Ensemble mean and standard deviation of the power, in W."""
+        """Ensemble mean and calibrated standard deviation (the members' spread × ``std_scale``) of the power, in W."""
         members = self.predict_members(trajectories)
-        return members.mean(axis=1), members.std(axis=1)
+        return members.mean(axis=1), members.std(axis=1) * self.std_scale
 
 
 PREVIOUS_MOVES = ("heating", "cooling", "rest")

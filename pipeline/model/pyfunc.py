@@ -49,9 +49,9 @@ def move_frame(context: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def summary_frame(members: np.ndarray) -> pd.DataFrame:
-    """(n, members) powers → the model's output: ensemble mean and standard deviation per move."""
-    return pd.DataFrame({"power_w_mean": members.mean(axis=1), "power_w_std": members.std(axis=1)})
+def summary_frame(members: np.ndarray, std_scale: float = 1.0) -> pd.DataFrame:
+    """(n, members) powers → the model's output: ensemble mean and calibrated standard deviation per move."""
+    return pd.DataFrame({"power_w_mean": members.mean(axis=1), "power_w_std": members.std(axis=1) * std_scale})
 
 
 def signature() -> Any:
@@ -113,4 +113,4 @@ class EnsembleController(PythonModel):
             raise ValueError("this controller takes the resistance: give r_start_ohm, r_prev_start_ohm and "
                              "r_rest_ohm")
         x = ne.move_inputs(inputs, fields, trajectories)
-        return summary_frame(self.ensemble.predict_members(x))
+        return summary_frame(self.ensemble.predict_members(x), self.ensemble.std_scale)

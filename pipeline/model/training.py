@@ -95,13 +95,24 @@ class Sensitivity:
         return float(np.sqrt(np.mean((self.at(target_w) * (np.asarray(predicted_w) - target_w)) ** 2)))
 
 
-def ensemble_metrics(members: np.ndarray, targets: np.ndarray) -> dict:
-    mean, std = members.mean(axis=1), members.std(axis=1)
+def calibrate_std(members: np.ndarray, targets: np.ndarray, coverage: float) -> float:
+    """The factor on the members' spread that makes mean ± 2·factor·σ cover ``coverage`` of ``targets`` (the inner
+    set's): a bootstrap ensemble's spread measures the model's variance but not its bias, so it is too narrow."""
+    spread = members.std(axis=1)
+    z = np.abs(members.mean(axis=1) - targets) / np.maximum(spread, 1e-12)
+    return float(np.quantile(z, coverage) / 2.0) if len(z) else 1.0
+
+
+def ensemble_metrics(members: np.ndarray, targets: np.ndarray, std_scale: float = 1.0) -> dict:
+    mean, raw = members.mean(axis=1), members.std(axis=1)
+    std = raw * std_scale
     member_rmse = np.sqrt(((members - targets[:, None]) ** 2).mean(axis=0))
     return {"val_rmse_w": float(np.sqrt(np.mean((mean - targets) ** 2))),
             "val_mae_w": float(np.mean(np.abs(mean - targets))),
             "mean_ensemble_std_w": float(std.mean()),
             "val_within_2sigma": float(np.mean(np.abs(mean - targets) <= 2 * std)),
+            "val_within_2sigma_uncalibrated": float(np.mean(np.abs(mean - targets) <= 2 * raw)),
+            "std_scale": float(std_scale),
             "member_val_rmse_min_w": float(member_rmse.min()),
             "member_val_rmse_median_w": float(np.median(member_rmse)),
             "member_val_rmse_max_w": float(member_rmse.max()), "member_val_rmse_std_w": float(member_rmse.std())}
@@ -194,10 +205,14 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     from pipeline.model.numpy_ensemble import NumpyEnsemble
 
     members_val = NumpyEnsemble(arrays).predict_members(val.matrix(cfg.inputs))
-    metrics = ensemble_metrics(members_val, val.targets)
-    metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets)
+    members_inner = None
     if inner is not None and len(inner):
         members_inner = NumpyEnsemble(arrays).predict_members(inner.matrix(cfg.inputs))
+    if members_inner is not None and inner is not None and cfg.calibration_coverage > 0:
+        arrays["std_scale"] = np.asarray(calibrate_std(members_inner, inner.targets, cfg.calibration_coverage))
+    metrics = ensemble_metrics(members_val, val.targets, float(arrays.get("std_scale", 1.0)))
+    metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets)
+    if members_inner is not None and inner is not None:
         metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner.targets) ** 2)))
     if history.best_epoch is not None:
         metrics["best_epoch_median"] = float(np.median(history.best_epoch))

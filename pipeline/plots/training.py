@@ -40,14 +40,14 @@ def loss(curves: pd.DataFrame) -> Figure:
     return fig
 
 
-def predictions_frame(members_val: np.ndarray, val: Dataset) -> pd.DataFrame:
-    mean, std = members_val.mean(axis=1), members_val.std(axis=1)
+def predictions_frame(members_val: np.ndarray, val: Dataset, std_scale: float = 1.0) -> pd.DataFrame:
+    mean, std = members_val.mean(axis=1), members_val.std(axis=1) * std_scale
     return pd.DataFrame({"target_power_w": val.targets, "predicted_power_w": mean, "std_w": std,
                          "direction": val.context.direction})
 
 
-def pred_vs_true(members_val: np.ndarray, val: Dataset) -> Figure:
-    mean, std = members_val.mean(axis=1), members_val.std(axis=1)
+def pred_vs_true(members_val: np.ndarray, val: Dataset, std_scale: float = 1.0) -> Figure:
+    mean, std = members_val.mean(axis=1), members_val.std(axis=1) * std_scale
     fig = new_figure(4.8, 4.4)
     ax = fig.subplots()
     for direction, marker in (("heating", "o"), ("cooling", "s")):
@@ -56,7 +56,38 @@ def pred_vs_true(members_val: np.ndarray, val: Dataset) -> Figure:
     span = float(val.targets.max() - val.targets.min()) or 1.0
     lim = [min(val.targets.min(), mean.min()) - 0.05 * span, max(val.targets.max(), mean.max()) + 0.05 * span]
     ax.plot(lim, lim, "k--", lw=0.8)
-    ax.set(xlabel="true power (W)", ylabel="ensemble mean ± 2σ (W)", title="validation: predicted vs true")
+    ax.set(xlabel="true power (W)", ylabel="ensemble mean ± 2σ (W, calibrated)", title="validation: predicted vs true")
     ax.legend()
+    fig.tight_layout()
+    return fig
+
+
+#: the nominal coverages of the reliability diagram (central Gaussian intervals)
+NOMINAL = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99])
+
+
+def reliability_frame(members_val: np.ndarray, targets: np.ndarray, std_scale: float) -> pd.DataFrame:
+    """Observed against nominal coverage of the central Gaussian intervals mean ± z·σ, for the members' raw spread
+    and the calibrated one (× ``std_scale``): a calibrated ensemble lies on the diagonal."""
+    from scipy.stats import norm
+
+    mean, raw = members_val.mean(axis=1), members_val.std(axis=1)
+    z = norm.ppf(0.5 + NOMINAL / 2)
+    err = np.abs(mean - targets)[:, None]
+    return pd.DataFrame({"nominal": NOMINAL,
+                         "observed_raw": (err <= z * raw[:, None]).mean(axis=0),
+                         "observed_calibrated": (err <= z * (std_scale * raw)[:, None]).mean(axis=0)})
+
+
+def reliability(frame: pd.DataFrame, std_scale: float) -> Figure:
+    fig = new_figure(4.6, 4.4)
+    ax = fig.subplots()
+    ax.plot([0, 1], [0, 1], "k--", lw=0.8, label="calibrated")
+    ax.plot(frame.nominal, frame.observed_raw, "o-", ms=3, label="members' spread")
+    ax.plot(frame.nominal, frame.observed_calibrated, "s-", ms=3, label=f"× {std_scale:.2f} (chosen on inner)")
+    ax.axvspan(0.90, 0.98, color="tab:green", alpha=0.1, lw=0)
+    ax.set(xlabel="nominal coverage of mean ± zσ", ylabel="observed on validation", xlim=(0, 1), ylim=(0, 1),
+           title="reliability of the ensemble's σ")
+    ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -44,6 +45,18 @@ def subset(data: Dataset, fraction: float, seed: int) -> Dataset:
     return data.rows(chosen)
 
 
+def prepare_transfer(model: Any, strategy: str, head_layers: int) -> None:
+    """``l2sp``: every layer trains, its L2 penalty pulling toward the source's weights; ``frozen``: the body is
+    kept and only the last ``head_layers`` dense layers are refitted (with the usual L2); ``l2``: every layer trains
+    with L2 toward zero (the earlier behaviour: the prior can be erased)."""
+    from pipeline.model.ensemble import anchor_to_current, freeze_body
+
+    if strategy == "l2sp":
+        anchor_to_current(model)
+    elif strategy == "frozen":
+        freeze_body(model, head_layers)
+
+
 def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
     material, cfg, tcfg = params.bench.material, params.finetune, params.train
     if cfg.source_material == material:
@@ -57,6 +70,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                          f"finetune.min_samples = {cfg.min_samples}); raise it or record more")
     training.setup_tensorflow(tcfg.seed, tcfg.deterministic)
     from pipeline.model.ensemble import ensemble_from_arrays
+    from pipeline.model.numpy_ensemble import NumpyEnsemble
     from pipeline.model.transfer import MaterialScale, transfer_scaling
 
     experiment.configure_mlflow()
@@ -90,35 +104,63 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     common_tags = {**experiment.provenance_tags("finetune", material), "dvc_data_hash": data_hash or "unrecorded"}
     results: dict[str, dict] = {}
 
-    # 1. fine-tune the source's weights on the fraction
+    # 1. fine-tune the source's weights on the fraction, once per strategy; the inner set chooses which is kept
     few_fit, few_inner = few.fold("fit"), few.fold("inner")
     members = training.draw_members(tcfg.model_copy(update={"members": src_members}), len(few_fit), cfg.seed)
     if src_l2 is not None and len(src_l2) == src_members:
         members.l2 = np.asarray(src_l2, dtype=float)  # every member keeps its own regularization
-    model = ensemble_from_arrays(warm, members.l2, tcfg.seed)
-    start_kernels = [np.asarray(w) for w in model.get_layer("hidden_0").get_weights()]
-    with mlflow.start_run(experiment_id=experiment_id, run_name=f"finetune-from-{cfg.source_material}") as run:
-        mlflow.set_tags({**common_tags, "role": "ensemble", "variant": "finetune",
-                         "source_model": f"{source_name}/{src.version}",
-                         "source_alias": src.alias + (" (forced: not promoted)" if src.forced else "")})
-        mlflow.log_params({"data_fraction": cfg.data_fraction, "epochs": cfg.epochs, "learning_rate": cfg.learning_rate,
-                           "train_samples": len(few_fit), "inner_samples": len(few_inner),
-                           "val_samples": len(val_set), "seed": cfg.seed,
-                           "source_model": source_name, "source_version": src.version})
-        fitted = training.fit(model, few_fit, val_set, members.counts, tcfg, cfg.epochs, cfg.learning_rate,
-                              f"finetune {material} from {cfg.source_material}", show_progress, inner=few_inner)
+    sens = training.Sensitivity.from_dataset(few_fit)
+    candidates: dict[str, tuple[str, training.Fitted, float]] = {}
+    for strategy in cfg.strategies:
+        model = ensemble_from_arrays(warm, members.l2, tcfg.seed)
+        prepare_transfer(model, strategy, cfg.head_layers)
+        start_kernels = [np.asarray(w) for w in model.get_layer("hidden_0").get_weights()]
+        with mlflow.start_run(experiment_id=experiment_id, run_name=f"finetune-{strategy}-from-"
+                                                                    f"{cfg.source_material}") as run:
+            mlflow.set_tags({**common_tags, "role": "ensemble", "variant": "finetune", "strategy": strategy,
+                             "source_model": f"{source_name}/{src.version}",
+                             "source_alias": src.alias + (" (forced: not promoted)" if src.forced else "")})
+            mlflow.log_params({"data_fraction": cfg.data_fraction, "epochs": cfg.epochs,
+                               "learning_rate": cfg.learning_rate, "strategy": strategy,
+                               "head_layers": cfg.head_layers, "train_samples": len(few_fit),
+                               "inner_samples": len(few_inner), "val_samples": len(val_set), "seed": cfg.seed,
+                               "source_model": source_name, "source_version": src.version})
+            fitted = training.fit(model, few_fit, val_set, members.counts, tcfg, cfg.epochs, cfg.learning_rate,
+                                  f"finetune ({strategy}) {material} from {cfg.source_material}", show_progress,
+                                  inner=few_inner)
+            inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs)).mean(axis=1) \
+                if len(few_inner) else None
+            fitted.metrics["inner_rmse_mm_first_order"] = sens.rmse_mm(inner, few_inner.targets) \
+                if inner is not None else float("nan")
+            fitted.metrics["weights_moved_from_source"] = float(np.abs(
+                np.asarray(fitted.model.get_layer("hidden_0").get_weights()[0]) - start_kernels[0]).max())
+            mlflow.log_metrics(fitted.metrics)
+            candidates[strategy] = (run.info.run_id, fitted, fitted.metrics["inner_rmse_mm_first_order"])
+    scored = {k: v[2] for k, v in candidates.items() if np.isfinite(v[2])}
+    # without inner rows in the fraction nothing can be chosen on: the first strategy listed is kept, and said so
+    chosen = min(scored, key=scored.__getitem__) if scored else cfg.strategies[0]
+    chosen_by = "lowest inner displacement error" if scored else "first listed (the fraction has no inner rows)"
+    run_id, fitted, _ = candidates[chosen]
+    with mlflow.start_run(run_id=run_id):
+        mlflow.set_tag("chosen_on_inner", "true")
         tau_model = TauModel().fit(few.context, params.denoise.max_delay_s)
         fitted.metrics.update({f"tau_model_{k}": v for k, v in tau_model.evaluate(val_set.context).items()})
         version, _ = experiment.publish(fitted, members, few, val_set, tau_model, paths, "finetune", cfg.registry,
-                                        experiment_id, run.info.run_id,
+                                        experiment_id, run_id,
                                         {"widths": [int(k.shape[2]) for k in kernels(warm)[:-1]],
                                          "features": len(features), "epochs": cfg.epochs, "seed": cfg.seed,
                                          "data_hash": data_hash, "data_fraction": cfg.data_fraction,
-                                         "origin": f"fine-tuned from {source_name} v{src.version} "
+                                         "strategy": chosen,
+                                         "origin": f"fine-tuned ({chosen}) from {source_name} v{src.version} "
                                                    f"@{src.alias}" + (" (forced: not promoted)" if src.forced else ""),
                                          "data_ids": few.sample_ids})
-        results["finetune"] = {**fitted.metrics, "seconds": fitted.seconds, "samples": len(few)}
-    moved = float(np.abs(np.asarray(fitted.model.get_layer("hidden_0").get_weights()[0]) - start_kernels[0]).max())
+    results["finetune"] = {**fitted.metrics, "seconds": fitted.seconds, "samples": len(few)}
+    strategies = {k: {"inner_rmse_mm_first_order": round(score, 6) if np.isfinite(score) else None,
+                      **{m: round(float(f.metrics[m]), 6) for m in ("inner_rmse_w", "val_rmse_w",
+                                                                    "val_rmse_mm_first_order",
+                                                                    "weights_moved_from_source") if m in f.metrics},
+                      "seconds": round(f.seconds, 1)} for k, (_, f, score) in candidates.items()}
+    moved = fitted.metrics["weights_moved_from_source"]
 
     # 2. and 3. from scratch, the train section's full schedule: on the same fraction, on all the data
     for variant, data in (("scratch_same_data", few), ("scratch_all_data", train_set)):
@@ -141,7 +183,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
            "finetune_val_rmse_w": round(results["finetune"]["val_rmse_w"], 6),
            "scratch_same_data_val_rmse_w": round(results["scratch_same_data"]["val_rmse_w"], 6),
            "scratch_all_data_val_rmse_w": round(results["scratch_all_data"]["val_rmse_w"], 6),
-           "weights_moved_from_source": round(moved, 6),
+           "weights_moved_from_source": round(moved, 6), "strategy": chosen, "strategy_chosen_by": chosen_by,
+           "strategies": strategies,
            "variants": {k: {m: round(float(v), 6) for m, v in r.items()} for k, r in results.items()},
            "registered_model": cfg.registry.model_name(material), "registered_version": version,
            "alias": cfg.registry.alias}

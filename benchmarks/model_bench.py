@@ -1,0 +1,73 @@
+"""Model selection's second look: each candidate configuration trained and evaluated on the bench, as the pipeline
+would (the train and evaluate stages' own functions), for the comparison table of input and loss choices.
+
+``benchmarks/model_sweep.py`` chooses on the inner set; this script shows what each choice does where it matters:
+validation RMSE (W and first-order mm), the bench RMSE with its CI, the paired differences against every
+baseline, the floor ratio and the sequence RMSE. It never chooses anything. Each ``--config`` is
+``inputs[/loss]``, e.g. ``paper``, ``paper/displacement``, ``compact,history,resistance/power``. Runs in a
+scratch workspace (``--root``, holding the split stage's output and a ``params.yaml``): it overwrites that
+workspace's ``models/``, metrics and MLflow store. Writes ``benchmarks/results/model_bench-<material>.json``.
+
+Run: .venv/bin/python benchmarks/model_bench.py --root /tmp/ws --material nylon --config paper paper/displacement
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from _common import machine, save
+
+from pipeline.config import load_params
+from pipeline.paths import MaterialPaths
+
+
+def headline(ev: dict, tr: dict) -> dict:
+    """The table's row: what training and the evaluation measured."""
+    return {"val_rmse_w": tr["val_rmse_w"], "val_rmse_mm_first_order": tr.get("val_rmse_mm_first_order"),
+            "val_within_2sigma": tr["val_within_2sigma"], "bench_rmse_mm": ev["rmse_mm"],
+            "bench_rmse_ci_mm": ev["rmse_ci_mm"], "floor_ratio": ev["floor_ratio"], "gate_passed": ev["gate_passed"],
+            "paired_diff_mm": {c: [b["paired_diff_mm"], b["paired_diff_ci_mm"]] for c, b in ev["baselines"].items()
+                               if c != "oracle"},
+            "sequence_rmse_mm": ev["sequence"].get("ensemble", {}).get("rmse_mm"),
+            "sequence_final_mm": ev["sequence"].get("ensemble", {}).get("final_error_rms_mm"),
+            "twin_rmse_mm": (ev.get("specimen_transfer") or {}).get("rmse_mm")}
+
+
+def main() -> int:
+    import json
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--root", type=Path, required=True)
+    ap.add_argument("--material", default="nylon")
+    ap.add_argument("--config", nargs="+", required=True, help="inputs[/loss], e.g. paper compact,history/displacement")
+    args = ap.parse_args()
+    from pipeline.stages.evaluate import evaluate
+    from pipeline.stages.train import train
+
+    base = load_params(args.root / "params.yaml", material=args.material)
+    paths = MaterialPaths(args.material, args.root)
+    rows = []
+    for config in args.config:
+        inputs, _, loss = config.partition("/")
+        chosen = base.train.model_validate({**base.train.model_dump(), "inputs": inputs.split(","),
+                                            "loss": loss or base.train.loss})  # validated: a bad kind is refused
+        params = base.model_copy(update={"train": chosen})
+        started = time.perf_counter()
+        train(params, paths, show_progress=False)
+        tr = json.loads(paths.metrics("train").read_text())
+        ev = evaluate(params, paths, show_progress=False)
+        rows.append({"config": config, "inputs": params.train.inputs, "loss": params.train.loss,
+                     **headline(ev, tr), "seconds": round(time.perf_counter() - started, 1)})
+        print(json.dumps(rows[-1]), flush=True)
+    path = save(f"model_bench-{args.material}", {
+        "benchmark": "model_bench", "command": f"python benchmarks/model_bench.py --material {args.material} "
+                                              f"--config {' '.join(args.config)}",
+        "machine": machine(), "material": args.material, "rows": rows})
+    print(f"saved {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
