@@ -76,7 +76,12 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   compact (Di, Df, τ, dead time, duration), history (the powers and durations of the
                             #   denoise.history_moves holds before the move), resistance (R/R_rest − 1 just before the
                             #   command, and its change over the previous move: the runner reads it before each move)
-  loss: power               # power: the paper's W²; displacement: power errors weighted by (dD/dP)² (millimetres)
+  loss: displacement        # displacement: power errors weighted by (dD/dP)², what the user feels (mm); power: the
+                            #   paper's W². Inputs and loss chosen on nylon's inner set by benchmarks/model_sweep.py
+                            #   (one-standard-error rule; inner first-order RMSE, mm: paper 0.1851 (power) / 0.1824
+                            #   (displacement), compact 0.220/0.216, compact+history 0.259/0.255,
+                            #   compact+history+resistance 0.260/0.255, paper+history+resistance 0.179 (power);
+                            #   SE ≈ 0.02 mm: the state inputs do not resolve on 42 inner moves)
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
   calibration_coverage: 0.95  # the members' spread is scaled so that ±2σ covers this share of the inner set (the

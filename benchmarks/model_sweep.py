@@ -20,6 +20,7 @@ import itertools
 import time
 from pathlib import Path
 
+import numpy as np
 from _common import machine, save
 
 from pipeline.config import load_params
@@ -62,21 +63,29 @@ def main() -> int:
         from pipeline.model.numpy_ensemble import NumpyEnsemble
 
         inner_mean = NumpyEnsemble(fitted.arrays).predict_members(inner_set.matrix(cfg.inputs)).mean(axis=1)
-        rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2,
-                     "inner_rmse_mm": round(sens.rmse_mm(inner_mean, inner_set.targets), 5),
+        squared = (sens.at(inner_set.targets) * (inner_mean - inner_set.targets)) ** 2
+        rmse = float(np.sqrt(squared.mean()))
+        rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2, "features": int(fitted.arrays["x_mean"].size),
+                     "inner_rmse_mm": round(rmse, 5),
+                     # the delta method: SE(√MSE) = SE(MSE) / (2√MSE)
+                     "inner_rmse_se_mm": round(float(squared.std(ddof=1) / np.sqrt(len(squared)) / (2 * rmse)), 5),
                      "inner_rmse_w": round(fitted.metrics["inner_rmse_w"], 5),
                      "val_rmse_mm": round(fitted.metrics["val_rmse_mm_first_order"], 5),
                      "val_rmse_w": round(fitted.metrics["val_rmse_w"], 5),
                      "val_within_2sigma": round(fitted.metrics["val_within_2sigma"], 4),
                      "seconds": round(time.perf_counter() - started, 1)})
         print(rows[-1], flush=True)
-    best = min(rows, key=lambda r: r["inner_rmse_mm"])
+    lowest = min(rows, key=lambda r: r["inner_rmse_mm"])
+    within = [r for r in rows if r["inner_rmse_mm"] <= lowest["inner_rmse_mm"] + lowest["inner_rmse_se_mm"]]
+    best = min(within, key=lambda r: (r["features"], r["inner_rmse_mm"]))
     result = {"benchmark": "model_sweep", "command": "python benchmarks/model_sweep.py " + " ".join(
                   f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items()
                   if v is not None and k != "root"),
               "machine": machine(), "material": args.material, "fit_samples": len(fit_set),
               "inner_samples": len(inner_set), "epochs": args.epochs or base.epochs, "members": base.members,
-              "rows": rows, "chosen_on_inner": {k: best[k] for k in ("inputs", "loss", "l2_mean")},
+              "rows": rows, "rule": "one standard error", "lowest_on_inner": {k: lowest[k] for k in ("inputs", "loss",
+                                                                                              "l2_mean")},
+              "chosen_on_inner": {k: best[k] for k in ("inputs", "loss", "l2_mean")},
               "configured": {"inputs": base.inputs, "loss": base.loss, "l2_mean": base.l2_mean}}
     path = save(f"model_sweep-{args.material}", result)
     print(f"chosen on the inner set: {result['chosen_on_inner']} (inner {best['inner_rmse_mm']:.4f} mm, "

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -128,6 +129,23 @@ def log_members(experiment_id: str, parent_id: str, curves: Any, l2: np.ndarray,
         client.set_terminated(run.info.run_id)
 
 
+def log_datasets(train: Dataset, val: Dataset, paths: MaterialPaths, label: str) -> None:
+    """The training and validation rows as MLflow datasets of the active run (the UI's Dataset column), with the
+    hash DVC recorded for the dataset folder as their digest, so a run names exactly the data it saw."""
+    import mlflow
+
+    digest = dvc_output_hash(paths, paths.dataset)
+    source = str(paths.relative(paths.dataset))
+    for name, data, context in (("train", train, "training"), ("val", val, "validation")):
+        frame = data.context.drop(columns=["history_w", "history_s"], errors="ignore")
+        with warnings.catch_warnings():  # MLflow's hints about path sources and integer columns: noise here
+            warnings.simplefilter("ignore", UserWarning)
+            dataset = mlflow.data.from_pandas(frame, source=source, targets="target_power_w",
+                                              name=f"{paths.material}-{label}-{name}", digest=digest)
+        mlflow.log_input(dataset, context=context, tags={"rows": str(len(data)),
+                                                         "dvc_hash": digest or "unrecorded"})
+
+
 def publish(fitted: Fitted, members: Members, train: Dataset, val: Dataset, tau_model: Any, paths: MaterialPaths,
             plots_stage: str, registry: RegistrySection, experiment_id: str, parent_id: str,
             metadata: dict) -> tuple[str, ControllerArtifact]:
@@ -165,6 +183,7 @@ def publish(fitted: Fitted, members: Members, train: Dataset, val: Dataset, tau_
         member_rmse = np.sqrt(((fitted.members_val - val.targets[:, None]) ** 2).mean(axis=0))
         log_members(experiment_id, parent_id, curves, members.l2, members.bootstrap_seeds, member_rmse)
         mlflow.log_metrics(fitted.metrics)
+        log_datasets(train, val, paths, plots_stage)
         mlflow.log_artifacts(str(plots), artifact_path="plots")
         mlflow.log_dict(env, "envelope.json")
         example = move_frame(val.context[:2])

@@ -157,3 +157,17 @@ def test_interrupted_training_leaves_model_and_registry_untouched(tiny_trained: 
     assert _versions() == versions
     assert str(mlflow.MlflowClient().get_model_version_by_alias("controller-nylon", "candidate").version) == candidate
     assert not [p for p in (workspace / "models").iterdir() if p.name.startswith(".")]  # no half-written folder
+
+
+def test_the_run_names_the_data_it_saw(tiny_trained: Path) -> None:
+    """The parent run's inputs are the train and validation rows as MLflow datasets; the digest is DVC's hash when
+    DVC recorded one (the fixture runs the stage outside DVC: 'unrecorded')."""
+    client = mlflow.MlflowClient()
+    version = client.get_model_version_by_alias("controller-nylon", "candidate")
+    run = client.get_run(version.run_id)
+    inputs = {d.dataset.name: d for d in run.inputs.dataset_inputs}
+    assert {"nylon-train-train", "nylon-train-val"} <= set(inputs)
+    train_input = inputs["nylon-train-train"]
+    assert {t.key: t.value for t in train_input.tags}["mlflow.data.context"] == "training"
+    assert json.loads(train_input.dataset.profile)["num_rows"] == len(
+        read_dataset(tiny_trained / DATASET / "train.parquet"))

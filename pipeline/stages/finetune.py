@@ -174,6 +174,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
             scratch = training.fit(scratch_model, data_fit, val_set, draws.counts, tcfg, tcfg.epochs,
                                    tcfg.learning_rate, f"{variant.replace('_', ' ')}", show_progress, inner=data_inner)
             mlflow.log_metrics({**scratch.metrics, "train_seconds": scratch.seconds})
+            experiment.log_datasets(data, val_set, paths, variant.replace("_", "-"))
         results[variant] = {**scratch.metrics, "seconds": scratch.seconds, "samples": len(data)}
 
     out = {"material": material, "source_model": source_name, "source_version": src.version,
