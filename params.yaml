@@ -80,7 +80,7 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   paper's W². Inputs and loss chosen on nylon's inner set by benchmarks/model_sweep.py
                             #   (one-standard-error rule; inner first-order RMSE, mm: paper 0.1851 (power) / 0.1824
                             #   (displacement), compact 0.220/0.216, compact+history 0.259/0.255,
-                            #   compact+history+resistance 0.260/0.255, paper+history+resistance 0.179 (power);
+                            #   compact+history+resistance 0.260/0.255, paper+history+resistance 0.179/0.177;
                             #   SE ≈ 0.02 mm: the state inputs do not resolve on 42 inner moves)
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
