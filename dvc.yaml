@@ -158,6 +158,8 @@ stages:
           persist: true
       - plots/nitinol/finetune:
           persist: true
+      - plots/nitinol/learning_curve:
+          persist: true
       - metrics/nitinol/finetune.json:
           persist: true
 

@@ -141,6 +141,10 @@ finetune:                   # adapt a trained controller to another material (ru
                             #   toward the source's weights), frozen (the body kept, the last head_layers refitted);
                             #   l2 (toward zero: the prior can be erased) is the earlier behaviour
   head_layers: 2
+  learning_curve:           # fine-tuned (the chosen strategy) against from scratch at every fraction × seed, each arm
+    fractions: [0.1, 0.25, 0.5, 1.0]   # one stacked model (members of all points trained together); [] disables
+    seeds: [7, 8, 9]
+    members: 4              # per curve point
 
 transfer_report:            # metrics/finetune.json: did fine-tuning pay off
   baseline_factor: 2.0      # goal: on the new material's bench, beat the static baseline by this factor

@@ -17,6 +17,7 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "TF_N
     os.environ[_var] = "1"  # one core, before numpy or TensorFlow load their thread pools
 
 import argparse
+import dataclasses
 import importlib.util
 import statistics
 import subprocess
@@ -30,6 +31,7 @@ from _common import machine, save
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_INFERENCE_MS, GOAL_LOAD_S = 1.0, 1.0
+GOAL_MOVE_MS = 1.0  # issue 15: the runner's inference plus its resistance re-ask, per move
 
 LOAD_SNIPPET = """
 import time, importlib.util, sys
@@ -79,8 +81,13 @@ def main() -> None:
     bundle = runner.Bundle.load(bundle_dir)
     lo, hi = bundle.envelope["displacement_mm"]
     steps = runner.make_plan(bundle, [runner.Setpoint(lo + 0.7 * (hi - lo), 30.0)], force=True)
-    x = steps[0].trajectory[None]
+    controller = runner.EnsemblePower(bundle.ensemble, bundle.envelope)
+    x = controller.features(steps[0].request)  # the inputs the controller was trained on
     numpy_ms = median_ms(lambda: bundle.ensemble.predict(x), args.repeats)
+    # what the executor adds before each move of a resistance-aware controller: the inputs and the inference again
+    measured = runner.Resistance(10.3, 10.1, 10.0)
+    request = dataclasses.replace(steps[0].request, resistance=measured)
+    reask_ms = median_ms(lambda: controller.power(request), args.repeats)
     plan_ms = median_ms(lambda: runner.make_plan(bundle, [runner.Setpoint(lo + 0.7 * (hi - lo), 30.0)],
                                                  force=True), max(args.repeats // 4, 50))
 
@@ -93,7 +100,7 @@ def main() -> None:
         import pipeline.model.ensemble  # noqa: F401  (registers the custom layers)
 
         model = keras.saving.load_model(model_file, compile=False)
-        flat = x.reshape(1, -1).astype("float32")
+        flat = np.asarray(x, dtype="float32")
         got = np.asarray(model(flat, training=False))[0]
         np.testing.assert_allclose(got, bundle.ensemble.predict_members(x)[0], atol=1e-4)
         keras_ms = median_ms(lambda: model(flat, training=False), max(args.repeats // 4, 100))
@@ -102,19 +109,23 @@ def main() -> None:
         "benchmark": "runner", "machine": machine(), "bundle": str(bundle_dir),
         "registered": f"{bundle.manifest['registered_model']} v{bundle.manifest['registered_version']}",
         "members": bundle.ensemble.members, "repeats": args.repeats, "one_core": True,
+        "inputs": bundle.envelope.get("inputs", ["paper"]),
         "inference_ms_median": round(numpy_ms, 4), "plan_one_move_ms_median": round(plan_ms, 4),
+        "reask_one_move_ms_median": round(reask_ms, 4), "goal_move_ms": GOAL_MOVE_MS,
         "keras_inference_ms_median": round(keras_ms, 4) if keras_ms else None,
         "speedup_vs_keras": round(keras_ms / numpy_ms, 1) if keras_ms else None,
         "import_and_load_s_median": round(statistics.median(loads), 4),
         "interpreter_start_import_load_s_median": round(statistics.median(starts), 4),
         "goal_inference_ms": GOAL_INFERENCE_MS, "goal_load_s": GOAL_LOAD_S,
-        "meets_goals": numpy_ms <= GOAL_INFERENCE_MS and statistics.median(loads) <= GOAL_LOAD_S,
+        "meets_goals": numpy_ms <= GOAL_INFERENCE_MS and statistics.median(loads) <= GOAL_LOAD_S
+        and plan_ms + reask_ms <= GOAL_MOVE_MS,
         "command": ".venv/bin/python benchmarks/runner.py",
     }
     print(f"inference (20 members, one trajectory, one core): {numpy_ms:.4f} ms median "
           f"(Keras in this process: {keras_ms if keras_ms is None else round(keras_ms, 3)} ms"
           f"{'' if not keras_ms else f', {keras_ms / numpy_ms:.0f}× slower'})")
-    print(f"plan one move (τ-model + trajectory + ensemble): {plan_ms:.4f} ms median")
+    print(f"plan one move (τ-model + trajectory + inputs + ensemble): {plan_ms:.4f} ms median; asking again with a "
+          f"measured resistance: {reask_ms:.4f} ms (goal: both within {GOAL_MOVE_MS} ms per move)")
     print(f"import + bundle load: {statistics.median(loads):.3f} s median "
           f"(with interpreter start: {statistics.median(starts):.3f} s)")
     print(f"saved {save('runner', result)}")

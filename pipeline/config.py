@@ -289,6 +289,20 @@ class DeploySection(_Section):
     max_std_w: float = Field(0.2, gt=0)
 
 
+class LearningCurveSection(_Section):
+    """Fine-tuned against from-scratch at every fraction × seed (empty ``fractions``: no curve)."""
+
+    fractions: list[float] = Field(default_factory=lambda: [0.1, 0.25, 0.5, 1.0])
+    seeds: list[int] = Field(default_factory=lambda: [7, 8, 9], min_length=1)
+    members: int = Field(4, ge=2)  # per curve point (a point's spread needs two)
+
+    @model_validator(mode="after")
+    def _fractions(self) -> LearningCurveSection:
+        if any(not 0 < f <= 1 for f in self.fractions):
+            raise ValueError(f"fractions {self.fractions}: each must lie in (0, 1]")
+        return self
+
+
 class FinetuneSection(_Section):
     source_material: str = Field("nylon", pattern=NAME_PATTERN)
     source: RegistrySection = RegistrySection(alias="champion")
@@ -303,6 +317,7 @@ class FinetuneSection(_Section):
     strategies: list[Literal["l2sp", "frozen", "l2"]] = Field(default_factory=lambda: ["l2sp", "frozen"],  # type: ignore[arg-type]
                                                                min_length=1)
     head_layers: int = Field(2, ge=1)
+    learning_curve: LearningCurveSection = LearningCurveSection()
 
 
 class TransferReportSection(_Section):

@@ -133,6 +133,7 @@ def log_datasets(train: Dataset, val: Dataset, paths: MaterialPaths, label: str)
     """The training and validation rows as MLflow datasets of the active run (the UI's Dataset column), with the
     hash DVC recorded for the dataset folder as their digest, so a run names exactly the data it saw."""
     import mlflow
+    from mlflow.data.pandas_dataset import from_pandas
 
     digest = dvc_output_hash(paths, paths.dataset)
     source = str(paths.relative(paths.dataset))
@@ -140,7 +141,7 @@ def log_datasets(train: Dataset, val: Dataset, paths: MaterialPaths, label: str)
         frame = data.context.drop(columns=["history_w", "history_s"], errors="ignore")
         with warnings.catch_warnings():  # MLflow's hints about path sources and integer columns: noise here
             warnings.simplefilter("ignore", UserWarning)
-            dataset = mlflow.data.from_pandas(frame, source=source, targets="target_power_w",
+            dataset = from_pandas(frame, source=source, targets="target_power_w",
                                               name=f"{paths.material}-{label}-{name}", digest=digest)
         mlflow.log_input(dataset, context=context, tags={"rows": str(len(data)),
                                                          "dvc_hash": digest or "unrecorded"})

@@ -187,6 +187,13 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
         assert 0 < change < 0.5
     for variant in ("finetune", "scratch_same_data", "scratch_all_data"):
         assert np.isfinite(metrics["variants"][variant]["val_rmse_w"])
+    curve = metrics["learning_curve"]  # the tiny profile's 2 fractions × 2 seeds, each arm one stacked model
+    for arm in ("finetune", "scratch"):
+        assert [(p["fraction"], p["seed"]) for p in curve["points"][arm]] == [(0.5, 7), (0.5, 8), (1.0, 7), (1.0, 8)]
+        for p in curve["points"][arm]:
+            assert p["val_rmse_w_ci"][0] <= p["val_rmse_w"] <= p["val_rmse_w_ci"][1]
+    assert [r["fraction"] for r in curve["paired"]] == [0.5, 1.0]
+    assert (nitinol_trained / "plots/nitinol/learning_curve/learning_curve.png").is_file()
 
 
 def test_the_warm_start_is_the_nylon_ensemble_in_nitinol_units(tiny_trained: Path) -> None:
@@ -218,8 +225,10 @@ def test_the_keras_warm_start_holds_the_same_arrays(tiny_trained: Path) -> None:
     with np.load(tiny_trained / "models/nylon/ensemble.npz") as data:
         arrays = {k: data[k] for k in data.files}
     back = export_arrays(ensemble_from_arrays(arrays, [1e-4] * arrays["kernel_0"].shape[0], 0))
+    assert "std_scale" in arrays and "std_scale" not in back  # the calibration is no Keras weight: recalibrated
     for key, value in arrays.items():
-        np.testing.assert_allclose(back[key], value, rtol=1e-6, atol=1e-7, err_msg=key)
+        if key != "std_scale":
+            np.testing.assert_allclose(back[key], value, rtol=1e-6, atol=1e-7, err_msg=key)
 
 
 def test_finetune_refuses_without_a_promoted_source(nitinol_trained: Path, tiny_params_dict: dict,

@@ -11,7 +11,7 @@ the supply's reading then (the mean over the five runs, as for the start), and t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -22,7 +22,7 @@ from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import simulate
 from pipeline.control.evaluation import CameraErrorModel, child_seed, read_resistance
 from pipeline.control.statistics import rms
-from pipeline.deploy.runner import Bundle, MoveRequest, Resistance, Setpoint, Step, make_plan
+from pipeline.deploy.runner import Bundle, Resistance, Setpoint, Step, make_plan
 
 
 @dataclass(frozen=True)
@@ -171,7 +171,7 @@ def ask_again(step: Step, power_model: Any, resistance: Resistance, applied: tup
     resistance read now and the powers applied; a move it is then unsure of is refused (the runner would stop: here
     the power before it stays, and the refusal counts against the controller)."""
     assert step.request is not None
-    request = MoveRequest(**{**step.request.__dict__, "resistance": resistance, "history": applied})
+    request = replace(step.request, resistance=resistance, history=applied)
     mean, std = power_model.power(request)
     step.request, step.power_mean_w, step.power_std_w = request, mean, std
     step.power_w = min(max(mean, 0.0), bundle.max_power_w)

@@ -34,7 +34,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -736,8 +736,7 @@ def reask(step: Step, driver: Driver, controller: EnsemblePower, readings: list[
         return
     readings.append(r)
     rest, previous = readings[0], readings[-2] if len(readings) > 1 else r
-    request = MoveRequest(**{**step.request.__dict__, "resistance": Resistance(r, previous, rest),
-                             "history": applied})
+    request = replace(step.request, resistance=Resistance(r, previous, rest), history=applied)
     mean, std = controller.power(request)
     log("resistance", f"move {step.index}: R {r:.5g} Ω (rest {rest:.5g} Ω): {mean:.4f} ± {std:.4f} W "
         f"(planned {step.power_w:.4f} W)", step=step.index)

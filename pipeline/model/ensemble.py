@@ -227,7 +227,11 @@ class _Monitor(keras.callbacks.Callback):
         self.history.val_rmse.append(val_rmse)
         if self.inner is not None:
             inner = np.asarray(self.model(self.inner[0], training=False))
-            inner_rmse = np.sqrt((self.inner[2][:, None] * (inner - self.inner[1][:, None]) ** 2).mean(axis=0))
+            weights = self.inner[2]
+            total = weights.sum(axis=0) * np.ones(inner.shape[1])
+            sse = (weights * (inner - self.inner[1][:, None]) ** 2).sum(axis=0)
+            # no inner rows: a decreasing score, so the member keeps its last epoch
+            inner_rmse = np.where(total > 0, np.sqrt(sse / np.where(total > 0, total, 1.0)), -float(epoch))
             self.history.inner_rmse.append(inner_rmse)
             self._keep_best(inner_rmse, done)
         if self.on_log:
@@ -262,9 +266,10 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
                    inner: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None) -> History:
     """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes.
 
-    With ``inner`` (inputs, targets, per-sample weights or None: the inner validation set), every member keeps the
-    weights of the logged epoch at which its (weighted) inner error was lowest (early stopping, chosen per member, on
-    data it did not train on).
+    With ``inner`` (inputs, targets, weights or None: the inner validation set), every member keeps the weights of the
+    logged epoch at which its (weighted) inner error was lowest (early stopping, chosen per member, on data it did
+    not train on). The weights are per sample (n,) or per sample and member (n, members: a member that must not see
+    an inner row gets 0 there); a member with no inner weight at all keeps its last epoch.
 
     The squared error is measured in the model's own output unit (its ``to_watts`` scale, the training targets'
     std), so an L2 weight means the same for nylon's 0–4 W as for nitinol's 0.06–0.26 W: in watts, the penalty
@@ -286,8 +291,10 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     else:
         data = tf.data.Dataset.from_tensor_slices((x32, packed)).shuffle(n, seed=seed, reshuffle_each_iteration=True) \
             .batch(batch).repeat()
-    inner32 = (inner[0].astype("float32"), inner[1], np.ones(len(inner[1])) if inner[2] is None else inner[2]) \
-        if inner is not None and len(inner[1]) else None
+    inner32 = None
+    if inner is not None and len(inner[1]):
+        weights = np.ones(len(inner[1])) if inner[2] is None else np.asarray(inner[2], float)
+        inner32 = (inner[0].astype("float32"), inner[1], weights.reshape(len(inner[1]), -1))
     monitor = _Monitor(x32, y, counts, x_val.astype("float32"), y_val, log_every, on_log, inner32)
     model.fit(data, epochs=max(1, epochs // log_every), steps_per_epoch=log_every * steps_per_epoch, verbose=0,
               shuffle=False, callbacks=[monitor])

@@ -170,11 +170,13 @@ class Fitted:
 
 
 def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: TrainSection, epochs: int,
-        learning_rate: float, desc: str, show_progress: bool, inner: Dataset | None = None) -> Fitted:
+        learning_rate: float, desc: str, show_progress: bool, inner: Dataset | None = None,
+        inner_weights: np.ndarray | None = None) -> Fitted:
     """Train every member at once for ``epochs`` (Adam, the train section's schedule), with a progress bar.
 
     With a non-empty ``inner`` set (and ``train.early_stopping``) each member keeps its weights from the logged epoch
-    with the lowest error on it. ``val`` is only reported on.
+    with the lowest error on it; ``inner_weights`` (inner rows, members) replaces the loss's own weighting there (a
+    stack of ensembles on different subsets: each member sees its own inner rows). ``val`` is only reported on.
     """
     from pipeline.model.ensemble import export_arrays, train_ensemble
 
@@ -190,8 +192,9 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     sens = Sensitivity.from_dataset(train)
     inner_data = None
     if inner is not None and len(inner) and cfg.early_stopping:
-        inner_data = (inner.matrix(cfg.inputs), inner.targets,
-                      sens.weights(inner.targets, train.targets) if cfg.loss == "displacement" else None)
+        weights = inner_weights if inner_weights is not None else \
+            sens.weights(inner.targets, train.targets) if cfg.loss == "displacement" else None
+        inner_data = (inner.matrix(cfg.inputs), inner.targets, weights)
     if cfg.loss == "displacement":  # each member's epoch is then also chosen on the inner displacement error
         counts = counts * sens.weights(train.targets, train.targets)[:, None]
     history = train_ensemble(model, train.matrix(cfg.inputs), train.targets, counts,

@@ -24,7 +24,7 @@ from pipeline import experiment
 from pipeline.config import Params
 from pipeline.dataset import Dataset
 from pipeline.errors import StageError
-from pipeline.io import write_json
+from pipeline.io import atomic_dir, write_json
 from pipeline.model import artifact, training
 from pipeline.model.artifact import ControllerArtifact
 from pipeline.model.numpy_ensemble import feature_units, input_names, kernels
@@ -55,6 +55,67 @@ def prepare_transfer(model: Any, strategy: str, head_layers: int) -> None:
         anchor_to_current(model)
     elif strategy == "frozen":
         freeze_body(model, head_layers)
+
+
+def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val_set: Dataset,
+                   warm: dict[str, np.ndarray], source_l2: np.ndarray, strategy: str,
+                   show_progress: bool) -> dict | None:
+    """Fine-tuned (``strategy``, from the transferred source ``warm``) against from-scratch at every fraction and
+    seed of ``finetune.learning_curve``, each arm in one stacked model (:mod:`pipeline.model.learning_curve`);
+    validation RMSE per point with CIs, the paired gap per fraction, and ``plots/<m>/learning_curve/``."""
+    import time
+
+    from pipeline.model import learning_curve as lc
+    from pipeline.model.ensemble import ensemble_from_arrays
+    from pipeline.plots import save
+    from pipeline.plots import training as training_plots
+
+    cfg, tcfg = params.finetune, params.train
+    spec = cfg.learning_curve
+    if not spec.fractions:
+        return None
+    points = [lc.CurvePoint(f, s) for f in spec.fractions for s in spec.seeds]
+    size, m = len(points), spec.members
+
+    def row_weights(sub: Dataset) -> np.ndarray:  # the displacement loss from the point's own data
+        fit_rows = sub.fold("fit")
+        if tcfg.loss != "displacement" or not len(fit_rows):
+            return np.ones(len(sub))
+        return training.Sensitivity.from_dataset(fit_rows).weights(sub.targets, fit_rows.targets)
+
+    fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
+    # the loss weights are already in the counts: the stack trains on them as given
+    stacked = tcfg.model_copy(update={"loss": "power", "members": size * m, "calibration_coverage": 0.0})
+    arms: dict[str, tuple[lc.Stack, training.Fitted]] = {}
+    started = time.perf_counter()
+    fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights)
+    model = ensemble_from_arrays(lc.tile_members(warm, m, size), np.tile(source_l2[:m], size), tcfg.seed)
+    prepare_transfer(model, strategy, cfg.head_layers)
+    arms["finetune"] = (fine_stack, training.fit(model, fit_all, val_set, fine_stack.counts, stacked, cfg.epochs,
+                                                 cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles",
+                                                 show_progress, inner=inner_all,
+                                                 inner_weights=fine_stack.inner_weights))
+    scratch_stack = lc.stack(train_set, points, m, tcfg.seed, row_weights)
+    draws = training.draw_members(stacked, len(fit_all), tcfg.seed)
+    scratch_model = training.fresh_model(stacked, fit_all, draws.l2, tcfg.seed)
+    arms["scratch"] = (scratch_stack, training.fit(scratch_model, fit_all, val_set, scratch_stack.counts, stacked,
+                                                   tcfg.epochs, tcfg.learning_rate,
+                                                   f"learning curve: {size} from-scratch ensembles", show_progress,
+                                                   inner=inner_all, inner_weights=scratch_stack.inner_weights))
+    seconds = time.perf_counter() - started
+    slope = training.Sensitivity.from_dataset(fit_all).at(val_set.targets)
+    conf, resamples = params.evaluate.gate.confidence, min(params.evaluate.gate.resamples, 1999)
+    rows = {arm: lc.point_metrics(f.members_val, val_set.targets, slope, st, conf, resamples, seed=i * 100)
+            for i, (arm, (st, f)) in enumerate(arms.items())}
+    paired = lc.paired_by_fraction(arms["finetune"][1].members_val, arms["scratch"][1].members_val, val_set.targets,
+                                   fine_stack, scratch_stack, conf, resamples, seed=7)
+    with atomic_dir(paths.plots("learning_curve")) as folder:
+        frame = training_plots.curve_frame(rows)
+        frame.to_csv(folder / "learning_curve.csv", index=False, float_format="%.6g")
+        save(training_plots.learning_curve(frame), folder / "learning_curve.png")
+    return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy,
+            "fine_tune_epochs": cfg.epochs, "scratch_epochs": tcfg.epochs, "seconds": round(seconds, 1),
+            "bench": "validation only: the curve's ensembles are not run on the bench"}
 
 
 def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
@@ -177,6 +238,9 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
             experiment.log_datasets(data, val_set, paths, variant.replace("_", "-"))
         results[variant] = {**scratch.metrics, "seconds": scratch.seconds, "samples": len(data)}
 
+    # 4. the learning curve: every (fraction, seed) fine-tuned and from scratch, each arm one stacked model
+    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress)
+
     out = {"material": material, "source_model": source_name, "source_version": src.version,
            "source_alias": src.alias, "source_forced": src.forced,
            "source_gate": experiment.gate_report(source_paths.verdict) or "passed",
@@ -187,6 +251,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
            "weights_moved_from_source": round(moved, 6), "strategy": chosen, "strategy_chosen_by": chosen_by,
            "strategies": strategies,
            "variants": {k: {m: round(float(v), 6) for m, v in r.items()} for k, r in results.items()},
+           "learning_curve": curve,
            "registered_model": cfg.registry.model_name(material), "registered_version": version,
            "alias": cfg.registry.alias}
     write_json(paths.metrics("finetune"), out)

@@ -35,6 +35,20 @@ def report(params: Params, paths: MaterialPaths) -> dict:
     goals = {"no_worse_than_scratch_all_data": fine["finetune_val_rmse_w"] <= fine["scratch_all_data_val_rmse_w"],
              "beats_scratch_same_data": fine["finetune_val_rmse_w"] < fine["scratch_same_data_val_rmse_w"],
              f"beats_static_baseline_{factor:g}x": ev["baseline_static_rmse_mm"] >= factor * ev["rmse_mm"]}
+    curve = fine.get("learning_curve")
+    if curve:
+        # issue 15: at every fraction fine-tuning beats from scratch (the paired CI above zero), and fine-tuned on
+        # finetune.data_fraction validates no worse than from scratch on all the data (validation RMSE, W)
+        goals["curve_finetune_beats_scratch_at_every_fraction"] = all(r["ci_w"][0] > 0 for r in curve["paired"])
+
+        def mean_at(arm: str, fraction: float) -> float | None:
+            values = [p["val_rmse_w"] for p in curve["points"][arm] if abs(p["fraction"] - fraction) < 1e-9]
+            return float(sum(values) / len(values)) if values else None
+
+        few, full = mean_at("finetune", fine["data_fraction"]), mean_at("scratch", 1.0)
+        if few is not None and full is not None:
+            goals["curve_finetune_at_fraction_no_worse_than_scratch_all"] = few <= full
+        out["learning_curve_paired"] = curve["paired"]
     out["goals"] = goals
     out["goal_met"] = goals["no_worse_than_scratch_all_data"] and goals[f"beats_static_baseline_{factor:g}x"]
     write_json(paths.transfer_report, out)

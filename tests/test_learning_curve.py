@@ -1,0 +1,72 @@
+"""The learning curve's stacked ensembles: each curve point trained inside one vectorized model equals the same
+point trained alone; its members see only their subset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from pipeline.dataset import Dataset
+from pipeline.model.learning_curve import CurvePoint, paired_by_fraction, stack, subset_mask, tile_members
+
+
+def _dataset(n: int = 30, points: int = 6, seed: int = 0) -> Dataset:
+    rng = np.random.default_rng(seed)
+    t = np.tile(np.linspace(0, 10, points), (n, 1))
+    p = rng.uniform(0, 4, n)
+    d = (1 - np.exp(-t / 3.0)) * p[:, None] + 0.05 * rng.normal(size=(n, points))
+    context = pd.DataFrame({"sample_id": [f"s{i}" for i in range(n)],
+                            "direction": np.where(np.arange(n) % 2, "heating", "cooling"),
+                            "fold": np.where(np.arange(n) % 5 == 0, "inner", "fit"), "df_mm": d[:, -1]})
+    return Dataset(np.stack([t, d], -1), p, context)
+
+
+def test_each_point_sees_only_its_subset() -> None:
+    data = _dataset()
+    points = [CurvePoint(0.3, 1), CurvePoint(1.0, 2)]
+    st = stack(data, points, 3, seed=0)
+    is_fit = (data.context.fold == "fit").to_numpy()
+    for k, point in enumerate(points):
+        mask = subset_mask(data, point.fraction, point.seed)
+        counts, inner = st.counts[:, st.columns(k)], st.inner_weights[:, st.columns(k)]
+        assert (counts[~mask[is_fit]] == 0).all() and (inner[~mask[~is_fit]] == 0).all()
+        assert (counts.sum(axis=0) == mask[is_fit].sum()).all()  # a bootstrap resample of the subset's fit rows
+        assert (inner[mask[~is_fit]] == 1).all()
+    assert subset_mask(data, 1.0, 5).all()
+
+
+def test_the_stacked_curve_matches_separately_trained_ensembles() -> None:
+    from pipeline.model.ensemble import build_ensemble, ensemble_from_arrays, export_arrays, train_ensemble
+
+    data = _dataset()
+    fit, inner = data.fold("fit"), data.fold("inner")
+    x, xi = fit.inputs.reshape(len(fit), -1), inner.inputs.reshape(len(inner), -1)
+    source = export_arrays(build_ensemble(2, x.shape[1], (8, 4), np.full(2, 1e-3), x.mean(0), x.var(0) + 1e-9,
+                                          float(fit.targets.mean()), float(fit.targets.std()), 3))
+    points = [CurvePoint(0.4, 1), CurvePoint(1.0, 2)]
+    st = stack(data, points, 2, seed=0)
+    l2 = np.array([1e-3, 2e-3])
+
+    def trained(arrays: dict, counts: np.ndarray, weights: np.ndarray, members_l2: np.ndarray) -> np.ndarray:
+        model = ensemble_from_arrays(arrays, members_l2, seed=0)
+        train_ensemble(model, x, fit.targets, counts, x, fit.targets, 40, None, 0.01, 0.5, 1000, 10, 0,
+                       jit_compile=False, inner=(xi, inner.targets, weights))
+        return np.asarray(model(x.astype("float32"), training=False))
+
+    together = trained(tile_members(source, 2, 2), st.counts, st.inner_weights, np.tile(l2, 2))
+    for k in range(2):
+        alone = trained(source, st.counts[:, st.columns(k)], st.inner_weights[:, st.columns(k)], l2)
+        np.testing.assert_allclose(together[:, st.columns(k)], alone, atol=2e-5)
+
+
+def test_the_paired_gap_is_positive_when_fine_tuning_is_better() -> None:
+    rng = np.random.default_rng(1)
+    targets = rng.normal(size=200)
+    data = _dataset()
+    points = [CurvePoint(0.5, 1), CurvePoint(0.5, 2)]
+    st = stack(data, points, 2, seed=0)
+    fine = targets[:, None] + 0.1 * rng.normal(size=(200, 4))
+    scratch = targets[:, None] + 0.3 * rng.normal(size=(200, 4))
+    (row,) = paired_by_fraction(fine, scratch, targets, st, st, 0.95, 999, seed=0)
+    assert row["fraction"] == 0.5 and row["seeds"] == 2
+    assert 0 < row["ci_w"][0] < row["scratch_minus_finetune_w"] < row["ci_w"][1]
