@@ -122,7 +122,9 @@ deploy:                     # the registered model → a self-contained runner b
     fallback_alias: candidate
   target: models/deployed/{material}   # may be a mounted device path
   max_power_w: null         # P_max the runner clamps to (null: the highest trained power)
-  max_std_w: 0.2            # the runner refuses moves whose ensemble std exceeds this (W)
+  max_std_w: 0.3            # the runner refuses moves whose ensemble std exceeds this (W). The std is the calibrated
+                            #   one (train.calibration_coverage): 0.3 W is the earlier 0.2 W of raw member spread at
+                            #   nylon's measured std_scale 1.52 (the same refusals, in honest units)
 
 finetune:                   # adapt a trained controller to another material (runs for nitinol, from nylon)
   source_material: nylon

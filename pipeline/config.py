@@ -286,7 +286,7 @@ class DeploySection(_Section):
     registry: RegistrySection = RegistrySection(alias="champion")
     target: str = Field("models/deployed/{material}", min_length=1)
     max_power_w: float | None = Field(None, gt=0)
-    max_std_w: float = Field(0.2, gt=0)
+    max_std_w: float = Field(0.3, gt=0)  # of the calibrated std
 
 
 class LearningCurveSection(_Section):
