@@ -146,7 +146,9 @@ finetune:                   # adapt a trained controller to another material (ru
   learning_curve:           # fine-tuned (the chosen strategy) against from scratch at every fraction × seed, each arm
     fractions: [0.1, 0.25, 0.5, 1.0]   # one stacked model (members of all points trained together); [] disables
     seeds: [7, 8, 9]
-    members: 4              # per curve point
+    members: 2              # per curve point (× 3 seeds: 6 per fraction). The from-scratch comparisons at
+                            #   data_fraction and at 100 % are the curve's points (mean over seeds); a fraction the
+                            #   curve lacks gets a full ensemble trained from scratch
 
 transfer_report:            # metrics/finetune.json: did fine-tuning pay off
   baseline_factor: 2.0      # goal: on the new material's bench, beat the static baseline by this factor

@@ -294,7 +294,7 @@ class LearningCurveSection(_Section):
 
     fractions: list[float] = Field(default_factory=lambda: [0.1, 0.25, 0.5, 1.0])
     seeds: list[int] = Field(default_factory=lambda: [7, 8, 9], min_length=1)
-    members: int = Field(4, ge=2)  # per curve point (a point's spread needs two)
+    members: int = Field(2, ge=2)  # per curve point (a point's spread needs two)
 
     @model_validator(mode="after")
     def _fractions(self) -> LearningCurveSection:

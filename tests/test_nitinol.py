@@ -187,6 +187,8 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
         assert 0 < change < 0.5
     for variant in ("finetune", "scratch_same_data", "scratch_all_data"):
         assert np.isfinite(metrics["variants"][variant]["val_rmse_w"])
+    # the tiny curve holds 50 % (the data fraction) and 100 %: the comparisons are its points, not extra ensembles
+    assert metrics["variants"]["scratch_all_data"]["from"] == "learning curve: mean of 2 seeds × 2 members"
     curve = metrics["learning_curve"]  # the tiny profile's 2 fractions × 2 seeds, each arm one stacked model
     for arm in ("finetune", "scratch"):
         assert [(p["fraction"], p["seed"]) for p in curve["points"][arm]] == [(0.5, 7), (0.5, 8), (1.0, 7), (1.0, 8)]

@@ -1,14 +1,18 @@
 """finetune: adapt the source material's promoted controller (nylon ``@champion``) to this material (nitinol).
 
 The source ensemble's registered weights are re-expressed in this material's units by per-material normalization
-(:mod:`pipeline.model.transfer`: displacement range, longest move and power range mapped to [0, 1]) and trained
-further on ``finetune.data_fraction`` of this material's training transitions. For comparison, the same stage
-trains two ensembles from scratch with the train section's full schedule: on the same fraction, and on all the
-training data. All three are parent runs (with their member runs) in this material's MLflow experiment; the
-fine-tuned one is written to ``models/<material>/`` and registered as ``controller-<material>@candidate``, so the
-evaluate and deploy stages take it from there. The source model and its registry versions are only read.
+(:mod:`pipeline.model.transfer`: every input feature by its unit, and the power range) and trained further on
+``finetune.data_fraction`` of this material's training transitions, once per ``finetune.strategies`` (L2-SP toward
+the source's weights, a frozen body with a refitted head), keeping the one with the lower inner error. The
+learning curve (``finetune.learning_curve``) then trains fine-tuned against from-scratch ensembles at every fraction
+and seed, each arm in one stacked model; its points at the data fraction and at 100 % are the from-scratch
+comparisons (a fraction the curve lacks gets a full ensemble from scratch). Every candidate is a parent run in this
+material's MLflow experiment; the kept one is written to ``models/<material>/`` and registered as
+``controller-<material>@candidate``, so the evaluate and deploy stages take it from there. The source model and its
+registry versions are only read.
 
-Writes ``metrics/<material>/finetune.json`` (validation RMSE of the three) and ``plots/<material>/finetune/``.
+Writes ``metrics/<material>/finetune.json`` (validation errors of the strategies, the comparisons and the curve),
+``plots/<material>/finetune/`` and ``plots/<material>/learning_curve/``.
 """
 
 from __future__ import annotations
@@ -55,6 +59,17 @@ def prepare_transfer(model: Any, strategy: str, head_layers: int) -> None:
         anchor_to_current(model)
     elif strategy == "frozen":
         freeze_body(model, head_layers)
+
+
+def curve_mean(curve: dict, arm: str, fraction: float) -> dict | None:
+    """An arm's validation errors at ``fraction``, averaged over the curve's seeds (None when it has no such
+    point)."""
+    points = [p for p in curve["points"][arm] if abs(p["fraction"] - fraction) < 1e-9]
+    if not points:
+        return None
+    return {"val_rmse_w": float(np.mean([p["val_rmse_w"] for p in points])),
+            "val_rmse_mm_first_order": float(np.mean([p["val_rmse_mm_first_order"] for p in points])),
+            "from": f"learning curve: mean of {len(points)} seeds × {curve['members_per_point']} members"}
 
 
 def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val_set: Dataset,
@@ -223,8 +238,17 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                       "seconds": round(f.seconds, 1)} for k, (_, f, score) in candidates.items()}
     moved = fitted.metrics["weights_moved_from_source"]
 
-    # 2. and 3. from scratch, the train section's full schedule: on the same fraction, on all the data
-    for variant, data in (("scratch_same_data", few), ("scratch_all_data", train_set)):
+    # 2. the learning curve: every (fraction, seed) fine-tuned and from scratch, each arm one stacked model
+    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress)
+
+    # 3. from scratch, the train section's full schedule, on the same fraction and on all the data: the curve's
+    # points there when it has them (the mean over its seeds), else one full ensemble each
+    for variant, data, fraction in (("scratch_same_data", few, cfg.data_fraction), ("scratch_all_data", train_set,
+                                                                                    1.0)):
+        from_curve = curve_mean(curve, "scratch", fraction) if curve else None
+        if from_curve is not None:
+            results[variant] = {**from_curve, "samples": len(data)}
+            continue
         data_fit, data_inner = data.fold("fit"), data.fold("inner")
         draws = training.draw_members(tcfg, len(data_fit), tcfg.seed)
         scratch_model = training.fresh_model(tcfg, data_fit, draws.l2, tcfg.seed)
@@ -237,9 +261,10 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
             mlflow.log_metrics({**scratch.metrics, "train_seconds": scratch.seconds})
             experiment.log_datasets(data, val_set, paths, variant.replace("_", "-"))
         results[variant] = {**scratch.metrics, "seconds": scratch.seconds, "samples": len(data)}
-
-    # 4. the learning curve: every (fraction, seed) fine-tuned and from scratch, each arm one stacked model
-    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress)
+    if curve:
+        same = curve_mean(curve, "finetune", cfg.data_fraction)
+        if same is not None:
+            results["curve_finetune_same_data"] = same
 
     out = {"material": material, "source_model": source_name, "source_version": src.version,
            "source_alias": src.alias, "source_forced": src.forced,
@@ -250,7 +275,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
            "scratch_all_data_val_rmse_w": round(results["scratch_all_data"]["val_rmse_w"], 6),
            "weights_moved_from_source": round(moved, 6), "strategy": chosen, "strategy_chosen_by": chosen_by,
            "strategies": strategies,
-           "variants": {k: {m: round(float(v), 6) for m, v in r.items()} for k, r in results.items()},
+           "variants": {k: {m: round(float(v), 6) if isinstance(v, (int, float)) else v for m, v in r.items()}
+                        for k, r in results.items()},
            "learning_curve": curve,
            "registered_model": cfg.registry.model_name(material), "registered_version": version,
            "alias": cfg.registry.alias}

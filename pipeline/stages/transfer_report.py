@@ -46,7 +46,7 @@ def report(params: Params, paths: MaterialPaths) -> dict:
             return float(sum(values) / len(values)) if values else None
 
         few, full = mean_at("finetune", fine["data_fraction"]), mean_at("scratch", 1.0)
-        if few is not None and full is not None:
+        if few is not None and full is not None:  # like for like: the curve's own ensembles on both sides
             goals["curve_finetune_at_fraction_no_worse_than_scratch_all"] = few <= full
         out["learning_curve_paired"] = curve["paired"]
     out["goals"] = goals
