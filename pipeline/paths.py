@@ -142,7 +142,7 @@ class MaterialPaths:
             "denoise": [self.denoise, self.plots("denoise"), self.metrics("denoise")],
             "split": [self.dataset, self.metrics("split")],
             "train": [self.model, self.plots("train"), self.metrics("train")],
-            "finetune": [self.model, self.plots("finetune"), self.metrics("finetune")],
+            "finetune": [self.model, self.plots("finetune"), self.plots("learning_curve"), self.metrics("finetune")],
             "evaluate": [self.evaluate, self.plots("evaluate"), self.metrics("evaluate")],
             "deploy": [self.deployed()],
             "summary": [self.summary],

@@ -252,8 +252,10 @@ def state_aware(tmp_path_factory: pytest.TempPathFactory, tiny_pipeline: Path, t
 
     root = tmp_path_factory.mktemp("state_aware")
     shutil.copytree(tiny_pipeline, root, dirs_exist_ok=True)
+    # its own registry name: the session's other tests own controller-nylon's versions and aliases
     params = parse_params(deep_merge(tiny_params_dict, {"train": {"inputs": list(INPUT_KINDS), "loss": "displacement",
-                                                                  "epochs": 100, "members": 4}}))
+                                                                  "epochs": 100, "members": 4,
+                                                                  "registry": {"name": "state-aware-{material}"}}}))
     train(params, ws(root), show_progress=False)
     return root
 
@@ -274,7 +276,8 @@ def test_a_state_aware_model_records_its_inputs_and_serves_both_forms(state_awar
     metrics = json.loads((state_aware / "metrics/nylon/train.json").read_text())
     assert metrics["val_rmse_mm_first_order"] > 0
     rows = pd.read_parquet(ws(state_aware).dataset / "val.parquet")
-    model = mlflow.pyfunc.load_model(f"models:/controller-nylon/{controller.metadata['registered_version']}")
+    assert controller.metadata["registered_model"] == "state-aware-nylon"
+    model = mlflow.pyfunc.load_model(f"models:/state-aware-nylon/{controller.metadata['registered_version']}")
     served = model.predict(rows)  # the dataset's rows as they are
     val = read_dataset(ws(state_aware).dataset / "val.parquet")
     mean, std = controller.ensemble.predict(val.matrix(env["inputs"]))
