@@ -49,7 +49,8 @@ def test_mlflow_parent_with_twenty_children_and_registered_candidate(tiny_traine
     client = mlflow.MlflowClient()
     experiment = client.get_experiment_by_name("nylon")
     runs = client.search_runs([experiment.experiment_id])
-    parents = [r for r in runs if r.data.tags.get("role") == "ensemble"]
+    parents = [r for r in runs if r.data.tags.get("role") == "ensemble"
+               and r.data.params.get("registered_model") == "controller-{material}"]
     assert len(parents) >= 1
     parent = next(r for r in parents if r.data.tags.get("registered_version") == "1")
     children = [r for r in runs if r.data.tags.get("mlflow.parentRunId") == parent.info.run_id]

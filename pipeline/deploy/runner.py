@@ -817,6 +817,8 @@ def main(argv: list[str] | None = None) -> int:
     log_path = None if (args.log or "").lower() == "none" else (args.log or f"runner-log-{stamp}.csv")
     log = RunLog(log_path, driver.now)
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    # Ctrl-C must stop the run even when the shell started the runner with SIGINT ignored (a background job)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         controller = EnsemblePower(bundle.ensemble, bundle.envelope)
         max_std = math.inf if args.force else (bundle.manifest["max_std_w"] if args.max_std_w is None
@@ -837,6 +839,7 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
         log.close()
         if log_path:
             print(f"log: {log_path}")
