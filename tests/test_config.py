@@ -86,3 +86,16 @@ def test_bench_parameter_page_is_in_step_with_the_code() -> None:
     from pipeline.bench.__main__ import parameter_table
 
     assert parameter_table() in (REPO / "docs/bench.md").read_text()
+
+
+@pytest.mark.parametrize(("section", "needle"), [
+    ({"train": {"inputs": ["trajectory"]}}, "inputs names ['trajectory']; the kinds are"),
+    ({"train": {"inputs": []}}, "train.inputs"),
+    ({"train": {"loss": "mm"}}, "train.loss"),
+    ({"finetune": {"strategies": ["l1"]}}, "finetune.strategies"),
+    ({"finetune": {"learning_curve": {"fractions": [0.0, 0.5]}}}, "each must lie in (0, 1]"),
+])
+def test_the_new_model_choices_are_refused_clearly(section: dict, needle: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        parse_params(section)
+    assert str(err.value).startswith("params.yaml: ") and needle in str(err.value)  # names the file and the key

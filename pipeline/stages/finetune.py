@@ -38,15 +38,11 @@ from pipeline.stages._cli import run_stage
 
 
 def subset(data: Dataset, fraction: float, seed: int) -> Dataset:
-    """A seeded share of the transitions, in the same heating/cooling proportions as the whole set."""
-    rng = np.random.default_rng(seed)
-    keep = []
-    for _, idx in data.context.groupby("direction").indices.items():
-        n = max(1, int(round(fraction * len(idx))))
-        keep.extend(rng.choice(idx, n, replace=False).tolist())
-    chosen = np.zeros(len(data), dtype=bool)
-    chosen[np.asarray(keep, dtype=int)] = True
-    return data.rows(chosen)
+    """A seeded share of the transitions, in the same heating/cooling proportions as the whole set (the learning
+    curve's own draw, :func:`pipeline.model.learning_curve.subset_mask`)."""
+    from pipeline.model.learning_curve import subset_mask
+
+    return data.rows(subset_mask(data, fraction, seed))
 
 
 def prepare_transfer(model: Any, strategy: str, head_layers: int) -> None:
