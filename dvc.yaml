@@ -14,6 +14,7 @@ stages:
       deps:
         - pipeline/stages/acquire.py
         - pipeline/bench
+        - pipeline/runner/protocols.py
         - pipeline/contract.py
       params:
         - bench
@@ -32,6 +33,7 @@ stages:
     deps:
       - pipeline/stages/characterize.py
       - pipeline/bench
+      - pipeline/runner/protocols.py
       - pipeline/plots/characterize.py
     params:
       - bench
@@ -172,7 +174,7 @@ stages:
         - pipeline/control
         - pipeline/bench
         - pipeline/vision
-        - pipeline/deploy/runner.py
+        - pipeline/runner
         - pipeline/plots/evaluate.py
         - models/${key}
         - data/processed/${key}/dataset
@@ -212,6 +214,7 @@ stages:
       deps:
         - pipeline/stages/deploy.py
         - pipeline/deploy
+        - pipeline/runner
         - pipeline/model/numpy_ensemble.py
         - pipeline/model/artifact.py
         - models/${key}

@@ -95,7 +95,7 @@ def exchange(log) -> list[str]:
 
 def test_bundle_holds_everything_and_says_where_it_came_from(deployed: Path) -> None:
     names = {p.name for p in deployed.iterdir()}
-    assert {"ensemble.npz", "tau_model.json", "envelope.json", "bundle.json", "runner.py", "numpy_ensemble.py",
+    assert {"ensemble.npz", "tau_model.json", "envelope.json", "bundle.json", "runner.py", "muscle_runner",
             "profiles"} <= names
     manifest = json.loads((deployed / "bundle.json").read_text())
     assert manifest["registered_model"] == "controller-nylon" and manifest["alias"] == "champion"
@@ -234,6 +234,16 @@ def test_malformed_setpoints_are_rejected_before_anything_is_sent(runner, deploy
                         "--yes", "--log", str(log)])
     assert code == 2 and message in capsys.readouterr().err
     assert not log.exists()
+
+
+def test_plans_holding_power_too_long_are_refused_before_anything_is_sent(runner, deployed: Path, capsys) -> None:
+    """``3.0:1e12`` once made even the dry run loop without end."""
+    assert runner.main(["--targets", "3.0:1e12", "--force", "--log", "none"]) == 2
+    err = capsys.readouterr().err
+    assert "move 1: hold 1e+12 s exceeds --max-hold-s 3600 s" in err and "nothing was sent" in err
+    assert runner.main(["--targets", "3.0:2000,1.0:2000", "--force", "--log", "none"]) == 2
+    assert "holds power for 4000 s in all, more than --max-hold-s 3600 s" in capsys.readouterr().err
+    assert runner.main(["--targets", "3.0:2000,1.0:2000", "--force", "--log", "none", "--max-hold-s", "5000"]) == 0
 
 
 def test_malformed_csv_is_rejected(runner, tmp_path: Path) -> None:

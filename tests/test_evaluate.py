@@ -28,7 +28,7 @@ from pipeline.control.evaluation import (
     trajectory_metrics,
 )
 from pipeline.control.statistics import GateSettings, Interval, gate_failures, paired_difference_ci, score_ci
-from pipeline.deploy.runner import MoveRequest
+from pipeline.runner import MoveRequest
 
 
 def _request(di: float, df: float, previous: str = "rest", move_s: float = 20.0) -> MoveRequest:

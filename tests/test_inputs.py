@@ -13,7 +13,9 @@ import pytest
 from conftest import ws
 
 from pipeline.dataset import read_dataset
-from pipeline.deploy.runner import (
+from pipeline.model.numpy_ensemble import INPUT_KINDS, NumpyEnsemble, input_names, move_inputs, recent_holds
+from pipeline.model.training import Sensitivity
+from pipeline.runner import (
     Bundle,
     EnsemblePower,
     MoveRequest,
@@ -24,8 +26,6 @@ from pipeline.deploy.runner import (
     execute,
     make_plan,
 )
-from pipeline.model.numpy_ensemble import INPUT_KINDS, NumpyEnsemble, input_names, move_inputs, recent_holds
-from pipeline.model.training import Sensitivity
 
 
 def _request_from_row(row: pd.Series, trajectory: np.ndarray) -> MoveRequest:
@@ -193,7 +193,7 @@ def test_the_runner_asks_again_with_the_resistance_it_reads_before_every_move(tm
     unsure.ensemble.kernels[0][1, -2, 0] = 30.0  # the members disagree once R rises
     steps = make_plan(unsure, [Setpoint(3.0, 20.0), Setpoint(1.0, 20.0)], 0.5, force=True)
     driver = _ReadingDriver([10.0, 12.0])  # move 2 at a 20 % rise: 3 W and 7 W
-    from pipeline.deploy.runner import RunnerError
+    from pipeline.runner import RunnerError
 
     with pytest.raises(RunnerError, match="std .* above --max-std-w"):
         execute(steps, driver, RunLog(None, driver.now), 4.0, 1.0, EnsemblePower(unsure.ensemble, unsure.envelope),
@@ -202,7 +202,7 @@ def test_the_runner_asks_again_with_the_resistance_it_reads_before_every_move(tm
 
 
 def test_the_dry_run_says_what_the_runner_will_measure(tmp_path: Path) -> None:
-    from pipeline.deploy.runner import format_plan
+    from pipeline.runner import format_plan
 
     bundle = _linear_bundle(tmp_path)
     text = format_plan(bundle, make_plan(bundle, [Setpoint(3.0, 20.0)], 0.5))

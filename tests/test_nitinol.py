@@ -274,7 +274,7 @@ def test_material_sections_override_the_shared_ones(tiny_params_dict: dict) -> N
 
 
 def test_the_runner_sim_driver_drives_the_wire() -> None:
-    from pipeline.deploy import runner
+    from pipeline import runner
 
     driver = runner.SimDriver("nitinol", seed=1)
     driver.open(runner.RunLog(None, driver.now))

@@ -28,7 +28,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from pipeline.control.identified import HeatHysteresisModel, SessionSeries
-from pipeline.deploy.runner import MoveRequest
+from pipeline.runner import MoveRequest
 
 
 def _curve(powers: np.ndarray, displacements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

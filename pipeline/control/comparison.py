@@ -37,7 +37,7 @@ from pipeline.control.statistics import (
     target_error,
     win_fraction,
 )
-from pipeline.deploy.runner import Bundle, EnsemblePower, Resistance, Setpoint, make_plan
+from pipeline.runner import Bundle, EnsemblePower, Resistance, Setpoint, make_plan
 
 DEPLOYABLE = ("ensemble", *BASELINES)
 ALL = (*DEPLOYABLE, "oracle")

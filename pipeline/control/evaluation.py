@@ -6,7 +6,7 @@ for ``precondition_s`` (several thermal time constants: settled), then at ``p_fr
 it arrives at the start on a known branch of its hysteresis. The camera then measures where the load is (the mean
 of the five repeats' readings: what a user who calibrated the rig knows), and the desired trajectory is the
 τ-model's feasible one from there to the target, planned by the runner's own planner
-(:func:`pipeline.deploy.runner.make_plan`), which also asks each controller for its power, with the power history
+(:func:`pipeline.runner.planning.make_plan`), which also asks each controller for its power, with the power history
 the runner knows. Every controller's power is applied to the same five states with the same noise seeds (paired
 runs). A request the runner refuses leaves the actuator at ``p_from_w`` and counts against that controller alone.
 

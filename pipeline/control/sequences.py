@@ -22,7 +22,7 @@ from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import simulate
 from pipeline.control.evaluation import CameraErrorModel, child_seed, read_resistance
 from pipeline.control.statistics import rms
-from pipeline.deploy.runner import Bundle, Resistance, Setpoint, Step, make_plan
+from pipeline.runner import Bundle, Resistance, Setpoint, Step, make_plan
 
 
 @dataclass(frozen=True)
@@ -167,7 +167,7 @@ def run_program(actuator: Material, camera: CameraParams, bundle: Bundle, progra
 
 def ask_again(step: Step, power_model: Any, resistance: Resistance, applied: tuple[tuple[float, float], ...],
               bundle: Bundle) -> None:
-    """What the runner does before a move (:func:`pipeline.deploy.runner.reask`): the controller asked with the
+    """What the runner does before a move (:func:`pipeline.runner.execution.reask`): the controller asked with the
     resistance read now and the powers applied; a move it is then unsure of is refused (the runner would stop: here
     the power before it stays, and the refusal counts against the controller)."""
     assert step.request is not None

@@ -6,7 +6,8 @@ the registered version's artifacts (not the working copy in ``models/<material>/
 
 - the controller artifact's deployed files (:data:`pipeline.model.artifact.DEPLOYED`: weights and input/output
   scaling, τ-model, envelope);
-- ``runner.py`` and ``numpy_ensemble.py``: the runner, numpy only (PyVISA for hardware);
+- ``runner.py`` and ``muscle_runner/``: the runner's entry point and its package (:mod:`pipeline.runner`, with the
+  model's ``numpy_ensemble.py``), numpy only (PyVISA for hardware);
 - ``profiles/``: SCPI profiles for the ``visa`` driver;
 - ``bundle.json``: registry name, version, alias and run id, material, power limit, std threshold, the model files
   by artifact name and every file's SHA-256 (the runner checks them when it loads the bundle).
@@ -32,8 +33,21 @@ from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
 
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
+RUNNER_PACKAGE = Path(__file__).resolve().parents[1] / "runner"
 NUMPY_MODEL = Path(__file__).resolve().parents[1] / "model" / "numpy_ensemble.py"
-RUNNER_FILES = ("runner.py", "numpy_ensemble.py")
+BUNDLE_PACKAGE = "muscle_runner"  # the runner package's name in a bundle (runner.py imports it by this name)
+
+
+def copy_runner(out: Path) -> list[str]:
+    """The runner into a bundle: its entry point, its package and the numpy model code; returns the files copied
+    (relative to ``out``), for the manifest's checksums."""
+    shutil.copy2(DEPLOY_DIR / "runner.py", out / "runner.py")
+    package = out / BUNDLE_PACKAGE
+    package.mkdir()
+    for source in sorted(RUNNER_PACKAGE.glob("*.py")):
+        shutil.copy2(source, package / source.name)
+    shutil.copy2(NUMPY_MODEL, package / "numpy_ensemble.py")
+    return ["runner.py"] + sorted(f"{BUNDLE_PACKAGE}/{p.name}" for p in package.glob("*.py"))
 
 
 def sha256(path: Path) -> str:
@@ -64,8 +78,7 @@ def deploy(params: Params, paths: MaterialPaths) -> dict:
         for f in artifact.DEPLOYED:
             shutil.copy2(files[f.filename], out / f.filename)
         shutil.rmtree(scratch)
-        shutil.copy2(DEPLOY_DIR / "runner.py", out / "runner.py")
-        shutil.copy2(NUMPY_MODEL, out / "numpy_ensemble.py")
+        runner_files = copy_runner(out)
         shutil.copytree(DEPLOY_DIR / "profiles", out / "profiles")
         envelope = json.loads((out / artifact.filename("envelope")).read_text())
         max_power = cfg.max_power_w if cfg.max_power_w is not None else float(envelope["power_w"][1])
@@ -79,7 +92,7 @@ def deploy(params: Params, paths: MaterialPaths) -> dict:
             "envelope_margin": params.evaluate.envelope_margin,
             "files": {f.key: f.filename for f in artifact.DEPLOYED},
             "sha256": {name: sha256(out / name)
-                       for name in [f.filename for f in artifact.DEPLOYED] + list(RUNNER_FILES)},
+                       for name in [f.filename for f in artifact.DEPLOYED] + runner_files},
         }
         (out / "bundle.json").write_text(json.dumps(manifest, indent=2) + "\n")
     lo, hi = envelope["displacement_mm"]

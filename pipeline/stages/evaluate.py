@@ -44,7 +44,6 @@ from pipeline.control.evaluation import CameraErrorModel, child_seed, identify_c
 from pipeline.control.identified import session_series
 from pipeline.control.sequences import ProgramRun, make_programs, run_program, start_program
 from pipeline.dataset import Dataset, read_dataset
-from pipeline.deploy.runner import Bundle, EnsemblePower, Setpoint, make_plan
 from pipeline.errors import StageError
 from pipeline.fit import SEGMENT_COLUMNS
 from pipeline.io import atomic_dir, read_checked_parquet, write_json
@@ -54,6 +53,7 @@ from pipeline.paths import MaterialPaths
 from pipeline.plots import evaluate as figures
 from pipeline.plots import save
 from pipeline.resampling import TIMESERIES_COLUMNS
+from pipeline.runner import Bundle, EnsemblePower, Setpoint, make_plan
 from pipeline.stages._cli import run_stage
 
 

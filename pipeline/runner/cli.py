@@ -1,0 +1,252 @@
+"""The runner's command line: ``run`` (the default) drives targets from the bundle's controller; ``record`` drives a
+calibration protocol and writes the session; both share the drivers, the power bound and the output-off guarantee.
+
+    python runner.py --targets 3.0:30,1.2:40 --driver dry-run
+    python runner.py --csv moves.csv --driver sim                       # the project's simulated bench
+    python runner.py --csv moves.csv --driver visa --resource ASRL/dev/ttyUSB0::INSTR --profile profiles/generic-cv.yaml
+    python runner.py record --protocol fig2a --material nylon --load-g 50 --max-power-w 4 --driver visa ...
+
+Safety, on every path: powers are clamped to [0, P_max]; targets outside the training envelope are refused
+(``--allow-extrapolation`` overrides); plans where the members disagree by more than ``--max-std-w`` are refused
+(``--force`` overrides); plans that hold power longer than ``--max-hold-s`` are refused; the output is switched off on
+normal exit, on any exception, on Ctrl-C and on SIGTERM; a watchdog stops the run and switches off when the instrument
+stops answering. Setpoints are validated before anything is sent. Every command and measurement goes to a timestamped
+CSV log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import math
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from .bundle import Bundle
+from .drivers import Driver, DryRunDriver, SimDriver, VisaDriver, load_profile
+from .errors import RunnerError, Terminated, WatchdogTripped
+from .execution import execute
+from .planning import DEFAULT_MAX_HOLD_S, EnsemblePower, format_plan, make_plan, parse_targets, read_targets_csv
+from .record import PROTOCOLS, CameraHook, check_sessions, protocol_sessions, record_session
+
+RECORD_MAX_HOLD_S = 4 * 3600.0  # a session of Fig. 2A at the paper's 40 s dwell lasts 75 min
+
+
+def _driver_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--driver", choices=("dry-run", "sim", "visa"), default="dry-run")
+    p.add_argument("--log", default=None, help="CSV log (default runner-log-<UTC time>.csv; 'none' disables)")
+    p.add_argument("--period-s", type=float, default=0.1, help="measurement (and software CP loop) period")
+    p.add_argument("--resource",
+                   help="visa: resource string, e.g. TCPIP::192.168.1.5::INSTR or ASRL/dev/ttyUSB0::INSTR")
+    p.add_argument("--profile", help="visa: SCPI profile (.yaml or .json), see profiles/")
+    p.add_argument("--visa-library", default="", help="visa: PyVISA backend, e.g. @py (pyvisa-py) or @sim")
+    p.add_argument("--watchdog-s", type=float, default=2.0, help="visa: stop after this long without an answer")
+    p.add_argument("--seed", type=int, default=0, help="sim: noise seed")
+    p.add_argument("--yes", action="store_true", help="visa: do not ask for confirmation before powering")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """``run``: the deployed controller's targets (what ``runner.py`` does without a subcommand)."""
+    p = argparse.ArgumentParser(prog="runner.py", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawTextHelpFormatter)
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--targets", help="displacement_mm:hold_s,… e.g. 3.0:30,1.2:40")
+    what.add_argument("--csv", help="CSV with the columns displacement_mm,hold_s")
+    p.add_argument("--bundle", default=None, help="deployed bundle folder (default: the runner's folder)")
+    p.add_argument("--start-mm", type=float, default=None,
+                   help="where the actuator is now (default: the low end of the trained range, unpowered)")
+    p.add_argument("--max-std-w", type=float, default=None, help="refuse moves whose ensemble std is larger")
+    p.add_argument("--max-hold-s", type=float, default=DEFAULT_MAX_HOLD_S,
+                   help=f"refuse plans holding power longer than this, in all or in one move (default "
+                        f"{DEFAULT_MAX_HOLD_S:g} s)")
+    p.add_argument("--allow-extrapolation", action="store_true", help="plan moves outside the training envelope")
+    p.add_argument("--force", action="store_true", help="run moves whose ensemble std exceeds the threshold")
+    _driver_arguments(p)
+    return p
+
+
+def build_record_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="runner.py record", description="Drive a calibration protocol on the supply "
+                                "and write each session in the data contract's form (power_log.csv, session.json).")
+    p.add_argument("--protocol", choices=PROTOCOLS, required=True,
+                   help="fig1a: sample training; fig1b: the 0–6 W loop; fig2a: every ordered pair of levels at each "
+                        "dwell (one session per dwell); csv: --protocol-csv")
+    p.add_argument("--protocol-csv", help="csv: a file with the columns power_w,hold_s")
+    p.add_argument("--levels-w", default="0:4:0.4", help="fig2a: min:max:step (default the paper's 11 levels)")
+    p.add_argument("--dwells-s", default="20,30,40", help="fig2a: one session per dwell")
+    p.add_argument("--protocol-seed", type=int, default=20240613, help="fig2a: the order of the pairs")
+    p.add_argument("--precondition-s", type=float, default=60.0, help="fig2a: hold at the lowest level first")
+    p.add_argument("--material", required=True, help="session.json: material (e.g. nylon)")
+    p.add_argument("--load-g", type=float, required=True, help="session.json: the hanging load (g)")
+    p.add_argument("--contraction", choices=("up", "down"), default="up", help="session.json: image direction")
+    p.add_argument("--out", default="recordings", help="sessions are written to OUT/<material>/<session>/")
+    p.add_argument("--max-power-w", type=float, default=None,
+                   help="the power bound (default: the profile's limits.power_w; one of them is required)")
+    p.add_argument("--max-hold-s", type=float, default=RECORD_MAX_HOLD_S,
+                   help=f"refuse sessions longer than this (default {RECORD_MAX_HOLD_S:g} s)")
+    p.add_argument("--camera-start", help="a command started before the first power (e.g. an ffmpeg recording)")
+    p.add_argument("--camera-stop", help="a command run after the output is off (default: SIGINT to the start "
+                                         "command)")
+    p.add_argument("--camera-lead-s", type=float, default=2.0, help="wait after starting the camera")
+    _driver_arguments(p)
+    return p
+
+
+def make_driver(args: argparse.Namespace, material: str) -> Driver:
+    if args.period_s <= 0 or args.watchdog_s <= 0:
+        raise RunnerError("--period-s and --watchdog-s must be positive")
+    if args.driver == "dry-run":
+        return DryRunDriver()
+    if args.driver == "sim":
+        return SimDriver(material, seed=args.seed)
+    if not args.resource or not args.profile:
+        raise RunnerError("--driver visa needs --resource and --profile")
+    return VisaDriver(args.resource, load_profile(args.profile), args.visa_library, args.watchdog_s)
+
+
+def _log_path(args: argparse.Namespace) -> str | None:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return None if (args.log or "").lower() == "none" else (args.log or f"runner-log-{stamp}.csv")
+
+
+def _confirm(args: argparse.Namespace, question: str = "power the actuator? [y/N] ") -> bool:
+    if args.driver != "visa" or args.yes:
+        return True
+    if input(question).strip().lower() == "y":
+        return True
+    print("nothing was sent")
+    return False
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+@contextmanager
+def _signals() -> Iterator[None]:
+    """SIGTERM unwinds like Ctrl-C; Ctrl-C works even when the shell started the runner with SIGINT ignored (a
+    background job)."""
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
+
+
+def _guarded(body: Callable[[], int]) -> int:
+    """Run ``body`` with the signal handlers; map every way a run stops to its exit code and message."""
+    with _signals():
+        try:
+            return body()
+        except WatchdogTripped as exc:
+            print(f"runner: watchdog: {exc}; output switched off", file=sys.stderr)
+            return 3
+        except RunnerError as exc:
+            print(f"runner: {exc}", file=sys.stderr)
+            return 2
+        except (KeyboardInterrupt, Terminated):
+            print("runner: interrupted; output switched off", file=sys.stderr)
+            return 130
+
+
+def run(argv: list[str], default_bundle: Path) -> int:
+    from .runlog import RunLog
+
+    args = build_parser().parse_args(argv)
+    try:
+        setpoints = parse_targets(args.targets) if args.targets else read_targets_csv(args.csv)
+        bundle = Bundle.load(args.bundle or default_bundle)
+        steps = make_plan(bundle, setpoints, args.start_mm, args.max_std_w, args.allow_extrapolation, args.force,
+                          max_hold_s=args.max_hold_s)
+        print(format_plan(bundle, steps))
+        driver = make_driver(args, bundle.manifest["material"])
+    except RunnerError as exc:
+        print(f"runner: {exc}", file=sys.stderr)
+        return 2
+    if not _confirm(args):
+        return 1
+    log_path = _log_path(args)
+    log = RunLog(log_path, driver.now)
+
+    def body() -> int:
+        controller = EnsemblePower(bundle.ensemble, bundle.envelope)
+        max_std = math.inf if args.force else (bundle.manifest["max_std_w"] if args.max_std_w is None
+                                                else args.max_std_w)
+        execute(steps, driver, log, bundle.max_power_w, args.period_s, controller, max_std)
+        if isinstance(driver, SimDriver):
+            print(f"sim: final displacement {driver.last.get('displacement_mm', float('nan')):.3f} mm "
+                  f"(target {steps[-1].df_mm:.3f} mm)")
+        return 0
+
+    try:
+        return _guarded(body)
+    finally:
+        log.close()
+        if log_path:
+            print(f"log: {log_path}")
+
+
+def _floats(text: str, what: str) -> list[float]:
+    try:
+        return [float(v) for v in text.replace(":", ",").split(",") if v.strip()]
+    except ValueError:
+        raise RunnerError(f"{what} {text!r}: expected numbers separated by ',' or ':'") from None
+
+
+def record(argv: list[str]) -> int:
+    args = build_record_parser().parse_args(argv)
+    try:
+        levels = _floats(args.levels_w, "--levels-w")
+        if len(levels) != 3 or levels[2] <= 0 or levels[1] <= levels[0]:
+            raise RunnerError(f"--levels-w {args.levels_w!r}: expected min:max:step with max > min and step > 0")
+        sessions = protocol_sessions(args.protocol, args.protocol_csv, (levels[0], levels[1], levels[2]),
+                                     tuple(_floats(args.dwells_s, "--dwells-s")), args.protocol_seed,
+                                     args.precondition_s)
+        profile = load_profile(args.profile) if args.profile else {}
+        bound = args.max_power_w if args.max_power_w is not None else (profile.get("limits") or {}).get("power_w")
+        if bound is None or not math.isfinite(float(bound)) or float(bound) <= 0:
+            raise RunnerError("record needs a power bound: --max-power-w, or limits.power_w in the --profile")
+        check_sessions(sessions, float(bound), args.max_hold_s)
+        driver = make_driver(args, args.material)
+    except RunnerError as exc:
+        print(f"runner: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out) / args.material
+    total = sum(s.schedule.total_s for s in sessions)
+    print(f"record: {args.protocol}: {len(sessions)} session(s), {total / 60:.1f} min in all, powers bounded to "
+          f"{float(bound):g} W, into {out}/")
+    for s in sessions:
+        print(f"  {s.name}: {len(s.schedule.levels)} holds, {s.schedule.total_s:g} s")
+    if not _confirm(args):
+        return 1
+    meta = {"material": args.material, "load_g": args.load_g, "contraction": args.contraction,
+            "driver": args.driver, "instrument": args.resource or args.driver, "period_s": args.period_s,
+            "max_power_w": float(bound)}
+    camera = CameraHook(args.camera_start, args.camera_stop)
+
+    def body() -> int:
+        for s in sessions:
+            folder = record_session(s, make_driver(args, args.material), out, meta, float(bound), args.period_s,
+                                    camera, args.camera_lead_s)
+            print(f"record: fill in {folder / 'session.json'}: the camera's fields (video, fps, calibration, "
+                  "marker_roi_px); video_start_in_log_s is 'auto' (estimated from the motion) unless you know it")
+        return 0
+
+    del driver  # each session opens its own link (and its own log)
+    return _guarded(body)
+
+
+def main(argv: list[str] | None = None, default_bundle: Path | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    here = default_bundle or Path.cwd()
+    if argv and argv[0] == "record":
+        return record(argv[1:])
+    if argv and argv[0] == "run":
+        argv = argv[1:]
+    return run(argv, here)

@@ -1,0 +1,239 @@
+"""Drivers: what the executor talks to. A dry run, the simulated bench, and a VISA supply built from its class.
+
+A driver adds time to a supply (``wait``, ``now``: simulated drivers run in virtual time) and opening/closing the
+link; the power stage itself is an instrument class (:mod:`.instruments`).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import RunnerError
+from .instruments import Supply, attempt_all, supply_from_profile
+from .runlog import RunLog
+
+
+class Driver:
+    """What the executor needs from a power stage. ``wait`` lets simulated drivers run in virtual time."""
+
+    name = "driver"
+    log: RunLog
+    clock: Callable[[], float] = staticmethod(time.monotonic)
+    sleep: Callable[[float], None] = staticmethod(time.sleep)
+
+    def open(self, log: RunLog) -> None:
+        self.log = log
+
+    def set_power(self, watts: float) -> None:
+        raise NotImplementedError
+
+    def output(self, on: bool) -> None:
+        raise NotImplementedError
+
+    def measure(self) -> dict[str, float]:
+        return {}
+
+    def read_resistance(self) -> float | None:
+        """The element's resistance now (Ω), probing at low power if the output carries too little current to
+        tell; None where the driver cannot measure (a dry run)."""
+        return None
+
+    def regulate(self) -> None:
+        """Called after every measurement (a software constant-power loop re-aims here)."""
+
+    def shutdown(self) -> None:
+        """Power to zero and output off, each attempted even if the other fails."""
+        attempt_all(lambda: self.set_power(0.0), lambda: self.output(False))
+
+    def wait(self, seconds: float) -> None:
+        self.sleep(max(seconds, 0.0))
+
+    def now(self) -> float:
+        return self.clock()
+
+    def close(self) -> None:
+        pass
+
+
+class DryRunDriver(Driver):
+    """Prints the schedule it would send; talks to nothing, waits for nothing."""
+
+    name = "dry-run"
+
+    def __init__(self, echo: Callable[[str], None] = print) -> None:
+        self.echo, self.t = echo, 0.0
+
+    def set_power(self, watts: float) -> None:
+        self.log("command", f"set power {watts:.4f} W", power_set_w=watts)
+        self.echo(f"t={self.t:8.1f} s  set power {watts:.3f} W")
+
+    def output(self, on: bool) -> None:
+        self.log("command", f"output {'on' if on else 'off'}")
+        self.echo(f"t={self.t:8.1f} s  output {'on' if on else 'off'}")
+
+    def wait(self, seconds: float) -> None:
+        self.t += max(seconds, 0.0)
+
+    def now(self) -> float:
+        return self.t
+
+
+class SimDriver(Driver):
+    """The project's simulated bench behind the same calls, in virtual time; it also reports the true displacement
+    (which a real rig does not have), so a user can see what the open-loop plan achieves."""
+
+    name = "sim"
+
+    def __init__(self, material: str, seed: int = 0, dt_s: float = 1 / 30) -> None:
+        try:
+            from pipeline.bench import build_bench
+        except ImportError:
+            raise RunnerError("the sim driver needs the project installed (pip install -e . in the repository)") \
+                from None
+        self.actuator, _ = build_bench(material, {}, {})
+        self.state = None  # at rest; the bench knows each material's rest state
+        self.rng, self.dt, self.t, self.power, self.on = np.random.default_rng(seed), dt_s, 0.0, 0.0, False
+        self.rest_mm: float | None = None
+        self.last: dict[str, float] = {"voltage_v": 0.0, "current_a": 0.0, "power_w": 0.0}
+
+    def set_power(self, watts: float) -> None:
+        self.power = watts
+        self.log("command", f"set power {watts:.4f} W", power_set_w=watts)
+
+    def output(self, on: bool) -> None:
+        self.on = on
+        self.log("command", f"output {'on' if on else 'off'}")
+
+    def wait(self, seconds: float) -> None:
+        from pipeline.bench.simulate import simulate
+
+        from .protocols import Schedule
+
+        steps = int(round(seconds / self.dt))
+        if steps <= 0:
+            return
+        run = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]),
+                                               np.array([steps * self.dt])), self.dt, self.rng, state=self.state)
+        self.state = run.final_state
+        if self.rest_mm is None:
+            self.rest_mm = float(run.displacement_mm[0])
+        self.last = {"voltage_v": float(run.voltage_v[-1]), "current_a": float(run.current_a[-1]),
+                     "power_w": float(run.power_w[-1]),
+                     "displacement_mm": float(run.displacement_mm[-1] - self.rest_mm)}
+        self.t += steps * self.dt
+
+    def measure(self) -> dict[str, float]:
+        return dict(self.last)
+
+    def read_resistance(self) -> float | None:
+        """V/I of the bench's supply (its sense current keeps it readable at 0 W); one frame is simulated first when
+        nothing has run yet."""
+        if not self.last.get("current_a"):
+            self.wait(self.dt)
+        v, i = self.last.get("voltage_v", 0.0), self.last.get("current_a", 0.0)
+        return v / i if i > 0 else None
+
+    def now(self) -> float:
+        return self.t
+
+
+
+class VisaDriver(Driver):
+    """A SCPI power supply through PyVISA: the link is opened here, the supply's class comes from the profile
+    (:func:`~.instruments.supply_from_profile`: native constant power, or a constant-voltage supply inside the
+    software constant-power loop)."""
+
+    name = "visa"
+
+    def __init__(self, resource: str, profile: dict, visa_library: str = "", watchdog_s: float = 2.0,
+                 opener: Callable[..., Any] | None = None, clock: Callable[[], float] | None = None,
+                 sleep: Callable[[float], None] | None = None) -> None:
+        if clock is not None:
+            self.clock = clock
+        if sleep is not None:
+            self.sleep = sleep
+        self.resource_name, self.profile, self.visa_library = resource, profile, visa_library
+        self.watchdog_s, self.opener = watchdog_s, opener
+        self.supply: Supply | None = None
+
+    def open(self, log: RunLog) -> None:
+        super().open(log)
+        if self.opener is not None:
+            self.inst = self.opener(self.resource_name)
+        else:
+            try:
+                import pyvisa
+            except ImportError:
+                raise RunnerError("the visa driver needs PyVISA: pip install pyvisa (and pyvisa-py for a "
+                                  "pure-Python backend)") from None
+            self.rm = pyvisa.ResourceManager(self.visa_library)
+            self.inst = self.rm.open_resource(self.resource_name)
+        term = self.profile.get("termination", {})
+        if "read" in term:
+            self.inst.read_termination = term["read"]
+        if "write" in term:
+            self.inst.write_termination = term["write"]
+        self.inst.timeout = int(self.profile.get("timeout_ms", 500))
+        self.supply = supply_from_profile(self.inst, self.profile, name=self.resource_name, log=log,
+                                          watchdog_s=self.watchdog_s, clock=self.clock, sleep=self.sleep)
+        self.supply.identify()
+
+    def _supply(self) -> Supply:
+        if self.supply is None:
+            raise RunnerError("the visa driver is not open")
+        return self.supply
+
+    def set_power(self, watts: float) -> None:
+        self._supply().set_power(watts)
+
+    def output(self, on: bool) -> None:
+        self._supply().output(on)
+
+    def measure(self) -> dict[str, float]:
+        return self._supply().measure()
+
+    def read_resistance(self) -> float | None:
+        return self._supply().read_resistance()
+
+    def regulate(self) -> None:
+        self._supply().regulate()
+
+    def shutdown(self) -> None:
+        self._supply().shutdown()
+
+    def close(self) -> None:
+        for closer in (getattr(self, "inst", None), getattr(self, "rm", None)):
+            try:
+                if closer is not None:
+                    closer.close()
+            except Exception:
+                pass
+
+
+def load_profile(path: str | Path) -> dict:
+    """A VISA profile: ``.json``, or ``.yaml``/``.yml`` (needs PyYAML)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunnerError(f"VISA profile {path}: no such file")
+    if path.suffix in (".yaml", ".yml"):
+        try:
+            import yaml
+        except ImportError:
+            raise RunnerError("YAML profiles need PyYAML (pip install pyyaml), or give a .json profile") from None
+        profile = yaml.safe_load(path.read_text())
+    else:
+        profile = json.loads(path.read_text())
+    commands = (profile or {}).get("commands", {})
+    needed = ["output_on", "output_off", "measure_voltage", "measure_current"]
+    needed += [] if commands.get("set_power") else ["set_voltage"]
+    missing = [c for c in needed if not commands.get(c)]
+    if missing:
+        raise RunnerError(f"VISA profile {path}: commands {missing} missing (set_power, or set_voltage for the "
+                          "software constant-power loop)")
+    return profile

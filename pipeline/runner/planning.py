@@ -1,0 +1,262 @@
+"""Planning: setpoints in, one constant-power step per move out, with the reasons a move is refused.
+
+Every transition is planned with the bundle's τ-model (the feasible delayed exponential from where the actuator is
+to where it should go), and the controller is asked for the constant power that produces it (mean and spread).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .bundle import Bundle
+from .bundle import numpy_ensemble as _ne
+from .errors import RunnerError
+
+DEFAULT_MAX_HOLD_S = 3600.0  # a plan whose total (or any one hold) is longer is refused unless raised explicitly
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    displacement_mm: float
+    hold_s: float
+
+
+def _setpoint(displacement: str, hold: str, where: str) -> Setpoint:
+    values = []
+    for name, text in (("displacement", displacement), ("hold time", hold)):
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            raise RunnerError(f"{where}: {name} {text!r} is not a number") from None
+        if not math.isfinite(value):
+            raise RunnerError(f"{where}: {name} {text!r} is not finite")
+        values.append(value)
+    if values[1] <= 0:
+        raise RunnerError(f"{where}: hold time must be positive, got {values[1]:g} s")
+    return Setpoint(values[0], values[1])
+
+
+def parse_targets(text: str) -> list[Setpoint]:
+    """``"3.0:30,1.2:40"`` → setpoints (displacement mm : hold s)."""
+    items = [item.strip() for item in text.split(",") if item.strip()]
+    if not items:
+        raise RunnerError("--targets is empty (expected e.g. 3.0:30,1.2:40)")
+    out = []
+    for k, item in enumerate(items, 1):
+        parts = item.split(":")
+        if len(parts) != 2:
+            raise RunnerError(f"target {k}: {item!r} is not displacement_mm:hold_s")
+        out.append(_setpoint(parts[0], parts[1], f"target {k}"))
+    return out
+
+
+def read_targets_csv(path: str | Path) -> list[Setpoint]:
+    """A CSV with the columns ``displacement_mm`` and ``hold_s`` (one row per move)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunnerError(f"{path}: no such file")
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        columns = [c.strip() for c in reader.fieldnames or []]
+        if not {"displacement_mm", "hold_s"} <= set(columns):
+            raise RunnerError(f"{path}: needs the columns displacement_mm and hold_s, found {columns}")
+        rows = [{k.strip(): v for k, v in row.items() if k} for row in reader]
+    if not rows:
+        raise RunnerError(f"{path}: no setpoints")
+    return [_setpoint(r["displacement_mm"], r["hold_s"], f"{path} line {i}") for i, r in enumerate(rows, 2)]
+
+
+@dataclass(frozen=True)
+class Resistance:
+    """The element's resistance as the supply read it: just before this command, before the previous one, and at
+    rest (the session's first reading), in Ω."""
+
+    start_ohm: float
+    previous_ohm: float
+    rest_ohm: float
+
+
+@dataclass(frozen=True)
+class MoveRequest:
+    """What a controller is asked for one move: where the actuator is (as measured or planned), where it should go,
+    over which trajectory, the power history the runner has applied before it (oldest first, from rest) and, when it
+    has been measured, the element's resistance just before the command."""
+
+    index: int
+    di_mm: float
+    df_mm: float
+    move_s: float  # the trajectory's span: the hold, at most the longest trained move
+    hold_s: float
+    previous: str  # the previous move's direction: heating, cooling or rest
+    trajectory: np.ndarray = field(repr=False)  # (points, 2) time, displacement
+    history: tuple[tuple[float, float], ...] = ()  # (power W, seconds)
+    tau_s: float = math.nan  # the planned trajectory's shape (the τ-model's)
+    delay_s: float = math.nan
+    resistance: Resistance | None = None
+
+    @property
+    def direction(self) -> str:
+        return "heating" if self.df_mm > self.di_mm else "cooling"
+
+
+class EnsemblePower:
+    """The deployed ensemble as a power model: the members' mean power for the planned move, and their std.
+
+    It builds exactly the inputs the controller was trained on (the envelope's ``inputs``) with the function the
+    dataset uses (``move_inputs``). Where the resistance has not been measured (planning ahead, a dry run) it plans
+    with the training data's typical one; the executor asks again with the measured value before each move.
+    """
+
+    name = "ensemble"
+
+    def __init__(self, ensemble: Any, envelope: dict | None = None) -> None:
+        env = envelope or {}
+        self.ensemble = ensemble
+        self.inputs = list(env.get("inputs", ["paper"]))
+        self.depth = int(env.get("history_moves", 0))
+        typical = env.get("resistance", {})
+        rise, change = float(typical.get("rise_median", 0.0)), float(typical.get("change_median", 0.0))
+        self.typical = Resistance(1.0 + rise, 1.0 + rise - change, 1.0)
+
+    @property
+    def needs_resistance(self) -> bool:
+        return "resistance" in self.inputs
+
+    def features(self, request: MoveRequest) -> np.ndarray:
+        powers, seconds = _ne.recent_holds(request.history, self.depth)
+        r = request.resistance or self.typical
+        move = {"di_mm": request.di_mm, "df_mm": request.df_mm, "tau_s": request.tau_s, "delay_s": request.delay_s,
+                "duration_s": request.move_s, "history_w": [powers], "history_s": [seconds],
+                "r_start_ohm": r.start_ohm, "r_prev_start_ohm": r.previous_ohm, "r_rest_ohm": r.rest_ohm}
+        return _ne.move_inputs(self.inputs, move, request.trajectory[None])
+
+    def power(self, request: MoveRequest) -> tuple[float, float]:
+        mean, std = self.ensemble.predict(self.features(request))
+        return float(mean[0]), float(std[0])
+
+
+@dataclass
+class Step:
+    index: int
+    di_mm: float
+    df_mm: float
+    hold_s: float
+    move_s: float
+    previous: str
+    tau_s: float
+    delay_s: float
+    power_mean_w: float
+    power_std_w: float
+    power_w: float  # what is sent: the mean, clamped to [0, P_max]
+    trajectory: np.ndarray = field(repr=False)
+    notes: list[str] = field(default_factory=list)
+    refusals: list[str] = field(default_factory=list)  # why this move would not be run (strict plans raise)
+    request: MoveRequest | None = field(default=None, repr=False)  # what the controller was asked (re-asked with
+    #   the measured resistance just before the move, when the controller takes it)
+
+    @property
+    def direction(self) -> str:
+        return "heating" if self.df_mm > self.di_mm else "cooling"
+
+    @property
+    def clamped(self) -> bool:
+        return self.power_w != self.power_mean_w
+
+    @property
+    def label(self) -> str:
+        return f"move {self.index}: {self.di_mm:.3f} → {self.df_mm:.3f} mm"
+
+
+def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None = None,
+              max_std_w: float | None = None, allow_extrapolation: bool = False, force: bool = False,
+              power_model: Any = None, history: tuple[tuple[float, float], ...] = (),
+              previous: str = "rest", strict: bool = True, resistance: Resistance | None = None,
+              max_hold_s: float = DEFAULT_MAX_HOLD_S) -> list[Step]:
+    """Plan every transition with the τ-model and ask ``power_model`` (default: the bundle's ensemble) for each
+    move's constant power; refuse (with every reason at once) what the controller was not trained for.
+
+    ``history`` is the power applied before the first move (oldest first, from rest), extended by every planned move,
+    for controllers that replay it; ``resistance`` is what the supply read before the first move (later moves are
+    planned with the controller's typical value, and re-asked at execution). A plan whose total or any one hold
+    exceeds ``max_hold_s`` is refused (``--max-hold-s``: a typo such as ``3.0:1e12`` must not power a muscle for
+    ever). With ``strict=False`` nothing is raised: each step lists its ``refusals``.
+    """
+    env = bundle.envelope
+    model = power_model if power_model is not None else EnsemblePower(bundle.ensemble, env)
+    lo, hi = env["displacement_mm"]
+    dwell_lo, dwell_hi = env["duration_s"]
+    max_std = bundle.manifest["max_std_w"] if max_std_w is None else max_std_w
+    current = float(lo if start_mm is None else start_mm)
+    applied = list(history)
+    problems: list[str] = []
+    steps: list[Step] = []
+    total_s = sum(sp.hold_s for sp in setpoints)
+    if total_s > max_hold_s:
+        problems.append(f"the plan holds power for {total_s:g} s in all, more than --max-hold-s {max_hold_s:g} s")
+    for k, sp in enumerate(setpoints, 1):
+        notes: list[str] = []
+        refusals: list[str] = []
+        if sp.hold_s > max_hold_s:
+            refusals.append(f"move {k}: hold {sp.hold_s:g} s exceeds --max-hold-s {max_hold_s:g} s")
+        for label, value in (("start", current), ("target", sp.displacement_mm)):
+            if not bundle.within_envelope(value):
+                msg = f"move {k}: {label} {value:.3f} mm is outside the trained range {lo:.2f}–{hi:.2f} mm"
+                (notes if allow_extrapolation else refusals).append(msg)
+        if sp.hold_s < dwell_lo - 1e-6:
+            msg = f"move {k}: hold {sp.hold_s:g} s is shorter than the shortest trained move ({dwell_lo:g} s)"
+            (notes if allow_extrapolation else refusals).append(msg)
+        # the trajectory spans at most the longest trained move; a longer hold keeps the same (steady) power
+        move_s = float(min(sp.hold_s, dwell_hi))
+        tau, delay = (float(v[0]) for v in _ne.tau_predict(bundle.tau, current, sp.displacement_mm, previous))
+        trajectory = _ne.plan(current, sp.displacement_mm, move_s, bundle.points, tau, delay)
+        request = MoveRequest(k, current, sp.displacement_mm, move_s, sp.hold_s, previous, trajectory, tuple(applied),
+                              tau, delay, resistance if k == 1 else None)
+        mean, std = model.power(request)
+        power = min(max(mean, 0.0), bundle.max_power_w)
+        if power != mean:
+            notes.append(f"move {k}: {getattr(model, 'name', 'the controller')} asks {mean:.3f} W, clamped to "
+                         f"{power:.3f} W")
+        if std > max_std:
+            msg = f"move {k}: ensemble std {std:.3f} W exceeds --max-std-w {max_std:.3f} W (members disagree)"
+            (notes if force else refusals).append(msg)
+        problems += refusals
+        steps.append(Step(k, current, sp.displacement_mm, sp.hold_s, move_s, previous, tau, delay, mean, std, power,
+                          trajectory, notes, refusals, request))
+        # a refused move sends nothing: the power before it stays on (what a non-strict caller runs)
+        held = applied[-1][0] if applied else 0.0
+        applied.append((held if refusals else power, sp.hold_s))
+        previous = "heating" if sp.displacement_mm > current else "cooling"
+        current = sp.displacement_mm
+    if problems and strict:
+        raise RunnerError("plan refused, nothing was sent:\n  " + "\n  ".join(problems))
+    return steps
+
+
+def format_plan(bundle: Bundle, steps: list[Step]) -> str:
+    m = bundle.manifest
+    lines = [f"controller {m['registered_model']} v{m['registered_version']} ({m['material']}), "
+             f"P_max {bundle.max_power_w:g} W"]
+    if m.get("forced"):
+        lines.append(f"WARNING: deployed without passing its evaluation gate ({m.get('gate') or 'reason unknown'})")
+    lines.append(f"{'move':>4} {'from mm':>8} {'to mm':>8} {'hold s':>7} {'τ s':>6} {'delay s':>7} {'power W':>8} "
+                 f"{'± std W':>8}")
+    for s in steps:
+        lines.append(f"{s.index:>4} {s.di_mm:>8.3f} {s.df_mm:>8.3f} {s.hold_s:>7.1f} {s.tau_s:>6.2f} "
+                     f"{s.delay_s:>7.2f} {s.power_w:>8.3f} {s.power_std_w:>8.3f}")
+        lines.extend(f"     note: {n}" for n in s.notes)
+    lines.append(f"total {sum(s.hold_s for s in steps):.1f} s")
+    inputs = bundle.envelope.get("inputs", ["paper"])
+    lines.append(f"inputs: {', '.join(inputs)}")
+    if "resistance" in inputs:
+        lines.append("before every move the runner reads the element's resistance (V/I; a low-power probe when the "
+                     "output carries too little current) and asks the ensemble again; the powers above assume the "
+                     "training data's typical resistance")
+    return "\n".join(lines)
+
+
