@@ -19,7 +19,7 @@ from pipeline.contract import ContractError, find_sessions, load_session
 from pipeline.stages.track import main as track_main
 from pipeline.stages.track import track
 from pipeline.vision.measure import TRACK_COLUMNS, measure_session, track_video
-from pipeline.vision.tracker_import import TrackerFormatError, tracker_to_track
+from pipeline.vision.tracker_import import TrackerFormatError, duplicate_frames, tracker_to_track
 from pipeline.vision.tracking import LOST, REACQUIRED, refine_peak
 
 SETTINGS = TrackSection(search_px=12, min_score=0.6, subpixel="gaussian")
@@ -209,6 +209,176 @@ def test_malformed_tracker_exports_say_what_was_expected(tmp_path: Path, text: s
     assert message in str(err.value) and str(path) in str(err.value)
 
 
+# Exports written byte for byte as Tracker writes them: its "Export > Data" puts the track's name first with spaces
+# turned into "_", then the table with the system's line end (CRLF on Windows) and unformatted numbers as
+# "0.000000000E0"; tables holding a named track, or several, have subscripted headers ("t_{A}").
+
+T_KNOWN = [0.0, 1 / 30, 2 / 30, 3 / 30, 4 / 30]
+Y_KNOWN_CM = [1.0, 1.1, 1.25, 1.25, 1.4]
+DISPLACEMENT_KNOWN_MM = [0.0, 1.0, 2.5, 2.5, 4.0]
+
+
+def _sci(value: float) -> str:
+    """A number as Tracker's unformatted export writes it (Java's ``0.000000000E0``)."""
+    mantissa, exponent = f"{value:.9E}".split("E")
+    return f"{mantissa}E{int(exponent)}"
+
+
+def _export(rows: list[list[str]], sep: str = "\t", eol: str = "\r\n", trailing: bool = False) -> bytes:
+    return "".join(sep.join(r) + (sep if trailing else "") + eol for r in rows).encode()
+
+
+def _known_rows(header: list[str], fill) -> list[list[str]]:
+    return [header] + [fill(k, _sci(t), _sci(y)) for k, (t, y) in enumerate(zip(T_KNOWN, Y_KNOWN_CM))]
+
+
+def _velocity(k: int) -> str:
+    return "" if k in (0, 4) else _sci(0.1 * k)  # Tracker leaves v blank where the finite difference has no side
+
+
+TRACKER_FORMS = {
+    "windows_named_track": _export([["mass_A"]] + _known_rows(
+        ["t", "x", "y", "v_{x}", "v_{y}"], lambda k, t, y: [t, "0.000000000E0", y, _velocity(k), _velocity(k)])),
+    "trailing_tab_spaced_name": _export([["point mass B"]] + _known_rows(
+        ["t", "y", ""], lambda k, t, y: [t, y, ""]), trailing=True),
+    "subscripted_csv_trailing_comma": _export(_known_rows(
+        ["t_{mass A}", "x_{mass A}", "y_{mass A}"], lambda k, t, y: [t, "0", y]), sep=",", trailing=True),
+    "semicolon_blank_and_delimiter_lines": _export([["mass_A"]] + _known_rows(
+        ["t_{A}", "y_{A}", "step"], lambda k, t, y: [t, y, str(k)])[:3] + [[], ["", "", ""]]
+        + _known_rows(["t_{A}", "y_{A}", "step"], lambda k, t, y: [t, y, str(k)])[3:] + [["", "", ""]], sep=";"),
+    "lf_plain": _export(_known_rows(["t", "y"], lambda k, t, y: [t, y]), eol="\n"),
+}
+
+
+@pytest.mark.parametrize("form", sorted(TRACKER_FORMS))
+def test_tracker_exports_as_tracker_writes_them(tmp_path: Path, form: str) -> None:
+    path = tmp_path / f"{form}.txt"
+    path.write_bytes(TRACKER_FORMS[form])
+    table = tracker_to_track(path, 30.0, units="cm")
+    assert list(table.columns) == list(TRACK_COLUMNS)
+    assert table.frame.tolist() == [0, 1, 2, 3, 4] and table.flag.tolist() == ["ok"] * 5
+    np.testing.assert_allclose(table.t_s, T_KNOWN, rtol=1e-9)
+    np.testing.assert_allclose(table.displacement_mm, DISPLACEMENT_KNOWN_MM, atol=1e-9)
+
+
+def test_tracker_axis_picks_the_x_column_of_a_named_track(tmp_path: Path) -> None:
+    path = tmp_path / "x.txt"
+    path.write_bytes(_export([["mass_A"]] + _known_rows(["t_{A}", "x_{A}", "y_{A}"], lambda k, t, y: [t, y, "7"])))
+    table = tracker_to_track(path, 30.0, units="cm", axis="x")
+    np.testing.assert_allclose(table.displacement_mm, DISPLACEMENT_KNOWN_MM, atol=1e-9)
+
+
+def _two_tracks() -> bytes:
+    """Track A over five frames, "point mass B" over three (its cells blank below, as a table pads it)."""
+    rows = [["t_{A}", "x_{A}", "y_{A}", "t_{point mass B}", "x_{point mass B}", "y_{point mass B}"]]
+    for k, (t, y) in enumerate(zip(T_KNOWN, Y_KNOWN_CM)):
+        rows.append([_sci(t), "0", _sci(y)] + ([_sci(t), "0", _sci(5.0 - k)] if k < 3 else ["", "", ""]))
+    return _export(rows)
+
+
+def test_tracker_several_tracks_need_tracker_columns_and_the_error_lists_them(tmp_path: Path) -> None:
+    path = tmp_path / "two.txt"
+    path.write_bytes(_two_tracks())
+    with pytest.raises(TrackerFormatError) as err:
+        tracker_to_track(path, 30.0)
+    message = str(err.value)
+    assert str(path) in message and "tracker_columns" in message
+    assert "'A': t_{A}, y_{A}" in message and "'point mass B': t_{point mass B}, y_{point mass B}" in message
+    assert '{"t": "t_{A}", "position": "y_{A}"}' in message  # an example the user can paste
+    a = tracker_to_track(path, 30.0, units="cm", columns={"t": "t_{A}", "position": "y_{A}"})
+    np.testing.assert_allclose(a.displacement_mm, DISPLACEMENT_KNOWN_MM, atol=1e-9)
+    b = tracker_to_track(path, 30.0, units="cm", columns={"t": "t_{point mass B}", "position": "y_{point mass B}"})
+    assert b.frame.tolist() == [0, 1, 2]  # B's padding rows are not frames
+    np.testing.assert_allclose(b.displacement_mm, [0.0, -10.0, -20.0], atol=1e-9)
+
+
+def test_tracker_shared_time_column_with_several_positions_is_several_tracks(tmp_path: Path) -> None:
+    path = tmp_path / "shared.txt"
+    path.write_bytes(_export(_known_rows(["t", "y_{A}", "y_{B}"], lambda k, t, y: [t, "3", y])))
+    with pytest.raises(TrackerFormatError, match=r"several tracks \('A': y_\{A\}; 'B': y_\{B\}\)"):
+        tracker_to_track(path, 30.0)
+    table = tracker_to_track(path, 30.0, units="cm", columns={"t": "t", "position": "y_{B}"})
+    np.testing.assert_allclose(table.displacement_mm, DISPLACEMENT_KNOWN_MM, atol=1e-9)
+
+
+def test_tracker_jittered_times_on_one_frame_keep_both_rows_and_are_counted(tmp_path: Path) -> None:
+    # at 30 fps: 0.049 s and 0.034 s both round to frame 1, 0.1335 s and 0.1400 s to frame 4
+    times = [0.0, 0.034, 0.049, 0.1, 0.1335, 0.14]
+    path = tmp_path / "jitter.txt"
+    path.write_bytes(_export([["mass_A"], ["t", "y"]] + [[_sci(t), _sci(0.5 * k)] for k, t in enumerate(times)]))
+    table = tracker_to_track(path, 30.0)
+    assert table.frame.tolist() == [0, 1, 1, 3, 4, 4]
+    np.testing.assert_allclose(table.t_s, times)
+    np.testing.assert_allclose(table.displacement_mm, [0.0, 0.5, 1.0, 1.5, 2.0, 2.5])
+    assert duplicate_frames(table) == 2
+    path.write_bytes(_export([["t", "y"]] + [[_sci(t), "1"] for t in T_KNOWN]))
+    assert duplicate_frames(tracker_to_track(path, 30.0)) == 0
+
+
+TWO_TRACKS = _two_tracks()
+
+
+@pytest.mark.parametrize(("data", "options", "message"), [
+    (TWO_TRACKS, {"columns": {"position": "y_{A}"}}, "tracker_columns = {'position': 'y_{A}'}; expected"),
+    (TWO_TRACKS, {"columns": "y_{A}"}, "tracker_columns = 'y_{A}'; expected"),
+    (TWO_TRACKS, {"columns": {"t": "t_{A}", "position": " "}}, "tracker_columns = {'t': 't_{A}', 'position': ' '}"),
+    (TWO_TRACKS, {"columns": {"t": "t_{A}", "position": "y_{C}"}},
+     "no column ['y_{C}'] in the header ['t_{A}', 'x_{A}', 'y_{A}', 't_{point mass B}'"),
+    (TWO_TRACKS, {"columns": {"t": "t_{C}", "position": "y_{A}"}},
+     "no column ['t_{C}'] (named by session.json's tracker_columns) in a header row before the data"),
+    (TWO_TRACKS, {"axis": "z"}, "tracker_axis = 'z'; expected one of ['x', 'y']"),
+    (b"mass_A\r\n0\t1\r\n0.1\t2\r\n", {},
+     "no column ['t'] (or 't_{track}') in a header row before the data (line 2: '0\\t1')"),
+    (b"mass_A\r\nt_{A}\tx_{A}\r\n0\t1\r\n0.1\t2\r\n", {}, "no column ['y'] in the header ['t_{A}', 'x_{A}']"),
+    (b"mass_A\r\nx\ty\r\n", {}, "no column ['t'] (or 't_{track}') in a header row anywhere in the file"),
+    (b"t\ty\tt_{B}\ty_{B}\r\n0\t1\t0\t2\r\n0.1\t2\t0.1\t3\r\n", {},
+     "several tracks ((unnamed): t, y; 'B': t_{B}, y_{B}); say which to import with session.json's tracker_columns, "
+     'e.g. {"t": "t", "position": "y"}'),
+    (b"t\ty\ty\r\n0\t1\t1\r\n0.1\t2\t2\r\n", {}, "2 columns ['y'] in the header ['t', 'y', 'y']"),
+    (b"mass_A\r\nt\ty\t\r\n0\t1\t\r\n\r\n0.1\tabc\t\r\n", {}, "line 5: y = 'abc' is not a number"),
+    (b"t_{A}\ty_{A}\r\n0\t1\r\n\t2\r\n", {}, "line 3: t_{A} = '' is not a number"),
+    (b"mass_A\r\nt\ty\r\n0\t1\r\n\t\r\n\t\r\n", {}, "needs at least two rows of data, has 1"),
+    (b"t\ty\r\n0\t\r\n0.1\t\r\n", {}, "column 'y' holds no values"),
+    (b"t\ty\r\n0\t1\r\n0.1\t2\r\n0.1\t3\r\n", {}, "times must increase; line 4 has t = 0.1 after 0.1"),
+])
+def test_rejected_tracker_forms_name_the_file_and_what_was_expected(tmp_path: Path, data: bytes, options: dict,
+                                                                     message: str) -> None:
+    path = tmp_path / "bad.txt"
+    path.write_bytes(data)
+    with pytest.raises(TrackerFormatError) as err:
+        tracker_to_track(path, 30.0, **options)
+    assert message in str(err.value) and str(path) in str(err.value)
+
+
+def test_track_stage_reads_tracker_columns_and_counts_shared_frames(
+        damaged_workspace, workspace: Path, tiny_workspace: Path, tiny_params_dict: dict) -> None:
+    raw = workspace / "data/raw/nylon"
+    for other in raw.iterdir():  # one Tracker session: no video to track, so the stage runs in a moment
+        if other.name != "dwell25s":
+            shutil.rmtree(other)
+    folder = raw / "dwell25s"
+    truth = _truth(tiny_workspace, "dwell25s")
+    t = truth.t_video_s.to_numpy().copy()
+    # 0.6 frame later: rows 10 and 11 then round to frame 11, rows 21 and 22 to frame 22 (frames 10 and 20 empty)
+    t[[10, 20, 21]] += 0.6 / 30
+    y_cm = (truth.displacement_mm.to_numpy() + 1.0) / 10
+    rows = [["t_{A}", "y_{A}", "t_{B}", "y_{B}"]] + [[_sci(a), _sci(b), _sci(a), "0"] for a, b in zip(t, y_cm)]
+    (folder / "tracker.txt").write_bytes(_export([["mass_A"]] + rows, trailing=True))
+    (folder / "video.mp4").unlink()
+    meta = json.loads((folder / "session.json").read_text())
+    meta.update(video=None, tracker_export="tracker.txt", tracker_units="cm",
+                tracker_columns={"t": "t_{A}", "position": "y_{A}"})
+    (folder / "session.json").write_text(json.dumps(meta))
+    metrics = track(parse_params(tiny_params_dict), ws(workspace), show_progress=False)
+    session = metrics["sessions"]["dwell25s"]
+    assert session["tracker_duplicate_frames"] == 2 and session["frames"] == len(truth)
+    assert any("2 Tracker rows round to the same frame" in w for w in session["warnings"])
+    imported = pd.read_parquet(workspace / "data/interim/nylon/track/dwell25s.parquet")
+    np.testing.assert_allclose(imported.t_s, t)  # every row kept with its own time
+    np.testing.assert_allclose(imported.displacement_mm, truth.displacement_mm - truth.displacement_mm.iloc[0],
+                               atol=1e-6)
+
+
 def test_tracker_session_goes_through_the_stage_into_the_same_schema(
         damaged_workspace, workspace: Path, tiny_workspace: Path, tiny_params_dict: dict) -> None:
     folder = workspace / "data/raw/nylon/dwell25s"
@@ -221,6 +391,8 @@ def test_tracker_session_goes_through_the_stage_into_the_same_schema(
     (folder / "session.json").write_text(json.dumps(meta))
     metrics = track(parse_params(tiny_params_dict), ws(workspace), show_progress=False)
     assert metrics["sessions"]["dwell25s"]["method"] == "tracker"
+    assert metrics["sessions"]["dwell25s"]["tracker_duplicate_frames"] == 0
+    assert "tracker_duplicate_frames" not in metrics["sessions"]["dwell15s"]  # a video session has no such count
     imported = pd.read_parquet(workspace / "data/interim/nylon/track/dwell25s.parquet")
     video = pd.read_parquet(workspace / "data/interim/nylon/track/dwell15s.parquet")
     assert list(imported.columns) == list(video.columns) == list(TRACK_COLUMNS)

@@ -1,7 +1,8 @@
 """track: the load's displacement in every session, by OpenCV template tracking (or Tracker import).
 
 Reads ``data/raw/<material>/<session>/``; writes ``data/interim/<material>/track/<session>.parquet`` (schema in
-:mod:`pipeline.vision.measure`) and ``metrics/<material>/track.json``. Sessions run in parallel, one per core. A session
+:mod:`pipeline.vision.measure`) and ``metrics/<material>/track.json`` (per session; a Tracker import also counts its
+``tracker_duplicate_frames``, rows sharing a frame index). Sessions run in parallel, one per core. A session
 with more lost frames than ``track.max_lost_fraction`` fails the stage (which then writes nothing).
 """
 
@@ -19,9 +20,11 @@ from pipeline.parallel import Progress, run_parallel
 from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
 from pipeline.vision.measure import TrackSummary, measure_session
+from pipeline.vision.tracker_import import duplicate_frames
 
 
-def _track_job(job: dict, progress: Progress | None) -> TrackSummary:
+def _track_job(job: dict, progress: Progress | None) -> tuple[TrackSummary, dict[str, int]]:
+    """Track one session, write its table; its summary and the metrics only a Tracker import has."""
     session = load_session(job["folder"])
     cfg = job["settings"]
     table, summary = measure_session(session, cfg, cfg.prefer, progress)
@@ -31,7 +34,13 @@ def _track_job(job: dict, progress: Progress | None) -> TrackSummary:
                          f"({summary.lost_fraction:.1%}, limit track.max_lost_fraction = "
                          f"{cfg.max_lost_fraction:.1%}); first lost frames {lost.head(5).tolist()}")
     table.to_parquet(Path(job["out"]), engine="pyarrow", index=False)
-    return summary
+    if summary.method != "tracker":
+        return summary, {}
+    shared = duplicate_frames(table)
+    if shared:
+        summary.warnings.append(f"{shared} Tracker rows round to the same frame as the row before (jittered "
+                                "times); all are kept, each with its own t_s")
+    return summary, {"tracker_duplicate_frames": shared}
 
 
 def track(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
@@ -44,11 +53,12 @@ def track(params: Params, paths: MaterialPaths, show_progress: bool = True) -> d
     with atomic_dir(paths.track) as tmp:
         jobs = [{"folder": str(s.folder), "settings": cfg, "out": str(tmp / f"{s.meta.session}.parquet")}
                 for s in sorted(sessions, key=lambda s: -(s.meta.frame_count or 0))]
-        summaries = run_parallel(_track_job, jobs, total, "track", "frame", cfg.workers, show_progress)
+        results = run_parallel(_track_job, jobs, total, "track", "frame", cfg.workers, show_progress)
+    summaries = [summary for summary, _ in results]
     metrics = {"material": material, "frames": sum(s.frames for s in summaries),
                "lost": sum(s.lost for s in summaries), "reacquired": sum(s.reacquired for s in summaries),
-               "sessions": {s.session: {k: v for k, v in asdict(s).items() if k != "session"}
-                            for s in sorted(summaries, key=lambda s: s.session)}}
+               "sessions": {s.session: {**{k: v for k, v in asdict(s).items() if k != "session"}, **extra}
+                            for s, extra in sorted(results, key=lambda r: r[0].session)}}
     write_json(paths.metrics("track"), metrics)
     return metrics
 

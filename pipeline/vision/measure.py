@@ -104,7 +104,8 @@ def measure_session(session: Session, settings: TrackSection, prefer: Literal["v
         return track_video(session, settings, progress)
     extra = session.meta.model_extra or {}
     table = tracker_to_track(export, session.meta.fps, extra.get("tracker_units", "mm"),
-                             extra.get("tracker_axis", "y"), float(extra.get("tracker_sign", 1.0)))
+                             extra.get("tracker_axis", "y"), float(extra.get("tracker_sign", 1.0)),
+                             extra.get("tracker_columns"))
     if progress is not None:
         progress(len(table))
     lost = int((table.flag == LOST).sum())
