@@ -32,6 +32,18 @@ from _common import machine, save
 REPO = Path(__file__).resolve().parents[1]
 GOAL_INFERENCE_MS, GOAL_LOAD_S = 1.0, 1.0
 GOAL_MOVE_MS = 1.0  # issue 15: the runner's inference plus its resistance re-ask, per move
+GOAL_INFERENCE_MS_16 = 0.2  # issue 16: one move's inference
+
+
+def float64_forward(ensemble, x: np.ndarray) -> np.ndarray:
+    """The same weights through the float64 forward pass the runner used before (one einsum per member stack): the
+    same-process baseline of the float32 side-by-side first layer."""
+    h = (np.asarray(x, float).reshape(len(x), -1) - ensemble.x_mean) / ensemble.x_std
+    h = np.einsum("bi,mio->mbo", h, ensemble.kernels[0]) + ensemble.biases[0]
+    for kernel, bias in zip(ensemble.kernels[1:], ensemble.biases[1:]):
+        h = np.matmul(np.maximum(h, 0.0), kernel) + bias
+    members = h[..., 0].T * ensemble.y_scale + ensemble.y_offset
+    return members.mean(axis=1), members.std(axis=1)
 
 LOAD_SNIPPET = """
 import time, importlib.util, sys
@@ -84,6 +96,8 @@ def main() -> None:
     controller = runner.EnsemblePower(bundle.ensemble, bundle.envelope)
     x = controller.features(steps[0].request)  # the inputs the controller was trained on
     numpy_ms = median_ms(lambda: bundle.ensemble.predict(x), args.repeats)
+    float64_ms = median_ms(lambda: float64_forward(bundle.ensemble, x), args.repeats)
+    parity_w = float(np.max(np.abs(float64_forward(bundle.ensemble, x)[0] - bundle.ensemble.predict(x)[0])))
     # what the executor adds before each move of a resistance-aware controller: the inputs and the inference again
     measured = runner.Resistance(10.3, 10.1, 10.0)
     request = dataclasses.replace(steps[0].request, resistance=measured)
@@ -110,20 +124,24 @@ def main() -> None:
         "registered": f"{bundle.manifest['registered_model']} v{bundle.manifest['registered_version']}",
         "members": bundle.ensemble.members, "repeats": args.repeats, "one_core": True,
         "inputs": bundle.envelope.get("inputs", ["paper"]),
-        "inference_ms_median": round(numpy_ms, 4), "plan_one_move_ms_median": round(plan_ms, 4),
+        "inference_ms_median": round(numpy_ms, 4), "float64_forward_ms_median": round(float64_ms, 4),
+        "speedup_vs_float64": round(float64_ms / numpy_ms, 2), "float32_vs_float64_max_w": parity_w,
+        "goal_inference_ms_issue16": GOAL_INFERENCE_MS_16, "plan_one_move_ms_median": round(plan_ms, 4),
         "reask_one_move_ms_median": round(reask_ms, 4), "goal_move_ms": GOAL_MOVE_MS,
         "keras_inference_ms_median": round(keras_ms, 4) if keras_ms else None,
         "speedup_vs_keras": round(keras_ms / numpy_ms, 1) if keras_ms else None,
         "import_and_load_s_median": round(statistics.median(loads), 4),
         "interpreter_start_import_load_s_median": round(statistics.median(starts), 4),
         "goal_inference_ms": GOAL_INFERENCE_MS, "goal_load_s": GOAL_LOAD_S,
-        "meets_goals": numpy_ms <= GOAL_INFERENCE_MS and statistics.median(loads) <= GOAL_LOAD_S
-        and plan_ms + reask_ms <= GOAL_MOVE_MS,
+        "meets_goals": numpy_ms <= min(GOAL_INFERENCE_MS, GOAL_INFERENCE_MS_16)
+        and statistics.median(loads) <= GOAL_LOAD_S and plan_ms + reask_ms <= GOAL_MOVE_MS,
         "command": ".venv/bin/python benchmarks/runner.py",
     }
     print(f"inference (20 members, one trajectory, one core): {numpy_ms:.4f} ms median "
           f"(Keras in this process: {keras_ms if keras_ms is None else round(keras_ms, 3)} ms"
           f"{'' if not keras_ms else f', {keras_ms / numpy_ms:.0f}× slower'})")
+    print(f"the float64 forward pass of the same weights (the runner's before): {float64_ms:.4f} ms "
+          f"({float64_ms / numpy_ms:.2f}× the float32 pass; largest difference {parity_w:.2e} W)")
     print(f"plan one move (τ-model + trajectory + inputs + ensemble): {plan_ms:.4f} ms median; asking again with a "
           f"measured resistance: {reask_ms:.4f} ms (goal: both within {GOAL_MOVE_MS} ms per move)")
     print(f"import + bundle load: {statistics.median(loads):.3f} s median "

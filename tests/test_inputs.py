@@ -123,12 +123,13 @@ def test_the_sensitivity_weighted_loss_counts_millimetres() -> None:
 
 # ------------------------------------------------------------------------------------- the runner reads R
 
-def _linear_bundle(tmp_path: Path) -> Bundle:
-    """A one-layer 'ensemble' whose power is 1 W + 10 W per unit of resistance rise, on compact + resistance."""
+def _linear_bundle(tmp_path: Path, second_member_rise_w: float = 10.0) -> Bundle:
+    """A one-layer 'ensemble' whose power is 1 W + 10 W per unit of resistance rise, on compact + resistance (its
+    second member's slope can differ: then the members disagree as R rises)."""
     inputs = ["compact", "resistance"]
     n = len(input_names(inputs, 5, 0))
     kernel = np.zeros((2, n, 1))
-    kernel[:, -2, 0] = 10.0  # r_rise
+    kernel[:, -2, 0] = 10.0, second_member_rise_w  # r_rise
     arrays = {"x_mean": np.zeros(n), "x_std": np.ones(n), "kernel_0": kernel, "bias_0": np.array([[1.0], [1.0]]),
               "y_scale": np.array(1.0), "y_offset": np.array(0.0)}
     tau = {"powers": [[0, 0, 0, 0, 0]], "mean": [0.0], "scale": [1.0], "coef_log_tau": [0.0],
@@ -189,8 +190,7 @@ def test_the_runner_asks_again_with_the_resistance_it_reads_before_every_move(tm
     said = [r["detail"] for r in log.rows if r["event"] == "resistance"]
     assert len(said) == 2 and "R 10.5 Ω (rest 10 Ω)" in said[1]
     # a reading the ensemble is unsure of stops the run, output off
-    unsure = _linear_bundle(tmp_path)
-    unsure.ensemble.kernels[0][1, -2, 0] = 30.0  # the members disagree once R rises
+    unsure = _linear_bundle(tmp_path, second_member_rise_w=30.0)  # the members disagree once R rises
     steps = make_plan(unsure, [Setpoint(3.0, 20.0), Setpoint(1.0, 20.0)], 0.5, force=True)
     driver = _ReadingDriver([10.0, 12.0])  # move 2 at a 20 % rise: 3 W and 7 W
     from pipeline.runner import RunnerError

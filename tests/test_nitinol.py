@@ -211,11 +211,11 @@ def test_the_warm_start_is_the_nylon_ensemble_in_nitinol_units(tiny_trained: Pat
     dst = MaterialScale((0.0, 4.0), 10.0, (0.06, 0.26))
     units = feature_units(nylon_env["features"])
     assert units[:4] == ["s", "mm", "s", "mm"]
-    warm = NumpyEnsemble(transfer_scaling(arrays, src, dst, units))
+    warm = NumpyEnsemble(transfer_scaling(arrays, src, dst, units), dtype=np.float64)  # the algebra, to 1e-10
     rng = np.random.default_rng(0)
     x_nit = np.stack([np.tile(np.linspace(0, 8, 100), (5, 1)), rng.uniform(0, 4, (5, 100))], -1).reshape(5, -1)
     a, b = input_map(src, dst, units)
-    p_nyl = NumpyEnsemble(arrays).predict_members(x_nit * a + b)
+    p_nyl = NumpyEnsemble(arrays, dtype=np.float64).predict_members(x_nit * a + b)
     expected = dst.power_w[0] + (p_nyl - src.power_w[0]) * (dst.power_w[1] - dst.power_w[0]) / (
         src.power_w[1] - src.power_w[0])
     np.testing.assert_allclose(warm.predict_members(x_nit), expected, rtol=1e-10, atol=1e-12)

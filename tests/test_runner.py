@@ -140,8 +140,9 @@ def test_a_profile_builds_the_class_it_describes_and_is_the_whole_dialect() -> N
     cv = supply_from_profile(Scripted([]), load_profile(PROFILES / "generic-cv.yaml"))
     assert isinstance(cp, ConstantPowerSupply) and isinstance(cv, SoftwareConstantPower)
     assert cv.supply.max_i == 1.0 and cv.supply.commands["set_current"] == "CURR {amps:.4f}"
-    bare = supply_from_profile(Scripted([]), {"commands": {"output_on": "O1", "output_off": "O0", "set_power": "P {watts}",
-                                                           "measure_voltage": "V?", "measure_current": "I?"}})
+    commands = {"output_on": "O1", "output_off": "O0", "set_power": "P {watts}", "measure_voltage": "V?",
+                "measure_current": "I?"}
+    bare = supply_from_profile(Scripted([]), {"commands": commands})
     assert bare.identify() is None  # the profile names no *IDN?: nothing is sent
 
 
@@ -244,7 +245,8 @@ def test_the_camera_hook_brackets_the_recording(tmp_path: Path) -> None:
     from pipeline.runner.record import CameraHook
 
     marker = tmp_path / "camera.txt"
-    start = f"{sys.executable} -c \"import pathlib, time; pathlib.Path({str(marker)!r}).write_text('on'); time.sleep(60)\""
+    script = f"import pathlib, time; pathlib.Path({str(marker)!r}).write_text('on'); time.sleep(60)"
+    start = f'{sys.executable} -c "{script}"'
     camera = CameraHook(start, None, grace_s=5.0)
     folder = record_session(_session([1.0], [1.0]), SimDriver("nylon"), tmp_path, META, 3.0, camera=camera,
                             lead_s=0.5, echo=lambda s: None)

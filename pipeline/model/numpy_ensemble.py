@@ -34,11 +34,20 @@ def biases(arrays: dict[str, np.ndarray]) -> list[np.ndarray]:
 class NumpyEnsemble:
     """Every member's power for a batch of trajectories, in W."""
 
-    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+    def __init__(self, arrays: dict[str, np.ndarray], dtype: type = np.float32) -> None:
         if not kernels(arrays):
             raise ValueError("ensemble arrays hold no kernel_<l> weights")
         self.kernels = [np.ascontiguousarray(k, dtype=np.float64) for k in kernels(arrays)]
         self.biases = [np.asarray(b, dtype=np.float64)[:, None, :] for b in biases(arrays)]
+        # The forward pass runs on a ``dtype`` copy made here (the weights are read once, at construction). float32 by
+        # default: Keras trained and evaluates them in float32 (float64 checks algebra to 1e-10). The first layer,
+        # every member's (inputs × width) kernel side by side, is one matrix-vector product over half the bytes:
+        # memory traffic, not arithmetic, bounds one move's inference (20 × 200 × 100 weights are 3.2 MB in float64).
+        first = self.kernels[0]
+        self.dtype = dtype
+        self._first = np.ascontiguousarray(np.transpose(first, (1, 0, 2)), dtype=dtype).reshape(first.shape[1], -1)
+        self._first_bias = self.biases[0][:, 0, :].reshape(-1).astype(dtype)
+        self._rest = [(k.astype(dtype), b.astype(dtype)) for k, b in zip(self.kernels[1:], self.biases[1:])]
         self.x_mean = np.asarray(arrays["x_mean"], dtype=np.float64)
         self.x_std = np.asarray(arrays["x_std"], dtype=np.float64)
         self.y_scale = float(arrays["y_scale"])
@@ -66,12 +75,15 @@ class NumpyEnsemble:
         if x.shape[1] != self.features:
             raise ValueError(f"the ensemble takes {self.features} features per move, got {x.shape[1]} (the paper's "
                              f"input is {self.features // 2} (time, displacement) points)")
-        h = (x - self.x_mean) / self.x_std
-        h = np.einsum("bi,mio->mbo", h, self.kernels[0]) + self.biases[0]
-        for kernel, bias in zip(self.kernels[1:], self.biases[1:]):
-            h = np.maximum(h, 0.0)
-            h = np.matmul(h, kernel) + bias
-        return h[..., 0].T * self.y_scale + self.y_offset
+        # standardized in float64 (a near-constant feature's tiny std must not meet float32 cancellation)
+        h = ((x - self.x_mean) / self.x_std).astype(self.dtype)
+        h = h @ self._first + self._first_bias  # every member's first layer at once: (n, members × width)
+        h = h.reshape(len(x), self.members, -1).transpose(1, 0, 2)  # (members, n, width)
+        for kernel, bias in self._rest:
+            np.maximum(h, 0.0, out=h)
+            h = np.matmul(h, kernel)
+            h += bias
+        return h[..., 0].T.astype(np.float64) * self.y_scale + self.y_offset
 
     def predict(self, trajectories: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ensemble mean and calibrated standard deviation (the members' spread × ``std_scale``) of the power, in W."""
