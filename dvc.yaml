@@ -69,6 +69,7 @@ stages:
       deps:
         - pipeline/stages/resample.py
         - pipeline/resampling.py
+        - pipeline/vision/sync.py   # reads the track stage's estimated offsets ("auto" sessions)
         - pipeline/plots/resample.py
         - data/raw/${key}
         - data/interim/${key}/track
@@ -219,6 +220,7 @@ stages:
         - pipeline/model/artifact.py
         - models/${key}
         - data/processed/${key}/evaluate/verdict.json   # which version holds the alias changes with it
+        - data/processed/${key}/evaluate/evaluation_plan.json   # shipped in the bundle for the rig
       params:
         - evaluate.envelope_margin
         - deploy

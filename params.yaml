@@ -29,6 +29,25 @@ track:                      # marker tracking in every session's video (or Track
   max_lost_fraction: 0.02   # the stage fails if more frames than this are lost in a session
   prefer: video             # video or tracker, for sessions that carry both
   workers: 0                # parallel sessions; 0 = one per core
+  sync:                     # session.json's video_start_in_log_s: "auto": the video's start on the log clock, found
+                            #   by matching the motion's rate with the log (pipeline/vision/sync.py); the track
+                            #   stage writes it to data/interim/<m>/track/<session>.sync.json, resample uses it
+    search_s: 60            # offsets searched: ± this around the log's t = 0 (s)
+    min_confidence: 1.5     # refused (set the offset by hand) when the best correlation peak is less than this × the
+                            #   best competing peak: periodic identical steps score ≈1.0–1.1 on the bench, the
+                            #   recording sessions ≥ 2.1 (benchmarks/sync.py, both materials)
+    exclusion_s: 5.0        # a competing peak lies farther than this from the best (outside its main lobe)
+    reference: power        # power: the power steps through a delayed first-order response (the matched filter);
+                            #   resistance: the logged resistance, for materials whose resistance follows their strain
+    tau_s: 10.0             # the power reference's response time (nylon ≈ 10 s)
+    delay_s: 2.0            # … and its lag behind each step: the muscle's own, which power and motion alone cannot tell
+                            #   from the clock's. Measured on the realistic nylon bench with the true offsets known
+                            #   (benchmarks/sync.py: 4 specimens × the recording protocol and the tiny profile):
+                            #   1.63–2.55 s, mean 2.02, so the estimate is good to about ±0.55 s, not to a frame.
+                            #   On a rig: measure it once on a session whose offset is known
+    smooth_s: 0.2           # σ of the Gaussian derivative that turns displacement (and resistance) into rates (s)
+    min_steps: 2            # power steps the video must contain at the estimate
+    min_overlap: 0.5        # share of the video's tracked frames the log must cover at a candidate offset
 
 resample:                   # track + power log onto one uniform clock
   rate_hz: 10
@@ -91,6 +110,9 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   registry: {name: "controller-{material}", alias: candidate}
 
 evaluate:                   # every controller on the same targets, states and noise (paired), five runs each
+  source: bench             # bench: run the targets on the simulated bench; recorded: score the sessions a rig
+                            #   recorded from the plan (runner.py record --protocol evaluation; docs/rig.md)
+  recorded_dir: data/evaluations   # recorded: <recorded_dir>/<material>/<session>/, the data contract's form
   runs: 5
   precondition_s: 60        # from rest, hold the target's starting power this long before each run
   seeds: [11, 12, 13]       # target draws, pooled (the verdict is also reported per seed)
@@ -160,6 +182,12 @@ materials:                  # what differs per material; merged onto the section
       levels_w: {min: 0.06, max: 0.26, step: 0.02}   # 11 levels, fully martensite → fully austenite
       dwells_s: [6, 8, 10]  # 5–8 thermal time constants, as 20–40 s are for nylon
       precondition_s: 20
+    track:
+      sync:                 # the wire's resistivity follows its phase fraction, so the logged resistance carries the
+        reference: resistance  #   motion itself, without the thermal lag: benchmarks/sync.py, true offsets known,
+                            #   −0.04 to +0.46 frames (20 sessions); a tracked video: tests/test_sync.py
+        tau_s: 1.3          # the power reference's constants, for reference: power (lag 0.30–0.64 s, mean 0.49:
+        delay_s: 0.49       #   good to ±0.22 s; 1 of the 20 sessions refused as ambiguous)
     denoise:
       max_delay_s: 3.0
       # inside the ≈20 K hysteresis many moves do not move the wire at all (rejected as flat): that is the

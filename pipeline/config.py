@@ -139,6 +139,21 @@ class CharacterizeSection(_Section):
     variability: VariabilityCheck = VariabilityCheck()
 
 
+class SyncSection(_Section):
+    """``video_start_in_log_s: "auto"``: where the video starts on the power log's clock, estimated by the track stage
+    from the motion (:func:`pipeline.vision.sync.estimate_video_offset` documents the method)."""
+
+    search_s: float = Field(60.0, gt=0)  # offsets searched: ± this around the log's clock origin
+    min_confidence: float = Field(1.5, ge=1)  # best peak / best competing peak below this: refused
+    exclusion_s: float = Field(5.0, gt=0)  # a competing peak lies farther than this from the best
+    reference: Literal["power", "resistance"] = "power"  # what the log contributes: power steps or resistance
+    tau_s: float = Field(10.0, gt=0)  # the power reference's first-order response time
+    delay_s: float = Field(2.0, ge=0)  # … and its lag behind the step (the muscle's, not the clock's)
+    smooth_s: float = Field(0.2, gt=0)  # the Gaussian derivative's σ for the rates
+    min_steps: int = Field(2, ge=1)  # power steps inside the video at the estimate
+    min_overlap: float = Field(0.5, gt=0, le=1)  # share of the video's measured frames the log must cover
+
+
 class TrackSection(_Section):
     """Marker tracking: the tracker (:class:`pipeline.vision.tracking.MarkerTracker`) reads its settings here."""
 
@@ -149,6 +164,7 @@ class TrackSection(_Section):
     max_lost_fraction: float = Field(0.02, ge=0, le=1)
     prefer: Literal["video", "tracker"] = "video"
     workers: int = Field(0, ge=0)
+    sync: SyncSection = SyncSection()
 
 
 class ResampleSection(_Section):
@@ -257,6 +273,8 @@ class SequenceSection(_Section):
 
 
 class EvaluateSection(_Section):
+    source: Literal["bench", "recorded"] = "bench"  # recorded: score the runs a rig recorded from the plan
+    recorded_dir: str = "data/evaluations"  # recorded: <recorded_dir>/<material>/<session>/ (the data contract)
     runs: int = Field(5, ge=2, le=100)
     precondition_s: float = Field(60.0, gt=0)
     seeds: list[int] = Field(default_factory=lambda: [11, 12, 13], min_length=1)  # target draws, pooled

@@ -18,7 +18,7 @@ from typing import Literal
 
 import numpy as np
 import pandas as pd
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from pipeline.errors import PipelineError
 
@@ -69,12 +69,23 @@ class SessionMeta(BaseModel):
     video: str | None = None
     tracker_export: str | None = None
     power_log: str = "power_log.csv"
-    video_start_in_log_s: float = 0.0
+    video_start_in_log_s: float | Literal["auto"] = 0.0  # "auto": estimated from the motion (track stage)
     calibration: Calibration | None = None
     marker_roi_px: tuple[int, int, int, int] | None = None
     contraction: Literal["up", "down"] = "up"
     protocol: dict = Field(default_factory=dict)
     seed: int | None = None
+
+    @field_validator("video_start_in_log_s", mode="before")
+    @classmethod
+    def _seconds_or_auto(cls, value: object) -> object:
+        if isinstance(value, str) and value != "auto":
+            try:
+                float(value)  # a number written as a string is read as before
+            except ValueError:
+                raise ValueError("must be the time of video frame 0 on the power log's clock in seconds, or "
+                                 "\"auto\" to estimate it from the motion") from None
+        return value
 
     @model_validator(mode="after")
     def _has_measurement(self) -> SessionMeta:

@@ -4,6 +4,10 @@ Reads ``data/raw/<material>/<session>/``; writes ``data/interim/<material>/track
 :mod:`pipeline.vision.measure`) and ``metrics/<material>/track.json`` (per session; a Tracker import also counts its
 ``tracker_duplicate_frames``, rows sharing a frame index). Sessions run in parallel, one per core. A session
 with more lost frames than ``track.max_lost_fraction`` fails the stage (which then writes nothing).
+
+A session whose ``video_start_in_log_s`` is ``"auto"`` also gets that offset estimated from its track and power log
+(:mod:`pipeline.vision.sync`, ``track.sync``): written to ``<session>.sync.json`` beside its table (what the resample
+stage reads) and to its metrics (``sync``). An ambiguous estimate fails the stage.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from pipeline.parallel import Progress, run_parallel
 from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
 from pipeline.vision.measure import TrackSummary, measure_session
+from pipeline.vision.sync import track_sync
 from pipeline.vision.tracker_import import duplicate_frames
 
 
@@ -34,13 +39,14 @@ def _track_job(job: dict, progress: Progress | None) -> tuple[TrackSummary, dict
                          f"({summary.lost_fraction:.1%}, limit track.max_lost_fraction = "
                          f"{cfg.max_lost_fraction:.1%}); first lost frames {lost.head(5).tolist()}")
     table.to_parquet(Path(job["out"]), engine="pyarrow", index=False)
+    extra = track_sync(session, table, cfg.sync, Path(job["out"]).parent)  # "auto" sessions: the estimated offset
     if summary.method != "tracker":
-        return summary, {}
+        return summary, extra
     shared = duplicate_frames(table)
     if shared:
         summary.warnings.append(f"{shared} Tracker rows round to the same frame as the row before (jittered "
                                 "times); all are kept, each with its own t_s")
-    return summary, {"tracker_duplicate_frames": shared}
+    return summary, {**extra, "tracker_duplicate_frames": shared}
 
 
 def track(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
@@ -71,6 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, s in m["sessions"].items():
             for warning in s["warnings"]:
                 print(f"track: warning: {name}: {warning}")
+            if "sync" in s:
+                print(f"track: {name}: video starts at {s['sync']['video_start_in_log_s']:+.3f} s on the log clock "
+                      f"(estimated, confidence {s['sync']['confidence']:.1f})")
 
     return run_stage("track", __doc__.split("\n")[0], body, argv, progress=True)
 
