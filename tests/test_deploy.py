@@ -268,12 +268,12 @@ def test_exact_scpi_exchange_of_a_short_plan_on_a_constant_power_supply(runner, 
     driver, rm = sim_driver(runner, "ASRL1::INSTR", "scpi-cp.yaml", clock)
     log = runner.RunLog(None, clock)
     runner.execute(steps, driver, log, bundle.max_power_w, period_s=0.1)
-    measure = ["MEAS:VOLT? -> 12.0000", "MEAS:CURR? -> 0.1500"] * 3
+    measure = ["MEAS:VOLT? -> 12.0000", "MEAS:CURR? -> 0.1500"] * 4  # right after the command, then every period
     p1, p2 = (f"SOUR:POW {s.power_w:.4f}" for s in steps)
     assert exchange(log) == ["*IDN? -> SIM,CP-SUPPLY,0,1.0", "SOUR:POW 0.0000", "OUTP ON", p1, *measure, p2,
                              *measure, "SOUR:POW 0.0000", "OUTP OFF"]
     measured = [r for r in log.rows if r["event"] == "measure"]
-    assert len(measured) == 6 and measured[0]["power_w"] == pytest.approx(1.8)
+    assert len(measured) == 8 and measured[0]["power_w"] == pytest.approx(1.8)
     rm.close()
 
 

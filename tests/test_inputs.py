@@ -293,7 +293,8 @@ def test_a_state_aware_model_records_its_inputs_and_serves_both_forms(state_awar
                          history=history, previous=str(row.prev_direction), strict=False,
                          resistance=Resistance(float(row.r_start_ohm), float(row.r_prev_start_ohm),
                                                float(row.r_rest_ohm)))[0]
-        assert plain.power_w_mean[k] == pytest.approx(step.power_mean_w, abs=1e-9)
+        # the float32 forward pass rounds a batch and a single row differently, at 1e-7 W
+        assert plain.power_w_mean[k] == pytest.approx(step.power_mean_w, abs=1e-6)
     with pytest.raises(Exception, match="r_start_ohm"):
         model.predict(move_frame(val.context).drop(columns=["r_start_ohm", "r_prev_start_ohm", "r_rest_ohm"]))
 

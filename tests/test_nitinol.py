@@ -268,7 +268,8 @@ def test_material_sections_override_the_shared_ones(tiny_params_dict: dict) -> N
     nitinol = parse_params(tiny_params_dict, material="nitinol")
     assert nylon.bench.material == "nylon" and nitinol.bench.material == "nitinol"
     assert nitinol.acquire.levels_w.max == pytest.approx(0.26) and nylon.acquire.levels_w.max == pytest.approx(4.0)
-    assert nitinol.track == nylon.track  # what a material does not override is shared
+    assert nitinol.resample == nylon.resample  # what a material does not override is shared
+    assert nitinol.track.search_px == nylon.track.search_px and nitinol.track.sync.reference == "resistance"
     with pytest.raises(ConfigError, match="unknown material 'steel'"):
         parse_params(tiny_params_dict, material="steel")
 

@@ -165,7 +165,8 @@ def test_a_schedule_runs_on_simulated_supplies_and_ends_off(resource: str, profi
                         clock=clock, sleep=clock.sleep)
     log = RunLog(None, clock)
     execute([Hold(1, 0.8, 0.3), Hold(2, 0.2, 0.2)], driver, log, max_power_w=1.0, period_s=0.1)
-    assert sum(r["event"] == "measure" for r in log.rows) == 5 and log.rows[-1]["event"] == "off"
+    # one reading right after each command, then one per period: 1 + 3 and 1 + 2
+    assert sum(r["event"] == "measure" for r in log.rows) == 7 and log.rows[-1]["event"] == "off"
     check = rm.open_resource(resource, read_termination="\n", write_termination="\n")
     assert check.query("OUTP?") == "OFF"
     rm.close()
@@ -209,11 +210,15 @@ def test_record_writes_a_power_log_the_contract_accepts(tmp_path: Path) -> None:
     folder = record_session(_session([0.0, 2.0, 0.5], [1.0, 2.0, 1.0]), SimDriver("nylon", seed=1), tmp_path, META,
                             3.0, period_s=0.1, echo=lambda s: None)
     log = read_power_log(folder / "power_log.csv")
-    assert len(log) == 40 and np.allclose(np.diff(log.t_s), 0.1, atol=1e-6)
+    assert len(log) == 41 and np.allclose(np.diff(log.t_s), 0.1, atol=1e-6)  # 0.0, 0.1, …, 4.0 s
+    steps = log.set_power_w.to_numpy()
+    assert steps[10] == 2.0 and steps[9] == 0.0  # the step applies from the row at its command (t = 1 s)
     assert sorted(set(log.set_power_w.round(6))) == [0.0, 0.5, 2.0]
     heated = log[log.set_power_w == 2.0]
     assert np.allclose(heated.voltage_v * heated.current_a, 2.0, rtol=0.05)  # the bench's supply holds 2 W
-    assert np.allclose(log.resistance_ohm, log.voltage_v / log.current_a, rtol=1e-4)
+    readable = log.current_a > 0.005  # min_current_a: below it R is the last reading that could tell (the rest one)
+    assert np.allclose(log.resistance_ohm[readable], (log.voltage_v / log.current_a)[readable], rtol=1e-4)
+    assert np.isfinite(log.resistance_ohm).all()
     meta = json.loads((folder / "session.json").read_text())
     assert meta["source"] == "rig" and meta["video_start_in_log_s"] == "auto" and meta["recording"]["complete"]
     assert meta["fill_in"] == ["video", "fps", "calibration", "marker_roi_px"] and "fps" not in meta
@@ -274,7 +279,7 @@ def test_the_record_command_writes_every_session_from_the_bundle_script(tmp_path
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "fill in" in done.stdout and "video, fps, calibration, marker_roi_px" in done.stdout
-    assert len(read_power_log(tmp_path / "rec" / "nylon" / "short" / "power_log.csv")) == 30
+    assert len(read_power_log(tmp_path / "rec" / "nylon" / "short" / "power_log.csv")) == 31
 
 
 def test_a_dry_run_recording_says_it_measured_nothing(tmp_path: Path) -> None:
@@ -282,3 +287,38 @@ def test_a_dry_run_recording_says_it_measured_nothing(tmp_path: Path) -> None:
     log("measure", power_set_w=1.0)  # a driver with no read-back: no row
     log.close()
     assert log.samples == 0 and (tmp_path / "p.csv").read_text().startswith("t_s,set_power_w")
+
+
+# ------------------------------------------------------------------------------------------------ evaluation plan
+
+def _plan() -> dict:
+    targets = [{"name": f"t{k}", "kind": "validation", "seed": 11, "p_before_w": 0.5 * k, "p_from_w": 1.0,
+                "df_mm": 2.0, "duration_s": 20.0 + 5 * k, "times_s": [0.0, 10.0, 20.0], "desired_mm": [1.0, 1.5, 2.0],
+                "powers_w": {"ensemble": 2.0 + k, "static": 2.5 + k, "branch": 9.0}} for k in range(2)]
+    return {"plan_version": 1, "registered_model": "controller-nylon", "registered_version": "3",
+            "controllers": ["ensemble", "static", "branch"], "runs": 5, "precondition_s": 10.0, "targets": targets}
+
+
+def test_an_evaluation_plan_becomes_interleaved_paired_runs() -> None:
+    from pipeline.runner.evaluation_plan import build_protocol
+
+    protocol = build_protocol(_plan(), controllers=["ensemble", "static"], repeats=2, rest_s=5.0, seed=1,
+                              max_power_w=4.0)
+    windows = protocol.windows
+    assert len(windows) == 2 * 2 * 2  # repeats × targets × controllers
+    for repeat in range(2):  # every repeat visits every target with every controller
+        mine = [(w["target"], w["controller"]) for w in windows if w["repeat"] == repeat]
+        assert sorted(mine) == [("t0", "ensemble"), ("t0", "static"), ("t1", "ensemble"), ("t1", "static")]
+    sched = protocol.schedule
+    for w in windows:
+        target = protocol.targets[w["target"]]
+        assert w["move_start_s"] - w["rest_end_s"] == pytest.approx(10.0 + target["duration_s"])
+        assert sched.at(np.array([w["rest_end_s"] - 0.1]))[0] == 0.0  # the rest before the run
+        assert sched.at(np.array([w["move_start_s"] - 0.1]))[0] == target["p_from_w"]
+        assert sched.at(np.array([w["move_start_s"] + 0.1]))[0] == w["power_w"] == min(
+            _plan()["targets"][int(w["target"][1])]["powers_w"][w["controller"]], 4.0)  # bounded
+    assert sched.total_s == pytest.approx(8 * 5.0 + 4 * (10 + 20) + 4 * (10 + 25) + 4 * 20 + 4 * 25 + 5.0)
+    described = protocol.describe()
+    assert described["registered_version"] == "3" and described["name"] == "evaluation"
+    with pytest.raises(RunnerError, match=r"controllers \['oracle'\] are not in the plan"):
+        build_protocol(_plan(), controllers=["ensemble", "oracle"])

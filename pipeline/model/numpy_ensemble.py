@@ -45,9 +45,11 @@ class NumpyEnsemble:
         # memory traffic, not arithmetic, bounds one move's inference (20 × 200 × 100 weights are 3.2 MB in float64).
         first = self.kernels[0]
         self.dtype = dtype
-        self._first = np.ascontiguousarray(np.transpose(first, (1, 0, 2)), dtype=dtype).reshape(first.shape[1], -1)
-        self._first_bias = self.biases[0][:, 0, :].reshape(-1).astype(dtype)
-        self._rest = [(k.astype(dtype), b.astype(dtype)) for k, b in zip(self.kernels[1:], self.biases[1:])]
+        side_by_side: np.ndarray = np.ascontiguousarray(np.transpose(first, (1, 0, 2)), dtype=dtype)  # in, members, out
+        self._first: np.ndarray = side_by_side.reshape(first.shape[1], -1)
+        self._first_bias: np.ndarray = self.biases[0][:, 0, :].reshape(-1).astype(dtype)
+        self._rest: list[tuple[np.ndarray, np.ndarray]] = [(k.astype(dtype), b.astype(dtype))
+                                                           for k, b in zip(self.kernels[1:], self.biases[1:])]
         self.x_mean = np.asarray(arrays["x_mean"], dtype=np.float64)
         self.x_std = np.asarray(arrays["x_std"], dtype=np.float64)
         self.y_scale = float(arrays["y_scale"])
@@ -76,7 +78,7 @@ class NumpyEnsemble:
             raise ValueError(f"the ensemble takes {self.features} features per move, got {x.shape[1]} (the paper's "
                              f"input is {self.features // 2} (time, displacement) points)")
         # standardized in float64 (a near-constant feature's tiny std must not meet float32 cancellation)
-        h = ((x - self.x_mean) / self.x_std).astype(self.dtype)
+        h: np.ndarray = ((x - self.x_mean) / self.x_std).astype(self.dtype)
         h = h @ self._first + self._first_bias  # every member's first layer at once: (n, members × width)
         h = h.reshape(len(x), self.members, -1).transpose(1, 0, 2)  # (members, n, width)
         for kernel, bias in self._rest:

@@ -14,7 +14,7 @@ Inside a bundle the package is ``muscle_runner/`` beside ``runner.py``; in the r
 """
 
 from .bundle import MANIFEST, Bundle
-from .drivers import Driver, DryRunDriver, SimDriver, VisaDriver, load_profile
+from .drivers import Driver, DryRunDriver, SimDriver, VirtualCamera, VisaDriver, load_profile
 from .errors import RunnerError, Terminated, WatchdogTripped
 from .execution import Hold, execute, reask, switch_off
 from .instruments import ConstantPowerSupply, SoftwareConstantPower, Supply, VoltageSupply, supply_from_profile
@@ -34,6 +34,6 @@ from .runlog import RunLog
 
 __all__ = ["DEFAULT_MAX_HOLD_S", "MANIFEST", "Bundle", "ConstantPowerSupply", "Driver", "DryRunDriver",
            "EnsemblePower", "Hold", "MoveRequest", "Resistance", "RunLog", "RunnerError", "Setpoint", "SimDriver",
-           "SoftwareConstantPower", "Step", "Supply", "Terminated", "VisaDriver", "VoltageSupply", "WatchdogTripped",
-           "execute", "format_plan", "load_profile", "make_plan", "parse_targets", "read_targets_csv", "reask",
-           "supply_from_profile", "switch_off"]
+           "SoftwareConstantPower", "Step", "Supply", "Terminated", "VirtualCamera", "VisaDriver", "VoltageSupply",
+           "WatchdogTripped", "execute", "format_plan", "load_profile", "make_plan", "parse_targets",
+           "read_targets_csv", "reask", "supply_from_profile", "switch_off"]

@@ -1,5 +1,6 @@
 """The runner's command line: ``run`` (the default) drives targets from the bundle's controller; ``record`` drives a
-calibration protocol and writes the session; both share the drivers, the power bound and the output-off guarantee.
+calibration protocol (or the evaluation's runs) and writes the session; ``evaluate-plan`` shows the evaluation's runs.
+All share the drivers, the power bound and the output-off guarantee.
 
     python runner.py --targets 3.0:30,1.2:40 --driver dry-run
     python runner.py --csv moves.csv --driver sim                       # the project's simulated bench
@@ -27,11 +28,11 @@ from pathlib import Path
 from typing import Any
 
 from .bundle import Bundle
-from .drivers import Driver, DryRunDriver, SimDriver, VisaDriver, load_profile
+from .drivers import Driver, DryRunDriver, SimDriver, VirtualCamera, VisaDriver, load_profile
 from .errors import RunnerError, Terminated, WatchdogTripped
 from .execution import execute
 from .planning import DEFAULT_MAX_HOLD_S, EnsemblePower, format_plan, make_plan, parse_targets, read_targets_csv
-from .record import PROTOCOLS, CameraHook, check_sessions, protocol_sessions, record_session
+from .record import PROTOCOLS, Camera, CameraHook, check_sessions, protocol_sessions, record_session
 
 RECORD_MAX_HOLD_S = 4 * 3600.0  # a session of Fig. 2A at the paper's 40 s dwell lasts 75 min
 
@@ -80,8 +81,10 @@ def build_record_parser() -> argparse.ArgumentParser:
     p.add_argument("--dwells-s", default="20,30,40", help="fig2a: one session per dwell")
     p.add_argument("--protocol-seed", type=int, default=20240613, help="fig2a: the order of the pairs")
     p.add_argument("--precondition-s", type=float, default=60.0, help="fig2a: hold at the lowest level first")
-    p.add_argument("--material", required=True, help="session.json: material (e.g. nylon)")
+    p.add_argument("--material", help="session.json: material (e.g. nylon; default the bundle's)")
     p.add_argument("--load-g", type=float, required=True, help="session.json: the hanging load (g)")
+    p.add_argument("--session", default="evaluation", help="evaluation: the session's folder name")
+    _plan_arguments(p)
     p.add_argument("--contraction", choices=("up", "down"), default="up", help="session.json: image direction")
     p.add_argument("--out", default="recordings", help="sessions are written to OUT/<material>/<session>/")
     p.add_argument("--max-power-w", type=float, default=None,
@@ -91,9 +94,71 @@ def build_record_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera-start", help="a command started before the first power (e.g. an ffmpeg recording)")
     p.add_argument("--camera-stop", help="a command run after the output is off (default: SIGINT to the start "
                                          "command)")
-    p.add_argument("--camera-lead-s", type=float, default=2.0, help="wait after starting the camera")
+    p.add_argument("--camera-lead-s", type=float, default=2.0,
+                   help="wait after starting the camera, and after the output is off before stopping it")
+    p.add_argument("--virtual-camera", action="store_true",
+                   help="sim: the bench's camera films the simulated muscle (a virtual rig: complete sessions)")
     _driver_arguments(p)
     return p
+
+
+def _plan_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--bundle", default=None, help="evaluation: the deployed bundle (default: the runner's folder)")
+    p.add_argument("--targets", type=int, default=None, help="evaluation: the plan's first N targets (default all)")
+    p.add_argument("--controllers", default=None,
+                   help="evaluation: which controllers, comma-separated (default every one the plan holds)")
+    p.add_argument("--repeats", type=int, default=None, help="evaluation: runs per target and controller "
+                                                             "(default the evaluation's, five)")
+    p.add_argument("--rest-s", type=float, default=60.0, help="evaluation: cooling at 0 W before every run")
+    p.add_argument("--plan-seed", type=int, default=0, help="evaluation: the controllers' shuffled order")
+
+
+def build_plan_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="runner.py evaluate-plan", description="The bench evaluation's targets as "
+                                "repeated runs of every controller on the rig: print the plan, optionally write it "
+                                "as a power_w,hold_s CSV; record it with: runner.py record --protocol evaluation")
+    _plan_arguments(p)
+    p.add_argument("--csv", default=None, help="write the schedule here")
+    return p
+
+
+def _evaluation(args: argparse.Namespace, default_bundle: Path) -> tuple[Bundle, Any]:
+    from .evaluation_plan import PLAN_FILE, build_protocol, load_plan
+
+    bundle = Bundle.load(args.bundle or default_bundle)
+    if PLAN_FILE not in bundle.manifest.get("sha256", {}):
+        raise RunnerError(f"{bundle.folder} carries no {PLAN_FILE} (deployed before plans were shipped: deploy again)")
+    controllers = [c.strip() for c in args.controllers.split(",")] if args.controllers else None
+    protocol = build_protocol(load_plan(bundle.folder / PLAN_FILE), args.targets, controllers, args.repeats,
+                              args.rest_s, args.plan_seed, bundle.max_power_w)
+    return bundle, protocol
+
+
+def evaluate_plan(argv: list[str], default_bundle: Path) -> int:
+    args = build_plan_parser().parse_args(argv)
+    try:
+        bundle, protocol = _evaluation(args, default_bundle)
+    except RunnerError as exc:
+        print(f"runner: {exc}", file=sys.stderr)
+        return 2
+    windows = protocol.windows
+    runs = {c: sum(w["controller"] == c for w in windows) for c in dict.fromkeys(w["controller"] for w in windows)}
+    total = protocol.schedule.total_s
+    print(f"evaluation plan for {bundle.manifest['registered_model']} v{bundle.manifest['registered_version']}: "
+          f"{len(protocol.targets)} targets, runs per controller {runs}, {total / 3600:.2f} h on the supply")
+    for w in windows[: min(len(windows), 8)]:
+        print(f"  t={w['move_start_s']:9.1f} s  {w['target']:28s} {w['controller']:9s} repeat {w['repeat']}  "
+              f"{w['power_w']:.4f} W for {w['duration_s']:g} s")
+    if len(windows) > 8:
+        print(f"  … {len(windows) - 8} more runs")
+    print("record it: runner.py record --protocol evaluation --load-g G --driver visa … (the same --targets, "
+          "--controllers, --repeats, --rest-s, --plan-seed)")
+    if args.csv:
+        from .evaluation_plan import write_protocol_csv
+
+        write_protocol_csv(protocol, args.csv)
+        print(f"schedule: {args.csv}")
+    return 0
 
 
 def make_driver(args: argparse.Namespace, material: str) -> Driver:
@@ -199,20 +264,31 @@ def _floats(text: str, what: str) -> list[float]:
         raise RunnerError(f"{what} {text!r}: expected numbers separated by ',' or ':'") from None
 
 
-def record(argv: list[str]) -> int:
+def record(argv: list[str], default_bundle: Path) -> int:
     args = build_record_parser().parse_args(argv)
     try:
         levels = _floats(args.levels_w, "--levels-w")
         if len(levels) != 3 or levels[2] <= 0 or levels[1] <= levels[0]:
             raise RunnerError(f"--levels-w {args.levels_w!r}: expected min:max:step with max > min and step > 0")
+        bundle, evaluation = _evaluation(args, default_bundle) if args.protocol == "evaluation" else (None, None)
+        if args.material is None:
+            if bundle is None:
+                raise RunnerError("--material is required (session.json names the material)")
+            args.material = bundle.manifest["material"]
         sessions = protocol_sessions(args.protocol, args.protocol_csv, (levels[0], levels[1], levels[2]),
                                      tuple(_floats(args.dwells_s, "--dwells-s")), args.protocol_seed,
-                                     args.precondition_s)
+                                     args.precondition_s, evaluation, args.session)
         profile = load_profile(args.profile) if args.profile else {}
         bound = args.max_power_w if args.max_power_w is not None else (profile.get("limits") or {}).get("power_w")
+        if bound is None and bundle is not None:
+            bound = bundle.max_power_w
         if bound is None or not math.isfinite(float(bound)) or float(bound) <= 0:
-            raise RunnerError("record needs a power bound: --max-power-w, or limits.power_w in the --profile")
+            raise RunnerError("record needs a power bound: --max-power-w, or limits.power_w in the --profile (an "
+                              "evaluation takes the bundle's P_max)")
         check_sessions(sessions, float(bound), args.max_hold_s)
+        if args.virtual_camera and (args.driver != "sim" or args.camera_start):
+            raise RunnerError("--virtual-camera films the sim driver's bench: use it with --driver sim, without "
+                              "--camera-start")
         driver = make_driver(args, args.material)
     except RunnerError as exc:
         print(f"runner: {exc}", file=sys.stderr)
@@ -228,14 +304,18 @@ def record(argv: list[str]) -> int:
     meta = {"material": args.material, "load_g": args.load_g, "contraction": args.contraction,
             "driver": args.driver, "instrument": args.resource or args.driver, "period_s": args.period_s,
             "max_power_w": float(bound)}
-    camera = CameraHook(args.camera_start, args.camera_stop)
-
     def body() -> int:
-        for s in sessions:
-            folder = record_session(s, make_driver(args, args.material), out, meta, float(bound), args.period_s,
-                                    camera, args.camera_lead_s)
-            print(f"record: fill in {folder / 'session.json'}: the camera's fields (video, fps, calibration, "
-                  "marker_roi_px); video_start_in_log_s is 'auto' (estimated from the motion) unless you know it")
+        for k, s in enumerate(sessions):
+            session_driver = make_driver(args, args.material)
+            camera: Camera = (VirtualCamera(session_driver, args.seed + k)
+                              if args.virtual_camera and isinstance(session_driver, SimDriver)
+                              else CameraHook(args.camera_start, args.camera_stop))
+            folder = record_session(s, session_driver, out, meta, float(bound), args.period_s, camera,
+                                    args.camera_lead_s)
+            if not args.virtual_camera:
+                print(f"record: fill in {folder / 'session.json'}: the camera's fields (video, fps, calibration, "
+                      "marker_roi_px); video_start_in_log_s is 'auto' (estimated from the motion) unless you know "
+                      "it")
         return 0
 
     del driver  # each session opens its own link (and its own log)
@@ -246,7 +326,9 @@ def main(argv: list[str] | None = None, default_bundle: Path | None = None) -> i
     argv = list(sys.argv[1:] if argv is None else argv)
     here = default_bundle or Path.cwd()
     if argv and argv[0] == "record":
-        return record(argv[1:])
+        return record(argv[1:], here)
+    if argv and argv[0] == "evaluate-plan":
+        return evaluate_plan(argv[1:], here)
     if argv and argv[0] == "run":
         argv = argv[1:]
     return run(argv, here)

@@ -96,19 +96,38 @@ class SimDriver(Driver):
         except ImportError:
             raise RunnerError("the sim driver needs the project installed (pip install -e . in the repository)") \
                 from None
-        self.actuator, _ = build_bench(material, {}, {})
+        self.actuator, self.camera = build_bench(material, {}, {})
+        self.material, self.seed = material, seed
         self.state = None  # at rest; the bench knows each material's rest state
         self.rng, self.dt, self.t, self.power, self.on = np.random.default_rng(seed), dt_s, 0.0, 0.0, False
         self.rest_mm: float | None = None
         self.last: dict[str, float] = {"voltage_v": 0.0, "current_a": 0.0, "power_w": 0.0}
+        self.history: list[tuple[np.ndarray, np.ndarray]] = []  # (t, true displacement) of every simulated frame
+        self._read_rng = np.random.default_rng([seed, 1])  # the read-backs' own draws: the physics' stay as they were
 
     def set_power(self, watts: float) -> None:
         self.power = watts
         self.log("command", f"set power {watts:.4f} W", power_set_w=watts)
+        self._read_now()
 
     def output(self, on: bool) -> None:
         self.on = on
         self.log("command", f"output {'on' if on else 'off'}")
+        self._read_now()
+
+    def _read_now(self) -> None:
+        """The supply's read-back at this instant, under the present setting: one frame simulated from the present
+        state and not kept (a run's last sample is a frame old: readings would fall a frame late on the log)."""
+        from pipeline.bench.simulate import simulate
+
+        from .protocols import Schedule
+
+        now = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]), np.array([self.dt])),
+                       self.dt, self._read_rng, state=self.state)
+        if self.rest_mm is None:
+            self.rest_mm = float(now.displacement_mm[0])
+        self.last = {"voltage_v": float(now.voltage_v[0]), "current_a": float(now.current_a[0]),
+                     "power_w": float(now.power_w[0]), "displacement_mm": float(now.displacement_mm[0] - self.rest_mm)}
 
     def wait(self, seconds: float) -> None:
         from pipeline.bench.simulate import simulate
@@ -121,27 +140,57 @@ class SimDriver(Driver):
         run = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]),
                                                np.array([steps * self.dt])), self.dt, self.rng, state=self.state)
         self.state = run.final_state
-        if self.rest_mm is None:
-            self.rest_mm = float(run.displacement_mm[0])
-        self.last = {"voltage_v": float(run.voltage_v[-1]), "current_a": float(run.current_a[-1]),
-                     "power_w": float(run.power_w[-1]),
-                     "displacement_mm": float(run.displacement_mm[-1] - self.rest_mm)}
+        self.history.append((self.t + run.t_s, run.displacement_mm))
         self.t += steps * self.dt
+        self._read_now()
 
     def measure(self) -> dict[str, float]:
         return dict(self.last)
 
     def read_resistance(self) -> float | None:
-        """V/I of the bench's supply (its sense current keeps it readable at 0 W); one frame is simulated first when
-        nothing has run yet."""
+        """V/I of the bench's supply (its sense current keeps it readable at 0 W)."""
         if not self.last.get("current_a"):
-            self.wait(self.dt)
+            self._read_now()
         v, i = self.last.get("voltage_v", 0.0), self.last.get("current_a", 0.0)
         return v / i if i > 0 else None
 
     def now(self) -> float:
         return self.t
 
+
+class VirtualCamera:
+    """The virtual rig's camera: the bench's camera films what the :class:`SimDriver` simulated, from a start a
+    little after it was asked to (a camera's start-up, unknown to the pipeline, which finds it by ``"auto"`` sync)
+    until it is stopped, and writes the video and its ``session.json`` fields into the session folder."""
+
+    active = True
+
+    def __init__(self, driver: SimDriver, seed: int = 0, latency_s: tuple[float, float] = (0.2, 1.5)) -> None:
+        self.driver = driver
+        self.cam_rng, self.load_rng, clock_rng = (np.random.default_rng(s)
+                                                  for s in np.random.SeedSequence([seed, 7]).spawn(3))
+        self.latency_s = float(np.round(clock_rng.uniform(*latency_s), 4))
+        self.start_s = self.stop_s = float("nan")
+
+    def start(self) -> None:
+        self.start_s = self.driver.now() + self.latency_s
+
+    def stop(self) -> str:
+        self.stop_s = self.driver.now()
+        return f"virtual camera: filmed {self.stop_s - self.start_s:.1f} s"
+
+    def finish(self, folder: Path) -> dict:
+        """Render the video into ``folder``; the camera's session fields (and, labelled, the true offset)."""
+        from pipeline.bench.recorder import film
+
+        if not self.driver.history:
+            raise RunnerError("the virtual camera has nothing to film: the sim driver has not run")
+        t = np.concatenate([h[0] for h in self.driver.history])
+        d = np.concatenate([h[1] for h in self.driver.history])
+        footage = film(folder, self.driver.camera, self.driver.actuator, t, d, self.start_s, self.stop_s,
+                       self.cam_rng, self.load_rng, dt_s=self.driver.dt)
+        return {**footage.fields, "virtual_rig": {"true_video_start_in_log_s": self.start_s,
+                                                  "note": "the bench's truth: the pipeline does not read it"}}
 
 
 class VisaDriver(Driver):

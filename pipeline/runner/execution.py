@@ -55,6 +55,9 @@ def execute(steps: Sequence[Step | Hold], driver: Driver, log: RunLog, max_power
             power = min(max(step.power_w, 0.0), max_power_w)  # the last line of defence, whatever the plan says
             log("step", step.label, step=step.index, power_set_w=power)
             driver.set_power(power)
+            values = driver.measure()  # the reading right after the command: the log's step starts here
+            if values:
+                log("measure", step=step.index, power_set_w=power, **values)
             applied.append((power, step.hold_s))
             end = driver.now() + step.hold_s
             while (left := end - driver.now()) > 1e-9:

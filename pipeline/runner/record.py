@@ -21,19 +21,20 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from .drivers import Driver
 from .errors import RunnerError
+from .evaluation_plan import EvaluationProtocol
 from .execution import Hold, execute
 from .protocols import Schedule, characterization, power_levels, recording, sample_training
 from .runlog import RunLog
 
 POWER_LOG_COLUMNS = ("t_s", "set_power_w", "voltage_v", "current_a", "resistance_ohm")  # the data contract's
 CAMERA_FIELDS = ("video", "fps", "calibration", "marker_roi_px")  # what only the camera (and its user) can tell
-PROTOCOLS = ("fig1a", "fig1b", "fig2a", "csv")
+PROTOCOLS = ("fig1a", "fig1b", "fig2a", "csv", "evaluation")
 
 
 @dataclass(frozen=True)
@@ -74,8 +75,10 @@ def read_schedule_csv(path: str | Path) -> Schedule:
 
 def protocol_sessions(protocol: str, csv_path: str | None = None, levels_w: tuple[float, float, float] = (0, 4, 0.4),
                       dwells_s: tuple[float, ...] = (20, 30, 40), seed: int = 20240613,
-                      precondition_s: float = 60.0) -> list[ProtocolSession]:
-    """The sessions a protocol records, from the shared protocol definitions (the paper's parameters by default)."""
+                      precondition_s: float = 60.0, evaluation: EvaluationProtocol | None = None,
+                      name: str = "evaluation") -> list[ProtocolSession]:
+    """The sessions a protocol records, from the shared protocol definitions (the paper's parameters by default);
+    ``evaluation`` is the bundle's evaluation plan made into runs (:mod:`.evaluation_plan`)."""
     if protocol == "fig1a":
         return [ProtocolSession("fig1a_training", sample_training(), {"name": "sample_training"})]
     if protocol == "fig1b":
@@ -85,6 +88,10 @@ def protocol_sessions(protocol: str, csv_path: str | None = None, levels_w: tupl
         return [ProtocolSession(s.name, s.schedule, {"name": "transitions", "dwell_s": s.dwell_s, "seed": s.seed,
                                                      "levels_w": levels.tolist(), "precondition_s": precondition_s})
                 for s in recording(levels, list(dwells_s), seed, precondition_s)]
+    if protocol == "evaluation":
+        if evaluation is None:
+            raise RunnerError("--protocol evaluation needs the bundle's evaluation plan (--bundle)")
+        return [ProtocolSession(name, evaluation.schedule, evaluation.describe())]
     if protocol == "csv":
         if not csv_path:
             raise RunnerError("--protocol csv needs --protocol-csv FILE (columns power_w,hold_s)")
@@ -109,8 +116,12 @@ def check_sessions(sessions: list[ProtocolSession], max_power_w: float, max_hold
 class PowerLog(RunLog):
     """The run log that also writes the contract's ``power_log.csv``: one row per measurement, flushed as it comes.
 
-    ``resistance_ohm`` is V/I; when the output carries too little current to tell (0 W on a supply without a sense
-    current) it is the last reading that could, so that every row is finite as the contract requires.
+    ``set_power_w`` is the setpoint in force at the row's time, as the contract (and the bench's logs) have it: a
+    step applies from the first row holding it. The executor reads the supply right after every command, so a
+    reading at the same instant as the one before supersedes it (each row is written when the next one shows whether
+    it was superseded). ``resistance_ohm`` is
+    V/I; when the output carries too little current to tell (0 W on a supply without a sense current) it is the last
+    reading that could, so that every row is finite as the contract requires.
     """
 
     def __init__(self, path: Path, power_log: Path, clock: Callable[[], float], min_current_a: float = 0.005) -> None:
@@ -119,29 +130,40 @@ class PowerLog(RunLog):
         self.resistance = math.nan
         self.last_t = -math.inf
         self.samples = 0
+        self._pending: list[float] | None = None  # the last row: t, set power, V, I, R
         self._power_fh = power_log.open("w", newline="")
         self._power = csv.writer(self._power_fh)
         self._power.writerow(POWER_LOG_COLUMNS)
 
+    def _flush(self) -> None:
+        if self._pending is not None and self._power_fh is not None:
+            t, p, v, i, r = self._pending
+            self._power.writerow([f"{t:.4f}", f"{p:.6g}", f"{v:.6g}", f"{i:.6g}", f"{r:.6g}"])
+            self._power_fh.flush()
+            self._pending = None
+
     def __call__(self, event: str, detail: str = "", /, **values: Any) -> None:
         super().__call__(event, detail, **values)
+        t = self.rows[-1]["t_s"]
         if event == "resistance" and isinstance(values.get("resistance_ohm"), float):
             self.resistance = values["resistance_ohm"]
         if event != "measure" or self._power_fh is None:
             return
-        t, v, i = self.rows[-1]["t_s"], values.get("voltage_v"), values.get("current_a")
-        if v is None or i is None or t <= self.last_t:
+        v, i = values.get("voltage_v"), values.get("current_a")
+        if v is None or i is None or t < self.last_t:
             return
         if i > self.min_current:
             self.resistance = v / i
         if math.isfinite(self.resistance):
-            self._power.writerow([f"{t:.4f}", f"{values.get('power_set_w', 0.0):.6g}", f"{v:.6g}", f"{i:.6g}",
-                                  f"{self.resistance:.6g}"])
-            self._power_fh.flush()
-            self.last_t, self.samples = t, self.samples + 1
+            if t > self.last_t:
+                self._flush()
+                self.samples += 1
+            self._pending = [t, float(values.get("power_set_w", 0.0)), v, i, self.resistance]
+            self.last_t = t
 
     def close(self) -> None:
         super().close()
+        self._flush()
         if self._power_fh is not None:
             self._power_fh.close()
             self._power_fh = None  # type: ignore[assignment]
@@ -157,6 +179,14 @@ class CameraHook:
     def __init__(self, start: str | None, stop: str | None, grace_s: float = 10.0) -> None:
         self.start_cmd, self.stop_cmd, self.grace_s = start, stop, grace_s
         self.process: subprocess.Popen | None = None
+
+    @property
+    def active(self) -> bool:
+        return bool(self.start_cmd)
+
+    def finish(self, folder: Path) -> dict:
+        """A user's camera writes its own file: nothing to add to ``session.json`` (its fields are filled in)."""
+        return {}
 
     def start(self) -> None:
         if self.start_cmd:
@@ -184,10 +214,24 @@ class CameraHook:
         return outcome
 
 
+class Camera(Protocol):
+    """What brackets a recording: a user's command (:class:`CameraHook`) or the virtual rig's camera."""
+
+    @property
+    def active(self) -> bool: ...
+
+    def start(self) -> None: ...
+
+    def stop(self) -> str: ...
+
+    def finish(self, folder: Path) -> dict: ...
+
+
 def record_session(session: ProtocolSession, driver: Driver, out: Path, meta: dict, max_power_w: float,
-                   period_s: float = 0.1, camera: CameraHook | None = None, lead_s: float = 2.0,
+                   period_s: float = 0.1, camera: Camera | None = None, lead_s: float = 2.0,
                    echo: Callable[[str], None] = print) -> Path:
-    """Record one session: camera start, a rest resistance reading, the protocol's holds, output off, camera stop.
+    """Record one session: camera start, a rest resistance reading, the protocol's holds (framed by ``lead_s`` at 0 W
+    when filmed: ``recording.protocol_start_in_log_s`` says where the protocol starts), output off, camera stop.
 
     Returns the completed session folder. On any failure the output is off, the partial folder keeps what was
     measured (``session.json`` says ``"complete": false``), and the exception propagates.
@@ -200,38 +244,48 @@ def record_session(session: ProtocolSession, driver: Driver, out: Path, meta: di
         raise RunnerError(f"{partial} is left from an interrupted recording: move it away first")
     partial.mkdir(parents=True)
     log = PowerLog(partial / "runner-log.csv", partial / "power_log.csv", driver.now)
+    filmed = camera is not None and camera.active
+    # with a camera, the log runs from before the video starts until after it stops (at 0 W on both sides, the
+    # camera's own start-up and the last relaxation): the contract wants the log to cover the video
+    lead = [lead_s] if filmed and lead_s > 0 else []
     holds = [Hold(k, float(p), float(d)) for k, (p, d) in
-             enumerate(zip(session.schedule.levels, session.schedule.durations_s), 1)]
-    info: dict[str, Any] = {"complete": False}
+             enumerate(zip([0.0] * len(lead) + list(session.schedule.levels) + [0.0] * len(lead),
+                           lead + list(session.schedule.durations_s) + lead), 1)]
+    info: dict[str, Any] = {"complete": False, "protocol_start_in_log_s": lead[0] if lead else 0.0}
+    fields: dict = {}
     started = time.time()
     try:
-        if camera is not None and camera.start_cmd:
+        if camera is not None and filmed:
             camera.start()
             info["camera_started_at_log_s"] = round(driver.now() - log.t0, 4)
-            driver.wait(lead_s)  # the camera's own start-up: the first power step must fall inside the video
         execute(holds, driver, log, max_power_w, period_s, probe_first=True)
         info["complete"] = True
     finally:
-        if camera is not None and camera.start_cmd:
+        if camera is not None and filmed:
             info["camera_stopped_at_log_s"] = round(driver.now() - log.t0, 4)
             info["camera"] = camera.stop()
         log.close()
         info["samples"] = log.samples
         info["wall_s"] = round(time.time() - started, 1)
-        _write_metadata(partial, session, meta, info)
+        if camera is not None and filmed and info["complete"]:
+            fields = camera.finish(partial)
+        _write_metadata(partial, session, meta, info, fields)
     partial.rename(final)
     echo(f"record: {final}: {log.samples} power-log rows over {session.schedule.total_s:g} s")
     return final
 
 
-def _write_metadata(folder: Path, session: ProtocolSession, meta: dict, info: dict) -> None:
-    """``session.json`` with everything the runner knows; the camera's fields are listed in ``fill_in``."""
+def _write_metadata(folder: Path, session: ProtocolSession, meta: dict, info: dict, camera: dict) -> None:
+    """``session.json`` with everything the runner knows; the camera's fields, where the camera did not give them,
+    are listed in ``fill_in``."""
     body = {"schema_version": 1, "session": session.name, "material": meta["material"], "load_g": meta["load_g"],
             "source": "rig", "power_log": "power_log.csv", "video_start_in_log_s": "auto",
             "contraction": meta.get("contraction", "up"), "protocol": session.protocol,
             "recording": {**info, "driver": meta.get("driver"), "instrument": meta.get("instrument"),
                           "period_s": meta.get("period_s"), "max_power_w": meta.get("max_power_w")},
-            "fill_in": list(CAMERA_FIELDS)}
+            **camera, "fill_in": [f for f in CAMERA_FIELDS if f not in camera]}
+    if not body["fill_in"]:
+        del body["fill_in"]
     tmp = folder / "session.json.tmp"
     tmp.write_text(json.dumps(body, indent=2) + "\n")
     tmp.replace(folder / "session.json")

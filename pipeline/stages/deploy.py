@@ -9,6 +9,8 @@ the registered version's artifacts (not the working copy in ``models/<material>/
 - ``runner.py`` and ``muscle_runner/``: the runner's entry point and its package (:mod:`pipeline.runner`, with the
   model's ``numpy_ensemble.py``), numpy only (PyVISA for hardware);
 - ``profiles/``: SCPI profiles for the ``visa`` driver;
+- ``evaluation_plan.json``: the evaluation's targets with every controller's planned power (``runner.py
+  evaluate-plan`` and ``record --protocol evaluation`` repeat them on the rig);
 - ``bundle.json``: registry name, version, alias and run id, material, power limit, std threshold, the model files
   by artifact name and every file's SHA-256 (the runner checks them when it loads the bundle).
 
@@ -30,6 +32,7 @@ from pipeline.config import Params
 from pipeline.io import atomic_dir
 from pipeline.model import artifact
 from pipeline.paths import MaterialPaths
+from pipeline.runner.evaluation_plan import PLAN_FILE
 from pipeline.stages._cli import run_stage
 
 DEPLOY_DIR = Path(__file__).resolve().parents[1] / "deploy"
@@ -79,6 +82,10 @@ def deploy(params: Params, paths: MaterialPaths) -> dict:
             shutil.copy2(files[f.filename], out / f.filename)
         shutil.rmtree(scratch)
         runner_files = copy_runner(out)
+        plan = paths.evaluate / PLAN_FILE  # the evaluation's runs, for the rig (runner.py evaluate-plan)
+        if plan.is_file():
+            shutil.copy2(plan, out / PLAN_FILE)
+            runner_files.append(PLAN_FILE)
         shutil.copytree(DEPLOY_DIR / "profiles", out / "profiles")
         envelope = json.loads((out / artifact.filename("envelope")).read_text())
         max_power = cfg.max_power_w if cfg.max_power_w is not None else float(envelope["power_w"][1])

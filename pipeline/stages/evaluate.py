@@ -13,7 +13,13 @@ says which condition failed, with the numbers.
 
 Reads ``models/<material>/``, the dataset, the time series and segments (for the model baseline); writes
 ``metrics/<material>/evaluate.json``, ``data/processed/<material>/evaluate/`` (``targets.parquet``, ``runs.parquet``,
-``sequences.parquet``, ``verdict.json``) and ``plots/<material>/evaluate/``; logs to the model's MLflow run.
+``sequences.parquet``, ``verdict.json``, and ``evaluation_plan.json``: the targets with every controller's planned
+power, which deploy ships to the rig) and ``plots/<material>/evaluate/``; logs to the model's MLflow run.
+
+With ``evaluate.source: recorded`` the runs are not simulated: the sessions a rig recorded from the plan
+(``runner.py record --protocol evaluation``, under ``evaluate.recorded_dir/<material>/``) are tracked, synchronized and
+scored with the same statistics and gate (:mod:`pipeline.control.recorded`; the floor is then the runs'
+repeatability, as no oracle can be searched on a rig).
 """
 
 from __future__ import annotations
@@ -40,8 +46,15 @@ from pipeline.control.comparison import (
     paper_view,
     score,
 )
-from pipeline.control.evaluation import CameraErrorModel, child_seed, identify_camera_error
+from pipeline.control.evaluation import CameraErrorModel, aggregate, child_seed, identify_camera_error
 from pipeline.control.identified import session_series
+from pipeline.control.recorded import (
+    evaluation_plan,
+    plan_from_protocol,
+    recorded_results,
+    score_recorded,
+    session_runs,
+)
 from pipeline.control.sequences import ProgramRun, make_programs, run_program, start_program
 from pipeline.dataset import Dataset, read_dataset
 from pipeline.errors import StageError
@@ -54,6 +67,7 @@ from pipeline.plots import evaluate as figures
 from pipeline.plots import save
 from pipeline.resampling import TIMESERIES_COLUMNS
 from pipeline.runner import Bundle, EnsemblePower, Setpoint, make_plan
+from pipeline.runner.evaluation_plan import PLAN_FILE
 from pipeline.stages._cli import run_stage
 
 
@@ -166,6 +180,8 @@ def runner_bundle(controller: ControllerArtifact, params: Params, paths: Materia
 
 def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
     cfg = params.evaluate
+    if cfg.source == "recorded":
+        return evaluate_recorded(params, paths)
     timings: dict[str, float] = {}
     started = time.perf_counter()
     controller = ControllerArtifact.load(paths.model)
@@ -285,6 +301,7 @@ def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict
             save(figures.sequence(programs, 0, ["ensemble", best]), plots / "sequence.png")
         table[["target", "kind"] + [f"{c}_error_mm" for c in ALL]].reset_index(names="i").to_csv(
             plots / "error_per_target.csv", index=False, float_format="%.6g")
+        write_json(out / PLAN_FILE, evaluation_plan(results, DEPLOYABLE, cfg, meta))
         experiment.log_evaluation(meta, metrics, metrics["gate_failures"], cfg.promote_alias, plots)
         # the verdict alone, without timings: what the stages downstream of the registry (finetune, deploy)
         # depend on, so that a re-evaluation with the same verdict does not re-run them
@@ -296,9 +313,87 @@ def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict
     write_json(paths.metrics("evaluate"), metrics)
 
 
+def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
+    """Score the evaluation sessions a rig recorded from the plan (``evaluate.source: recorded``)."""
+    from pipeline.contract import session_folders
+
+    cfg = params.evaluate
+    started = time.perf_counter()
+    controller = ControllerArtifact.load(paths.model)
+    meta, env = controller.metadata, controller.envelope
+    root = paths.recorded(cfg.recorded_dir)
+    folders = session_folders(root) if root.is_dir() else []
+    if not folders:
+        raise StageError(f"{root}: no recorded evaluation sessions (evaluate.source is 'recorded': record them with "
+                         "runner.py record --protocol evaluation, see docs/rig.md)")
+    runs, protocols = [], []
+    for folder in folders:
+        moves, protocol = session_runs(folder, params)
+        recorded = protocol.get("registered_version")
+        if recorded is not None and str(recorded) != str(meta.get("registered_version")):
+            raise StageError(f"{folder}: recorded with {protocol.get('registered_model')} v{recorded}, but "
+                             f"{paths.model} is v{meta.get('registered_version')}: the gate promotes the version that "
+                             "ran, so record the plan of this version again")
+        runs += moves
+        protocols.append(protocol)
+    targets = {name: t for p in protocols for name, t in p["targets"].items()}
+    controllers = [c for c in DEPLOYABLE if any(r["controller"] == c for r in runs)]
+    if "ensemble" not in controllers:
+        raise StageError(f"{root}: no run of the ensemble was recorded (--controllers must include it)")
+    results = recorded_results(runs, targets, controllers)
+    if not results:
+        raise StageError(f"{root}: no target has a complete run of every recorded controller (lost frames, or a "
+                         "session cut short)")
+    metrics = score_recorded(results, controllers, cfg)
+    paper = aggregate([r["desired_mm"] for r in results], [r["ensemble_runs_mm"] for r in results])
+    view = {c: aggregate([r["desired_mm"] for r in results], [r[f"{c}_runs_mm"] for r in results])
+            for c in controllers}
+    metrics = {**{k: round(v, 5) for k, v in paper.items()}, **metrics, "source": "recorded",
+               "stroke_mm": round(env["displacement_mm"][1] - env["displacement_mm"][0], 4),
+               "baseline_static_rmse_mm": round(view["static"]["rmse_mm"], 5) if "static" in view else None,
+               "baseline_branch_rmse_mm": round(view["branch"]["rmse_mm"], 5) if "branch" in view else None,
+               "controllers": controllers, "evaluated_targets": len(results),
+               "sessions": {p["session"]: {"video_start_in_log_s": round(p["offset_s"], 4),
+                                           "runs": len(p["windows"])} for p in protocols},
+               "incomplete_runs": int(sum(not np.all(np.isfinite(r["run_mm"])) for r in runs)),
+               "evaluated_version": meta.get("registered_version"),
+               "timings_s": {"score_s": round(time.perf_counter() - started, 1)}}
+    scalar = [{k: v for k, v in r.items() if not isinstance(v, np.ndarray)} for r in results]
+    run_rows = [{"target": r["target"], "controller": c, "run": i, "t_s": t, "displacement_mm": d, "desired_mm": want}
+                for r in results for c in controllers for i, run in enumerate(r[f"{c}_runs_mm"])
+                for t, d, want in zip(r["times_s"], run, r["desired_mm"])]
+    with atomic_dir(paths.evaluate) as out, atomic_dir(paths.plots("evaluate")) as plots:
+        pd.DataFrame(scalar).to_parquet(out / "targets.parquet", index=False)
+        runs_table = pd.DataFrame(run_rows)
+        runs_table.to_parquet(out / "runs.parquet", index=False)
+        names = [r["target"] for r in results[: min(6, len(results))]]
+        save(figures.fig5c_runs(runs_table, names, {r["target"]: r["ensemble_power_w"] for r in results}),
+             plots / "fig5c_runs.png")
+        if metrics["baselines"]:
+            save(figures.forest(metrics), plots / "forest.png")
+        write_json(out / PLAN_FILE, plan_from_protocol(protocols[0]))
+        experiment.log_evaluation(meta, metrics, metrics["gate_failures"], cfg.promote_alias, plots)
+        write_json(out / "verdict.json", {"registered_model": meta.get("registered_model"),
+                                          "evaluated_version": meta.get("registered_version"),
+                                          "gate_passed": metrics["gate_passed"],
+                                          "gate_failures": metrics["gate_failures"],
+                                          "promote_alias": cfg.promote_alias, "source": "recorded"})
+    write_json(paths.metrics("evaluate"), metrics)
+    return metrics
+
+
 def main(argv: list[str] | None = None) -> int:
     def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
         m = evaluate(params, paths, show_progress=not args.quiet)
+        if m.get("source") == "recorded":
+            print(f"evaluate: recorded runs ({len(m['sessions'])} sessions, {m['targets']} targets × {m['runs']} "
+                  f"runs): ensemble {m['rmse_mm']:.3f} mm [{m['rmse_ci_mm'][0]:.3f}, {m['rmse_ci_mm'][1]:.3f}], "
+                  f"repeatability floor {m['repeatability_floor_mm']:.3f} mm, floor ratio {m['floor_ratio']:.2f}")
+            for name, b in m["baselines"].items():
+                print(f"evaluate:   {name:7s} {b['rmse_mm']:.3f} mm; {name} − ensemble {b['paired_diff_mm']:+.3f} "
+                      f"[{b['paired_diff_ci_mm'][0]:+.3f}, {b['paired_diff_ci_mm'][1]:+.3f}] mm")
+            print("evaluate: gate " + ("passed" if m["gate_passed"] else "failed: " + "; ".join(m["gate_failures"])))
+            return
         print(f"evaluate: {m['targets']} targets × {m['runs']} runs ({m['measure']}, seeds {m['seeds']}): ensemble "
               f"{m['rmse_mm']:.3f} mm [{m['rmse_ci_mm'][0]:.3f}, {m['rmse_ci_mm'][1]:.3f}], oracle "
               f"{m['oracle_rmse_mm']:.3f} mm, floor ratio {m['floor_ratio']:.2f}, paper ratio {m['ratio']:.2f}")

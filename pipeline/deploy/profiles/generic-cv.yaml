@@ -16,6 +16,7 @@ commands:
 limits:
   voltage_v: 30.0               # never set above this
   current_a: 1.0                # the supply's current limit, and a cap on V = I_max·R
+  # power_w: 4.0                # the power bound of runner.py record when --max-power-w is not given
 software_cp:
   probe_voltage_v: 0.2          # the first resistance reading, before any real power
   min_current_a: 0.005          # below this, R from V/I is noise: the last good R is kept

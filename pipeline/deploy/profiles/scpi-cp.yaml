@@ -9,3 +9,5 @@ commands:
   set_power: "SOUR:POW {watts:.4f}"
   measure_voltage: "MEAS:VOLT?"
   measure_current: "MEAS:CURR?"
+limits:
+  # power_w: 4.0               # the power bound of runner.py record when --max-power-w is not given
