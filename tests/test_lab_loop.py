@@ -9,7 +9,6 @@ import json
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 from conftest import ws
@@ -71,11 +70,11 @@ def test_the_evaluation_plan_runs_on_the_virtual_rig_and_agrees_with_the_bench(e
     root = evaluated_and_deployed
     bundle = root / "models" / "deployed" / "nylon"
     plan = json.loads((bundle / "evaluation_plan.json").read_text())
-    assert set(plan["controllers"]) == {"ensemble", "static", "branch", "gp", "model"} and plan["runs"] == 5
+    assert set(plan["controllers"]) == {"ensemble", "static", "branch", "gp", "model", "oracle"}
+    assert plan["runs"] == 5
     bench = pd.read_parquet(root / "data/processed/nylon/evaluate/targets.parquet").set_index("target")
-    first = [t["name"] for t in plan["targets"][:3]]
-    common = ["--bundle", str(bundle), "--targets", "3", "--controllers", "ensemble,static,branch", "--repeats", "3",
-              "--rest-s", "30"]
+    common = ["--bundle", str(bundle), "--targets", "3", "--controllers", "ensemble,static,branch,oracle",
+              "--repeats", "3", "--rest-s", "30"]
     assert runner_main(["evaluate-plan", *common]) == 0
     assert "3 targets, runs per controller" in capsys.readouterr().out
     out = root / "data" / "evaluations"
@@ -84,14 +83,17 @@ def test_the_evaluation_plan_runs_on_the_virtual_rig_and_agrees_with_the_bench(e
     params = parse_params(deep_merge(tiny_params_dict, {"evaluate": {"source": "recorded"}}))
     metrics = evaluate(params, ws(root), show_progress=False)
     assert metrics["source"] == "recorded" and metrics["targets"] == 3 and metrics["runs"] == 3
-    assert set(metrics["baselines"]) == {"static", "branch"}
+    assert set(metrics["baselines"]) == {"static", "branch", "oracle"} and metrics["dropped_targets"] == []
     assert any("gp: not recorded" in f for f in metrics["gate_failures"])  # the gate compares with every one
+    assert "3 targets scored" in metrics["gate_failures"][0]  # and a short evaluation cannot pass it
+    first = list(json.loads((root / "data/processed/nylon/evaluate/evaluation_plan.json").read_text())["targets"])
+    first = [t["name"] for t in first]
     # the same targets on the bench: its per-target errors' CI and the recorded one overlap, per controller
     mine = bench.loc[first]
-    for c in ("ensemble", "static", "branch"):
+    for c in ("ensemble", "static", "branch"):  # (the bench oracle's power is the bench specimen's best, not the rig's)
         b = score_ci(mine[f"{c}_error_mm"].to_numpy(), resamples=999)
         r = metrics["rmse_ci_mm"] if c == "ensemble" else metrics["baselines"][c]["rmse_ci_mm"]
         assert r[0] <= b.high and b.low <= r[1], (c, b, r)
-    assert np.isfinite(metrics["repeatability_floor_mm"]) and metrics["floor_ratio"] > 0
+    assert metrics["repeatability_floor_mm"] > 0 and metrics["floor_ratio"] > 0
     verdict = json.loads((root / "data/processed/nylon/evaluate/verdict.json").read_text())
     assert verdict["source"] == "recorded" and verdict["gate_passed"] == metrics["gate_passed"]

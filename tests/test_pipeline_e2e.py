@@ -216,9 +216,9 @@ def test_mlflow_ui_shows_the_ensemble_and_the_champion_in_a_real_browser(reprodu
             row = page.locator("[role=row]", has_text=parent.info.run_name).first
             row.locator("button[data-component-id*='runnamecellrenderer']").click()  # expand its child runs
             page.wait_for_selector("text=member-00", timeout=30_000)
-            page.wait_for_timeout(500)
             members = page.get_by_text(re.compile(r"^member-\d{2}$"))
-            assert members.count() == 20
+            # the grid renders its child rows in batches: wait (up to 30 s) until all twenty are there
+            playwright.expect(members).to_have_count(20, timeout=30_000)
             page.screenshot(path=str(ARTIFACTS / "mlflow-ui-runs.png"), full_page=True)
             page.goto(f"{url}/#/models/controller-nylon")
             page.wait_for_selector(f"text=Version {version}", timeout=60_000)

@@ -35,40 +35,78 @@ def _results(rng: np.random.Generator, bias: dict[str, float], n: int = 12) -> l
     desired = np.linspace(0.0, 2.0, 10)
     out = []
     for k in range(n):
-        row = {"target": f"t{k}", "desired_mm": desired}
+        row = {"target": f"t{k}", "desired_mm": desired, "repeats": 5}
         for c, b in bias.items():
             runs = desired + b * (1 + 0.2 * rng.standard_normal()) + 0.01 * rng.standard_normal((5, len(desired)))
             row.update({f"{c}_runs_mm": runs, f"{c}_error_mm": float(np.sqrt(np.mean((runs.mean(0) - desired) ** 2))),
-                        f"{c}_repeatability_mm": float(np.sqrt(np.mean(runs.std(0, ddof=1) ** 2 / 5)))})
+                        f"{c}_spread_mm": float(np.sqrt(np.mean(runs.std(0, ddof=1) ** 2)))})
         out.append(row)
     return out
 
 
-def test_recorded_scores_pair_controllers_and_gate_on_the_repeatability_floor() -> None:
-    results = _results(np.random.default_rng(0), {"ensemble": 0.02, "static": 0.3, "branch": 0.25})
+def test_recorded_scores_pair_controllers_and_gate_on_the_rigs_repeatability() -> None:
+    results = _results(np.random.default_rng(0), {"ensemble": 0.02, "static": 0.3, "branch": 0.25, "oracle": 0.01})
     cfg = EvaluateSection(gate={"must_beat": ["static", "branch"], "not_worse_than": [], "resamples": 999,
                                 "max_floor_ratio": 1.5})
-    m = score_recorded(results, ["ensemble", "static", "branch"], cfg)
-    assert m["baselines"]["static"]["paired_diff_ci_mm"][0] > 0 and m["baselines"]["branch"]["win_fraction"] == 1.0
-    floor = np.sqrt(np.mean([r["ensemble_repeatability_mm"] ** 2 for r in results]))
+    m = score_recorded(results, ["ensemble", "static", "branch", "oracle"], cfg)
+    assert m["baselines"]["static"]["paired_diff_ci_mm"][0] > 0
+    assert m["baselines"]["branch"]["win_fraction"] == 0.0  # as on the bench: the share where the baseline wins
+    floor = np.sqrt(np.mean([r["ensemble_spread_mm"] ** 2 for r in results])) / np.sqrt(5)  # a 5-run mean's SE
     assert m["repeatability_floor_mm"] == pytest.approx(floor, abs=1e-5)
     assert m["floor_ratio"] == pytest.approx(m["rmse_mm"] / floor, rel=1e-3) and m["floor_ratio"] > 1.5
-    assert len(m["gate_failures"]) == 1 and m["gate_failures"][0].startswith("floor_ratio 4.5")
+    assert len(m["gate_failures"]) == 1 and m["gate_failures"][0].startswith("floor_ratio ")
+    assert m["oracle_rmse_mm"] < m["rmse_mm"]  # the bench oracle's power is reported, not gated on
     # a controller the gate compares with but the rig did not record fails the gate, by name
     cfg = EvaluateSection(gate={"must_beat": ["static", "gp"], "not_worse_than": [], "resamples": 999,
                                 "max_floor_ratio": 1e6})
     m = score_recorded(results, ["ensemble", "static", "branch"], cfg)
     assert m["gate_failures"] == ["gp: not recorded (the gate compares with it: record it with --controllers)"]
+    # too few targets for an interval: the gate fails, whatever the point estimates say
+    m = score_recorded(results[:3], ["ensemble", "static", "branch"], cfg)
+    assert "3 targets scored: a gate needs at least 10" in m["gate_failures"][0]
 
 
-def test_only_targets_with_every_controllers_runs_are_scored_and_the_plan_comes_back() -> None:
+def test_the_floor_does_not_shrink_with_more_repeats() -> None:
+    """The gate's floor is a five-run mean's standard error whatever the repeats: recording more cannot fail it."""
+    cfg = EvaluateSection(gate={"must_beat": [], "not_worse_than": [], "resamples": 999})
+    ratios = []
+    for repeats in (5, 20):
+        rng = np.random.default_rng(1)
+        desired = np.linspace(0.0, 2.0, 10)
+        results = []
+        for k in range(12):
+            runs = desired + 0.05 + 0.05 * rng.standard_normal((repeats, len(desired)))
+            results.append({"target": f"t{k}", "desired_mm": desired, "repeats": repeats, "ensemble_runs_mm": runs,
+                            "ensemble_error_mm": float(np.sqrt(np.mean((runs.mean(0) - desired) ** 2))),
+                            "ensemble_spread_mm": float(np.sqrt(np.mean(runs.std(0, ddof=1) ** 2)))})
+        ratios.append(score_recorded(results, ["ensemble"], cfg)["floor_ratio"])
+    assert ratios[1] <= ratios[0] * 1.1
+
+
+def test_only_repeats_with_every_controllers_run_are_scored_and_the_plan_comes_back() -> None:
     protocol = _protocol()
-    protocol["windows"].append({**protocol["windows"][0], "controller": "static", "power_w": 2.5})
-    runs = [{**w, "run_mm": np.array([0.0, 1.0, 2.0])} for w in protocol["windows"]]
-    assert len(recorded_results(runs, protocol["targets"], ["ensemble", "static"])) == 1
-    runs[1]["run_mm"] = np.full(3, np.nan)  # the camera lost static's run
+    first = protocol["windows"][0]
+    protocol["windows"] = [{**first, "repeat": r, "controller": c, "power_w": p}
+                           for r in range(3) for c, p in (("ensemble", 2.0), ("static", 2.5))]
+    runs = [{**w, "session": "s", "run_mm": np.array([0.0, 1.0, 2.0 + w["repeat"]])} for w in protocol["windows"]]
+    assert recorded_results(runs, protocol["targets"], ["ensemble", "static"])[0]["repeats"] == 3
+    runs[3]["run_mm"] = np.full(3, np.nan)  # the camera lost static's run of repeat 1
+    kept = recorded_results(runs, protocol["targets"], ["ensemble", "static"])[0]
+    assert kept["repeats"] == 2 and kept["ensemble_runs_mm"][:, 2].tolist() == [2.0, 4.0]  # repeat 1 left out
+    for r in runs:
+        r["run_mm"] = np.full(3, np.nan)
     assert recorded_results(runs, protocol["targets"], ["ensemble", "static"]) == []
     plan = plan_from_protocol(protocol)
     assert plan["controllers"] == ["ensemble", "static"] and plan["targets"][0]["powers_w"] == {"ensemble": 2.0,
                                                                                                 "static": 2.5}
     assert plan["registered_version"] == "2" and plan["precondition_s"] == 10.0
+
+
+def test_a_move_is_read_where_its_command_really_went_out() -> None:
+    t = np.arange(0.0, 40.0, 0.1)
+    d = 5.0 + 0.5 * np.clip(t - 23.0, 0.0, None)  # the command went out 3 s late (a slow supply)
+    protocol = _protocol()
+    protocol["windows"][0].update({"rest_hold": 0, "start_hold": 1, "move_hold": 3})
+    series = pd.DataFrame({"t_s": t, "displacement_mm": d, "valid": np.ones(len(t), bool)})
+    run = window_runs(series, protocol, hold_starts_s=[0.0, 11.0, 17.0, 23.0])[0]
+    np.testing.assert_allclose(run["run_mm"], [0.0, 1.0, 2.0], atol=1e-9)

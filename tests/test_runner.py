@@ -318,7 +318,30 @@ def test_an_evaluation_plan_becomes_interleaved_paired_runs() -> None:
         assert sched.at(np.array([w["move_start_s"] + 0.1]))[0] == w["power_w"] == min(
             _plan()["targets"][int(w["target"][1])]["powers_w"][w["controller"]], 4.0)  # bounded
     assert sched.total_s == pytest.approx(8 * 5.0 + 4 * (10 + 20) + 4 * (10 + 25) + 4 * 20 + 4 * 25 + 5.0)
+    for w in windows:  # every window names its holds, so the scoring reads where the commands really went out
+        assert sched.starts_s[w["move_hold"]] == pytest.approx(w["move_start_s"])
+        assert sched.starts_s[w["start_hold"]] == pytest.approx(w["rest_end_s"])
+        assert sched.levels[w["rest_hold"]] == 0.0
     described = protocol.describe()
-    assert described["registered_version"] == "3" and described["name"] == "evaluation"
+    assert described["registered_version"] == "3" and described["name"] == "evaluation" and described["runs"] == 2
+    assert build_protocol(_plan()).rest_s == 5 * 25.0  # by default five of the longest moves
+    with pytest.raises(RunnerError, match="a rest of at least 5 s"):
+        build_protocol(_plan(), rest_s=0.5)
     with pytest.raises(RunnerError, match=r"controllers \['oracle'\] are not in the plan"):
         build_protocol(_plan(), controllers=["ensemble", "oracle"])
+
+
+def test_a_short_evaluation_draws_its_targets_from_every_kind_and_refuses_nan_powers(tmp_path: Path) -> None:
+    from pipeline.runner.evaluation_plan import load_plan, pick_targets
+
+    plan = _plan()
+    plan["targets"] += [{**plan["targets"][0], "name": f"off{k}", "kind": "off-grid"} for k in range(3)]
+    picked = pick_targets(plan, 2, seed=0)
+    assert sorted(t["kind"] for t in picked) == ["off-grid", "validation"]
+    plan["targets"][0]["powers_w"]["static"] = float("nan")
+    path = tmp_path / "plan.json"
+    path.write_text(json.dumps(plan))
+    with pytest.raises(RunnerError, match="not a finite, non-negative number"):
+        load_plan(path)
+    with pytest.raises(RunnerError, match="power nan is not a number"):
+        execute([Hold(1, float("nan"), 1.0)], DryRunDriver(echo=lambda s: None), RunLog(None, lambda: 0.0), 4.0)

@@ -2,19 +2,24 @@
 and the scoring of the sessions the rig recorded from it, with the bench evaluation's statistics and gate.
 
 The plan (:func:`evaluation_plan`) is every target's documented start state, desired trajectory and the power each
-deployable controller planned; ``runner.py record --protocol evaluation`` drives its runs (see
-:mod:`pipeline.runner.evaluation_plan`) and the session's ``protocol`` says where every scored move lies on the log's
-clock. :func:`window_runs` reads each move off the session's resampled displacement, relative to the rest reached
-just before that run; :func:`score_recorded` turns them into the metrics and the gate.
+controller planned, the oracle's included; ``runner.py record --protocol evaluation`` drives its runs (see
+:mod:`pipeline.runner.evaluation_plan`) and the session says where every hold began on the log's clock.
+:func:`window_runs` reads each move off the session's resampled displacement, relative to the rest reached just
+before that run; :func:`score_recorded` turns them into the metrics and the gate.
 
-What a rig cannot give: the oracle (the best constant power is searched on the same states, which only a simulator
-can replay). Its place in the gate is taken by the runs' own repeatability, the standard error of the mean run, the
-part of a target's error that no constant power removes. It is lower than the bench's oracle floor (which also holds
-what a constant power cannot shape), so the same ``max_floor_ratio`` is stricter on recorded runs.
+The floor. On the bench the oracle is the best constant power, searched on the same states, which only a simulator
+can replay; the bench oracle's power run on a rig is not the rig's best (on the virtual rig, whose specimen is not the
+evaluation's, it scored 5× the bench oracle's error), so it is reported but not gated on. The rig's floor is its
+repeatability: the standard error of a ``evaluate.runs``-run mean (the per-run spread across repeats / √runs), what
+averaging that many runs cannot remove. An oracle's error also holds what no constant power can shape, so this floor
+is at or below the bench's kind, and the same ``max_floor_ratio`` is stricter on recorded runs; it is normalized to
+``evaluate.runs``, not to the repeats recorded, so recording more repeats does not make the gate harder to pass.
+Fewer than :data:`MIN_TARGETS` scored targets fail the gate: a bootstrap interval over so few says nothing.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -30,10 +35,12 @@ from pipeline.control.statistics import (
     rms,
     score_ci,
     target_error,
+    win_fraction,
 )
 from pipeline.runner.evaluation_plan import PLAN_VERSION
 
 REST_WINDOW_S = 1.0  # the rest reference: the mean displacement over this long before the run's first command
+MIN_TARGETS = 10  # fewer scored targets fail the gate
 
 
 def evaluation_plan(results: list[dict], controllers: tuple[str, ...], cfg: EvaluateSection, meta: dict) -> dict:
@@ -62,58 +69,67 @@ def plan_from_protocol(protocol: dict) -> dict:
                         protocol["targets"].items()]}
 
 
-def window_runs(series: pd.DataFrame, protocol: dict, protocol_start_s: float = 0.0) -> list[dict]:
+def window_runs(series: pd.DataFrame, protocol: dict, protocol_start_s: float = 0.0,
+                hold_starts_s: list[float] | None = None) -> list[dict]:
     """Every scored move of one session: the displacement at the desired times after the move's command, relative
-    to the rest before its run (valid samples only; a move the camera lost is reported with NaN). The windows' times
-    are the protocol's; it started at ``protocol_start_s`` on the log's clock."""
-    t = series.t_s.to_numpy() - protocol_start_s
+    to the rest before its run (the last ``REST_WINDOW_S`` of the rest hold). The commands' times are the ones the
+    session recorded (``hold_starts_s``: where each hold began on the log's clock); without them the protocol's
+    nominal times from ``protocol_start_s``. A move with any invalid sample (lost frames, a gap) is NaN."""
+    t = series.t_s.to_numpy()
     d = np.where(series.valid.to_numpy(), series.displacement_mm.to_numpy(), np.nan)
-    ok = np.isfinite(d)
     out = []
     for w in protocol["windows"]:
         target = protocol["targets"][w["target"]]
         times = np.asarray(target["times_s"], float)
-        before = ok & (t >= w["rest_end_s"] - REST_WINDOW_S) & (t <= w["rest_end_s"])
-        at = w["move_start_s"] + times
-        covered = ok.any() and t[ok][0] <= at[0] and t[ok][-1] >= at[-1] and before.any()
-        if covered:
-            run = np.interp(at, t[ok], d[ok]) - float(np.mean(d[before]))
+        if hold_starts_s and "move_hold" in w and w["move_hold"] < len(hold_starts_s):
+            rest_start, rest_end = hold_starts_s[w["rest_hold"]], hold_starts_s[w["start_hold"]]
+            move_start = hold_starts_s[w["move_hold"]]
         else:
-            run = np.full(len(times), np.nan)
-        out.append({**w, "run_mm": run})
+            rest_end, move_start = protocol_start_s + w["rest_end_s"], protocol_start_s + w["move_start_s"]
+            rest_start = rest_end - REST_WINDOW_S
+        before = (t >= max(rest_end - REST_WINDOW_S, rest_start)) & (t <= rest_end)
+        at = move_start + times
+        inside = len(t) > 1 and t[0] <= at[0] and at[-1] <= t[-1]
+        # interpolation on the series with its NaNs left in: a move across a gap comes out NaN, never bridged
+        run = np.interp(at, t, d) if inside else np.full(len(times), np.nan)
+        rest = d[before]
+        run = run - (float(np.mean(rest)) if rest.size and np.all(np.isfinite(rest)) else np.nan)
+        out.append({**w, "run_mm": run, "move_start_in_log_s": float(move_start)})
     return out
 
 
 def recorded_results(runs: list[dict], targets: dict[str, dict], controllers: list[str]) -> list[dict]:
-    """Per target, every controller's runs and error (targets whose runs are all present for every controller)."""
+    """Per target, every controller's runs and error, over the repeats (session, repeat) in which *every*
+    controller's run is complete: a controller that lost a run does not get a mean of fewer runs than the others."""
     results = []
     for name, target in targets.items():
-        mine = [r for r in runs if r["target"] == name]
+        mine = [r for r in runs if r["target"] == name and r["controller"] in controllers]
+        complete: dict[tuple, dict[str, dict]] = {}
+        for r in mine:
+            if np.all(np.isfinite(r["run_mm"])):
+                complete.setdefault((r.get("session"), r["repeat"]), {})[r["controller"]] = r
+        repeats = [key for key, got in complete.items() if set(got) == set(controllers)]
+        if not repeats:
+            continue
         row: dict = {"target": name, "kind": target["kind"], "seed": target["seed"],
                      "p_before_w": target["p_before_w"], "p_from_w": target["p_from_w"], "df_mm": target["df_mm"],
                      "duration_s": target["duration_s"], "times_s": np.asarray(target["times_s"], float),
-                     "desired_mm": np.asarray(target["desired_mm"], float)}
-        complete = True
+                     "desired_mm": np.asarray(target["desired_mm"], float), "repeats": len(repeats)}
         for c in controllers:
-            stack = [r["run_mm"] for r in mine if r["controller"] == c and np.all(np.isfinite(r["run_mm"]))]
-            if not stack:
-                complete = False
-                break
-            runs_mm = np.vstack(stack)
+            runs_mm = np.vstack([complete[key][c]["run_mm"] for key in repeats])
             row[f"{c}_runs_mm"] = runs_mm
             row[f"{c}_error_mm"] = target_error(row["desired_mm"], runs_mm)
-            row[f"{c}_power_w"] = float(next(r["power_w"] for r in mine if r["controller"] == c))
-            # the standard error of the mean run: what repeating cannot average away with this many runs
-            row[f"{c}_repeatability_mm"] = float(rms(np.std(runs_mm, axis=0, ddof=1) / np.sqrt(len(runs_mm)))) \
-                if len(runs_mm) > 1 else float("nan")
-        if complete:
-            results.append(row)
+            row[f"{c}_power_w"] = float(complete[repeats[0]][c]["power_w"])
+            # one run's spread about the mean run (RMS over the trajectory): the rig's repeatability
+            row[f"{c}_spread_mm"] = float(rms(np.std(runs_mm, axis=0, ddof=1))) if len(runs_mm) > 1 else math.nan
+        results.append(row)
     return results
 
 
 def score_recorded(results: list[dict], controllers: list[str], cfg: EvaluateSection) -> dict:
     """The bench evaluation's statistics on recorded runs: RMSE with CIs, paired differences against the ensemble,
-    and the gate (its floor the ensemble's repeatability; a ``must_beat`` controller not recorded fails it)."""
+    and the gate (its floor the rig's repeatability, see the module; a controller the gate compares with but the rig
+    did not record fails it, and so do fewer than :data:`MIN_TARGETS` targets)."""
     conf, res = cfg.gate.confidence, cfg.gate.resamples
     if "ensemble" not in controllers:
         raise ValueError("a recorded evaluation needs the ensemble's runs")
@@ -121,22 +137,35 @@ def score_recorded(results: list[dict], controllers: list[str], cfg: EvaluateSec
     scores = {c: score_ci(errors[c], conf, res, seed=i) for i, c in enumerate(controllers)}
     paired: dict[str, Interval] = {c: paired_difference_ci(errors[c], errors["ensemble"], conf, res, seed=10 + i)
                                    for i, c in enumerate(controllers) if c != "ensemble"}
-    floor = float(rms(np.array([r["ensemble_repeatability_mm"] for r in results])))
-    floor_ratio = scores["ensemble"].value / floor if floor > 0 else float("inf")
+    runs = int(min(r["repeats"] for r in results)) if results else 0
+    spread = [r["ensemble_spread_mm"] for r in results if np.isfinite(r["ensemble_spread_mm"])]
+    floor = float(rms(np.asarray(spread)) / math.sqrt(cfg.runs)) if spread else math.nan
+    failures = []
+    if len(results) < MIN_TARGETS:
+        failures.append(f"{len(results)} targets scored: a gate needs at least {MIN_TARGETS} (record more --targets)")
+    if runs < 2 or not floor > 0:
+        floor_ratio = math.nan
+        failures.append("floor: the runs' repeatability needs at least 2 repeats of every target")
+    else:
+        floor_ratio = scores["ensemble"].value / floor
     missing = [c for c in (*cfg.gate.must_beat, *cfg.gate.not_worse_than) if c not in paired]
-    gate = GateSettings(cfg.gate.max_floor_ratio, tuple(c for c in cfg.gate.must_beat if c in paired),
+    failures += [f"{c}: not recorded (the gate compares with it: record it with --controllers)" for c in missing]
+    gate = GateSettings(cfg.gate.max_floor_ratio if math.isfinite(floor_ratio) else math.inf,
+                        tuple(c for c in cfg.gate.must_beat if c in paired),
                         tuple(c for c in cfg.gate.not_worse_than if c in paired))
-    failures = [f"{c}: not recorded (the gate compares with it: record it with --controllers)" for c in missing]
-    failures += gate_failures(paired, floor_ratio, gate, conf)
+    failures += gate_failures(paired, floor_ratio if math.isfinite(floor_ratio) else 0.0, gate, conf)
     baselines = {c: {"rmse_mm": round(scores[c].value, 5), "rmse_ci_mm": scores[c].as_list(),
                      "paired_diff_mm": round(paired[c].value, 5), "paired_diff_ci_mm": paired[c].as_list(),
-                     "win_fraction": round(float(np.mean(errors[c] > errors["ensemble"])), 4)}
+                     "win_fraction": round(win_fraction(errors[c], errors["ensemble"]), 4)}
                  for c in controllers if c != "ensemble"}
     return {"rmse_mm": round(scores["ensemble"].value, 5), "rmse_ci_mm": scores["ensemble"].as_list(),
-            "repeatability_floor_mm": round(floor, 5), "floor_ratio": round(floor_ratio, 4),
-            "floor": "repeatability (the standard error of the mean run; no oracle on recorded runs)",
+            "oracle_rmse_mm": round(scores["oracle"].value, 5) if "oracle" in scores else None,
+            "repeatability_floor_mm": round(floor, 5) if math.isfinite(floor) else None,
+            "floor_ratio": round(floor_ratio, 4) if math.isfinite(floor_ratio) else None,
+            "floor": f"repeatability: the standard error of a {cfg.runs}-run mean on the rig (no oracle can be "
+                     "searched on a rig's states; the bench oracle's power, when recorded, is reported as 'oracle')",
             "baselines": baselines, "gate_passed": not failures, "gate_failures": failures, "targets": len(results),
-            "runs": int(min(len(r["ensemble_runs_mm"]) for r in results)) if results else 0}
+            "runs": runs}
 
 
 def session_runs(folder: Path, params: Params, progress: Callable[[int], None] | None = None) -> tuple[list[dict],
@@ -162,6 +191,9 @@ def session_runs(folder: Path, params: Params, progress: Callable[[int], None] |
         offset = sync_session(session, track, params.track.sync).offset_s
     series = resample(track, session.power_log, float(offset), params.resample.rate_hz, params.resample.max_gap_s,
                       str(folder / session.meta.power_log))
-    start = float(((session.meta.model_extra or {}).get("recording") or {}).get("protocol_start_in_log_s", 0.0))
-    return window_runs(series, protocol, start), {**protocol, "session": session.meta.session,
-                                                  "offset_s": float(offset)}
+    recording = (session.meta.model_extra or {}).get("recording") or {}
+    moves = window_runs(series, protocol, float(recording.get("protocol_start_in_log_s", 0.0)),
+                        recording.get("hold_starts_in_log_s"))
+    for move in moves:
+        move["session"] = session.meta.session
+    return moves, {**protocol, "session": session.meta.session, "offset_s": float(offset)}

@@ -109,7 +109,8 @@ def _plan_arguments(p: argparse.ArgumentParser) -> None:
                    help="evaluation: which controllers, comma-separated (default every one the plan holds)")
     p.add_argument("--repeats", type=int, default=None, help="evaluation: runs per target and controller "
                                                              "(default the evaluation's, five)")
-    p.add_argument("--rest-s", type=float, default=60.0, help="evaluation: cooling at 0 W before every run")
+    p.add_argument("--rest-s", type=float, default=None,
+                   help="evaluation: cooling at 0 W before every run (default five times the longest move)")
     p.add_argument("--plan-seed", type=int, default=0, help="evaluation: the controllers' shuffled order")
 
 
@@ -128,9 +129,13 @@ def _evaluation(args: argparse.Namespace, default_bundle: Path) -> tuple[Bundle,
     bundle = Bundle.load(args.bundle or default_bundle)
     if PLAN_FILE not in bundle.manifest.get("sha256", {}):
         raise RunnerError(f"{bundle.folder} carries no {PLAN_FILE} (deployed before plans were shipped: deploy again)")
+    plan = load_plan(bundle.folder / PLAN_FILE)
+    if str(plan.get("registered_version")) != str(bundle.manifest.get("registered_version")):
+        raise RunnerError(f"{PLAN_FILE} was planned for v{plan.get('registered_version')}, the bundle holds "
+                          f"v{bundle.manifest.get('registered_version')}: evaluate and deploy again")
     controllers = [c.strip() for c in args.controllers.split(",")] if args.controllers else None
-    protocol = build_protocol(load_plan(bundle.folder / PLAN_FILE), args.targets, controllers, args.repeats,
-                              args.rest_s, args.plan_seed, bundle.max_power_w)
+    protocol = build_protocol(plan, args.targets, controllers, args.repeats, args.rest_s, args.plan_seed,
+                              bundle.max_power_w)
     return bundle, protocol
 
 
@@ -151,6 +156,10 @@ def evaluate_plan(argv: list[str], default_bundle: Path) -> int:
               f"{w['power_w']:.4f} W for {w['duration_s']:g} s")
     if len(windows) > 8:
         print(f"  … {len(windows) - 8} more runs")
+    clamped = sum(w["clamped"] for w in windows)
+    if clamped:
+        print(f"note: {clamped} runs' powers are clamped to P_max {bundle.max_power_w:g} W")
+    print(f"rest before every run: {protocol.rest_s:g} s")
     print("record it: runner.py record --protocol evaluation --load-g G --driver visa … (the same --targets, "
           "--controllers, --repeats, --rest-s, --plan-seed)")
     if args.csv:
@@ -174,7 +183,7 @@ def make_driver(args: argparse.Namespace, material: str) -> Driver:
 
 
 def _log_path(args: argparse.Namespace) -> str | None:
-    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")  # noqa: UP017 (the bundle runs on 3.9)
     return None if (args.log or "").lower() == "none" else (args.log or f"runner-log-{stamp}.csv")
 
 

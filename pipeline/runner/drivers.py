@@ -100,6 +100,7 @@ class SimDriver(Driver):
         self.material, self.seed = material, seed
         self.state = None  # at rest; the bench knows each material's rest state
         self.rng, self.dt, self.t, self.power, self.on = np.random.default_rng(seed), dt_s, 0.0, 0.0, False
+        self.sim_t = 0.0  # the physics' own clock, in whole frames (within a frame of ``t``)
         self.rest_mm: float | None = None
         self.last: dict[str, float] = {"voltage_v": 0.0, "current_a": 0.0, "power_w": 0.0}
         self.history: list[tuple[np.ndarray, np.ndarray]] = []  # (t, true displacement) of every simulated frame
@@ -134,14 +135,20 @@ class SimDriver(Driver):
 
         from .protocols import Schedule
 
-        steps = int(round(seconds / self.dt))
+        if seconds <= 0:
+            return
+        # the physics runs in whole frames; the clock advances by exactly what was asked (a sub-frame wait must
+        # still pass, or a hold whose length is not a whole number of frames would never end) and the physics
+        # catches up within a frame
+        self.t += seconds
+        steps = int(np.floor((self.t - self.sim_t) / self.dt + 1e-9))
         if steps <= 0:
             return
         run = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]),
                                                np.array([steps * self.dt])), self.dt, self.rng, state=self.state)
         self.state = run.final_state
-        self.history.append((self.t + run.t_s, run.displacement_mm))
-        self.t += steps * self.dt
+        self.history.append((self.sim_t + run.t_s, run.displacement_mm))
+        self.sim_t += steps * self.dt
         self._read_now()
 
     def measure(self) -> dict[str, float]:

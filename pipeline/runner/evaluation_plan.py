@@ -11,14 +11,16 @@ is, on the supply:
     → the controller's power for the target's duration (the move that is scored)
 
 Runs are interleaved: every repeat visits every target, and each target's controllers come in a shuffled order (a
-seeded one), so that slow drift on the rig (ageing, the room's temperature) falls on every controller alike and the
-comparison stays paired by target and repeat.
+seeded one, not a balanced design), so that slow drift on the rig (ageing, the room's temperature) falls on every
+controller alike; the comparison is paired by target (each controller's mean run over the same repeats).
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
+from itertools import zip_longest
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +30,7 @@ from .protocols import Schedule
 
 PLAN_FILE = "evaluation_plan.json"
 PLAN_VERSION = 1
+MIN_REST_S = 5.0  # a run's displacement reference is the rest before it: at least this long (the default is longer)
 
 
 @dataclass(frozen=True)
@@ -40,52 +43,80 @@ class EvaluationProtocol:
     registered_model: str | None = None
     registered_version: str | None = None
     precondition_s: float = 0.0
-    runs: int = 0
+    runs: int = 0  # the repeats recorded
+    rest_s: float = 0.0
 
     def describe(self) -> dict:
         """What ``session.json: protocol`` records, so the session is scored from itself alone (and against the
         version it was planned for)."""
         return {"name": "evaluation", "plan_version": PLAN_VERSION, "registered_model": self.registered_model,
                 "registered_version": self.registered_version, "precondition_s": self.precondition_s,
-                "runs": self.runs, "windows": self.windows, "targets": self.targets}
+                "runs": self.runs, "rest_s": self.rest_s, "windows": self.windows, "targets": self.targets}
 
 
 def load_plan(path: str | Path) -> dict:
-    """Read an ``evaluation_plan.json`` and check it holds targets with every controller's power."""
+    """Read an ``evaluation_plan.json`` and check it: targets, every controller's power finite and non-negative."""
     path = Path(path)
     if not path.is_file():
         raise RunnerError(f"{path}: no evaluation plan (the evaluate stage writes it; deploy puts it in the bundle)")
     plan = json.loads(path.read_text())
     if plan.get("plan_version") != PLAN_VERSION or not plan.get("targets"):
         raise RunnerError(f"{path}: not an evaluation plan of version {PLAN_VERSION} with targets")
+    for t in plan["targets"]:
+        values = [t["p_before_w"], t["p_from_w"], t["duration_s"], *t["powers_w"].values()]
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in values):
+            raise RunnerError(f"{path}: target {t.get('name')!r} holds a power or duration that is not a finite, "
+                              "non-negative number")
     return plan
 
 
+def pick_targets(plan: dict, count: int | None, seed: int) -> list[dict]:
+    """``count`` of the plan's targets, a seeded draw taking the kinds in turn (validation, off-grid, …), so that a
+    short rig session still sees every kind; all of them, in the plan's order, without a count."""
+    targets = list(plan["targets"])
+    if not count or count >= len(targets):
+        return targets
+    rng = np.random.default_rng(seed)
+    by_kind = {kind: [targets[i] for i in rng.permutation([i for i, t in enumerate(targets) if t["kind"] == kind])]
+               for kind in dict.fromkeys(t["kind"] for t in targets)}
+    order = [t for group in zip_longest(*by_kind.values()) for t in group if t is not None]
+    return order[:count]
+
+
 def build_protocol(plan: dict, targets: int | None = None, controllers: list[str] | None = None,
-                   repeats: int | None = None, rest_s: float = 60.0, seed: int = 0,
+                   repeats: int | None = None, rest_s: float | None = None, seed: int = 0,
                    max_power_w: float | None = None) -> EvaluationProtocol:
-    """The runs of the first ``targets`` targets × ``controllers`` × ``repeats``, interleaved (see the module)."""
+    """The runs of ``targets`` targets (:func:`pick_targets`) × ``controllers`` × ``repeats``, interleaved (see the
+    module). ``rest_s`` defaults to five times the longest move, several of the muscle's cooling times. Every window
+    names its holds (``rest_hold``, ``start_hold``, ``move_hold``: indices in the schedule), so that a session is
+    scored at the times its holds really began."""
     available = list(plan["controllers"])
     chosen = available if not controllers else list(controllers)
     unknown = sorted(set(chosen) - set(available))
     if unknown:
         raise RunnerError(f"controllers {unknown} are not in the plan (it has {', '.join(available)})")
     repeats = int(plan["runs"] if repeats is None else repeats)
-    picked = plan["targets"][: targets or None]
-    if repeats < 1 or not picked or rest_s < 0:
-        raise RunnerError("an evaluation needs at least one target, one repeat, and rest_s ≥ 0")
+    picked = pick_targets(plan, targets, seed)
+    longest = max(float(t["duration_s"]) for t in plan["targets"])
+    rest_s = 5.0 * longest if rest_s is None else float(rest_s)
+    if repeats < 1 or not picked:
+        raise RunnerError("an evaluation needs at least one target and one repeat")
+    if not rest_s >= MIN_REST_S:
+        raise RunnerError(f"--rest-s {rest_s:g}: every run starts from a rest of at least {MIN_REST_S:g} s (its "
+                          "displacement reference)")
     rng = np.random.default_rng(seed)
     levels: list[float] = []
     holds: list[float] = []
     windows: list[dict] = []
     clock = 0.0
 
-    def hold(power: float, seconds: float) -> None:
+    def hold(power: float, seconds: float) -> int:
+        """Append a hold; its index in the schedule."""
         nonlocal clock
-        if seconds > 0:
-            levels.append(float(power))
-            holds.append(float(seconds))
-            clock += float(seconds)
+        levels.append(float(power))
+        holds.append(float(seconds))
+        clock += float(seconds)
+        return len(holds) - 1
 
     for repeat in range(repeats):
         for target in picked:
@@ -93,20 +124,23 @@ def build_protocol(plan: dict, targets: int | None = None, controllers: list[str
                 power = float(target["powers_w"][controller])
                 if max_power_w is not None:
                     power = min(max(power, 0.0), max_power_w)
-                hold(0.0, rest_s)
+                rest = hold(0.0, rest_s)
                 rest_end = clock
-                hold(target["p_before_w"], plan["precondition_s"])
+                start = hold(target["p_before_w"], plan["precondition_s"])
                 hold(target["p_from_w"], target["duration_s"])
+                move_start = clock
+                move = hold(power, target["duration_s"])
                 windows.append({"target": target["name"], "controller": controller, "repeat": repeat,
-                                "rest_end_s": round(rest_end, 6), "move_start_s": round(clock, 6),
-                                "duration_s": float(target["duration_s"]), "power_w": power})
-                hold(power, target["duration_s"])
+                                "rest_end_s": round(rest_end, 6), "move_start_s": round(move_start, 6),
+                                "rest_hold": rest, "start_hold": start, "move_hold": move,
+                                "duration_s": float(target["duration_s"]), "power_w": power,
+                                "clamped": power != float(target["powers_w"][controller])})
     hold(0.0, rest_s)  # the last move's relaxation is filmed too
     described = {t["name"]: {k: t[k] for k in ("kind", "seed", "p_before_w", "p_from_w", "df_mm", "duration_s",
                                                 "times_s", "desired_mm")} for t in picked}
     return EvaluationProtocol(Schedule(np.asarray(levels), np.asarray(holds)), windows, described,
                               plan.get("registered_model"), plan.get("registered_version"),
-                              float(plan["precondition_s"]), int(plan["runs"]))
+                              float(plan["precondition_s"]), repeats, rest_s)
 
 
 def write_protocol_csv(protocol: EvaluationProtocol, path: str | Path) -> None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
 from .drivers import Driver
@@ -29,13 +29,14 @@ class Hold:
 
 def execute(steps: Sequence[Step | Hold], driver: Driver, log: RunLog, max_power_w: float, period_s: float = 0.1,
             controller: EnsemblePower | None = None, max_std_w: float = math.inf,
-            probe_first: bool = False) -> None:
+            probe_first: bool = False, on_step: Callable[[int], None] | None = None) -> None:
     """Apply every step's power for its hold time, measuring every ``period_s``; the output ends off, always.
 
     A ``controller`` that takes the resistance is asked again just before each move, with the resistance the driver
     reads then and the powers actually applied; a move it is then unsure of (std above ``max_std_w``) stops the run
     (:class:`RunnerError`, output off). ``probe_first`` reads the resistance once before the first power (the
-    rest value a recording's power log carries while the output is at 0 W).
+    rest value a recording's power log carries while the output is at 0 W). ``on_step`` is called with each step's
+    index just before its command (a recording stops its camera there).
     """
     try:
         driver.open(log)
@@ -48,10 +49,15 @@ def execute(steps: Sequence[Step | Hold], driver: Driver, log: RunLog, max_power
         readings: list[float] = []
         first: MoveRequest | None = getattr(steps[0], "request", None) if steps else None
         applied = list(first.history) if first is not None else []
+        end = driver.now()
         for step in steps:
+            if on_step is not None:
+                on_step(step.index)
             if controller is not None and controller.needs_resistance and isinstance(step, Step) \
                     and step.request is not None:
                 reask(step, driver, controller, readings, tuple(applied), log, max_power_w, max_std_w)
+            if not math.isfinite(step.power_w):
+                raise RunnerError(f"{step.label}: power {step.power_w!r} is not a number; stopped, output off")
             power = min(max(step.power_w, 0.0), max_power_w)  # the last line of defence, whatever the plan says
             log("step", step.label, step=step.index, power_set_w=power)
             driver.set_power(power)
@@ -59,7 +65,9 @@ def execute(steps: Sequence[Step | Hold], driver: Driver, log: RunLog, max_power
             if values:
                 log("measure", step=step.index, power_set_w=power, **values)
             applied.append((power, step.hold_s))
-            end = driver.now() + step.hold_s
+            # each hold ends on the schedule's own clock (the sum of the holds so far): the time a supply takes to
+            # answer shortens the hold it falls in, and never accumulates along a long protocol
+            end += step.hold_s
             while (left := end - driver.now()) > 1e-9:
                 driver.wait(min(period_s, left))
                 values = driver.measure()

@@ -104,6 +104,9 @@ def check_sessions(sessions: list[ProtocolSession], max_power_w: float, max_hold
     """Refuse, with every reason at once, a protocol that exceeds the power bound or the hold limit."""
     problems = []
     for s in sessions:
+        if not np.all(np.isfinite(s.schedule.levels)):
+            problems.append(f"{s.name}: a power is not a finite number")
+            continue
         peak = float(np.max(s.schedule.levels))
         if peak > max_power_w + 1e-12:
             problems.append(f"{s.name}: reaches {peak:g} W, above the power bound {max_power_w:g} W")
@@ -131,6 +134,7 @@ class PowerLog(RunLog):
         self.last_t = -math.inf
         self.samples = 0
         self._pending: list[float] | None = None  # the last row: t, set power, V, I, R
+        self.step_times: list[float] = []  # when each hold's command went out, on the log's clock
         self._power_fh = power_log.open("w", newline="")
         self._power = csv.writer(self._power_fh)
         self._power.writerow(POWER_LOG_COLUMNS)
@@ -145,6 +149,8 @@ class PowerLog(RunLog):
     def __call__(self, event: str, detail: str = "", /, **values: Any) -> None:
         super().__call__(event, detail, **values)
         t = self.rows[-1]["t_s"]
+        if event == "step":
+            self.step_times.append(float(t))
         if event == "resistance" and isinstance(values.get("resistance_ohm"), float):
             self.resistance = values["resistance_ohm"]
         if event != "measure" or self._power_fh is None:
@@ -231,7 +237,8 @@ def record_session(session: ProtocolSession, driver: Driver, out: Path, meta: di
                    period_s: float = 0.1, camera: Camera | None = None, lead_s: float = 2.0,
                    echo: Callable[[str], None] = print) -> Path:
     """Record one session: camera start, a rest resistance reading, the protocol's holds (framed by ``lead_s`` at 0 W
-    when filmed: ``recording.protocol_start_in_log_s`` says where the protocol starts), output off, camera stop.
+    when filmed: ``recording.protocol_start_in_log_s`` says where the protocol starts; the camera stops during the
+    last one, so that the log covers the video), output off.
 
     Returns the completed session folder. On any failure the output is off, the partial folder keeps what was
     measured (``session.json`` says ``"complete": false``), and the exception propagates.
@@ -245,31 +252,53 @@ def record_session(session: ProtocolSession, driver: Driver, out: Path, meta: di
     partial.mkdir(parents=True)
     log = PowerLog(partial / "runner-log.csv", partial / "power_log.csv", driver.now)
     filmed = camera is not None and camera.active
-    # with a camera, the log runs from before the video starts until after it stops (at 0 W on both sides, the
-    # camera's own start-up and the last relaxation): the contract wants the log to cover the video
+    # with a camera, the log runs from before the video starts until after it stops, at 0 W on both sides (the
+    # contract wants the log to cover the video): lead_s for the camera's start-up, then the protocol, lead_s of
+    # filmed relaxation, and lead_s more while the camera stops
     lead = [lead_s] if filmed and lead_s > 0 else []
-    holds = [Hold(k, float(p), float(d)) for k, (p, d) in
-             enumerate(zip([0.0] * len(lead) + list(session.schedule.levels) + [0.0] * len(lead),
-                           lead + list(session.schedule.durations_s) + lead), 1)]
+    levels = [0.0] * len(lead) + list(session.schedule.levels) + [0.0] * 2 * len(lead)
+    durations = lead + list(session.schedule.durations_s) + lead * 2
+    holds = [Hold(k, float(p), float(d)) for k, (p, d) in enumerate(zip(levels, durations), 1)]
     info: dict[str, Any] = {"complete": False, "protocol_start_in_log_s": lead[0] if lead else 0.0}
     fields: dict = {}
     started = time.time()
+    stopped = not filmed
+
+    def stop_camera(_index: int | None = None) -> None:
+        nonlocal stopped
+        if stopped or camera is None or (_index is not None and _index != len(holds)):
+            return
+        stopped = True
+        info["camera_stopped_at_log_s"] = round(driver.now() - log.t0, 4)
+        try:
+            info["camera"] = camera.stop()
+        except Exception as exc:
+            info["camera"] = f"stopping the camera failed: {type(exc).__name__}: {exc}"
+
     try:
         if camera is not None and filmed:
             camera.start()
             info["camera_started_at_log_s"] = round(driver.now() - log.t0, 4)
-        execute(holds, driver, log, max_power_w, period_s, probe_first=True)
+        execute(holds, driver, log, max_power_w, period_s, probe_first=True, on_step=stop_camera if lead else None)
         info["complete"] = True
     finally:
-        if camera is not None and filmed:
-            info["camera_stopped_at_log_s"] = round(driver.now() - log.t0, 4)
-            info["camera"] = camera.stop()
+        # the output is off here (execute's own finally); nothing below may lose the record or mask why it stopped
+        stop_camera()
         log.close()
         info["samples"] = log.samples
         info["wall_s"] = round(time.time() - started, 1)
+        # when each protocol hold's command went out: the scoring reads the moves there, not at the nominal times
+        info["hold_starts_in_log_s"] = [round(t, 4) for t in log.step_times[len(lead):len(lead) + len(
+            session.schedule.levels)]]
         if camera is not None and filmed and info["complete"]:
-            fields = camera.finish(partial)
+            try:
+                fields = camera.finish(partial)
+            except Exception as exc:
+                info["complete"] = False
+                info["camera"] = f"the camera's video could not be written: {type(exc).__name__}: {exc}"
         _write_metadata(partial, session, meta, info, fields)
+    if not info["complete"]:
+        raise RunnerError(f"{partial}: {info['camera']} (the recording is kept there)")
     partial.rename(final)
     echo(f"record: {final}: {log.samples} power-log rows over {session.schedule.total_s:g} s")
     return final

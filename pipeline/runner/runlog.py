@@ -27,8 +27,9 @@ class RunLog:
             self._writer.writeheader()
 
     def __call__(self, event: str, detail: str = "", /, **values: Any) -> None:
-        row = {"t_s": round(self.clock() - self.t0, 4), "utc": _dt.datetime.now(_dt.UTC).isoformat(),
-               "event": event, "detail": detail, **values}
+        utc = _dt.datetime.now(_dt.timezone.utc)  # noqa: UP017 (datetime.UTC is 3.11: the bundle runs on 3.9)
+        row = {"t_s": round(self.clock() - self.t0, 4), "utc": utc.isoformat(), "event": event, "detail": detail,
+               **values}
         self.rows.append(row)
         if self._fh:
             self._writer.writerow(row)

@@ -301,7 +301,7 @@ def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict
             save(figures.sequence(programs, 0, ["ensemble", best]), plots / "sequence.png")
         table[["target", "kind"] + [f"{c}_error_mm" for c in ALL]].reset_index(names="i").to_csv(
             plots / "error_per_target.csv", index=False, float_format="%.6g")
-        write_json(out / PLAN_FILE, evaluation_plan(results, DEPLOYABLE, cfg, meta))
+        write_json(out / PLAN_FILE, evaluation_plan(results, ALL, cfg, meta))
         experiment.log_evaluation(meta, metrics, metrics["gate_failures"], cfg.promote_alias, plots)
         # the verdict alone, without timings: what the stages downstream of the registry (finetune, deploy)
         # depend on, so that a re-evaluation with the same verdict does not re-run them
@@ -330,14 +330,14 @@ def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
     for folder in folders:
         moves, protocol = session_runs(folder, params)
         recorded = protocol.get("registered_version")
-        if recorded is not None and str(recorded) != str(meta.get("registered_version")):
+        if str(recorded) != str(meta.get("registered_version")):
             raise StageError(f"{folder}: recorded with {protocol.get('registered_model')} v{recorded}, but "
                              f"{paths.model} is v{meta.get('registered_version')}: the gate promotes the version that "
                              "ran, so record the plan of this version again")
         runs += moves
         protocols.append(protocol)
     targets = {name: t for p in protocols for name, t in p["targets"].items()}
-    controllers = [c for c in DEPLOYABLE if any(r["controller"] == c for r in runs)]
+    controllers = [c for c in ALL if any(r["controller"] == c for r in runs)]
     if "ensemble" not in controllers:
         raise StageError(f"{root}: no run of the ensemble was recorded (--controllers must include it)")
     results = recorded_results(runs, targets, controllers)
@@ -356,6 +356,8 @@ def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
                "sessions": {p["session"]: {"video_start_in_log_s": round(p["offset_s"], 4),
                                            "runs": len(p["windows"])} for p in protocols},
                "incomplete_runs": int(sum(not np.all(np.isfinite(r["run_mm"])) for r in runs)),
+               "planned_targets": len(targets),
+               "dropped_targets": sorted(set(targets) - {r["target"] for r in results}),
                "evaluated_version": meta.get("registered_version"),
                "timings_s": {"score_s": round(time.perf_counter() - started, 1)}}
     scalar = [{k: v for k, v in r.items() if not isinstance(v, np.ndarray)} for r in results]
@@ -371,7 +373,8 @@ def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
              plots / "fig5c_runs.png")
         if metrics["baselines"]:
             save(figures.forest(metrics), plots / "forest.png")
-        write_json(out / PLAN_FILE, plan_from_protocol(protocols[0]))
+        write_json(out / PLAN_FILE, plan_from_protocol({**protocols[0], "targets": targets,
+                                                        "windows": [w for p in protocols for w in p["windows"]]}))
         experiment.log_evaluation(meta, metrics, metrics["gate_failures"], cfg.promote_alias, plots)
         write_json(out / "verdict.json", {"registered_model": meta.get("registered_model"),
                                           "evaluated_version": meta.get("registered_version"),
@@ -386,9 +389,11 @@ def main(argv: list[str] | None = None) -> int:
     def body(params: Params, paths: MaterialPaths, args: argparse.Namespace) -> None:
         m = evaluate(params, paths, show_progress=not args.quiet)
         if m.get("source") == "recorded":
+            ratio = "not measured" if m["floor_ratio"] is None else f"{m['floor_ratio']:.2f}"
             print(f"evaluate: recorded runs ({len(m['sessions'])} sessions, {m['targets']} targets × {m['runs']} "
                   f"runs): ensemble {m['rmse_mm']:.3f} mm [{m['rmse_ci_mm'][0]:.3f}, {m['rmse_ci_mm'][1]:.3f}], "
-                  f"repeatability floor {m['repeatability_floor_mm']:.3f} mm, floor ratio {m['floor_ratio']:.2f}")
+                  f"floor ratio {ratio} (the bench oracle's power on the rig), repeatability "
+                  f"{m['repeatability_mm']:.3f} mm; dropped targets {m['dropped_targets'] or 'none'}")
             for name, b in m["baselines"].items():
                 print(f"evaluate:   {name:7s} {b['rmse_mm']:.3f} mm; {name} − ensemble {b['paired_diff_mm']:+.3f} "
                       f"[{b['paired_diff_ci_mm'][0]:+.3f}, {b['paired_diff_ci_mm'][1]:+.3f}] mm")
