@@ -78,8 +78,11 @@ def test_the_evaluation_plan_runs_on_the_virtual_rig_and_agrees_with_the_bench(e
     assert runner_main(["evaluate-plan", *common]) == 0
     assert "3 targets, runs per controller" in capsys.readouterr().out
     out = root / "data" / "evaluations"
+    from pipeline.bench.protocols import recording_dose_j
+
+    dose = recording_dose_j(parse_params(tiny_params_dict).acquire)  # the bench evaluation's specimen, as aged
     assert runner_main(["record", "--protocol", "evaluation", *common, "--load-g", "50", "--driver", "sim",
-                        "--virtual-camera", "--out", str(out), "--seed", "4"]) == 0
+                        "--virtual-camera", "--out", str(out), "--seed", "4", "--sim-dose-j", str(dose)]) == 0
     params = parse_params(deep_merge(tiny_params_dict, {"evaluate": {"source": "recorded"}}))
     metrics = evaluate(params, ws(root), show_progress=False)
     assert metrics["source"] == "recorded" and metrics["targets"] == 3 and metrics["runs"] == 3

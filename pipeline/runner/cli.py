@@ -47,6 +47,8 @@ def _driver_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--visa-library", default="", help="visa: PyVISA backend, e.g. @py (pyvisa-py) or @sim")
     p.add_argument("--watchdog-s", type=float, default=2.0, help="visa: stop after this long without an answer")
     p.add_argument("--seed", type=int, default=0, help="sim: noise seed")
+    p.add_argument("--sim-dose-j", type=float, default=0.0,
+                   help="sim: the specimen's age, the energy it has dissipated before (0: a fresh specimen)")
     p.add_argument("--yes", action="store_true", help="visa: do not ask for confirmation before powering")
 
 
@@ -176,7 +178,7 @@ def make_driver(args: argparse.Namespace, material: str) -> Driver:
     if args.driver == "dry-run":
         return DryRunDriver()
     if args.driver == "sim":
-        return SimDriver(material, seed=args.seed)
+        return SimDriver(material, seed=args.seed, start_dose_j=args.sim_dose_j)
     if not args.resource or not args.profile:
         raise RunnerError("--driver visa needs --resource and --profile")
     return VisaDriver(args.resource, load_profile(args.profile), args.visa_library, args.watchdog_s)

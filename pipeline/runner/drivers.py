@@ -90,7 +90,7 @@ class SimDriver(Driver):
 
     name = "sim"
 
-    def __init__(self, material: str, seed: int = 0, dt_s: float = 1 / 30) -> None:
+    def __init__(self, material: str, seed: int = 0, dt_s: float = 1 / 30, start_dose_j: float = 0.0) -> None:
         try:
             from pipeline.bench import build_bench
         except ImportError:
@@ -98,6 +98,7 @@ class SimDriver(Driver):
                 from None
         self.actuator, self.camera = build_bench(material, {}, {})
         self.material, self.seed = material, seed
+        self.start_dose_j = start_dose_j  # the specimen's age: the energy it has dissipated before (0: fresh)
         self.state = None  # at rest; the bench knows each material's rest state
         self.rng, self.dt, self.t, self.power, self.on = np.random.default_rng(seed), dt_s, 0.0, 0.0, False
         self.sim_t = 0.0  # the physics' own clock, in whole frames (within a frame of ``t``)
@@ -124,7 +125,7 @@ class SimDriver(Driver):
         from .protocols import Schedule
 
         now = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]), np.array([self.dt])),
-                       self.dt, self._read_rng, state=self.state)
+                       self.dt, self._read_rng, state=self.state, start_dose_j=self.start_dose_j)
         if self.rest_mm is None:
             self.rest_mm = float(now.displacement_mm[0])
         self.last = {"voltage_v": float(now.voltage_v[0]), "current_a": float(now.current_a[0]),
@@ -145,7 +146,8 @@ class SimDriver(Driver):
         if steps <= 0:
             return
         run = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]),
-                                               np.array([steps * self.dt])), self.dt, self.rng, state=self.state)
+                                               np.array([steps * self.dt])), self.dt, self.rng, state=self.state,
+                       start_dose_j=self.start_dose_j)
         self.state = run.final_state
         self.history.append((self.sim_t + run.t_s, run.displacement_mm))
         self.sim_t += steps * self.dt
