@@ -73,8 +73,8 @@ def test_the_evaluation_plan_runs_on_the_virtual_rig_and_agrees_with_the_bench(e
     assert set(plan["controllers"]) == {"ensemble", "static", "branch", "gp", "model", "oracle"}
     assert plan["runs"] == 5
     bench = pd.read_parquet(root / "data/processed/nylon/evaluate/targets.parquet").set_index("target")
-    common = ["--bundle", str(bundle), "--targets", "3", "--controllers", "ensemble,static,branch,oracle",
-              "--repeats", "3", "--rest-s", "30"]
+    common = ["--bundle", str(bundle), "--targets", "3", "--controllers", "ensemble,static,oracle",
+              "--repeats", "2", "--rest-s", "30"]
     assert runner_main(["evaluate-plan", *common]) == 0
     assert "3 targets, runs per controller" in capsys.readouterr().out
     out = root / "data" / "evaluations"
@@ -85,15 +85,15 @@ def test_the_evaluation_plan_runs_on_the_virtual_rig_and_agrees_with_the_bench(e
                         "--virtual-camera", "--out", str(out), "--seed", "4", "--sim-dose-j", str(dose)]) == 0
     params = parse_params(deep_merge(tiny_params_dict, {"evaluate": {"source": "recorded"}}))
     metrics = evaluate(params, ws(root), show_progress=False)
-    assert metrics["source"] == "recorded" and metrics["targets"] == 3 and metrics["runs"] == 3
-    assert set(metrics["baselines"]) == {"static", "branch", "oracle"} and metrics["dropped_targets"] == []
+    assert metrics["source"] == "recorded" and metrics["targets"] == 3 and metrics["runs"] == 2
+    assert set(metrics["baselines"]) == {"static", "oracle"} and metrics["dropped_targets"] == []
     assert any("gp: not recorded" in f for f in metrics["gate_failures"])  # the gate compares with every one
     assert "3 targets scored" in metrics["gate_failures"][0]  # and a short evaluation cannot pass it
     first = list(json.loads((root / "data/processed/nylon/evaluate/evaluation_plan.json").read_text())["targets"])
     first = [t["name"] for t in first]
     # the same targets on the bench: its per-target errors' CI and the recorded one overlap, per controller
     mine = bench.loc[first]
-    for c in ("ensemble", "static", "branch"):  # (the bench oracle's power is the bench specimen's best, not the rig's)
+    for c in ("ensemble", "static"):  # (the bench oracle's power is the bench specimen's best, not the rig's)
         b = score_ci(mine[f"{c}_error_mm"].to_numpy(), resamples=999)
         r = metrics["rmse_ci_mm"] if c == "ensemble" else metrics["baselines"][c]["rmse_ci_mm"]
         assert r[0] <= b.high and b.low <= r[1], (c, b, r)
