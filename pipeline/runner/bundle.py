@@ -10,9 +10,11 @@ from typing import Any
 
 from .errors import RunnerError
 
-try:  # the bundle's own copy of the numpy model code, beside this package's files
+# a bundle carries its own copy of the numpy model code beside this package's files (import it directly, so that a
+# missing numpy is named in the error, not hidden behind a fallback); inside the repository, the package's
+if (Path(__file__).parent / "numpy_ensemble.py").is_file():
     from . import numpy_ensemble as _ne  # type: ignore[attr-defined]
-except ImportError:  # inside the repository: the package's
+else:
     from pipeline.model import numpy_ensemble as _ne
 
 MANIFEST = "bundle.json"  # names the bundle's model files (``files``) and their SHA-256
