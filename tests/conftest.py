@@ -20,6 +20,19 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 
 
+class FakeClock:
+    """Virtual time for the VISA driver: sleeping advances it, so tests do not wait."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += max(seconds, 0.0)
+
+
 def ws(root: Path, material: str = "nylon") -> MaterialPaths:
     """The workspace below ``root`` for ``material``."""
     return MaterialPaths(material, root)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import REPO, ws
+from conftest import REPO, FakeClock, ws
 
 pyvisa = pytest.importorskip("pyvisa")
 SIM_LIBRARY = f"{REPO / 'tests' / 'instruments' / 'supplies.yaml'}@sim"
@@ -60,19 +60,6 @@ def runner(deployed: Path):
 @pytest.fixture
 def bundle(runner, deployed: Path):
     return runner.Bundle.load(deployed)
-
-
-class FakeClock:
-    """Virtual time for the VISA driver: sleeping advances it, so tests do not wait."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.t += max(seconds, 0.0)
 
 
 def sim_driver(runner, resource: str, profile: str, clock: FakeClock, wrap=None):

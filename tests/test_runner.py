@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, FakeClock
 
 from pipeline.contract import read_power_log
 from pipeline.runner import (
@@ -55,17 +55,6 @@ class Scripted:
 
     def done(self) -> None:
         assert not self.pairs, f"not sent: {self.pairs}"
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.t += max(seconds, 0.0)
 
 
 # ------------------------------------------------------------------------------------------------ instruments

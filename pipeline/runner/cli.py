@@ -300,7 +300,8 @@ def record(argv: list[str], default_bundle: Path) -> int:
         if args.virtual_camera and (args.driver != "sim" or args.camera_start):
             raise RunnerError("--virtual-camera films the sim driver's bench: use it with --driver sim, without "
                               "--camera-start")
-        driver = make_driver(args, args.material)
+        make_driver(args, args.material)  # its arguments checked now, before anything is asked; each session
+        #   opens its own driver (and its own log)
     except RunnerError as exc:
         print(f"runner: {exc}", file=sys.stderr)
         return 2
@@ -329,7 +330,6 @@ def record(argv: list[str], default_bundle: Path) -> int:
                       "it")
         return 0
 
-    del driver  # each session opens its own link (and its own log)
     return _guarded(body)
 
 

@@ -108,6 +108,10 @@ class Supply:
     """A power stage the runner can hold at a constant electrical power."""
 
     resistance_ohm: float | None = None  # the last V/I with enough current to tell
+    min_current: float = 0.005  # below this current, R = V/I is read-back noise
+    probe_s: float = 0.05  # how long the resistance probe is held before it is read
+    log: Log = staticmethod(_no_log)
+    sleep: Callable[[float], None] = staticmethod(time.sleep)
 
     def identify(self) -> str | None:
         """The instrument's identification, logged (None where it has none)."""
@@ -119,13 +123,36 @@ class Supply:
     def output(self, on: bool) -> None:
         raise NotImplementedError
 
-    def measure(self) -> dict[str, float]:
-        """``voltage_v``, ``current_a`` and ``power_w`` now."""
+    def read_vi(self) -> tuple[float, float]:
+        """The voltage (V) and current (A) read back now."""
         raise NotImplementedError
 
+    def probe(self, on: bool) -> None:
+        """Apply (``on``) the milliwatt setting the resistance probe reads at, or restore the setting before it."""
+        raise NotImplementedError
+
+    def measure(self) -> dict[str, float]:
+        """``voltage_v``, ``current_a`` and ``power_w`` now (and the resistance, when the current tells it)."""
+        v, i = self.read_vi()
+        if i > self.min_current:
+            self.resistance_ohm = v / i
+        return {"voltage_v": v, "current_a": i, "power_w": v * i}
+
     def read_resistance(self) -> float | None:
-        """The element's resistance now (Ω), with a milliwatt probe when the output carries too little current."""
-        return None
+        """The element's resistance now (Ω); when the output carries too little current to tell, a probe: the
+        milliwatt setting for ``probe_s``, one reading, the previous setting back. The probe does not move the
+        muscle."""
+        values = self.measure()
+        if values["current_a"] > self.min_current:
+            return values["voltage_v"] / values["current_a"]
+        self.probe(True)
+        self.sleep(self.probe_s)
+        values = self.measure()
+        self.probe(False)
+        if values["current_a"] <= self.min_current:
+            self.log("error", f"resistance probe: {values['current_a']:.4g} A is below min_current_a")
+            return None
+        return values["voltage_v"] / values["current_a"]
 
     def regulate(self) -> None:
         """Called after every measurement: a software loop re-aims here."""
@@ -169,21 +196,11 @@ class ConstantPowerSupply(ScpiInstrument, Supply):
     def output(self, on: bool) -> None:
         self.write("output_on" if on else "output_off")
 
-    def measure(self) -> dict[str, float]:
-        v, i = self.ask_float("measure_voltage"), self.ask_float("measure_current")
-        if i > self.min_current:
-            self.resistance_ohm = v / i
-        return {"voltage_v": v, "current_a": i, "power_w": v * i}
+    def read_vi(self) -> tuple[float, float]:
+        return self.ask_float("measure_voltage"), self.ask_float("measure_current")
 
-    def read_resistance(self) -> float | None:
-        values = self.measure()
-        if values["current_a"] > self.min_current:
-            return values["voltage_v"] / values["current_a"]
-        self.write("set_power", watts=self.probe_w)  # milliwatts: it does not move the muscle
-        self.sleep(self.probe_s)
-        values = self.measure()
-        self.write("set_power", watts=self.target_w)
-        return _probe_result(values, self.min_current, self.log)
+    def probe(self, on: bool) -> None:
+        self.write("set_power", watts=self.probe_w if on else self.target_w)
 
 
 class VoltageSupply(ScpiInstrument):
@@ -225,6 +242,7 @@ class SoftwareConstantPower(Supply):
     def __init__(self, supply: VoltageSupply, probe_voltage_v: float = 0.2, probe_s: float = 0.05,
                  min_current_a: float = 0.005) -> None:
         self.supply = supply
+        self.log, self.sleep = supply.log, supply.sleep  # the wrapped instrument's log and clock
         self.probe_v, self.probe_s, self.min_current = probe_voltage_v, probe_s, min_current_a
         self.target_w = 0.0
         self.current_limit_sent = False
@@ -261,29 +279,15 @@ class SoftwareConstantPower(Supply):
     def output(self, on: bool) -> None:
         self.supply.output(on)
 
-    def measure(self) -> dict[str, float]:
-        v, i = self.supply.measure()
-        if i > self.min_current:
-            self.resistance_ohm = v / i
-        return {"voltage_v": v, "current_a": i, "power_w": v * i}
+    def read_vi(self) -> tuple[float, float]:
+        return self.supply.measure()
 
-    def read_resistance(self) -> float | None:
-        values = self.measure()
-        if values["current_a"] > self.min_current:
-            return values["voltage_v"] / values["current_a"]
-        self._limit_current()
-        self.supply.set_voltage(self.probe_v)
-        self.supply.sleep(self.probe_s)
-        values = self.measure()
-        self.regulate()
-        return _probe_result(values, self.min_current, self.supply.log)
-
-
-def _probe_result(values: dict[str, float], min_current: float, log: Log) -> float | None:
-    if values["current_a"] <= min_current:
-        log("error", f"resistance probe: {values['current_a']:.4g} A is below min_current_a")
-        return None
-    return values["voltage_v"] / values["current_a"]
+    def probe(self, on: bool) -> None:
+        if on:
+            self._limit_current()
+            self.supply.set_voltage(self.probe_v)
+        else:
+            self.regulate()
 
 
 PROFILE_COMMANDS = ("identify", "output_on", "output_off", "set_power", "set_voltage", "set_current",

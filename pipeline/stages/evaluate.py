@@ -345,9 +345,9 @@ def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
         raise StageError(f"{root}: no target has a complete run of every recorded controller (lost frames, or a "
                          "session cut short)")
     metrics = score_recorded(results, controllers, cfg)
-    paper = aggregate([r["desired_mm"] for r in results], [r["ensemble_runs_mm"] for r in results])
     view = {c: aggregate([r["desired_mm"] for r in results], [r[f"{c}_runs_mm"] for r in results])
-            for c in controllers}
+            for c in controllers}  # the paper's view (rmse, spread, ratio) of every recorded controller
+    paper = view["ensemble"]
     metrics = {**{k: round(v, 5) for k, v in paper.items()}, **metrics, "source": "recorded",
                "stroke_mm": round(env["displacement_mm"][1] - env["displacement_mm"][0], 4),
                "baseline_static_rmse_mm": round(view["static"]["rmse_mm"], 5) if "static" in view else None,
