@@ -110,3 +110,33 @@ def test_a_move_is_read_where_its_command_really_went_out() -> None:
     series = pd.DataFrame({"t_s": t, "displacement_mm": d, "valid": np.ones(len(t), bool)})
     run = window_runs(series, protocol, hold_starts_s=[0.0, 11.0, 17.0, 23.0])[0]
     np.testing.assert_allclose(run["run_mm"], [0.0, 1.0, 2.0], atol=1e-9)
+
+
+def test_a_recorded_evaluation_refuses_clearly_and_keeps_the_previous_verdict(tmp_path, tiny_trained,
+                                                                             tiny_params_dict) -> None:
+    """No sessions, or a session recorded with another model version: a clear error, the earlier verdict kept."""
+    import json
+    import shutil
+
+    from conftest import ws
+
+    from pipeline.config import deep_merge, parse_params
+    from pipeline.errors import StageError
+    from pipeline.stages.evaluate import evaluate
+
+    shutil.copytree(tiny_trained / "models", tmp_path / "models")
+    verdict = ws(tmp_path).evaluate / "verdict.json"
+    verdict.parent.mkdir(parents=True)
+    verdict.write_text('{"gate_passed": false}\n')
+    params = parse_params(deep_merge(tiny_params_dict, {"evaluate": {"source": "recorded"}}))
+    with pytest.raises(StageError, match="no recorded evaluation sessions .* runner.py record --protocol evaluation"):
+        evaluate(params, ws(tmp_path), show_progress=False)
+    session = tmp_path / "data" / "evaluations" / "nylon" / "evaluation"
+    session.mkdir(parents=True)
+    (session / "session.json").write_text(json.dumps({
+        "schema_version": 1, "session": "evaluation", "material": "nylon", "load_g": 50, "source": "rig",
+        "fps": 30, "tracker_export": "track.txt", "video_start_in_log_s": "auto",
+        "protocol": {"name": "evaluation", "registered_model": "controller-nylon", "registered_version": "999"}}))
+    with pytest.raises(StageError, match="recorded with controller-nylon v999, but .* record the plan of this version"):
+        evaluate(params, ws(tmp_path), show_progress=False)
+    assert verdict.read_text() == '{"gate_passed": false}\n'

@@ -315,7 +315,7 @@ def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict
 
 def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
     """Score the evaluation sessions a rig recorded from the plan (``evaluate.source: recorded``)."""
-    from pipeline.contract import session_folders
+    from pipeline.contract import read_metadata, session_folders
 
     cfg = params.evaluate
     started = time.perf_counter()
@@ -327,13 +327,15 @@ def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
         raise StageError(f"{root}: no recorded evaluation sessions (evaluate.source is 'recorded': record them with "
                          "runner.py record --protocol evaluation, see docs/rig.md)")
     runs, protocols = [], []
-    for folder in folders:
-        moves, protocol = session_runs(folder, params)
-        recorded = protocol.get("registered_version")
+    for folder in folders:  # every session's version first: nothing is tracked for a session that would be refused
+        planned = read_metadata(folder).protocol
+        recorded = planned.get("registered_version")
         if str(recorded) != str(meta.get("registered_version")):
-            raise StageError(f"{folder}: recorded with {protocol.get('registered_model')} v{recorded}, but "
+            raise StageError(f"{folder}: recorded with {planned.get('registered_model')} v{recorded}, but "
                              f"{paths.model} is v{meta.get('registered_version')}: the gate promotes the version that "
                              "ran, so record the plan of this version again")
+    for folder in folders:
+        moves, protocol = session_runs(folder, params)
         runs += moves
         protocols.append(protocol)
     targets = {name: t for p in protocols for name, t in p["targets"].items()}
