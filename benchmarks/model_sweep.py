@@ -1,7 +1,8 @@
 """Model selection, not speed: the ensemble's inputs, loss and L2 weight chosen on the inner validation set.
 
 Trains the full ensemble (``params.yaml: train``) once per candidate — every combination of ``--inputs`` (each a
-comma-separated list of input kinds), ``--loss`` and ``--l2`` (``train.l2_mean``, with ``l2_std`` equal to it) — on
+comma-separated list of input kinds), ``--loss``, ``--l2`` (``train.l2_mean``, with ``l2_std`` equal to it) and
+``--prior`` (residual learning) — on
 the split's ``fit`` rows and scores each on the ``inner`` rows, the set every model choice is made on. The score is
 the first-order displacement error on the inner set (mm: power errors times the training data's dD/dP), what the
 user feels whatever the loss; the power RMSE is reported beside it. The held-out validation set and the
@@ -10,7 +11,7 @@ would have looked like there. Needs the split stage's output (``dvc repro split@
 ``benchmarks/results/model_sweep-<material>.json``.
 
 Run: .venv/bin/python benchmarks/model_sweep.py [--root .] [--material nylon] [--inputs paper compact,history]
-     [--loss power displacement] [--l2 1.2e-3] [--epochs N]
+     [--loss power displacement] [--l2 1.2e-3] [--prior none branch] [--epochs N]
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ def main() -> int:
     ap.add_argument("--inputs", nargs="+", default=None, help="candidates, e.g. paper compact,history")
     ap.add_argument("--loss", nargs="+", default=None, choices=("power", "displacement"))
     ap.add_argument("--l2", type=float, nargs="+", default=None)
+    ap.add_argument("--prior", nargs="+", default=None, choices=("none", "branch"),
+                    help="residual learning: the network predicts the correction to this prior's power")
     ap.add_argument("--epochs", type=int, default=None, help="override train.epochs (a quicker, rougher sweep)")
     args = ap.parse_args()
     params = load_params(args.root / "params.yaml", material=args.material)
@@ -47,11 +50,11 @@ def main() -> int:
     if len(inner_set) == 0:
         raise SystemExit("the split has no inner rows (split.inner_fraction is 0): nothing to choose on")
     grid = itertools.product([s.split(",") for s in args.inputs] if args.inputs else [base.inputs],
-                             args.loss or [base.loss], args.l2 or [base.l2_mean])
+                             args.loss or [base.loss], args.l2 or [base.l2_mean], args.prior or [base.prior])
     sens = training.Sensitivity.from_dataset(fit_set)
     rows = []
-    for inputs, loss, l2 in grid:
-        update = {"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2}
+    for inputs, loss, l2, prior in grid:
+        update = {"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2, "prior": prior}
         cfg = base.model_copy(update=update | ({"epochs": args.epochs} if args.epochs else {}))
         training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
         training.setup_tensorflow(cfg.seed, cfg.deterministic)
@@ -59,13 +62,15 @@ def main() -> int:
         model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
         started = time.perf_counter()
         fitted = training.fit(model, fit_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,
-                              f"{'+'.join(inputs)} {loss} l2 {l2:g}", True, inner=inner_set)
+                              f"{'+'.join(inputs)} {loss} l2 {l2:g} prior {prior}", True, inner=inner_set)
         from pipeline.model.numpy_ensemble import NumpyEnsemble
 
-        inner_mean = NumpyEnsemble(fitted.arrays).predict_members(inner_set.matrix(cfg.inputs)).mean(axis=1)
+        inner_mean = NumpyEnsemble(fitted.arrays).predict_members(inner_set.matrix(cfg.inputs),
+                                                                   inner_set.context).mean(axis=1)
         squared = (sens.at(inner_set.targets) * (inner_mean - inner_set.targets)) ** 2
         rmse = float(np.sqrt(squared.mean()))
-        rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2, "features": int(fitted.arrays["x_mean"].size),
+        rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2, "prior": prior,
+                     "features": int(fitted.arrays["x_mean"].size),
                      "inner_rmse_mm": round(rmse, 5),
                      # the delta method: SE(√MSE) = SE(MSE) / (2√MSE)
                      "inner_rmse_se_mm": round(float(squared.std(ddof=1) / np.sqrt(len(squared)) / (2 * rmse)), 5),
@@ -75,6 +80,13 @@ def main() -> int:
                      "val_within_2sigma": round(fitted.metrics["val_within_2sigma"], 4),
                      "seconds": round(time.perf_counter() - started, 1)})
         print(rows[-1], flush=True)
+    # the branch-aware baseline alone, on the same rows: what a residual network starts from
+    curves = training.prior_curves("branch", fit_set)
+    alone = training.prior_offsets(curves, inner_set)
+    branch_alone = {"inner_rmse_mm": round(sens.rmse_mm(alone, inner_set.targets), 5),
+                    "inner_rmse_w": round(float(np.sqrt(np.mean((alone - inner_set.targets) ** 2))), 5),
+                    "val_rmse_mm": round(sens.rmse_mm(training.prior_offsets(curves, val_set), val_set.targets), 5)}
+    print(f"branch baseline alone: {branch_alone}", flush=True)
     lowest = min(rows, key=lambda r: r["inner_rmse_mm"])
     within = [r for r in rows if r["inner_rmse_mm"] <= lowest["inner_rmse_mm"] + lowest["inner_rmse_se_mm"]]
     best = min(within, key=lambda r: (r["features"], r["inner_rmse_mm"]))
@@ -83,10 +95,10 @@ def main() -> int:
                   if v is not None and k != "root"),
               "machine": machine(), "material": args.material, "fit_samples": len(fit_set),
               "inner_samples": len(inner_set), "epochs": args.epochs or base.epochs, "members": base.members,
-              "rows": rows, "rule": "one standard error", "lowest_on_inner": {k: lowest[k] for k in ("inputs", "loss",
-                                                                                              "l2_mean")},
-              "chosen_on_inner": {k: best[k] for k in ("inputs", "loss", "l2_mean")},
-              "configured": {"inputs": base.inputs, "loss": base.loss, "l2_mean": base.l2_mean}}
+              "rows": rows, "branch_alone": branch_alone, "rule": "one standard error",
+              "lowest_on_inner": {k: lowest[k] for k in ("inputs", "loss", "l2_mean", "prior")},
+              "chosen_on_inner": {k: best[k] for k in ("inputs", "loss", "l2_mean", "prior")},
+              "configured": {"inputs": base.inputs, "loss": base.loss, "l2_mean": base.l2_mean, "prior": base.prior}}
     path = save(f"model_sweep-{args.material}", result)
     print(f"chosen on the inner set: {result['chosen_on_inner']} (inner {best['inner_rmse_mm']:.4f} mm, "
           f"{best['inner_rmse_w']:.4f} W); params.yaml has {result['configured']}; saved {path}")

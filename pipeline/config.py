@@ -224,6 +224,7 @@ class TrainSection(_Section):
     log_every: int = Field(100, ge=1)
     inputs: list[str] = Field(default_factory=lambda: ["paper"], min_length=1)  # what the network is given
     loss: Literal["power", "displacement"] = "displacement"  # displacement: power errors weighted by (dD/dP)²
+    prior: Literal["none", "branch"] = "none"  # branch: the network predicts the correction to the branch baseline
     calibration_coverage: float = Field(0.95, ge=0, lt=1)  # ±2σ covers this share of the inner set (0: raw spread)
     early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set
     deterministic: bool = True

@@ -28,21 +28,8 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from pipeline.control.identified import HeatHysteresisModel, SessionSeries
+from pipeline.model.numpy_ensemble import branch_curves, branch_power, invert_curve, steady_curve
 from pipeline.runner import MoveRequest
-
-
-def _curve(powers: np.ndarray, displacements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean displacement per power level, made non-decreasing (contraction grows with power)."""
-    frame = pd.DataFrame({"p": np.round(powers, 6), "d": displacements}).groupby("p").d.mean()
-    p, d = frame.index.to_numpy(dtype=float), frame.to_numpy(dtype=float)
-    return p, np.maximum.accumulate(d)
-
-
-def _invert(p: np.ndarray, d: np.ndarray, target: float) -> float:
-    """The power whose steady displacement is ``target`` (clamped to the curve's range)."""
-    # a flat stretch has no unique inverse: interpolate on strictly increasing knots
-    keep = np.concatenate([[True], np.diff(d) > 1e-9])
-    return float(np.interp(target, d[keep], p[keep]))
 
 
 class StaticInverse:
@@ -51,11 +38,11 @@ class StaticInverse:
     name = "static"
 
     def fit(self, context: pd.DataFrame) -> StaticInverse:
-        self.p_, self.d_ = _curve(context.target_power_w.to_numpy(), context.df_mm.to_numpy())
+        self.p_, self.d_ = steady_curve(context.target_power_w.to_numpy(), context.df_mm.to_numpy())
         return self
 
     def power(self, request: MoveRequest) -> tuple[float, float]:
-        return _invert(self.p_, self.d_, request.df_mm), 0.0
+        return float(invert_curve(self.p_, self.d_, request.df_mm)), 0.0
 
 
 class BranchInverse:
@@ -64,16 +51,12 @@ class BranchInverse:
     name = "branch"
 
     def fit(self, context: pd.DataFrame) -> BranchInverse:
-        self.curves_ = {}
-        for direction, group in context.groupby("direction"):
-            self.curves_[direction] = _curve(group.target_power_w.to_numpy(), group.df_mm.to_numpy())
-        if set(self.curves_) != {"heating", "cooling"}:
-            raise ValueError("the branch-aware baseline needs heating and cooling transitions")
+        # the same curves a residual ensemble corrects (train.prior: branch), defined once
+        self.curves_ = branch_curves(context.direction, context.target_power_w, context.df_mm)
         return self
 
     def power(self, request: MoveRequest) -> tuple[float, float]:
-        p, d = self.curves_[request.direction]
-        return _invert(p, d, request.df_mm), 0.0
+        return float(branch_power(self.curves_, request.di_mm, request.df_mm)[0]), 0.0
 
 
 def state_features(di: np.ndarray, df: np.ndarray, previous: np.ndarray, duration: np.ndarray) -> np.ndarray:

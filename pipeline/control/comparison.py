@@ -130,7 +130,8 @@ def evaluate_target(job: TargetJob) -> dict:
                     f"{name}_runs_mm": runs, f"{name}_error_mm": target_error(desired[:, 1], runs)})
         out.update({f"{name}_{k}": v for k, v in trajectory_metrics(desired[:, 1], runs).items()})
         if name == "ensemble":
-            out["member_powers_w"] = job.bundle.ensemble.predict_members(ensemble.features(step.request))[0]
+            out["member_powers_w"] = job.bundle.ensemble.predict_members(ensemble.features(step.request),
+                                                                      ensemble.move(step.request))[0]
             out["ensemble_std_w"] = step.power_std_w
     assert desired is not None
     out["times_s"], out["desired_mm"] = desired[:, 0], desired[:, 1]

@@ -156,11 +156,13 @@ def build_ensemble(members: int, features: int, widths: Sequence[int], l2: Seque
 def bootstrap_mse(y_true: Any, y_pred: Any) -> Any:
     """Σ over members of the bootstrap-weighted squared error, per sample (Keras averages over the batch).
 
-    ``y_true`` = [power, weight_member_0, …]; with bootstrap counts summing to the training-set size, the batch
-    mean equals the sum of every member's own weighted MSE, exactly as each would be trained alone with
-    ``sample_weight`` set to its counts.
+    ``y_true`` = [power, weight_member_0, …], or [target_member_0, …, weight_member_0, …] when every member has its
+    own target (a stack of residual ensembles whose priors differ); with bootstrap counts summing to the
+    training-set size, the batch mean equals the sum of every member's own weighted MSE, exactly as each would be
+    trained alone with ``sample_weight`` set to its counts.
     """
-    target, weights = y_true[:, :1], y_true[:, 1:]
+    split = y_true.shape[-1] - y_pred.shape[-1]  # 1: one target for all members; members: one each
+    target, weights = y_true[:, :split], y_true[:, split:]
     return ops.sum(weights * ops.square(y_pred - target), axis=-1)
 
 
@@ -200,6 +202,11 @@ class History:
     best_epoch: np.ndarray | None = None
 
 
+def _columns(targets: np.ndarray) -> np.ndarray:
+    """Targets as (rows, 1) for all members, or (rows, members) as given."""
+    return targets[:, None] if targets.ndim == 1 else targets
+
+
 class _Monitor(keras.callbacks.Callback):
     """Logs every member's losses and, with an inner set, keeps each member's weights from its best inner epoch."""
 
@@ -219,8 +226,8 @@ class _Monitor(keras.callbacks.Callback):
     def on_epoch_end(self, epoch: int, logs: dict | None = None) -> None:
         train = np.asarray(self.model(self.x, training=False))
         val = np.asarray(self.model(self.x_val, training=False))
-        train_mse = (self.counts * (train - self.y[:, None]) ** 2).sum(axis=0) / self.counts.sum(axis=0)
-        val_rmse = np.sqrt(((val - self.y_val[:, None]) ** 2).mean(axis=0))
+        train_mse = (self.counts * (train - _columns(self.y)) ** 2).sum(axis=0) / self.counts.sum(axis=0)
+        val_rmse = np.sqrt(((val - _columns(self.y_val)) ** 2).mean(axis=0))
         done = (epoch + 1) * self.log_every
         self.history.epochs.append(done)
         self.history.train_mse.append(train_mse)
@@ -229,7 +236,7 @@ class _Monitor(keras.callbacks.Callback):
             inner = np.asarray(self.model(self.inner[0], training=False))
             weights = self.inner[2]
             total = weights.sum(axis=0) * np.ones(inner.shape[1])
-            sse = (weights * (inner - self.inner[1][:, None]) ** 2).sum(axis=0)
+            sse = (weights * (inner - _columns(self.inner[1])) ** 2).sum(axis=0)
             # no inner rows: a decreasing score, so the member keeps its last epoch
             inner_rmse = np.where(total > 0, np.sqrt(sse / np.where(total > 0, total, 1.0)), -float(epoch))
             self.history.inner_rmse.append(inner_rmse)
@@ -266,6 +273,7 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
                    inner: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None) -> History:
     """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes.
 
+    Targets ``y`` (and the validation and inner ones) are (n,), or (n, members) when every member has its own.
     With ``inner`` (inputs, targets, weights or None: the inner validation set), every member keeps the weights of the
     logged epoch at which its (weighted) inner error was lowest (early stopping, chosen per member, on data it did
     not train on). The weights are per sample (n,) or per sample and member (n, members: a member that must not see
@@ -284,7 +292,7 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     model.compile(optimizer=keras.optimizers.Adam(schedule), loss=bootstrap_mse, jit_compile=jit_compile,
                   steps_per_execution=min(log_every * steps_per_epoch, 1000))
     scale = float(np.asarray(model.get_layer("to_watts").scale))
-    packed = np.column_stack([y, counts / scale**2]).astype("float32")
+    packed = np.column_stack([_columns(y), counts / scale**2]).astype("float32")
     x32 = x.astype("float32")
     if batch == n:  # full batch: the same tensors every step
         data = tf.data.Dataset.from_tensors((x32, packed)).repeat()

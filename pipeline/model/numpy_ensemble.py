@@ -6,7 +6,9 @@ standardization, per-member affine layers with ReLU, the output rescaled to watt
 
 Bundle arrays (``ensemble.npz``): ``x_mean``, ``x_std`` (features = the flattened (time, displacement) pairs),
 ``kernel_<l>`` (members, in, out), ``bias_<l>`` (members, out), ``y_scale``, ``y_offset`` and, optionally,
-``std_scale`` (the members' spread times it is the calibrated standard deviation; 1 when absent).
+``std_scale`` (the members' spread times it is the calibrated standard deviation; 1 when absent) and the branch
+prior's curves ``prior_<heating|cooling>_<p|d>`` (the network then predicts the correction to the branch-aware
+baseline's power: residual learning, :func:`branch_curves`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,56 @@ def biases(arrays: dict[str, np.ndarray]) -> list[np.ndarray]:
     """The ``bias_<l>`` arrays in the same order as :func:`kernels`."""
     layers = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
     return [arrays[f"bias_{i}"] for i in layers]
+
+
+# ----------------------------------------------------------------------------------------------------- prior
+
+#: what a residual ensemble adds its members' output to (``train.prior``): ``none`` (the network predicts the power
+#: itself, the paper's way) or ``branch`` (the branch-aware baseline's power: the network predicts its correction)
+PRIORS = ("none", "branch")
+DIRECTIONS = ("heating", "cooling")
+
+
+def steady_curve(power_w: ArrayLike, df_mm: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """The steady-state curve of transitions: their end points Df averaged per power level, made non-decreasing
+    (contraction grows with power)."""
+    levels, index = np.unique(np.round(np.asarray(power_w, float), 6), return_inverse=True)
+    d = np.bincount(index, weights=np.asarray(df_mm, float)) / np.bincount(index)
+    return levels, np.maximum.accumulate(d)
+
+
+def invert_curve(power_w: np.ndarray, df_mm: np.ndarray, target_mm: ArrayLike) -> np.ndarray:
+    """The power whose steady displacement is ``target_mm`` on a curve (clamped to the curve's ends)."""
+    keep = np.concatenate([[True], np.diff(df_mm) > 1e-9])  # a flat stretch has no unique inverse
+    return np.interp(np.asarray(target_mm, float), df_mm[keep], power_w[keep])
+
+
+def branch_curves(direction: ArrayLike, power_w: ArrayLike, df_mm: ArrayLike) -> dict[str, np.ndarray]:
+    """The branch-aware baseline's curves as bundle arrays: a heating and a cooling steady-state curve of the
+    training transitions (``prior_heating_p``, ``prior_heating_d``, ``prior_cooling_p``, ``prior_cooling_d``)."""
+    direction = np.asarray(direction, dtype=object)
+    power, df = np.asarray(power_w, float), np.asarray(df_mm, float)
+    out: dict[str, np.ndarray] = {}
+    for name in DIRECTIONS:
+        sel = direction == name
+        if not sel.any():
+            raise ValueError(f"the branch curves need {' and '.join(DIRECTIONS)} transitions; there is no {name} one")
+        out[f"prior_{name}_p"], out[f"prior_{name}_d"] = steady_curve(power[sel], df[sel])
+    return out
+
+
+def branch_power(curves: dict[str, np.ndarray], di_mm: ArrayLike, df_mm: ArrayLike) -> np.ndarray:
+    """The branch-aware baseline's power for each move: the move's direction picks the curve, inverted at the
+    target."""
+    di, df = np.atleast_1d(np.asarray(di_mm, float)), np.atleast_1d(np.asarray(df_mm, float))
+    heating = invert_curve(curves["prior_heating_p"], curves["prior_heating_d"], df)
+    cooling = invert_curve(curves["prior_cooling_p"], curves["prior_cooling_d"], df)
+    return np.where(df > di, heating, cooling)
+
+
+def prior_of(arrays: dict[str, np.ndarray]) -> str:
+    """Which prior an ensemble's arrays carry (``none`` for an ensemble that predicts the power itself)."""
+    return "branch" if "prior_heating_p" in arrays else "none"
 
 
 class NumpyEnsemble:
@@ -56,6 +108,8 @@ class NumpyEnsemble:
         self.y_offset = float(arrays["y_offset"])
         # the members' spread times this is the calibrated standard deviation (chosen on the inner set in training)
         self.std_scale = float(arrays["std_scale"]) if "std_scale" in arrays else 1.0
+        self.prior = prior_of(arrays)
+        self.curves = {k: np.asarray(v, float) for k, v in arrays.items() if k.startswith("prior_")}
 
     @classmethod
     def load(cls, path: str | Path) -> NumpyEnsemble:
@@ -70,9 +124,20 @@ class NumpyEnsemble:
     def features(self) -> int:
         return self.kernels[0].shape[1]
 
-    def predict_members(self, trajectories: np.ndarray) -> np.ndarray:
+    def prior_power(self, moves: Any, n: int) -> np.ndarray:
+        """(n,) the prior's power for each move (zeros without a prior); ``moves`` maps ``di_mm`` and ``df_mm`` to
+        one value per move (a dataset's context, or what the runner knows)."""
+        if self.prior == "none":
+            return np.zeros(n)
+        if moves is None:
+            raise ValueError("this ensemble predicts a correction to the branch-aware baseline's power: it needs "
+                             "each move's di_mm and df_mm")
+        return np.broadcast_to(branch_power(self.curves, _column(moves, "di_mm", n), _column(moves, "df_mm", n)),
+                               (n,))
+
+    def predict_members(self, trajectories: np.ndarray, moves: Any = None) -> np.ndarray:
         """(n, features) inputs (:func:`move_inputs`; for the paper's input also (n, points, 2) trajectories) →
-        (n, members) powers in W."""
+        (n, members) powers in W. An ensemble with a prior needs ``moves`` (:meth:`prior_power`)."""
         x = np.asarray(trajectories, dtype=np.float64).reshape(len(trajectories), -1)
         if x.shape[1] != self.features:
             raise ValueError(f"the ensemble takes {self.features} features per move, got {x.shape[1]} (the paper's "
@@ -85,11 +150,14 @@ class NumpyEnsemble:
             np.maximum(h, 0.0, out=h)
             h = np.matmul(h, kernel)
             h += bias
-        return h[..., 0].T.astype(np.float64) * self.y_scale + self.y_offset
+        out = h[..., 0].T.astype(np.float64) * self.y_scale + self.y_offset
+        if self.prior != "none":
+            out += self.prior_power(moves, len(x))[:, None]
+        return out
 
-    def predict(self, trajectories: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, trajectories: np.ndarray, moves: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """Ensemble mean and calibrated standard deviation (the members' spread × ``std_scale``) of the power, in W."""
-        members = self.predict_members(trajectories)
+        members = self.predict_members(trajectories, moves)
         return members.mean(axis=1), members.std(axis=1) * self.std_scale
 
 

@@ -113,4 +113,4 @@ class EnsembleController(PythonModel):
             raise ValueError("this controller takes the resistance: give r_start_ohm, r_prev_start_ohm and "
                              "r_rest_ohm")
         x = ne.move_inputs(inputs, fields, trajectories)
-        return summary_frame(self.ensemble.predict_members(x), self.ensemble.std_scale)
+        return summary_frame(self.ensemble.predict_members(x, fields), self.ensemble.std_scale)

@@ -147,15 +147,49 @@ def draw_members(cfg: TrainSection, n_samples: int, seed: int) -> Members:
     return Members(l2, bootstrap_seeds, bootstrap_counts(n_samples, cfg.members, bootstrap_seeds))
 
 
-def fresh_model(cfg: TrainSection, train: Dataset, l2: np.ndarray, seed: int) -> Any:
-    """A new ensemble whose input standardization and output scaling come from ``train``."""
+def prior_curves(prior: str, data: Dataset) -> dict[str, np.ndarray]:
+    """The arrays of the prior ``train.prior`` names, fitted on ``data`` (the rows the network learns from): the
+    branch-aware baseline's curves, or nothing for ``none``. Residual learning: the network then predicts the
+    correction to the prior's power, and the bundle carries the prior (numpy alone evaluates it)."""
+    from pipeline.model.numpy_ensemble import branch_curves
+
+    if prior == "none":
+        return {}
+    return branch_curves(data.context.direction, data.targets, data.context.df_mm)
+
+
+def prior_offsets(curves: dict[str, np.ndarray], data: Dataset) -> np.ndarray:
+    """(rows,) the prior's power for every row of ``data`` (zeros without a prior)."""
+    from pipeline.model.numpy_ensemble import branch_power
+
+    if not curves or not len(data):
+        return np.zeros(len(data))
+    return branch_power(curves, data.context.di_mm.to_numpy(float), data.context.df_mm.to_numpy(float))
+
+
+def network_targets(data: Dataset, offsets: np.ndarray) -> np.ndarray:
+    """What the network learns for ``data``: the power less the prior's (offsets (rows,) or (rows, members))."""
+    return data.targets - offsets if offsets.ndim == 1 else data.targets[:, None] - offsets
+
+
+def fresh_model(cfg: TrainSection, train: Dataset, l2: np.ndarray, seed: int,
+                offsets: np.ndarray | None = None) -> Any:
+    """A new ensemble whose input standardization and output scaling come from ``train`` (the output's from what
+    the network learns: the power, or its correction to the prior, ``offsets`` when given per member)."""
     from pipeline.model.ensemble import build_ensemble
 
     x = train.matrix(cfg.inputs)
     x_var = x.var(axis=0)
     x_var[x_var < 1e-12] = 1.0  # constant features (t = 0) pass through unscaled
+    if offsets is None:
+        offsets = prior_offsets(prior_curves(cfg.prior, train), train)
+    y = network_targets(train, offsets)
     return build_ensemble(cfg.members, x.shape[1], cfg.widths, l2, x.mean(axis=0), x_var,
-                          float(train.targets.mean()), float(train.targets.std()) or 1.0, seed)
+                          float(y.mean()), float(y.std()) or 1.0, seed)
+
+
+def _columns(offsets: np.ndarray) -> np.ndarray:
+    return offsets[:, None] if offsets.ndim == 1 else offsets
 
 
 @dataclass
@@ -171,12 +205,17 @@ class Fitted:
 
 def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: TrainSection, epochs: int,
         learning_rate: float, desc: str, show_progress: bool, inner: Dataset | None = None,
-        inner_weights: np.ndarray | None = None) -> Fitted:
+        inner_weights: np.ndarray | None = None,
+        offsets: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Fitted:
     """Train every member at once for ``epochs`` (Adam, the train section's schedule), with a progress bar.
 
     With a non-empty ``inner`` set (and ``train.early_stopping``) each member keeps its weights from the logged epoch
     with the lowest error on it; ``inner_weights`` (inner rows, members) replaces the loss's own weighting there (a
     stack of ensembles on different subsets: each member sees its own inner rows). ``val`` is only reported on.
+
+    With ``train.prior`` the network learns the correction to the prior fitted on ``train`` (whose arrays then
+    travel with the exported ones); ``offsets`` (train, val, inner rows × members) gives every member its own prior
+    power instead (a stack of residual ensembles on different subsets: their exported arrays carry none).
     """
     from pipeline.model.ensemble import export_arrays, train_ensemble
 
@@ -190,15 +229,21 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
 
     start = time.perf_counter()
     sens = Sensitivity.from_dataset(train)
+    inner_set = inner if inner is not None else train.rows(np.zeros(len(train), dtype=bool))
+    curves: dict[str, np.ndarray] = {}
+    if offsets is None:
+        curves = prior_curves(cfg.prior, train)
+        offsets = (prior_offsets(curves, train), prior_offsets(curves, val), prior_offsets(curves, inner_set))
+    off_train, off_val, off_inner = offsets
     inner_data = None
-    if inner is not None and len(inner) and cfg.early_stopping:
+    if len(inner_set) and cfg.early_stopping:
         weights = inner_weights if inner_weights is not None else \
-            sens.weights(inner.targets, train.targets) if cfg.loss == "displacement" else None
-        inner_data = (inner.matrix(cfg.inputs), inner.targets, weights)
+            sens.weights(inner_set.targets, train.targets) if cfg.loss == "displacement" else None
+        inner_data = (inner_set.matrix(cfg.inputs), network_targets(inner_set, off_inner), weights)
     if cfg.loss == "displacement":  # each member's epoch is then also chosen on the inner displacement error
         counts = counts * sens.weights(train.targets, train.targets)[:, None]
-    history = train_ensemble(model, train.matrix(cfg.inputs), train.targets, counts,
-                             val.matrix(cfg.inputs), val.targets, epochs, cfg.batch_size or None,
+    history = train_ensemble(model, train.matrix(cfg.inputs), network_targets(train, off_train), counts,
+                             val.matrix(cfg.inputs), network_targets(val, off_val), epochs, cfg.batch_size or None,
                              learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, min(cfg.log_every, epochs),
                              cfg.seed, jit_compile=not cfg.deterministic, on_log=on_log,
                              inner=inner_data)
@@ -207,10 +252,12 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     arrays = export_arrays(model)
     from pipeline.model.numpy_ensemble import NumpyEnsemble
 
-    members_val = NumpyEnsemble(arrays).predict_members(val.matrix(cfg.inputs))
+    network = NumpyEnsemble(arrays)  # the network's own output: the power, or its correction to the prior
+    members_val = network.predict_members(val.matrix(cfg.inputs)) + _columns(off_val)
     members_inner = None
     if inner is not None and len(inner):
-        members_inner = NumpyEnsemble(arrays).predict_members(inner.matrix(cfg.inputs))
+        members_inner = network.predict_members(inner.matrix(cfg.inputs)) + _columns(off_inner)
+    arrays.update(curves)
     if members_inner is not None and inner is not None and cfg.calibration_coverage > 0:
         arrays["std_scale"] = np.asarray(calibrate_std(members_inner, inner.targets, cfg.calibration_coverage))
     metrics = ensemble_metrics(members_val, val.targets, float(arrays.get("std_scale", 1.0)))

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.model.numpy_ensemble import prior_of
+
 
 @dataclass(frozen=True)
 class MaterialScale:
@@ -52,7 +54,9 @@ def transfer_scaling(arrays: dict[str, np.ndarray], source: MaterialScale, targe
     ``units`` names each input feature's unit (:func:`input_map`).
 
     Input: (x_src − μ)/σ with x_src = a·x + b  →  (x − (μ − b)/a) / (σ/a).
-    Output: P_tgt = p_lo' + (P_src − p_lo)·r with r the ratio of power ranges.
+    Output: P_tgt = p_lo' + (P_src − p_lo)·r with r the ratio of power ranges. A residual ensemble's output is a
+    correction to its prior's power, a difference of powers: it scales by r alone, and the source's prior (its own
+    material's curves) is dropped, since the fine-tuned ensemble corrects a prior fitted on the target's data.
     """
     if len(units) != np.asarray(arrays["x_mean"]).size:
         raise ValueError(f"{len(units)} feature units for an ensemble of {np.asarray(arrays['x_mean']).size} inputs")
@@ -62,5 +66,9 @@ def transfer_scaling(arrays: dict[str, np.ndarray], source: MaterialScale, targe
     out["x_mean"] = (np.asarray(arrays["x_mean"]) - b) / a
     out["x_std"] = np.asarray(arrays["x_std"]) / a
     out["y_scale"] = np.asarray(float(arrays["y_scale"]) * ratio)
-    out["y_offset"] = np.asarray(target.power_w[0] + (float(arrays["y_offset"]) - source.power_w[0]) * ratio)
+    if prior_of(arrays) == "none":
+        out["y_offset"] = np.asarray(target.power_w[0] + (float(arrays["y_offset"]) - source.power_w[0]) * ratio)
+    else:
+        out["y_offset"] = np.asarray(float(arrays["y_offset"]) * ratio)
+        out = {k: v for k, v in out.items() if not k.startswith("prior_")}
     return out

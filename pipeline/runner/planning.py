@@ -128,6 +128,11 @@ class EnsemblePower:
     def needs_resistance(self) -> bool:
         return "resistance" in self.inputs
 
+    @staticmethod
+    def move(request: MoveRequest) -> dict:
+        """What a residual ensemble's prior reads of the move (its start and target)."""
+        return {"di_mm": request.di_mm, "df_mm": request.df_mm}
+
     def features(self, request: MoveRequest) -> np.ndarray:
         powers, seconds = _ne.recent_holds(request.history, self.depth)
         r = request.resistance or self.typical
@@ -137,7 +142,7 @@ class EnsemblePower:
         return _ne.move_inputs(self.inputs, move, request.trajectory[None])
 
     def power(self, request: MoveRequest) -> tuple[float, float]:
-        mean, std = self.ensemble.predict(self.features(request))
+        mean, std = self.ensemble.predict(self.features(request), self.move(request))
         return float(mean[0]), float(std[0])
 
 
@@ -253,6 +258,9 @@ def format_plan(bundle: Bundle, steps: list[Step]) -> str:
     lines.append(f"total {sum(s.hold_s for s in steps):.1f} s")
     inputs = bundle.envelope.get("inputs", ["paper"])
     lines.append(f"inputs: {', '.join(inputs)}")
+    if getattr(bundle.ensemble, "prior", "none") == "branch":
+        lines.append("power: the branch-aware baseline's (the heating or cooling steady-state curve of the training "
+                     "moves, inverted at the target) plus the ensemble's correction")
     if "resistance" in inputs:
         lines.append("before every move the runner reads the element's resistance (V/I; a low-power probe when the "
                      "output carries too little current) and asks the ensemble again; the powers above assume the "

@@ -25,13 +25,13 @@ from typing import Any
 import numpy as np
 
 from pipeline import experiment
-from pipeline.config import Params
+from pipeline.config import Params, TrainSection
 from pipeline.dataset import Dataset
 from pipeline.errors import StageError
 from pipeline.io import atomic_dir, write_json
 from pipeline.model import artifact, training
 from pipeline.model.artifact import ControllerArtifact
-from pipeline.model.numpy_ensemble import feature_units, input_names, kernels
+from pipeline.model.numpy_ensemble import feature_units, input_names, kernels, prior_of
 from pipeline.model.tau_model import TauModel
 from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
@@ -68,12 +68,33 @@ def curve_mean(curve: dict, arm: str, fraction: float) -> dict | None:
             "from": f"learning curve: mean of {len(points)} seeds × {curve['members_per_point']} members"}
 
 
+def point_offsets(prior: str, train_set: Dataset, val_set: Dataset, points: list[Any],
+                  members: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Every stacked member's prior power on the fit, validation and inner rows, (rows, points × members): each
+    curve point's prior is fitted on its own subset's fit rows, as its ensemble trained alone would fit it (None
+    without a prior)."""
+    from pipeline.model.learning_curve import subset_mask
+
+    if prior == "none":
+        return None
+    fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
+    columns: list[list[np.ndarray]] = [[], [], []]
+    for point in points:
+        curves = training.prior_curves(prior, train_set.rows(subset_mask(train_set, point.fraction, point.seed))
+                                       .fold("fit"))
+        for out, rows in zip(columns, (fit_all, val_set, inner_all)):
+            out.append(np.repeat(training.prior_offsets(curves, rows)[:, None], members, axis=1))
+    fit_off, val_off, inner_off = (np.hstack(c) for c in columns)
+    return fit_off, val_off, inner_off
+
+
 def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val_set: Dataset,
                    warm: dict[str, np.ndarray], source_l2: np.ndarray, strategy: str,
-                   show_progress: bool) -> dict | None:
+                   show_progress: bool, tcfg: TrainSection) -> dict | None:
     """Fine-tuned (``strategy``, from the transferred source ``warm``) against from-scratch at every fraction and
     seed of ``finetune.learning_curve``, each arm in one stacked model (:mod:`pipeline.model.learning_curve`);
-    validation RMSE per point with CIs, the paired gap per fraction, and ``plots/<m>/learning_curve/``."""
+    validation RMSE per point with CIs, the paired gap per fraction, and ``plots/<m>/learning_curve/``. ``tcfg`` is
+    the train section as the source model was trained (its inputs and prior)."""
     import time
 
     from pipeline.model import learning_curve as lc
@@ -81,7 +102,7 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     from pipeline.plots import save
     from pipeline.plots import training as training_plots
 
-    cfg, tcfg = params.finetune, params.train
+    cfg = params.finetune
     spec = cfg.learning_curve
     if not spec.fractions:
         return None
@@ -97,6 +118,7 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
     # the loss weights are already in the counts: the stack trains on them as given
     stacked = tcfg.model_copy(update={"loss": "power", "members": size * m, "calibration_coverage": 0.0})
+    offsets = point_offsets(tcfg.prior, train_set, val_set, points, m)
     arms: dict[str, tuple[lc.Stack, training.Fitted]] = {}
     started = time.perf_counter()
     fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights)
@@ -105,14 +127,16 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     arms["finetune"] = (fine_stack, training.fit(model, fit_all, val_set, fine_stack.counts, stacked, cfg.epochs,
                                                  cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles",
                                                  show_progress, inner=inner_all,
-                                                 inner_weights=fine_stack.inner_weights))
+                                                 inner_weights=fine_stack.inner_weights, offsets=offsets))
     scratch_stack = lc.stack(train_set, points, m, tcfg.seed, row_weights)
     draws = training.draw_members(stacked, len(fit_all), tcfg.seed)
-    scratch_model = training.fresh_model(stacked, fit_all, draws.l2, tcfg.seed)
+    scratch_model = training.fresh_model(stacked, fit_all, draws.l2, tcfg.seed,
+                                         None if offsets is None else offsets[0])
     arms["scratch"] = (scratch_stack, training.fit(scratch_model, fit_all, val_set, scratch_stack.counts, stacked,
                                                    tcfg.epochs, tcfg.learning_rate,
                                                    f"learning curve: {size} from-scratch ensembles", show_progress,
-                                                   inner=inner_all, inner_weights=scratch_stack.inner_weights))
+                                                   inner=inner_all, inner_weights=scratch_stack.inner_weights,
+                                                   offsets=offsets))
     seconds = time.perf_counter() - started
     slope = training.Sensitivity.from_dataset(fit_all).at(val_set.targets)
     conf, resamples = params.evaluate.gate.confidence, min(params.evaluate.gate.resamples, 1999)
@@ -158,7 +182,9 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     # the source's own inputs (an older model without the record took the paper's): the target data must supply
     # exactly those features, in the same order
     source_inputs = list(source.envelope.get("inputs", ["paper"]))
-    tcfg = tcfg.model_copy(update={"inputs": source_inputs})
+    # … and its prior: a residual source is fine-tuned (and compared from scratch) as a residual model, whose prior
+    # is fitted on this material's own rows
+    tcfg = tcfg.model_copy(update={"inputs": source_inputs, "prior": prior_of(source.arrays)})
     training.check_datasets(train_set, val_set, 1, source_inputs)
     features = source.envelope.get("features") or input_names(source_inputs, train_set.inputs.shape[1], 0)
     target_env = training.training_envelope(train_set, source_inputs)
@@ -200,7 +226,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
             fitted = training.fit(model, few_fit, val_set, members.counts, tcfg, cfg.epochs, cfg.learning_rate,
                                   f"finetune ({strategy}) {material} from {cfg.source_material}", show_progress,
                                   inner=few_inner)
-            inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs)).mean(axis=1) \
+            inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs),
+                                                                 few_inner.context).mean(axis=1) \
                 if len(few_inner) else None
             fitted.metrics["inner_rmse_mm_first_order"] = sens.rmse_mm(inner, few_inner.targets) \
                 if inner is not None else float("nan")
@@ -235,7 +262,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     moved = fitted.metrics["weights_moved_from_source"]
 
     # 2. the learning curve: every (fraction, seed) fine-tuned and from scratch, each arm one stacked model
-    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress)
+    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress, tcfg)
 
     # 3. from scratch, the train section's full schedule, on the same fraction and on all the data: the curve's
     # points there when it has them (the mean over its seeds), else one full ensemble each
