@@ -103,6 +103,13 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   SE ≈ 0.02 mm: the state inputs do not resolve on 42 inner moves)
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
+  prior: none               # residual learning: branch (the network predicts the correction to the branch-aware
+                            #   baseline's power; its heating and cooling curves, fitted on the fit rows, travel in
+                            #   the bundle) or none (the power itself, the paper's way). Inner first-order RMSE (mm),
+                            #   none / branch (benchmarks/model_sweep.py --prior none branch): nylon paper 0.182 /
+                            #   0.261, paper+compact 0.184 / 0.199 (SE ≈ 0.026; the branch curves alone 0.321);
+                            #   nitinol from scratch, paper 0.353 / 0.141 (SE 0.13 / 0.03; the curves alone 0.225).
+                            #   One-SE rule on nylon: none. Nitinol is fine-tuned: finetune.priors
   calibration_coverage: 0.95  # the members' spread is scaled so that ±2σ covers this share of the inner set (the
                             #   runner's refusal threshold reads the calibrated σ; 0 keeps the raw spread)
   early_stopping: true      # each member keeps its weights from its best logged epoch on the inner validation set
@@ -165,6 +172,11 @@ finetune:                   # adapt a trained controller to another material (ru
                             #   toward the source's weights), frozen (the body kept, the last head_layers refitted);
                             #   l2 (toward zero: the prior can be erased) is the earlier behaviour
   head_layers: 2
+  priors: [source, branch]  # what the fine-tuned network predicts, each with every strategy (the lowest inner error
+                            #   kept, with the strategy): source (as the source does: nylon's network, the power),
+                            #   branch (the correction to the branch-aware baseline fitted on the fraction; a source
+                            #   that predicts the power gets its output re-normalized and its head learns the
+                            #   correction). Residual learning paid on nitinol from scratch (train.prior)
   learning_curve:           # fine-tuned (the chosen strategy) against from scratch at every fraction × seed, each arm
     fractions: [0.1, 0.25, 0.5, 1.0]   # one stacked model (members of all points trained together); [] disables
     seeds: [7, 8, 9]

@@ -336,6 +336,10 @@ class FinetuneSection(_Section):
     strategies: list[Literal["l2sp", "frozen", "l2"]] = Field(default_factory=lambda: ["l2sp", "frozen"],  # type: ignore[arg-type]
                                                                min_length=1)
     head_layers: int = Field(2, ge=1)
+    # what the fine-tuned network predicts, each tried with every strategy: source (as the source model does), none
+    # (the power), branch (the correction to the branch-aware baseline fitted on this material's fraction)
+    priors: list[Literal["source", "none", "branch"]] = Field(default_factory=lambda: ["source"],  # type: ignore[arg-type]
+                                                              min_length=1)
     learning_curve: LearningCurveSection = LearningCurveSection()
 
 

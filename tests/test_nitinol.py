@@ -18,6 +18,7 @@ from pipeline.bench.materials.nitinol import NitinolActuator, TransformationPara
 from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import simulate
 from pipeline.config import parse_params
+from pipeline.model.numpy_ensemble import prior_of
 
 SHARED_FLEXINOL = SHARED / "reference-data" / "flexinol-isobaric"
 DT = 1 / 30
@@ -167,17 +168,26 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
     metrics = json.loads((nitinol_trained / "metrics/nitinol/finetune.json").read_text())
     assert metrics["source_model"] == "controller-nylon"
     meta = json.loads((nitinol_trained / "models/nitinol/metadata.json").read_text())
-    chosen = metrics["strategy"]
-    assert meta["origin"].startswith(f"fine-tuned ({chosen}) from controller-nylon") and meta["strategy"] == chosen
-    assert set(metrics["strategies"]) == {"l2sp", "frozen"}
+    chosen, key = metrics["strategy"], metrics["candidate"]
+    assert meta["origin"].startswith(f"fine-tuned ({key}) from controller-nylon") and meta["strategy"] == chosen
+    # every strategy with every prior (the source's, nylon's power, and the branch correction fitted on nitinol)
+    assert metrics["source_prior"] == "none"
+    assert set(metrics["strategies"]) == {"l2sp", "frozen", "l2sp+branch", "frozen+branch"}
     # the one kept has the lowest inner error of the candidates (the first listed when the fraction has no inner rows)
     inner = {k: v["inner_rmse_mm_first_order"] for k, v in metrics["strategies"].items()}
     if None in inner.values():
-        assert chosen == "l2sp" and metrics["strategy_chosen_by"].startswith("first listed")
+        assert key == "l2sp" and metrics["strategy_chosen_by"].startswith("first listed")
     else:
-        assert inner[chosen] == min(inner.values()) and metrics["strategy_chosen_by"].startswith("lowest inner")
-    assert metrics["strategies"]["frozen"]["weights_moved_from_source"] == 0.0  # its body is the source's
+        assert inner[key] == min(inner.values()) and metrics["strategy_chosen_by"].startswith("lowest inner")
+    assert key == (chosen if metrics["prior"] == "none" else f"{chosen}+{metrics['prior']}")
+    for frozen in ("frozen", "frozen+branch"):  # its body is the source's, whatever the head learns
+        assert metrics["strategies"][frozen]["weights_moved_from_source"] == 0.0
     assert metrics["strategies"]["l2sp"]["weights_moved_from_source"] > 0
+    with np.load(nitinol_trained / "models/nitinol/ensemble.npz") as kept:
+        arrays = {k: kept[k] for k in kept.files}
+    assert prior_of(arrays) == metrics["prior"]
+    if metrics["prior"] == "branch":  # nitinol's own curves, fitted on its fraction: its powers, not nylon's watts
+        assert arrays["prior_heating_p"].max() <= 0.3
     with np.load(nitinol_trained / "models/nylon/ensemble.npz") as nylon, \
             np.load(nitinol_trained / "models/nitinol/ensemble.npz") as nitinol:
         # the head moved by fine-tuning, but still close to the nylon weights (a fresh init would be unrelated)

@@ -156,3 +156,33 @@ def test_a_residual_model_is_served_as_it_was_trained(residual: Path) -> None:
     assert step.power_mean_w != pytest.approx(prior, abs=1e-6)  # the correction is not nothing
     assert "branch-aware baseline's" in format_plan(bundle, [step])  # the dry run says what the power is
 
+
+
+def test_every_curve_point_corrects_the_prior_of_its_own_subset() -> None:
+    from pipeline.dataset import Dataset
+    from pipeline.model import training
+    from pipeline.model.learning_curve import CurvePoint, subset_mask
+    from pipeline.stages.finetune import point_offsets
+
+    rng = np.random.default_rng(2)
+    n = 40
+    p = rng.choice([0.0, 1.0, 2.0, 3.0], n)
+    di = rng.uniform(0, 3, n)
+    df = p * 1.5 + rng.normal(0, 0.1, n)
+    context = pd.DataFrame({"sample_id": [f"s{i}" for i in range(n)], "di_mm": di, "df_mm": df,
+                            "direction": np.where(df > di, "heating", "cooling"), "target_power_w": p,
+                            "fold": np.where(np.arange(n) % 4 == 0, "inner", "fit")})
+    data = Dataset(np.zeros((n, 2, 2)), p, context)
+    val = data.rows(np.arange(n) < 10)
+    points = [CurvePoint(0.5, 1), CurvePoint(1.0, 2)]
+    assert point_offsets("none", data, val, points, 3) is None
+    offsets = point_offsets("branch", data, val, points, 3)
+    assert offsets is not None
+    fit_off, val_off, inner_off = offsets
+    assert fit_off.shape == (int((context.fold == "fit").sum()), 6) and val_off.shape == (10, 6)
+    for k, point in enumerate(points):
+        own = training.prior_curves("branch", data.rows(subset_mask(data, point.fraction, point.seed)).fold("fit"))
+        for m in range(3):  # every member of the point: its subset's prior, on every row
+            np.testing.assert_array_equal(val_off[:, 3 * k + m], training.prior_offsets(own, val))
+            np.testing.assert_array_equal(inner_off[:, 3 * k + m], training.prior_offsets(own, data.fold("inner")))
+    assert not np.array_equal(val_off[:, 0], val_off[:, 3])  # half the data draws other curves than all of it

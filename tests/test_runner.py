@@ -320,6 +320,32 @@ def test_an_evaluation_plan_becomes_interleaved_paired_runs() -> None:
         build_protocol(_plan(), controllers=["ensemble", "oracle"])
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 5, 6])
+def test_a_williams_design_balances_which_controller_follows_which(n: int) -> None:
+    from collections import Counter
+
+    from pipeline.runner.evaluation_plan import williams_orders
+
+    rows = williams_orders(n)
+    assert len(rows) == (2 * n if n % 2 else n) and all(sorted(r) == list(range(n)) for r in rows)
+    follows = Counter((r[i], r[i + 1]) for r in rows for i in range(n - 1))
+    assert len(follows) == n * (n - 1) and len(set(follows.values())) <= 1  # every ordered pair, equally often
+
+
+def test_the_runs_take_the_williams_orders_in_turn() -> None:
+    from collections import Counter
+
+    from pipeline.runner.evaluation_plan import build_protocol
+
+    plan = _plan()
+    plan["targets"] = [dict(plan["targets"][0], name=f"t{k}") for k in range(3)]
+    protocol = build_protocol(plan, repeats=2, rest_s=5.0, seed=3)  # 3 controllers: 6 orders, 3 targets × 2 repeats
+    blocks = [[w["controller"] for w in protocol.windows[k:k + 3]] for k in range(0, len(protocol.windows), 3)]
+    assert len({tuple(b) for b in blocks}) == 6  # every order of the design once
+    follows = Counter((b[i], b[i + 1]) for b in blocks for i in range(2))
+    assert set(follows.values()) == {2} and len(follows) == 6
+
+
 def test_a_short_evaluation_draws_its_targets_from_every_kind_and_refuses_nan_powers(tmp_path: Path) -> None:
     from pipeline.runner.evaluation_plan import load_plan, pick_targets
 

@@ -118,13 +118,14 @@ def evaluate_target(job: TargetJob) -> dict:
                                                     and job.bundle.within_envelope(target.df_mm))}
     started = time.perf_counter()
     desired = None
+    truths: dict[float, list[np.ndarray]] = {}  # power → the bench's true runs from these states (computed once)
     for name, model in models.items():
         step = _plan(job, di, model, resistance)
         desired = step.trajectory if desired is None else desired
         refused = bool(step.refusals)
         power = target.p_from_w if refused else step.power_w  # refused: the runner sends nothing, the power stays
         runs = run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
-                         job.tracker, job.error_model)
+                         job.tracker, job.error_model, truths)
         out.update({f"{name}_power_w": power, f"{name}_requested_w": step.power_mean_w, f"{name}_refused": refused,
                     f"{name}_clamped": step.clamped, f"{name}_refusal": "; ".join(step.refusals),
                     f"{name}_runs_mm": runs, f"{name}_error_mm": target_error(desired[:, 1], runs)})
@@ -142,12 +143,12 @@ def evaluate_target(job: TargetJob) -> dict:
 
     def direct_error(power: float) -> float:
         return target_error(desired[:, 1], run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0],
-                                                     run_seeds, "direct", job.tracker))
+                                                     run_seeds, "direct", job.tracker, truths=truths))
 
     tried = [out[f"{name}_power_w"] for name in models]
     p_oracle, _ = oracle_power(direct_error, (lo, hi), cfg.oracle_tolerance * (hi - lo), candidates=tried)
     runs = run_power(actuator, camera, pre, p_oracle, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
-                     job.tracker, job.error_model)
+                     job.tracker, job.error_model, truths)
     out.update({"oracle_power_w": p_oracle, "oracle_refused": False, "oracle_clamped": False, "oracle_runs_mm": runs,
                 "oracle_error_mm": target_error(desired[:, 1], runs)})
     out.update({f"oracle_{k}": v for k, v in trajectory_metrics(desired[:, 1], runs).items()})
@@ -157,7 +158,7 @@ def evaluate_target(job: TargetJob) -> dict:
         started = time.perf_counter()
         for name in ALL:
             runs = run_power(actuator, camera, pre, out[f"{name}_power_w"], target.duration_s, desired[:, 0],
-                             run_seeds, "camera", job.tracker)
+                             run_seeds, "camera", job.tracker, truths=truths)
             out[f"{name}_camera_error_mm"] = target_error(desired[:, 1], runs)
         out["camera_check_s"] = time.perf_counter() - started
     return out

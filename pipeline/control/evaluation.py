@@ -216,23 +216,41 @@ def precondition(actuator: Material, target: Target, runs: int, hold_s: float, d
     return Preconditioned(states, rest, start, measured, resistance)
 
 
+def true_runs(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float, duration_s: float,
+              seeds: list[np.random.SeedSequence]) -> list[np.ndarray]:
+    """The bench's true displacement (relative to rest, per frame) of every run after applying ``power_w`` to the
+    preconditioned states, run ``r`` with the physical noise of ``seeds[r]``."""
+    dt = 1.0 / camera.fps
+    frame_t = np.arange(int(duration_s * camera.fps) + 1) / camera.fps
+    out = []
+    for r, (state, seed) in enumerate(zip(pre.states, seeds)):
+        run = simulate(actuator, Schedule(np.array([power_w]), np.array([duration_s + dt])), dt,
+                       np.random.default_rng(child_seed(seed, 0)), state=state.copy())
+        out.append(np.interp(frame_t, run.t_s, run.displacement_mm) - pre.rest_mm[r])
+    return out
+
+
 def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float, duration_s: float,
               times: np.ndarray, seeds: list[np.random.SeedSequence], measure: str, tracker: TrackSection,
-              error_model: CameraErrorModel | None = None) -> np.ndarray:
+              error_model: CameraErrorModel | None = None,
+              truths: dict[float, list[np.ndarray]] | None = None) -> np.ndarray:
     """(runs, len(times)) displacement (relative to rest) after applying ``power_w`` to every preconditioned state.
 
     ``measure``: ``direct`` (the bench's truth), ``model`` (the truth through ``error_model``) or ``camera``
     (rendered and tracked). Run ``r`` draws its noise from ``seeds[r]`` alone, so every controller meets the same
-    realisations.
+    realisations. ``truths`` (power → :func:`true_runs`) keeps the simulations of one target's states and seeds: the
+    oracle's search, the measured runs and the camera check apply the same powers to the same states with the same
+    noise, and the bench's answer is the same each time, so it is computed once.
     """
-    dt = 1.0 / camera.fps
+    if truths is None:
+        truths = {}
+    key = float(power_w)
+    if key not in truths:
+        truths[key] = true_runs(actuator, camera, pre, power_w, duration_s, seeds)
     out = np.empty((len(pre.states), len(times)))
     frame_t = np.arange(int(duration_s * camera.fps) + 1) / camera.fps
-    for r, (state, seed) in enumerate(zip(pre.states, seeds)):
-        phys, cam = child_seed(seed, 0), child_seed(seed, 1)
-        run = simulate(actuator, Schedule(np.array([power_w]), np.array([duration_s + dt])), dt,
-                       np.random.default_rng(phys), state=state.copy())
-        truth = np.interp(frame_t, run.t_s, run.displacement_mm) - pre.rest_mm[r]
+    for r, (truth, seed) in enumerate(zip(truths[key], seeds)):
+        cam = child_seed(seed, 1)
         if measure == "camera":
             measured = camera_track(camera, pre.rest_mm[r], truth + pre.rest_mm[r], seed_int(cam), tracker,
                                     actuator.load)

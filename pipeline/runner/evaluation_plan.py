@@ -10,9 +10,12 @@ is, on the supply:
     → p_before for precondition_s → p_from for the target's duration (its documented start state)
     → the controller's power for the target's duration (the move that is scored)
 
-Runs are interleaved: every repeat visits every target, and each target's controllers come in a shuffled order (a
-seeded one, not a balanced design), so that slow drift on the rig (ageing, the room's temperature) falls on every
-controller alike; the comparison is paired by target (each controller's mean run over the same repeats).
+Runs are interleaved: every repeat visits every target, so that slow drift on the rig (ageing, the room's
+temperature) falls on every controller alike, and each target's controllers come in the orders of a Williams design
+(a Latin square in which every controller follows every other equally often; its rows taken in turn, target after
+target and repeat after repeat, the controllers' labels assigned by a seeded draw), so that what one run leaves in
+the muscle (the hysteresis and creep a rest does not quite erase) falls on every controller alike too. The
+comparison is paired by target (each controller's mean run over the same repeats).
 """
 
 from __future__ import annotations
@@ -70,6 +73,19 @@ def load_plan(path: str | Path) -> dict:
     return plan
 
 
+def williams_orders(n: int) -> list[list[int]]:
+    """The rows of a Williams design for ``n`` treatments: every row is an order of ``0 … n−1``, and over the rows
+    every treatment immediately follows every other the same number of times (n rows for an even ``n``, 2n for an
+    odd one: the square and its mirror), so first-order carry-over is balanced."""
+    if n < 1:
+        raise ValueError("a Williams design needs at least one treatment")
+    first = [0]
+    for k in range(1, n):  # 0, 1, n−1, 2, n−2, …
+        first.append((k + 1) // 2 if k % 2 else n - k // 2)
+    rows = [[(v + i) % n for v in first] for i in range(n)]
+    return rows + [row[::-1] for row in rows] if n % 2 else rows
+
+
 def pick_targets(plan: dict, count: int | None, seed: int) -> list[dict]:
     """``count`` of the plan's targets, a seeded draw taking the kinds in turn (validation, off-grid, …), so that a
     short rig session still sees every kind; all of them, in the plan's order, without a count."""
@@ -105,6 +121,8 @@ def build_protocol(plan: dict, targets: int | None = None, controllers: list[str
         raise RunnerError(f"--rest-s {rest_s:g}: every run starts from a rest of at least {MIN_REST_S:g} s (its "
                           "displacement reference)")
     rng = np.random.default_rng(seed)
+    labels = rng.permutation(chosen).tolist()  # which controller is treatment 0, 1, …: a seeded draw
+    orders = williams_orders(len(labels))
     levels: list[float] = []
     holds: list[float] = []
     windows: list[dict] = []
@@ -119,8 +137,8 @@ def build_protocol(plan: dict, targets: int | None = None, controllers: list[str
         return len(holds) - 1
 
     for repeat in range(repeats):
-        for target in picked:
-            for controller in rng.permutation(chosen).tolist():
+        for t, target in enumerate(picked):
+            for controller in (labels[i] for i in orders[(repeat * len(picked) + t) % len(orders)]):
                 power = float(target["powers_w"][controller])
                 if max_power_w is not None:
                     power = min(max(power, 0.0), max_power_w)

@@ -178,10 +178,21 @@ def runner_bundle(controller: ControllerArtifact, params: Params, paths: Materia
     return Bundle(paths.model, manifest, controller.ensemble, controller.tau, env)
 
 
-def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
+@dataclass
+class Setup:
+    """What the bench evaluation runs: the experiment, its targets and programs, and where they came from."""
+
+    exp: Experiment
+    targets: list
+    programs: list
+    controller: ControllerArtifact
+    timings: dict[str, float]
+
+
+def setup(params: Params, paths: MaterialPaths) -> Setup:
+    """The evaluated controller as the runner sees it, the baselines fitted on its data, the camera's error model
+    and the targets' draws (everything before the first run)."""
     cfg = params.evaluate
-    if cfg.source == "recorded":
-        return evaluate_recorded(params, paths)
     timings: dict[str, float] = {}
     started = time.perf_counter()
     controller = ControllerArtifact.load(paths.model)
@@ -206,6 +217,17 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     targets = [t for seed in cfg.seeds for t in make_targets(cfg, seed, val.context, levels, (static.p_, static.d_),
                                                              env["dwells_s"])]
     programs = make_programs(env, cfg.sequences.programs, cfg.sequences.setpoints, cfg.sequences.seed, power_range[0])
+    return Setup(exp, targets, programs, controller, timings)
+
+
+def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
+    cfg = params.evaluate
+    if cfg.source == "recorded":
+        return evaluate_recorded(params, paths)
+    prepared = setup(params, paths)
+    exp, targets, programs, controller = prepared.exp, prepared.targets, prepared.programs, prepared.controller
+    env, meta, baselines, error_model = controller.envelope, controller.metadata, exp.baselines, exp.error_model
+    timings = prepared.timings
     # the specimen the data came from, as old as the recording made it (a bench recording: the dose is known)
     dose = protocols.recording_dose_j(params.acquire) if params.acquire.source == "bench" else 0.0
     results, sequences, spent = run_specimen(exp, params.bench.specimen, dose, targets, programs, "evaluate",

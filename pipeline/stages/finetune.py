@@ -57,6 +57,17 @@ def prepare_transfer(model: Any, strategy: str, head_layers: int) -> None:
         freeze_body(model, head_layers)
 
 
+def warm_for_prior(warm: dict[str, np.ndarray], source_prior: str, prior: str, data: Dataset) -> dict[str, np.ndarray]:
+    """The transferred source arrays as the start of a network predicting for ``prior``: unchanged when the source
+    predicts the same kind of quantity; otherwise its output is re-normalized to what it will learn on ``data``
+    (the mean and std of the power, or of its correction to the prior), as a fresh model's would be, and the head
+    learns the new quantity (with a frozen body: the source's features, a new read-out)."""
+    if prior == source_prior:
+        return warm
+    y = training.network_targets(data, training.prior_offsets(training.prior_curves(prior, data), data))
+    return {**warm, "y_offset": np.asarray(float(y.mean())), "y_scale": np.asarray(float(y.std()) or 1.0)}
+
+
 def curve_mean(curve: dict, arm: str, fraction: float) -> dict | None:
     """An arm's validation errors at ``fraction``, averaged over the curve's seeds (None when it has no such
     point)."""
@@ -208,23 +219,30 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     if src_l2 is not None and len(src_l2) == src_members:
         members.l2 = np.asarray(src_l2, dtype=float)  # every member keeps its own regularization
     sens = training.Sensitivity.from_dataset(few_fit)
+    source_prior = tcfg.prior
+    priors = list(dict.fromkeys(source_prior if p == "source" else p for p in cfg.priors))
     candidates: dict[str, tuple[str, training.Fitted, float]] = {}
-    for strategy in cfg.strategies:
-        model = ensemble_from_arrays(warm, members.l2, tcfg.seed)
+    kinds: dict[str, tuple[str, str]] = {}  # candidate → (strategy, prior)
+    for prior, strategy in ((p, s) for p in priors for s in cfg.strategies):
+        key = strategy if prior == "none" else f"{strategy}+{prior}"
+        kinds[key] = (strategy, prior)
+        pcfg = tcfg.model_copy(update={"prior": prior})
+        model = ensemble_from_arrays(warm_for_prior(warm, source_prior, prior, few_fit), members.l2, tcfg.seed)
         prepare_transfer(model, strategy, cfg.head_layers)
         start_kernels = [np.asarray(w) for w in model.get_layer("hidden_0").get_weights()]
-        with mlflow.start_run(experiment_id=experiment_id, run_name=f"finetune-{strategy}-from-"
+        with mlflow.start_run(experiment_id=experiment_id, run_name=f"finetune-{key.replace('+', '-')}-from-"
                                                                     f"{cfg.source_material}") as run:
             mlflow.set_tags({**common_tags, "role": "ensemble", "variant": "finetune", "strategy": strategy,
+                             "prior": prior,
                              "source_model": f"{source_name}/{src.version}",
                              "source_alias": src.alias + (" (forced: not promoted)" if src.forced else "")})
             mlflow.log_params({"data_fraction": cfg.data_fraction, "epochs": cfg.epochs,
-                               "learning_rate": cfg.learning_rate, "strategy": strategy,
+                               "learning_rate": cfg.learning_rate, "strategy": strategy, "prior": prior,
                                "head_layers": cfg.head_layers, "train_samples": len(few_fit),
                                "inner_samples": len(few_inner), "val_samples": len(val_set), "seed": cfg.seed,
                                "source_model": source_name, "source_version": src.version})
-            fitted = training.fit(model, few_fit, val_set, members.counts, tcfg, cfg.epochs, cfg.learning_rate,
-                                  f"finetune ({strategy}) {material} from {cfg.source_material}", show_progress,
+            fitted = training.fit(model, few_fit, val_set, members.counts, pcfg, cfg.epochs, cfg.learning_rate,
+                                  f"finetune ({key}) {material} from {cfg.source_material}", show_progress,
                                   inner=few_inner)
             inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs),
                                                                  few_inner.context).mean(axis=1) \
@@ -234,12 +252,15 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
             fitted.metrics["weights_moved_from_source"] = float(np.abs(
                 np.asarray(fitted.model.get_layer("hidden_0").get_weights()[0]) - start_kernels[0]).max())
             mlflow.log_metrics(fitted.metrics)
-            candidates[strategy] = (run.info.run_id, fitted, fitted.metrics["inner_rmse_mm_first_order"])
+            candidates[key] = (run.info.run_id, fitted, fitted.metrics["inner_rmse_mm_first_order"])
     scored = {k: v[2] for k, v in candidates.items() if np.isfinite(v[2])}
-    # without inner rows in the fraction nothing can be chosen on: the first strategy listed is kept, and said so
-    chosen = min(scored, key=scored.__getitem__) if scored else cfg.strategies[0]
+    # without inner rows in the fraction nothing can be chosen on: the first candidate listed is kept, and said so
+    best = min(scored, key=scored.__getitem__) if scored else next(iter(candidates))
+    chosen, chosen_prior = kinds[best]
+    tcfg = tcfg.model_copy(update={"prior": chosen_prior})  # the curve and the from-scratch comparisons follow it
+    warm = warm_for_prior(warm, source_prior, chosen_prior, few_fit)
     chosen_by = "lowest inner displacement error" if scored else "first listed (the fraction has no inner rows)"
-    run_id, fitted, _ = candidates[chosen]
+    run_id, fitted, _ = candidates[best]
     with mlflow.start_run(run_id=run_id):
         mlflow.set_tag("chosen_on_inner", "true")
         tau_model = TauModel().fit(few.context, params.denoise.max_delay_s)
@@ -249,8 +270,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                                         {"widths": [int(k.shape[2]) for k in kernels(warm)[:-1]],
                                          "features": len(features), "epochs": cfg.epochs, "seed": cfg.seed,
                                          "data_hash": data_hash, "data_fraction": cfg.data_fraction,
-                                         "strategy": chosen,
-                                         "origin": f"fine-tuned ({chosen}) from {source_name} v{src.version} "
+                                         "strategy": chosen, "prior": chosen_prior,
+                                         "origin": f"fine-tuned ({best}) from {source_name} v{src.version} "
                                                    f"@{src.alias}" + (" (forced: not promoted)" if src.forced else ""),
                                          "data_ids": few.sample_ids})
     results["finetune"] = {**fitted.metrics, "seconds": fitted.seconds, "samples": len(few)}
@@ -296,7 +317,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
            "finetune_val_rmse_w": round(results["finetune"]["val_rmse_w"], 6),
            "scratch_same_data_val_rmse_w": round(results["scratch_same_data"]["val_rmse_w"], 6),
            "scratch_all_data_val_rmse_w": round(results["scratch_all_data"]["val_rmse_w"], 6),
-           "weights_moved_from_source": round(moved, 6), "strategy": chosen, "strategy_chosen_by": chosen_by,
+           "weights_moved_from_source": round(moved, 6), "candidate": best, "strategy": chosen,
+           "prior": chosen_prior, "source_prior": source_prior, "strategy_chosen_by": chosen_by,
            "strategies": strategies,
            "variants": {k: {m: round(float(v), 6) if isinstance(v, (int, float)) else v for m, v in r.items()}
                         for k, r in results.items()},

@@ -53,13 +53,14 @@ def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> d
                                         experiment_id, parent.info.run_id,
                                         {"widths": cfg.widths, "features": int(fitted.arrays["x_mean"].size),
                                          "epochs": cfg.epochs, "seed": cfg.seed, "data_hash": data_hash,
-                                         "origin": "trained from scratch", "data_ids": train_set.sample_ids})
+                                         "prior": cfg.prior, "origin": "trained from scratch",
+                                         "data_ids": train_set.sample_ids})
         mlflow.log_metric("train_seconds", fitted.seconds)
 
     out = {"material": material, **{k: round(v, 6) for k, v in fitted.metrics.items()},
            "train_seconds": round(fitted.seconds, 2), "members": cfg.members, "epochs": cfg.epochs,
            "train_samples": len(fit_set), "inner_samples": len(inner_set), "val_samples": len(val_set),
-           "registered_model": registered,
+           "prior": cfg.prior, "registered_model": registered,
            "registered_version": version, "alias": cfg.registry.alias}
     write_json(paths.metrics("train"), out)
     return out
