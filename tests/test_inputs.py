@@ -300,7 +300,7 @@ def test_a_state_aware_model_records_its_inputs_and_serves_both_forms(state_awar
 
 
 def test_the_spread_is_calibrated_on_the_inner_set() -> None:
-    from pipeline.model.training import calibrate_std, ensemble_metrics
+    from pipeline.model.training import calibrate_std, calibration_rows, ensemble_metrics
 
     rng = np.random.default_rng(0)
     targets = np.zeros(2000)
@@ -314,6 +314,9 @@ def test_the_spread_is_calibrated_on_the_inner_set() -> None:
               "bias_0": np.array([[0.0], [2.0]]), "y_scale": np.array(1.0), "y_offset": np.array(0.0),
               "std_scale": np.array(2.5)}
     assert NumpyEnsemble(arrays).predict(np.zeros((1, 1)))[1][0] == pytest.approx(2.5)  # spread 1 × 2.5
+    # three inner moves have no 95 % point: the largest of three errors would shrink the spread, so it stays raw
+    assert calibration_rows(0.95) == 20 and calibration_rows(0.9) == 10
+    assert calibrate_std(members[:19], targets[:19], 0.95) == 1.0 != calibrate_std(members[:20], targets[:20], 0.95)
 
 
 def test_training_reports_coverage_and_a_reliability_diagram(tiny_trained: Path) -> None:

@@ -7,6 +7,7 @@ stage's input checks should answer at once.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -95,12 +96,21 @@ class Sensitivity:
         return float(np.sqrt(np.mean((self.at(target_w) * (np.asarray(predicted_w) - target_w)) ** 2)))
 
 
+def calibration_rows(coverage: float) -> int:
+    """The fewest inner moves whose ``coverage`` quantile is observed rather than guessed: 1/(1 − coverage), 20 for
+    95 % (with three moves, the "95 % point" is the largest of three errors, and it can shrink the spread)."""
+    return math.ceil(round(1.0 / (1.0 - coverage), 9))
+
+
 def calibrate_std(members: np.ndarray, targets: np.ndarray, coverage: float) -> float:
     """The factor on the members' spread that makes mean ± 2·factor·σ cover ``coverage`` of ``targets`` (the inner
-    set's): a bootstrap ensemble's spread measures the model's variance but not its bias, so it is too narrow."""
+    set's): a bootstrap ensemble's spread measures the model's variance but not its bias, so it is too narrow. With
+    fewer than :func:`calibration_rows` targets nothing can be calibrated: 1 (the raw spread)."""
+    if len(targets) < calibration_rows(coverage):
+        return 1.0
     spread = members.std(axis=1)
     z = np.abs(members.mean(axis=1) - targets) / np.maximum(spread, 1e-12)
-    return float(np.quantile(z, coverage) / 2.0) if len(z) else 1.0
+    return float(np.quantile(z, coverage) / 2.0)
 
 
 def ensemble_metrics(members: np.ndarray, targets: np.ndarray, std_scale: float = 1.0) -> dict:
@@ -261,6 +271,8 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     if members_inner is not None and inner is not None and cfg.calibration_coverage > 0:
         arrays["std_scale"] = np.asarray(calibrate_std(members_inner, inner.targets, cfg.calibration_coverage))
     metrics = ensemble_metrics(members_val, val.targets, float(arrays.get("std_scale", 1.0)))
+    metrics["std_calibrated"] = float(inner is not None and cfg.calibration_coverage > 0
+                                      and len(inner) >= calibration_rows(cfg.calibration_coverage))
     metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets)
     if members_inner is not None and inner is not None:
         metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner.targets) ** 2)))

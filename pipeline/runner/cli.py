@@ -113,7 +113,8 @@ def _plan_arguments(p: argparse.ArgumentParser) -> None:
                                                              "(default the evaluation's, five)")
     p.add_argument("--rest-s", type=float, default=None,
                    help="evaluation: cooling at 0 W before every run (default five times the longest move)")
-    p.add_argument("--plan-seed", type=int, default=0, help="evaluation: the controllers' shuffled order")
+    p.add_argument("--plan-seed", type=int, default=0,
+                   help="evaluation: which controller gets which order of the Williams design (a seeded draw)")
 
 
 def build_plan_parser() -> argparse.ArgumentParser:

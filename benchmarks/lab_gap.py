@@ -1,0 +1,92 @@
+"""Diagnosis, not speed: why recorded runs on the virtual rig score worse than the bench evaluation of the same
+targets. The same plan is recorded on the virtual rig (``runner.py record --protocol evaluation --driver sim
+--virtual-camera``) in variants that remove one suspect at a time, and each is scored as ``evaluate.source:
+recorded`` scores it (tracked, synchronized, resampled, windowed, complete repeats only):
+
+- ``rest 30 s, auto sync``: the lab-loop test's settings;
+- ``rest 30 s, true offset``: the camera's offset on the log's clock set to the virtual rig's true one (no sync
+  error: nylon's auto sync is good to ±0.5 s only);
+- ``default rest, true offset``: the runner's default rest (five times the longest move) before every run.
+
+Per variant and controller: the RMSE over targets of the per-target error (mm), beside the bench evaluation's on the
+same targets (``data/processed/<m>/evaluate/targets.parquet``), and their ratio.
+
+Needs an evaluated workspace with a bundle holding ``evaluation_plan.json`` (``models/deployed/<m>``; for a material
+whose gate failed and was not deployed, ``--bundle`` a forced one).
+Run: ``.venv/bin/python benchmarks/lab_gap.py --root /tmp/pipe20 --material nitinol [--targets 4] [--repeats 2]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from _common import machine, save
+
+from pipeline.bench.protocols import recording_dose_j
+from pipeline.config import load_params
+from pipeline.control.recorded import recorded_results, session_runs
+from pipeline.control.statistics import rms
+from pipeline.runner.cli import main as runner_main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--root", type=Path, default=REPO)
+    ap.add_argument("--material", default="nitinol")
+    ap.add_argument("--bundle", type=Path, default=None)
+    ap.add_argument("--targets", type=int, default=4)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--controllers", default="ensemble,static,branch")
+    args = ap.parse_args()
+    params = load_params(args.root / "params.yaml", material=args.material)
+    bundle = args.bundle or args.root / "models" / "deployed" / args.material
+    controllers = args.controllers.split(",")
+    bench = pd.read_parquet(args.root / f"data/processed/{args.material}/evaluate/targets.parquet").set_index("target")
+    dose = recording_dose_j(params.acquire)
+    variants = [("rest 30 s, auto sync", 30.0, False), ("rest 30 s, true offset", 30.0, True),
+                ("default rest, true offset", None, True)]
+    rows = []
+    for name, rest, true_offset in variants:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp)
+            argv = ["record", "--protocol", "evaluation", "--bundle", str(bundle), "--targets", str(args.targets),
+                    "--controllers", args.controllers, "--repeats", str(args.repeats), "--load-g", "50",
+                    "--driver", "sim", "--virtual-camera", "--out", str(out), "--seed", "4",
+                    "--sim-dose-j", str(dose), "--max-hold-s", "1e6"]
+            if rest is not None:
+                argv += ["--rest-s", str(rest)]
+            assert runner_main(argv) == 0
+            folder = next(p for p in (out / args.material).iterdir() if p.is_dir())
+            meta = json.loads((folder / "session.json").read_text())
+            truth = meta["virtual_rig"]["true_video_start_in_log_s"]
+            if true_offset:
+                meta["video_start_in_log_s"] = truth
+                (folder / "session.json").write_text(json.dumps(meta, indent=2))
+            moves, protocol = session_runs(folder, params)
+            results = recorded_results(moves, protocol["targets"], controllers)
+        names = [r["target"] for r in results]
+        row = {"variant": name, "rest_s": protocol.get("rest_s"), "targets": len(results),
+               "sync_error_s": round(float(protocol["offset_s"]) - float(truth), 4), "controllers": {}}
+        for c in controllers:
+            recorded = float(rms(np.array([r[f"{c}_error_mm"] for r in results])))
+            on_bench = float(rms(bench.loc[names, f"{c}_error_mm"].to_numpy()))
+            row["controllers"][c] = {"recorded_mm": round(recorded, 4), "bench_mm": round(on_bench, 4),
+                                     "ratio": round(recorded / on_bench, 3)}
+        rows.append(row)
+        print(row, flush=True)
+    result = {"benchmark": "lab_gap", "command": f"python benchmarks/lab_gap.py --root {args.root} --material "
+              f"{args.material} --targets {args.targets} --repeats {args.repeats} --controllers {args.controllers}",
+              "machine": machine(), "material": args.material, "rows": rows}
+    print(f"saved {save(f'lab_gap-{args.material}', result)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
