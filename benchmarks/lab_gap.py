@@ -8,6 +8,10 @@ recorded`` scores it (tracked, synchronized, resampled, windowed, complete repea
   error: nylon's auto sync is good to ±0.5 s only);
 - ``default rest, true offset``: the runner's default rest (five times the longest move) before every run.
 
+Each row also gives the RMS over targets of where the mean run starts against where the desired trajectory starts
+(the bench's measured start), on the rig and on the bench: a run that begins elsewhere carries that offset along
+the move.
+
 Per variant and controller: the RMSE over targets of the per-target error (mm), beside the bench evaluation's on the
 same targets (``data/processed/<m>/evaluate/targets.parquet``), and their ratio.
 
@@ -44,16 +48,18 @@ def main() -> int:
     ap.add_argument("--targets", type=int, default=4)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--controllers", default="ensemble,static,branch")
+    ap.add_argument("--variants", type=int, nargs="+", default=None, help="which variants, by index (default all)")
     args = ap.parse_args()
     params = load_params(args.root / "params.yaml", material=args.material)
     bundle = args.bundle or args.root / "models" / "deployed" / args.material
     controllers = args.controllers.split(",")
     bench = pd.read_parquet(args.root / f"data/processed/{args.material}/evaluate/targets.parquet").set_index("target")
+    bench_runs = pd.read_parquet(args.root / f"data/processed/{args.material}/evaluate/runs.parquet")
     dose = recording_dose_j(params.acquire)
     variants = [("rest 30 s, auto sync", 30.0, False), ("rest 30 s, true offset", 30.0, True),
                 ("default rest, true offset", None, True)]
     rows = []
-    for name, rest, true_offset in variants:
+    for name, rest, true_offset in [v for i, v in enumerate(variants) if args.variants is None or i in args.variants]:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp)
             argv = ["record", "--protocol", "evaluation", "--bundle", str(bundle), "--targets", str(args.targets),
@@ -77,8 +83,16 @@ def main() -> int:
         for c in controllers:
             recorded = float(rms(np.array([r[f"{c}_error_mm"] for r in results])))
             on_bench = float(rms(bench.loc[names, f"{c}_error_mm"].to_numpy()))
+            # where the mean run starts against where the desired trajectory starts (the bench's measured start):
+            # a run that begins elsewhere carries that offset along the whole move
+            start = float(rms(np.array([r[f"{c}_runs_mm"].mean(axis=0)[0] - r["desired_mm"][0] for r in results])))
+            first = bench_runs[(bench_runs.controller == c) & bench_runs.target.isin(names)]
+            first = first[first.t_s == first.groupby("target").t_s.transform("min")]
+            bench_start = float(rms((first.groupby("target").displacement_mm.mean()
+                                     - first.groupby("target").desired_mm.first()).to_numpy()))
             row["controllers"][c] = {"recorded_mm": round(recorded, 4), "bench_mm": round(on_bench, 4),
-                                     "ratio": round(recorded / on_bench, 3)}
+                                     "ratio": round(recorded / on_bench, 3), "start_offset_mm": round(start, 4),
+                                     "bench_start_offset_mm": round(bench_start, 4)}
         rows.append(row)
         print(row, flush=True)
     result = {"benchmark": "lab_gap", "command": f"python benchmarks/lab_gap.py --root {args.root} --material "

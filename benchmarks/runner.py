@@ -35,14 +35,14 @@ GOAL_MOVE_MS = 1.0  # issue 15: the runner's inference plus its resistance re-as
 GOAL_INFERENCE_MS_16 = 0.2  # issue 16: one move's inference
 
 
-def float64_forward(ensemble, x: np.ndarray) -> np.ndarray:
+def float64_forward(ensemble, x: np.ndarray, moves: dict) -> np.ndarray:
     """The same weights through the float64 forward pass the runner used before (one einsum per member stack): the
-    same-process baseline of the float32 side-by-side first layer."""
+    same-process baseline of the float32 side-by-side first layer (with the residual prior, when it has one)."""
     h = (np.asarray(x, float).reshape(len(x), -1) - ensemble.x_mean) / ensemble.x_std
     h = np.einsum("bi,mio->mbo", h, ensemble.kernels[0]) + ensemble.biases[0]
     for kernel, bias in zip(ensemble.kernels[1:], ensemble.biases[1:]):
         h = np.matmul(np.maximum(h, 0.0), kernel) + bias
-    members = h[..., 0].T * ensemble.y_scale + ensemble.y_offset
+    members = h[..., 0].T * ensemble.y_scale + ensemble.y_offset + ensemble.prior_power(moves, len(x))[:, None]
     return members.mean(axis=1), members.std(axis=1)
 
 LOAD_SNIPPET = """
@@ -95,9 +95,10 @@ def main() -> None:
     steps = runner.make_plan(bundle, [runner.Setpoint(lo + 0.7 * (hi - lo), 30.0)], force=True)
     controller = runner.EnsemblePower(bundle.ensemble, bundle.envelope)
     x = controller.features(steps[0].request)  # the inputs the controller was trained on
-    numpy_ms = median_ms(lambda: bundle.ensemble.predict(x), args.repeats)
-    float64_ms = median_ms(lambda: float64_forward(bundle.ensemble, x), args.repeats)
-    parity_w = float(np.max(np.abs(float64_forward(bundle.ensemble, x)[0] - bundle.ensemble.predict(x)[0])))
+    move = controller.move(steps[0].request)  # what a residual controller's prior reads
+    numpy_ms = median_ms(lambda: bundle.ensemble.predict(x, move), args.repeats)
+    float64_ms = median_ms(lambda: float64_forward(bundle.ensemble, x, move), args.repeats)
+    parity_w = float(np.max(np.abs(float64_forward(bundle.ensemble, x, move)[0] - bundle.ensemble.predict(x, move)[0])))
     # what the executor adds before each move of a resistance-aware controller: the inputs and the inference again
     measured = runner.Resistance(10.3, 10.1, 10.0)
     request = dataclasses.replace(steps[0].request, resistance=measured)
@@ -116,14 +117,15 @@ def main() -> None:
         model = keras.saving.load_model(model_file, compile=False)
         flat = np.asarray(x, dtype="float32")
         got = np.asarray(model(flat, training=False))[0]
-        np.testing.assert_allclose(got, bundle.ensemble.predict_members(x)[0], atol=1e-4)
+        prior = bundle.ensemble.prior_power(move, 1)[0]  # Keras holds the network; the prior travels beside it
+        np.testing.assert_allclose(got + prior, bundle.ensemble.predict_members(x, move)[0], atol=1e-4)
         keras_ms = median_ms(lambda: model(flat, training=False), max(args.repeats // 4, 100))
 
     result = {
         "benchmark": "runner", "machine": machine(), "bundle": str(bundle_dir),
         "registered": f"{bundle.manifest['registered_model']} v{bundle.manifest['registered_version']}",
         "members": bundle.ensemble.members, "repeats": args.repeats, "one_core": True,
-        "inputs": bundle.envelope.get("inputs", ["paper"]),
+        "inputs": bundle.envelope.get("inputs", ["paper"]), "prior": bundle.ensemble.prior,
         "inference_ms_median": round(numpy_ms, 4), "float64_forward_ms_median": round(float64_ms, 4),
         "speedup_vs_float64": round(float64_ms / numpy_ms, 2), "float32_vs_float64_max_w": parity_w,
         "goal_inference_ms_issue16": GOAL_INFERENCE_MS_16, "plan_one_move_ms_median": round(plan_ms, 4),
