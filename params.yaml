@@ -174,9 +174,9 @@ finetune:                   # adapt a trained controller to another material (ru
   head_layers: 2
   priors: [source, branch]  # what the fine-tuned network predicts, each with every strategy (the lowest inner error
                             #   kept, with the strategy): source (as the source does: nylon's network, the power),
-                            #   branch (the correction to the branch-aware baseline fitted on the fraction; a source
-                            #   that predicts the power gets its output re-normalized and its head learns the
-                            #   correction). Residual learning paid on nitinol from scratch (train.prior)
+                            #   branch (the correction to the branch-aware baseline fitted on the fraction's fit
+                            #   rows; a source that predicts the power gets its output re-normalized and its head
+                            #   learns the correction). Residual learning paid on nitinol from scratch (train.prior)
   learning_curve:           # fine-tuned (the chosen strategy) against from scratch at every fraction × seed, each arm
     fractions: [0.1, 0.25, 0.5, 1.0]   # one stacked model (members of all points trained together); [] disables
     seeds: [7, 8, 9]

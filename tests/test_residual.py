@@ -135,6 +135,8 @@ def test_a_residual_model_is_served_as_it_was_trained(residual: Path) -> None:
         np.testing.assert_allclose(controller.arrays[key], value)
     mean, std = controller.ensemble.predict(val.matrix(["paper"]), val.context)
     metrics = json.loads((residual / "metrics/nylon/train.json").read_text())
+    inner_rows = len(train_set.fold("inner"))  # the σ is calibrated only where the inner set has a 95 % point
+    assert metrics["std_calibrated"] == float(inner_rows >= 20) and (metrics["std_scale"] == 1.0) == (inner_rows < 20)
     assert metrics["val_rmse_w"] == pytest.approx(float(np.sqrt(np.mean((mean - val.targets) ** 2))), rel=1e-5)
     # the registered model serves the dataset's rows as they are, and the runner plans the same powers
     model = mlflow.pyfunc.load_model(f"models:/residual-nylon/{controller.metadata['registered_version']}")
@@ -186,3 +188,30 @@ def test_every_curve_point_corrects_the_prior_of_its_own_subset() -> None:
             np.testing.assert_array_equal(val_off[:, 3 * k + m], training.prior_offsets(own, val))
             np.testing.assert_array_equal(inner_off[:, 3 * k + m], training.prior_offsets(own, data.fold("inner")))
     assert not np.array_equal(val_off[:, 0], val_off[:, 3])  # half the data draws other curves than all of it
+
+
+def test_a_power_network_warm_start_is_renormalized_to_learn_the_correction() -> None:
+    from pipeline.dataset import Dataset
+    from pipeline.model import training
+    from pipeline.stages.finetune import warm_for_prior
+
+    ctx = _context().assign(di_mm=[0.0, 0.0, 0.0, 4.0, 4.0, 4.0, 4.0], sample_id=[f"s{i}" for i in range(7)])
+    data = Dataset(np.zeros((7, 2, 2)), ctx.target_power_w.to_numpy(float), ctx)
+    warm = _arrays() | {"y_offset": np.array(1.0), "y_scale": np.array(2.0)}
+    assert warm_for_prior(warm, "none", "none", data) is warm  # the same quantity: the transferred scaling stands
+    residual = warm_for_prior(warm, "none", "branch", data)
+    y = training.network_targets(data, training.prior_offsets(training.prior_curves("branch", data), data))
+    assert float(residual["y_offset"]) == pytest.approx(float(y.mean()))
+    assert float(residual["y_scale"]) == pytest.approx(float(y.std()))
+    np.testing.assert_array_equal(residual["kernel_0"], warm["kernel_0"])  # the weights are the source's
+
+
+def test_a_subset_of_one_direction_gets_that_curve_for_both() -> None:
+    from pipeline.dataset import Dataset
+    from pipeline.model import training
+
+    ctx = _context().iloc[:3].reset_index(drop=True)  # heating moves only
+    data = Dataset(np.zeros((3, 2, 2)), ctx.target_power_w.to_numpy(float), ctx)
+    curves = training.prior_curves("branch", data)
+    np.testing.assert_array_equal(curves["prior_cooling_d"], curves["prior_heating_d"])
+    np.testing.assert_array_equal(curves["prior_heating_d"], [0.0, 1.0, 3.0])

@@ -118,7 +118,7 @@ def evaluate_target(job: TargetJob) -> dict:
                                                     and job.bundle.within_envelope(target.df_mm))}
     started = time.perf_counter()
     desired = None
-    truths: dict[float, list[np.ndarray]] = {}  # power → the bench's true runs from these states (computed once)
+    truths: dict[tuple[float, float], list[np.ndarray]] = {}  # the bench's true runs from these states, per power
     for name, model in models.items():
         step = _plan(job, di, model, resistance)
         desired = step.trajectory if desired is None else desired

@@ -233,18 +233,19 @@ def true_runs(actuator: Material, camera: CameraParams, pre: Preconditioned, pow
 def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float, duration_s: float,
               times: np.ndarray, seeds: list[np.random.SeedSequence], measure: str, tracker: TrackSection,
               error_model: CameraErrorModel | None = None,
-              truths: dict[float, list[np.ndarray]] | None = None) -> np.ndarray:
+              truths: dict[tuple[float, float], list[np.ndarray]] | None = None) -> np.ndarray:
     """(runs, len(times)) displacement (relative to rest) after applying ``power_w`` to every preconditioned state.
 
     ``measure``: ``direct`` (the bench's truth), ``model`` (the truth through ``error_model``) or ``camera``
     (rendered and tracked). Run ``r`` draws its noise from ``seeds[r]`` alone, so every controller meets the same
-    realisations. ``truths`` (power → :func:`true_runs`) keeps the simulations of one target's states and seeds: the
-    oracle's search, the measured runs and the camera check apply the same powers to the same states with the same
-    noise, and the bench's answer is the same each time, so it is computed once.
+    realisations. ``truths`` ((power, duration) → :func:`true_runs`) keeps the simulations of one ``pre`` and one set
+    of ``seeds`` (one target's; never share it between targets): the oracle's search, the measured runs and the
+    camera check apply the same powers to the same states with the same noise, and the bench's answer is the same
+    each time, so it is computed once.
     """
     if truths is None:
         truths = {}
-    key = float(power_w)
+    key = (float(power_w), float(duration_s))
     if key not in truths:
         truths[key] = true_runs(actuator, camera, pre, power_w, duration_s, seeds)
     out = np.empty((len(pre.states), len(times)))

@@ -160,12 +160,21 @@ def draw_members(cfg: TrainSection, n_samples: int, seed: int) -> Members:
 def prior_curves(prior: str, data: Dataset) -> dict[str, np.ndarray]:
     """The arrays of the prior ``train.prior`` names, fitted on ``data`` (the rows the network learns from): the
     branch-aware baseline's curves, or nothing for ``none``. Residual learning: the network then predicts the
-    correction to the prior's power, and the bundle carries the prior (numpy alone evaluates it)."""
-    from pipeline.model.numpy_ensemble import branch_curves
+    correction to the prior's power, and the bundle carries the prior (numpy alone evaluates it). A small subset
+    whose fit rows hold moves of one direction only (a learning-curve point, a fine-tuning fraction) gets that
+    direction's curve for both: a prior the network corrects, not a reason to stop."""
+    from pipeline.model.numpy_ensemble import DIRECTIONS, branch_curves
 
     if prior == "none":
         return {}
-    return branch_curves(data.context.direction, data.targets, data.context.df_mm)
+    direction = data.context.direction.to_numpy(dtype=object)
+    power, df = data.targets, data.context.df_mm.to_numpy(float)
+    present = [d for d in DIRECTIONS if (direction == d).any()]
+    if len(present) == 1:  # the same rows make both curves
+        other = next(d for d in DIRECTIONS if d != present[0])
+        direction = np.concatenate([direction, np.full(len(direction), other, dtype=object)])
+        power, df = np.tile(power, 2), np.tile(df, 2)
+    return branch_curves(direction, power, df)
 
 
 def prior_offsets(curves: dict[str, np.ndarray], data: Dataset) -> np.ndarray:

@@ -76,7 +76,8 @@ def load_plan(path: str | Path) -> dict:
 def williams_orders(n: int) -> list[list[int]]:
     """The rows of a Williams design for ``n`` treatments: every row is an order of ``0 … n−1``, and over the rows
     every treatment immediately follows every other the same number of times (n rows for an even ``n``, 2n for an
-    odd one: the square and its mirror), so first-order carry-over is balanced."""
+    odd one: the square and its mirror), so first-order carry-over is balanced; exactly so over a session whose
+    targets × repeats is a multiple of the rows' number, nearly so otherwise."""
     if n < 1:
         raise ValueError("a Williams design needs at least one treatment")
     first = [0]

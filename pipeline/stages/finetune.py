@@ -101,11 +101,13 @@ def point_offsets(prior: str, train_set: Dataset, val_set: Dataset, points: list
 
 def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val_set: Dataset,
                    warm: dict[str, np.ndarray], source_l2: np.ndarray, strategy: str,
-                   show_progress: bool, tcfg: TrainSection) -> dict | None:
+                   show_progress: bool, tcfg: TrainSection, source_prior: str = "none") -> dict | None:
     """Fine-tuned (``strategy``, from the transferred source ``warm``) against from-scratch at every fraction and
     seed of ``finetune.learning_curve``, each arm in one stacked model (:mod:`pipeline.model.learning_curve`);
     validation RMSE per point with CIs, the paired gap per fraction, and ``plots/<m>/learning_curve/``. ``tcfg`` is
-    the train section as the source model was trained (its inputs and prior)."""
+    the train section the curve trains with: the source's inputs and the chosen prior (``source_prior`` is the
+    source's own: where they differ, the stack's output is re-normalized on the curve's fit rows, as the
+    from-scratch arm's is)."""
     import time
 
     from pipeline.model import learning_curve as lc
@@ -133,7 +135,11 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     arms: dict[str, tuple[lc.Stack, training.Fitted]] = {}
     started = time.perf_counter()
     fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights)
-    model = ensemble_from_arrays(lc.tile_members(warm, m, size), np.tile(source_l2[:m], size), tcfg.seed)
+    start = lc.tile_members(warm, m, size)
+    if tcfg.prior != source_prior:  # the head learns another quantity: its scale from the rows the stack sees
+        y = training.network_targets(fit_all, offsets[0] if offsets is not None else np.zeros(len(fit_all)))
+        start = {**start, "y_offset": np.asarray(float(y.mean())), "y_scale": np.asarray(float(y.std()) or 1.0)}
+    model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
     prepare_transfer(model, strategy, cfg.head_layers)
     arms["finetune"] = (fine_stack, training.fit(model, fit_all, val_set, fine_stack.counts, stacked, cfg.epochs,
                                                  cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles",
@@ -159,7 +165,7 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
         frame = training_plots.curve_frame(rows)
         frame.to_csv(folder / "learning_curve.csv", index=False, float_format="%.6g")
         save(training_plots.learning_curve(frame), folder / "learning_curve.png")
-    return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy,
+    return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy, "prior": tcfg.prior,
             "fine_tune_epochs": cfg.epochs, "scratch_epochs": tcfg.epochs, "seconds": round(seconds, 1),
             "bench": "validation only: the curve's ensembles are not run on the bench"}
 
@@ -258,7 +264,6 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     best = min(scored, key=scored.__getitem__) if scored else next(iter(candidates))
     chosen, chosen_prior = kinds[best]
     tcfg = tcfg.model_copy(update={"prior": chosen_prior})  # the curve and the from-scratch comparisons follow it
-    warm = warm_for_prior(warm, source_prior, chosen_prior, few_fit)
     chosen_by = "lowest inner displacement error" if scored else "first listed (the fraction has no inner rows)"
     run_id, fitted, _ = candidates[best]
     with mlflow.start_run(run_id=run_id):
@@ -283,7 +288,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     moved = fitted.metrics["weights_moved_from_source"]
 
     # 2. the learning curve: every (fraction, seed) fine-tuned and from scratch, each arm one stacked model
-    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress, tcfg)
+    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress, tcfg,
+                           source_prior)
 
     # 3. from scratch, the train section's full schedule, on the same fraction and on all the data: the curve's
     # points there when it has them (the mean over its seeds), else one full ensemble each
