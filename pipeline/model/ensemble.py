@@ -26,6 +26,8 @@ os.environ.setdefault("KERAS_BACKEND", "tensorflow")
 import keras
 from keras import ops
 
+from pipeline.model.numpy_ensemble import per_member
+
 PAPER_WIDTHS = (100, 50, 50, 20, 20, 20)
 
 
@@ -202,11 +204,6 @@ class History:
     best_epoch: np.ndarray | None = None
 
 
-def _columns(targets: np.ndarray) -> np.ndarray:
-    """Targets as (rows, 1) for all members, or (rows, members) as given."""
-    return targets[:, None] if targets.ndim == 1 else targets
-
-
 class _Monitor(keras.callbacks.Callback):
     """Logs every member's losses and, with an inner set, keeps each member's weights from its best inner epoch."""
 
@@ -226,8 +223,8 @@ class _Monitor(keras.callbacks.Callback):
     def on_epoch_end(self, epoch: int, logs: dict | None = None) -> None:
         train = np.asarray(self.model(self.x, training=False))
         val = np.asarray(self.model(self.x_val, training=False))
-        train_mse = (self.counts * (train - _columns(self.y)) ** 2).sum(axis=0) / self.counts.sum(axis=0)
-        val_rmse = np.sqrt(((val - _columns(self.y_val)) ** 2).mean(axis=0))
+        train_mse = (self.counts * (train - per_member(self.y)) ** 2).sum(axis=0) / self.counts.sum(axis=0)
+        val_rmse = np.sqrt(((val - per_member(self.y_val)) ** 2).mean(axis=0))
         done = (epoch + 1) * self.log_every
         self.history.epochs.append(done)
         self.history.train_mse.append(train_mse)
@@ -236,7 +233,7 @@ class _Monitor(keras.callbacks.Callback):
             inner = np.asarray(self.model(self.inner[0], training=False))
             weights = self.inner[2]
             total = weights.sum(axis=0) * np.ones(inner.shape[1])
-            sse = (weights * (inner - _columns(self.inner[1])) ** 2).sum(axis=0)
+            sse = (weights * (inner - per_member(self.inner[1])) ** 2).sum(axis=0)
             # no inner rows: a decreasing score, so the member keeps its last epoch
             inner_rmse = np.where(total > 0, np.sqrt(sse / np.where(total > 0, total, 1.0)), -float(epoch))
             self.history.inner_rmse.append(inner_rmse)
@@ -292,7 +289,7 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     model.compile(optimizer=keras.optimizers.Adam(schedule), loss=bootstrap_mse, jit_compile=jit_compile,
                   steps_per_execution=min(log_every * steps_per_epoch, 1000))
     scale = float(np.asarray(model.get_layer("to_watts").scale))
-    packed = np.column_stack([_columns(y), counts / scale**2]).astype("float32")
+    packed = np.column_stack([per_member(y), counts / scale**2]).astype("float32")
     x32 = x.astype("float32")
     if batch == n:  # full batch: the same tensors every step
         data = tf.data.Dataset.from_tensors((x32, packed)).repeat()

@@ -78,6 +78,11 @@ def branch_power(curves: dict[str, np.ndarray], di_mm: ArrayLike, df_mm: ArrayLi
     return np.where(df > di, heating, cooling)
 
 
+def per_member(values: np.ndarray) -> np.ndarray:
+    """Per-row values as (rows, 1), shared by every member, or (rows, members) as given (each member its own)."""
+    return values[:, None] if values.ndim == 1 else values
+
+
 def prior_of(arrays: dict[str, np.ndarray]) -> str:
     """Which prior an ensemble's arrays carry (``none`` for an ensemble that predicts the power itself)."""
     return "branch" if "prior_heating_p" in arrays else "none"

@@ -186,6 +186,11 @@ def prior_offsets(curves: dict[str, np.ndarray], data: Dataset) -> np.ndarray:
     return branch_power(curves, data.context.di_mm.to_numpy(float), data.context.df_mm.to_numpy(float))
 
 
+def output_scaling(targets: np.ndarray) -> tuple[float, float]:
+    """(offset, scale) of a network's output layer for what it learns: the targets' mean and std (1 if constant)."""
+    return float(targets.mean()), float(targets.std()) or 1.0
+
+
 def network_targets(data: Dataset, offsets: np.ndarray) -> np.ndarray:
     """What the network learns for ``data``: the power less the prior's (offsets (rows,) or (rows, members))."""
     return data.targets - offsets if offsets.ndim == 1 else data.targets[:, None] - offsets
@@ -202,13 +207,8 @@ def fresh_model(cfg: TrainSection, train: Dataset, l2: np.ndarray, seed: int,
     x_var[x_var < 1e-12] = 1.0  # constant features (t = 0) pass through unscaled
     if offsets is None:
         offsets = prior_offsets(prior_curves(cfg.prior, train), train)
-    y = network_targets(train, offsets)
     return build_ensemble(cfg.members, x.shape[1], cfg.widths, l2, x.mean(axis=0), x_var,
-                          float(y.mean()), float(y.std()) or 1.0, seed)
-
-
-def _columns(offsets: np.ndarray) -> np.ndarray:
-    return offsets[:, None] if offsets.ndim == 1 else offsets
+                          *output_scaling(network_targets(train, offsets)), seed)
 
 
 @dataclass
@@ -269,22 +269,21 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     seconds = time.perf_counter() - start
     bar.close()
     arrays = export_arrays(model)
-    from pipeline.model.numpy_ensemble import NumpyEnsemble
+    from pipeline.model.numpy_ensemble import NumpyEnsemble, per_member
 
     network = NumpyEnsemble(arrays)  # the network's own output: the power, or its correction to the prior
-    members_val = network.predict_members(val.matrix(cfg.inputs)) + _columns(off_val)
-    members_inner = None
-    if inner is not None and len(inner):
-        members_inner = network.predict_members(inner.matrix(cfg.inputs)) + _columns(off_inner)
+    members_val = network.predict_members(val.matrix(cfg.inputs)) + per_member(off_val)
+    members_inner = network.predict_members(inner_set.matrix(cfg.inputs)) + per_member(off_inner) \
+        if len(inner_set) else None
     arrays.update(curves)
-    if members_inner is not None and inner is not None and cfg.calibration_coverage > 0:
-        arrays["std_scale"] = np.asarray(calibrate_std(members_inner, inner.targets, cfg.calibration_coverage))
+    if members_inner is not None and cfg.calibration_coverage > 0:
+        arrays["std_scale"] = np.asarray(calibrate_std(members_inner, inner_set.targets, cfg.calibration_coverage))
     metrics = ensemble_metrics(members_val, val.targets, float(arrays.get("std_scale", 1.0)))
-    metrics["std_calibrated"] = float(inner is not None and cfg.calibration_coverage > 0
-                                      and len(inner) >= calibration_rows(cfg.calibration_coverage))
+    metrics["std_calibrated"] = float(members_inner is not None and cfg.calibration_coverage > 0
+                                      and len(inner_set) >= calibration_rows(cfg.calibration_coverage))
     metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets)
-    if members_inner is not None and inner is not None:
-        metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner.targets) ** 2)))
+    if members_inner is not None:
+        metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner_set.targets) ** 2)))
     if history.best_epoch is not None:
         metrics["best_epoch_median"] = float(np.median(history.best_epoch))
     return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs))

@@ -64,8 +64,14 @@ def warm_for_prior(warm: dict[str, np.ndarray], source_prior: str, prior: str, d
     learns the new quantity (with a frozen body: the source's features, a new read-out)."""
     if prior == source_prior:
         return warm
-    y = training.network_targets(data, training.prior_offsets(training.prior_curves(prior, data), data))
-    return {**warm, "y_offset": np.asarray(float(y.mean())), "y_scale": np.asarray(float(y.std()) or 1.0)}
+    return rescaled(warm, training.network_targets(data, training.prior_offsets(training.prior_curves(prior, data),
+                                                                                   data)))
+
+
+def rescaled(arrays: dict[str, np.ndarray], targets: np.ndarray) -> dict[str, np.ndarray]:
+    """``arrays`` with the output layer scaled to ``targets`` (:func:`pipeline.model.training.output_scaling`)."""
+    offset, scale = training.output_scaling(targets)
+    return {**arrays, "y_offset": np.asarray(offset), "y_scale": np.asarray(scale)}
 
 
 def curve_mean(curve: dict, arm: str, fraction: float) -> dict | None:
@@ -137,8 +143,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights)
     start = lc.tile_members(warm, m, size)
     if tcfg.prior != source_prior:  # the head learns another quantity: its scale from the rows the stack sees
-        y = training.network_targets(fit_all, offsets[0] if offsets is not None else np.zeros(len(fit_all)))
-        start = {**start, "y_offset": np.asarray(float(y.mean())), "y_scale": np.asarray(float(y.std()) or 1.0)}
+        start = rescaled(start, training.network_targets(fit_all, offsets[0] if offsets is not None
+                                                         else np.zeros(len(fit_all))))
     model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
     prepare_transfer(model, strategy, cfg.head_layers)
     arms["finetune"] = (fine_stack, training.fit(model, fit_all, val_set, fine_stack.counts, stacked, cfg.epochs,
