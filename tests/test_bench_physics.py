@@ -165,3 +165,20 @@ def test_a_run_continued_from_a_state_carries_on_without_a_jump() -> None:
     simulate(act, Schedule(np.array([0.0]), np.array([5.0])), DT, np.random.default_rng(7),
              state=first.final_state.copy())
     assert first.final_state.play == play_before
+
+
+@pytest.mark.parametrize("levels_w", [(0.4, 0.8), (3.6, 2.0), (0.0, 1.2)])
+def test_a_trained_coil_at_rest_is_where_any_use_and_a_rest_leave_it(levels_w: tuple[float, float]) -> None:
+    """A trained coil was last cooled from its training temperature: its plays sit on the descending branch, the
+    state a rest after any use returns them to, so a run from rest starts where a rig's run after a rest starts (the
+    creep aside, which a short rest does not settle)."""
+    actuator = quiet(ideal())
+    rest = actuator.rest_state(22.0)
+    assert rest.play == pytest.approx([22.0 + r for r in nylon.play_radii(actuator.strain)])
+    used = simulate(actuator, Schedule(np.array([*levels_w, 0.0]), np.array([60.0, 30.0, 400.0])), DT,
+                    np.random.default_rng(0), state=rest).final_state
+    radii = nylon.play_radii(actuator.strain)
+    assert used.core_c is not None and used.core_c - 22.0 < 0.1  # cooled nearly to ambient …
+    assert used.play == pytest.approx([used.core_c + r for r in radii])  # … on the descending branch, as at rest
+    fresh = dataclasses.replace(actuator, trained=False).rest_state(22.0)
+    assert fresh.play == pytest.approx([22.0] * len(rest.play))  # never heated: the middle of its loops

@@ -272,11 +272,17 @@ class NylonActuator:
         return self.strain.coil_length_mm
 
     def rest_state(self, ambient_c: float | None = None, dose_j: float = 0.0) -> BenchState:
+        """Long at rest at ``ambient_c``. A trained coil was last cooled from its training temperature, so its play
+        operators sit on the descending branch (each ``radius`` above ambient): the state every use followed by a rest
+        returns to, whatever the use was (a cooling to ambient leaves each play at ambient + its radius), so the
+        bench's runs from rest start where a rig's runs after a rest start. A fresh sample, never heated, sits in the
+        middle of its loops (the plays at ambient). The creep has settled at the state's equilibrium."""
         ambient = self.thermal.ambient_c if ambient_c is None else ambient_c
         radii = play_radii(self.strain)
-        eq = equilibrium_strain(self.strain, ambient)
+        play = [ambient + float(r) for r in radii] if self.trained else [ambient] * len(radii)
+        eq = equilibrium_strain(self.strain, sum(play) / len(play) if play else ambient)
         hottest = self.training_temperature_c if self.trained else ambient
-        return BenchState(ambient, [ambient] * len(radii), [eq] * len(creep_spectrum(self.strain)), 0.0, hottest,
+        return BenchState(ambient, play, [eq] * len(creep_spectrum(self.strain)), 0.0, hottest,
                           core_c=ambient, dose_j=dose_j)
 
     def dynamics(self, dt_s: float) -> NylonDynamics:
