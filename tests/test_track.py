@@ -315,6 +315,26 @@ def test_tracker_jittered_times_on_one_frame_keep_both_rows_and_are_counted(tmp_
     assert duplicate_frames(tracker_to_track(path, 30.0)) == 0
 
 
+def _comma(value: str) -> str:
+    return value.replace(".", ",")
+
+
+@pytest.mark.parametrize("sep", ["\t", ";"])
+def test_tracker_exports_with_a_decimal_comma_read_the_same_numbers(tmp_path: Path, sep: str) -> None:
+    """A locale with a decimal comma (Tracker's formatted export, a spreadsheet's copy): "3,333333333E-2"."""
+    path = tmp_path / "comma.txt"
+    path.write_bytes(_export([["mass_A"]] + _known_rows(
+        ["t", "x", "y"], lambda k, t, y: [_comma(t), "0", _comma(y)]), sep=sep, trailing=True))
+    table = tracker_to_track(path, 30.0, units="cm")
+    np.testing.assert_allclose(table.t_s, T_KNOWN, rtol=1e-9)
+    np.testing.assert_allclose(table.displacement_mm, DISPLACEMENT_KNOWN_MM, atol=1e-9)
+    quoted = tmp_path / "quoted.csv"  # comma-separated, every number quoted: the csv module keeps them whole
+    quoted.write_bytes(_export(_known_rows(["t", "y"], lambda k, t, y: [f'"{_comma(t)}"', f'"{_comma(y)}"']),
+                               sep=","))
+    np.testing.assert_allclose(tracker_to_track(quoted, 30.0, units="cm").displacement_mm, DISPLACEMENT_KNOWN_MM,
+                               atol=1e-9)
+
+
 TWO_TRACKS = _two_tracks()
 
 
@@ -340,6 +360,11 @@ TWO_TRACKS = _two_tracks()
     (b"mass_A\r\nt\ty\r\n0\t1\r\n\t\r\n\t\r\n", {}, "needs at least two rows of data, has 1"),
     (b"t\ty\r\n0\t\r\n0.1\t\r\n", {}, "column 'y' holds no values"),
     (b"t\ty\r\n0\t1\r\n0.1\t2\r\n0.1\t3\r\n", {}, "times must increase; line 4 has t = 0.1 after 0.1"),
+    (b"t\ty\r\n0,0\t1,5\r\n0.1\t2.5\r\n", {},
+     "numbers with a decimal comma (line 2) and with a decimal point (line 3) in one file"),
+    (b"t,y\r\n0,0,1,5\r\n0,1,2,5\r\n", {},
+     "line 2 has 4 cells, more than the header's 2 (numbers with a decimal comma in a comma-separated file?"),
+    (b"mass_A\r\n0,0\t1,5\r\n", {}, "in a header row before the data (line 2: '0,0\\t1,5')"),
 ])
 def test_rejected_tracker_forms_name_the_file_and_what_was_expected(tmp_path: Path, data: bytes, options: dict,
                                                                      message: str) -> None:

@@ -2,8 +2,10 @@
 
 Accepted forms (what Tracker's "Export > Data" writes, and what people save by copying its table):
 
-- tab-, comma- or semicolon-separated text, UTF-8, ``\\n`` or ``\\r\\n`` line ends; decimal point ``.``, plain or
-  scientific notation (``3.333333333E-2``, Tracker's unformatted export);
+- tab-, comma- or semicolon-separated text, UTF-8, ``\\n`` or ``\\r\\n`` line ends; plain or scientific notation
+  (``3.333333333E-2``, Tracker's unformatted export), with a decimal point or, as Tracker and spreadsheets write
+  numbers in locales that use one, a decimal comma (``3,333333333E-2``) when the cells are separated by tabs or
+  semicolons (or quoted): the file's mark is read from its data, and a file mixing both is refused;
 - optional lines before the header naming the track, as Tracker writes it (``mass_A``: spaces become ``_``) or
   as typed (``point mass B``): text lines with no number, skipped;
 - a header row with a time column and the position column, plain (``t``, ``y``) or subscripted by the track's name,
@@ -50,11 +52,38 @@ class TrackerFormatError(ContractError):
     """A file is not a Tracker data export of an accepted form (a session's measurement breaks the contract)."""
 
 
-def _is_number(text: str) -> bool:
+def _is_number(text: str, decimal: str = ".") -> bool:
     try:
-        return math.isfinite(float(text))
+        return math.isfinite(_number(text, decimal))
     except ValueError:
         return False
+
+
+def _number(text: str, decimal: str) -> float:
+    """A cell's number, read with the file's decimal mark (``,``: ``'3,5E-2'`` → 0.035; a ``.`` is then refused, as
+    ``float`` refuses a ``,`` otherwise, so a cell never parses under both readings)."""
+    if decimal == ",":
+        if "." in text:
+            raise ValueError(text)
+        text = text.replace(",", ".", 1)
+    return float(text)
+
+
+_DECIMAL_COMMA = re.compile(r"^[+-]?\d*,\d+([eE][+-]?\d+)?$")
+_DECIMAL_POINT = re.compile(r"^[+-]?\d*\.\d+([eE][+-]?\d+)?$")
+
+
+def _decimal_mark(path: Path, rows: list[tuple[int, list[str]]]) -> str:
+    """The data's decimal mark: ``,`` when its cells hold numbers written with a decimal comma, else ``.``. A file
+    holding both forms is refused (which reading is meant would be a guess), naming a line of each."""
+    comma = next((number for number, cells in rows if any(_DECIMAL_COMMA.match(c) for c in cells)), None)
+    if comma is None:
+        return "."
+    point = next((number for number, cells in rows if any(_DECIMAL_POINT.match(c) for c in cells)), None)
+    if point is not None:
+        raise TrackerFormatError(f"{path}: numbers with a decimal comma (line {comma}) and with a decimal point "
+                                 f"(line {point}) in one file; export the table again with one number format")
+    return ","
 
 
 def split_column_name(name: str) -> tuple[str, str | None]:
@@ -113,7 +142,7 @@ def _find_header(path: Path, lines: list[tuple[int, str]], time_name: str | None
         cells = _cells(line, delimiter)
         if any(_is_time_column(cell, time_name) for cell in cells):
             return index, delimiter, cells
-        if any(_is_number(cell) for cell in cells):
+        if any(_is_number(cell) or _is_number(cell, ",") for cell in cells):
             data_line = f"before the data (line {number}: {line.strip()!r})"
             break
     wanted = f"[{time_name!r}] (named by session.json's tracker_columns)" if time_name else "['t'] (or 't_{track}')"
@@ -171,19 +200,29 @@ def read_tracker_table(path: Path, axis: str = "y", columns: tuple[str, str] | N
     start, delimiter, header = _find_header(path, lines, columns[0] if columns else None)
     t_name, p_name = columns if columns else _pick_columns(path, header, axis)
     ti, pi = (_column_index(path, header, name, columns is not None) for name in (t_name, p_name))
+    rows = [(number, _cells(line, delimiter)) for number, line in lines[start + 1:]]
+    width = max((i + 1 for i, cell in enumerate(header) if cell), default=0)
+    for number, cells in rows:
+        if any(cells[width:]):
+            # a row wider than its header: most likely numbers written with a decimal comma in a comma-separated
+            # file, which split every number in two; reading it would shift the columns silently
+            hint = " (numbers with a decimal comma in a comma-separated file? export with tabs or semicolons)" \
+                if delimiter == "," else ""
+            raise TrackerFormatError(f"{path}: line {number} has {len(cells)} cells, more than the header's {width}"
+                                     f"{hint}; {EXPECTED}")
+    decimal = _decimal_mark(path, rows)
     numbers, times, values = [], [], []
-    for number, line in lines[start + 1:]:
-        cells = _cells(line, delimiter)
+    for number, cells in rows:
         t_cell, p_cell = (cells[i] if i < len(cells) else "" for i in (ti, pi))
         if not t_cell and not p_cell:
             continue  # a line of delimiters, or a row where this track has ended and another goes on
-        if not _is_number(t_cell):
+        if not _is_number(t_cell, decimal):
             raise TrackerFormatError(f"{path}: line {number}: {t_name} = {t_cell!r} is not a number; {EXPECTED}")
-        if p_cell and not _is_number(p_cell):
+        if p_cell and not _is_number(p_cell, decimal):
             raise TrackerFormatError(f"{path}: line {number}: {p_name} = {p_cell!r} is not a number; {EXPECTED}")
         numbers.append(number)
-        times.append(float(t_cell))
-        values.append(float(p_cell) if p_cell else math.nan)
+        times.append(_number(t_cell, decimal))
+        values.append(_number(p_cell, decimal) if p_cell else math.nan)
     if len(times) < 2:
         raise TrackerFormatError(f"{path}: needs at least two rows of data, has {len(times)}")
     if all(math.isnan(v) for v in values):
