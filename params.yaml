@@ -128,6 +128,10 @@ evaluate:                   # every controller on the same targets, states and n
   measure: model            # model: the bench through the camera's measured error model; camera: render and
                             #   track every run (slow); direct: the bench's own output
   camera_check_targets: 4   # these targets are also measured through the camera path, to check the error model
+  learning_curve_seeds: [11]   # the targets of these draws also run every learning-curve point's ensemble (when the
+                            #   model folder holds them: finetune writes models/<m>/curve/), for the curve's bench
+                            #   RMSE and its paired fine-tuned vs from-scratch CIs (metrics/<m>/evaluate.json:
+                            #   learning_curve); [] skips them
   envelope_margin: 0.02     # targets beyond the trained displacement range ± this share of the stroke are refused
   oracle_tolerance: 0.002   # the oracle's power search stops within this share of the trained power range
   gp_restarts: 2            # the Gaussian-process baseline's kernel fit restarts

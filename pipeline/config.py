@@ -283,6 +283,9 @@ class EvaluateSection(_Section):
     offgrid_targets: int = Field(12, ge=0)  # per seed, between the trained power levels
     measure: Literal["camera", "model", "direct"] = "model"
     camera_check_targets: int = Field(4, ge=0)  # measured through the camera path too, to check the error model
+    # the target draws whose targets also run the learning curve's ensembles (when the model folder holds them:
+    # finetune writes models/<m>/curve/); [] skips the curve on the bench
+    learning_curve_seeds: list[int] = Field(default_factory=lambda: [11])
     transfer_specimen: int | None = Field(1, ge=0)  # the data's specimen's twin from the same batch (None: skip)
     envelope_margin: float = Field(0.02, ge=0, le=1)
     oracle_tolerance: float = Field(0.002, gt=0, lt=0.1)  # of the trained power range
@@ -298,6 +301,10 @@ class EvaluateSection(_Section):
     def _distinct_seeds(self) -> EvaluateSection:
         if len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"seeds {self.seeds} repeat a value; each seed is one draw of targets")
+        unknown = sorted(set(self.learning_curve_seeds) - set(self.seeds))
+        if unknown:
+            raise ValueError(f"learning_curve_seeds {unknown} are not among seeds {self.seeds}: the curve runs on "
+                             "some of the evaluation's own target draws")
         return self
 
 

@@ -70,3 +70,53 @@ def test_the_paired_gap_is_positive_when_fine_tuning_is_better() -> None:
     (row,) = paired_by_fraction(fine, scratch, targets, st, st, 0.95, 999, seed=0)
     assert row["fraction"] == 0.5 and row["seeds"] == 2
     assert 0 < row["ci_w"][0] < row["scratch_minus_finetune_w"] < row["ci_w"][1]
+
+
+def test_a_saved_point_predicts_what_its_members_predicted_in_the_stack(tmp_path) -> None:
+    """A curve point's ensemble, cut out of the stack with its own subset's prior, gives the stack's columns for it
+    plus that prior: what the evaluate stage runs on the bench is what the curve trained."""
+    from pipeline.model.ensemble import build_ensemble, export_arrays
+    from pipeline.model.learning_curve import load_points, save_points
+    from pipeline.model.numpy_ensemble import NumpyEnsemble, branch_curves, branch_power
+
+    data = _dataset()
+    data.context["di_mm"] = 0.0
+    x = data.inputs.reshape(len(data), -1)
+    points = [CurvePoint(0.5, 1), CurvePoint(1.0, 2)]
+    st = stack(data, points, 2, seed=0)
+    stacked = export_arrays(build_ensemble(4, x.shape[1], (8, 4), np.full(4, 1e-3), x.mean(0), x.var(0) + 1e-9,
+                                           0.0, 1.0, 3))
+    curves = [branch_curves(["heating", "cooling"] * 2, [1.0, 1.0, 3.0, 3.0], [0.5 + k, 0.4 + k, 2.0 + k, 1.8 + k])
+              for k in range(2)]
+    (tmp_path / "curve").mkdir()
+    index = save_points(tmp_path / "curve", {"finetune": (st, stacked)}, curves)
+    loaded = load_points(tmp_path)
+    assert [e["name"] for e in loaded] == [e["name"] for e in index] == ["finetune:0.5:1", "finetune:1:2"]
+    raw = NumpyEnsemble(stacked).predict_members(x)
+    for k, entry in enumerate(loaded):
+        alone = NumpyEnsemble(entry["arrays"]).predict_members(x, {"di_mm": data.context.di_mm.to_numpy(),
+                                                                   "df_mm": data.context.df_mm.to_numpy()})
+        prior = branch_power(curves[k], data.context.di_mm.to_numpy(), data.context.df_mm.to_numpy())
+        np.testing.assert_allclose(alone, raw[:, st.columns(k)] + prior[:, None], atol=1e-5)
+
+
+def test_the_curve_on_the_bench_pairs_each_fraction_and_the_transfer_goal() -> None:
+    from pipeline.model.learning_curve import bench_points
+
+    rng = np.random.default_rng(2)
+    base = rng.uniform(0.1, 0.3, 60)  # the targets' difficulty, shared: the comparison is paired
+    index, errors = [], {}
+    for arm, extra in (("finetune", 0.0), ("scratch", 0.05)):
+        for fraction in (0.25, 1.0):
+            for seed in (7, 8):
+                name = f"{arm}:{fraction:g}:{seed}"
+                index.append({"name": name, "arm": arm, "fraction": fraction, "seed": seed})
+                errors[name] = base + extra * (1.5 - fraction) + 0.005 * rng.normal(size=60)
+    out = bench_points(errors, index, 0.95, 999, fraction=0.25)
+    for row in out["paired"]:  # from scratch is worse at both fractions, by 0.05 × (1.5 − fraction) mm
+        assert row["seeds"] == 2 and row["targets"] == 60 and row["ci_mm"][0] > 0
+    assert [r["fraction"] for r in out["paired"]] == [0.25, 1.0]
+    versus = out["finetune_fraction_vs_scratch_all"]  # 25 % fine-tuned vs 100 % from scratch: scratch worse
+    assert versus["fraction"] == 0.25 and versus["ci_mm"][0] > 0
+    for point in out["points"]["scratch"]:
+        assert point["bench_rmse_mm_ci"][0] <= point["bench_rmse_mm"] <= point["bench_rmse_mm_ci"][1]

@@ -101,6 +101,16 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(reproduced: Path) -> No
     report = json.loads((clone / "metrics/finetune.json").read_text())
     assert {"finetune_val_rmse_w", "scratch_same_data_val_rmse_w", "scratch_all_data_val_rmse_w", "data_fraction",
             "nitinol_rmse_mm", "nitinol_baseline_static_rmse_mm"} <= set(report)
+    # the learning curve on the bench: every point's ensemble run on the evaluation's targets, paired by fraction
+    curve = json.loads((clone / "metrics/nitinol/evaluate.json").read_text())["learning_curve"]
+    for arm in ("finetune", "scratch"):
+        assert [(p["fraction"], p["seed"]) for p in curve["points"][arm]] == [(0.5, 7), (0.5, 8), (1.0, 7), (1.0, 8)]
+        for p in curve["points"][arm]:
+            assert p["bench_rmse_mm_ci"][0] <= p["bench_rmse_mm"] <= p["bench_rmse_mm_ci"][1]
+    assert [r["fraction"] for r in curve["paired"]] == [0.5, 1.0] and curve["targets"] >= 1
+    assert curve["finetune_fraction_vs_scratch_all"]["fraction"] == finetune["data_fraction"]
+    assert "curve_bench_finetune_beats_scratch_at_every_fraction" in report["goals"]
+    assert (clone / "plots/nitinol/evaluate/learning_curve_bench.png").is_file()
     for material in ("nylon", "nitinol"):
         bundle = json.loads((clone / f"models/deployed/{material}/bundle.json").read_text())
         assert bundle["material"] == material and bundle["registered_model"] == f"controller-{material}"

@@ -9,7 +9,7 @@ evaluation's metrics.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -79,6 +79,7 @@ class TargetJob:
     power_range_w: tuple[float, float]
     camera_check: bool = False
     seed: int = 0
+    curve: dict[str, Any] = field(default_factory=dict)  # the learning curve's ensembles to run too, by name
 
 
 def _plan(job: TargetJob, di: float, model: Any, resistance: Resistance) -> Any:
@@ -161,6 +162,19 @@ def evaluate_target(job: TargetJob) -> dict:
                              run_seeds, "camera", job.tracker, truths=truths)
             out[f"{name}_camera_error_mm"] = target_error(desired[:, 1], runs)
         out["camera_check_s"] = time.perf_counter() - started
+    if job.curve:
+        # after the oracle, which they must not move: the curve's points are measured, not candidates of the floor
+        started = time.perf_counter()
+        out["curve"] = {}
+        for name, ensemble in job.curve.items():
+            step = _plan(job, di, EnsemblePower(ensemble, job.bundle.envelope), resistance)
+            refused = bool(step.refusals)
+            power = target.p_from_w if refused else step.power_w
+            runs = run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
+                             job.tracker, job.error_model, truths)
+            out["curve"][name] = {"power_w": power, "refused": refused,
+                                           "error_mm": target_error(desired[:, 1], runs)}
+        out["curve_s"] = time.perf_counter() - started
     return out
 
 

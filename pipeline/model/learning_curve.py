@@ -117,21 +117,125 @@ def paired_by_fraction(fine_val: np.ndarray, scratch_val: np.ndarray, targets: n
                        scratch: Stack, confidence: float, resamples: int, seed: int) -> list[dict]:
     """Per fraction: scratch − fine-tuned validation RMSE (W), averaged over the fraction's seeds, with a paired
     bootstrap CI over the validation moves (positive: fine-tuning is better)."""
-    from scipy.stats import bootstrap
-
     out = []
     for fraction in sorted({p.fraction for p in fine.points}):
         ks = [k for k, p in enumerate(fine.points) if p.fraction == fraction]
         f_sq = np.stack([(fine_val[:, fine.columns(k)].mean(axis=1) - targets) ** 2 for k in ks])
         s_sq = np.stack([(scratch_val[:, scratch.columns(k)].mean(axis=1) - targets) ** 2 for k in ks])
+        value, low, high = paired_gap(f_sq, s_sq, confidence, resamples, seed)
+        out.append({"fraction": fraction, "seeds": len(ks), "scratch_minus_finetune_w": round(value, 6),
+                    "ci_w": [round(low, 6), round(high, 6)]})
+    return out
 
-        def gap(fs: np.ndarray, ss: np.ndarray, axis: int = -1) -> np.ndarray:
-            return np.mean(np.sqrt(np.mean(ss, axis=axis)) - np.sqrt(np.mean(fs, axis=axis)), axis=0)
 
-        ci = bootstrap((f_sq, s_sq), gap, paired=True, vectorized=True, axis=-1, confidence_level=confidence,
-                       n_resamples=resamples, method="percentile", random_state=seed)
-        out.append({"fraction": fraction, "seeds": len(ks),
-                    "scratch_minus_finetune_w": round(float(gap(f_sq, s_sq)), 6),
-                    "ci_w": [round(float(ci.confidence_interval.low), 6),
-                             round(float(ci.confidence_interval.high), 6)]})
+def _seed_mean_gap(fine_sq: np.ndarray, scratch_sq: np.ndarray, axis: int = -1) -> np.ndarray:
+    """RMSE(scratch) − RMSE(fine-tuned) per seed (rows), averaged over the seeds."""
+    return np.mean(np.sqrt(np.mean(scratch_sq, axis=axis)) - np.sqrt(np.mean(fine_sq, axis=axis)), axis=0)
+
+
+def paired_gap(fine_sq: np.ndarray, scratch_sq: np.ndarray, confidence: float, resamples: int,
+               seed: int) -> tuple[float, float, float]:
+    """The seeds' mean of RMSE(scratch) − RMSE(fine-tuned) from squared errors (seeds, cases), and its paired
+    percentile-bootstrap CI, the cases (validation moves, bench targets) resampled together for every seed and arm
+    (a degenerate interval with fewer than three cases or no difference)."""
+    from scipy.stats import bootstrap
+
+    value = float(_seed_mean_gap(fine_sq, scratch_sq))
+    if fine_sq.shape[-1] < 3 or np.ptp(fine_sq - scratch_sq) == 0:
+        return value, value, value
+    res = bootstrap((fine_sq, scratch_sq), _seed_mean_gap, paired=True, vectorized=True, axis=-1,
+                    confidence_level=confidence, n_resamples=resamples, method="percentile", random_state=seed)
+    return value, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+# ------------------------------------------------------------------------------------------------ on the bench
+
+#: ``models/<material>/curve/``: every curve point's ensemble, so the evaluate stage can run it on the bench
+CURVE_DIR, CURVE_INDEX = "curve", "index.json"
+
+
+def point_name(arm: str, point: CurvePoint) -> str:
+    """A curve point's ensemble's name: ``finetune:0.25:7``."""
+    return f"{arm}:{point.fraction:g}:{point.seed}"
+
+
+def point_arrays(stacked: dict[str, np.ndarray], k: int, members: int,
+                 curves: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Point ``k``'s ensemble out of a stack's arrays: its members' weights, the shared scaling and the prior's
+    curves fitted on its own subset (``curves``; the stack trained with them as per-member offsets). The stack is
+    not calibrated (its spread is the members' raw one)."""
+    out = {key: np.asarray(value)[k * members:(k + 1) * members] if key.startswith(("kernel_", "bias_"))
+           else np.asarray(value) for key, value in stacked.items() if key != "std_scale"}
+    out.update(curves)
+    return out
+
+
+def save_points(folder: Any, arms: dict[str, tuple[Stack, dict[str, np.ndarray]]],
+                curves: list[dict[str, np.ndarray]]) -> list[dict]:
+    """Write every arm's point ensembles (``<arm>-<fraction>-<seed>.npz``) and an index of them into ``folder``;
+    ``curves[k]`` is point ``k``'s prior. Returns the index."""
+    import json
+    from pathlib import Path
+
+    folder = Path(folder)
+    index = []
+    for arm, (st, arrays) in arms.items():
+        for k, point in enumerate(st.points):
+            file = f"{arm}-{point.fraction:g}-{point.seed}.npz"
+            np.savez(folder / file, allow_pickle=False, **point_arrays(arrays, k, st.members, curves[k]))
+            index.append({"name": point_name(arm, point), "arm": arm, "fraction": point.fraction,
+                          "seed": point.seed, "file": file})
+    (folder / CURVE_INDEX).write_text(json.dumps(index, indent=2) + "\n")
+    return index
+
+
+def load_points(folder: Any) -> list[dict]:
+    """The index of a model folder's curve ensembles, each entry with its ``arrays`` loaded (empty without one)."""
+    import json
+    from pathlib import Path
+
+    folder = Path(folder) / CURVE_DIR
+    if not (folder / CURVE_INDEX).is_file():
+        return []
+    index = json.loads((folder / CURVE_INDEX).read_text())
+    for entry in index:
+        with np.load(folder / entry["file"]) as npz:
+            entry["arrays"] = {key: npz[key] for key in npz.files}
+    return index
+
+
+def bench_points(errors: dict[str, np.ndarray], index: list[dict], confidence: float, resamples: int,
+                 fraction: float | None = None, seed: int = 0) -> dict:
+    """The curve on the bench: every point's RMSE over the targets it ran (mm, with its CI), and per fraction the
+    scratch − fine-tuned difference, averaged over the seeds, with a paired bootstrap CI over the targets (positive:
+    fine-tuning is better), and fine-tuned at ``fraction`` (the deployed model's data fraction) against from scratch
+    on all the data. ``errors[name]`` holds point ``name``'s per-target errors, every point on the same targets in
+    the same order."""
+    from pipeline.control.statistics import score_ci
+
+    points: dict[str, list[dict]] = {}
+    for i, entry in enumerate(index):
+        ci = score_ci(errors[entry["name"]], confidence, resamples, seed=seed + i)
+        points.setdefault(entry["arm"], []).append({"fraction": entry["fraction"], "seed": entry["seed"],
+                                                    "bench_rmse_mm": round(ci.value, 5),
+                                                    "bench_rmse_mm_ci": ci.as_list()})
+    def squared(arm: str, fraction: float) -> np.ndarray | None:
+        rows = [errors[e["name"]] ** 2 for e in index if e["arm"] == arm and abs(e["fraction"] - fraction) < 1e-9]
+        return np.stack(rows) if rows else None
+
+    def compared(fine_sq: np.ndarray, scratch_sq: np.ndarray) -> dict:
+        value, low, high = paired_gap(fine_sq, scratch_sq, confidence, resamples, seed)
+        return {"seeds": len(fine_sq), "targets": int(fine_sq.shape[-1]), "scratch_minus_finetune_mm": round(value, 5),
+                "ci_mm": [round(low, 5), round(high, 5)]}
+
+    paired = []
+    for at in sorted({e["fraction"] for e in index}):
+        f_sq, s_sq = squared("finetune", at), squared("scratch", at)
+        if f_sq is not None and s_sq is not None and len(f_sq) == len(s_sq):
+            paired.append({"fraction": at, **compared(f_sq, s_sq)})
+    out: dict[str, Any] = {"points": points, "paired": paired}
+    few, full = (squared("finetune", fraction) if fraction is not None else None), squared("scratch", 1.0)
+    if few is not None and full is not None and len(few) == len(full):
+        # the transfer goal on the bench: fine-tuned on the data fraction against from scratch on all the data
+        out["finetune_fraction_vs_scratch_all"] = {"fraction": fraction, **compared(few, full)}
     return out

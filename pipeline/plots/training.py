@@ -93,24 +93,28 @@ def reliability(frame: pd.DataFrame, std_scale: float) -> Figure:
     return fig
 
 
-def curve_frame(rows: dict[str, list[dict]]) -> pd.DataFrame:
-    """One row per (arm, fraction, seed) of a learning curve's points."""
+def curve_frame(rows: dict[str, list[dict]], value: str = "val_rmse_w", unit: str = "w") -> pd.DataFrame:
+    """One row per (arm, fraction, seed) of a learning curve's points, ``value``'s CI as ``ci_low_<unit>`` and
+    ``ci_high_<unit>``."""
     return pd.DataFrame([{"arm": arm, **{k: v for k, v in r.items() if not k.endswith("_ci")},
-                          "ci_low_w": r["val_rmse_w_ci"][0], "ci_high_w": r["val_rmse_w_ci"][1]}
+                          f"ci_low_{unit}": r[f"{value}_ci"][0], f"ci_high_{unit}": r[f"{value}_ci"][1]}
                          for arm, points in rows.items() for r in points])
 
 
-def learning_curve(frame: pd.DataFrame) -> Figure:
+def learning_curve(frame: pd.DataFrame, value: str = "val_rmse_w", unit: str = "w",
+                   ylabel: str = "validation RMSE (W)") -> Figure:
+    """Every point of a learning curve with its CI (columns ``value``, ``ci_low_<unit>``, ``ci_high_<unit>``), and
+    each arm's mean over the seeds."""
     fig = new_figure(5.4, 4.0)
     ax = fig.subplots()
     for arm, marker in (("finetune", "o"), ("scratch", "s")):
         part = frame[frame.arm == arm]
-        mean = part.groupby("fraction").val_rmse_w.mean()
+        mean = part.groupby("fraction")[value].mean()
         ax.plot(mean.index * 100, mean.to_numpy(), marker=marker, label=f"{arm} (mean of seeds)")
-        ax.errorbar(part.fraction * 100, part.val_rmse_w,
-                    yerr=[part.val_rmse_w - part.ci_low_w, part.ci_high_w - part.val_rmse_w], fmt=marker, ms=2,
-                    lw=0.5, alpha=0.4, color=ax.lines[-1].get_color())
-    ax.set(xscale="log", xlabel="share of the training transitions (%)", ylabel="validation RMSE (W)",
+        ax.errorbar(part.fraction * 100, part[value],
+                    yerr=[part[value] - part[f"ci_low_{unit}"], part[f"ci_high_{unit}"] - part[value]], fmt=marker,
+                    ms=2, lw=0.5, alpha=0.4, color=ax.lines[-1].get_color())
+    ax.set(xscale="log", xlabel="share of the training transitions (%)", ylabel=ylabel,
            title="learning curve: fine-tuned vs from scratch")
     ax.legend()
     fig.tight_layout()

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -56,15 +56,19 @@ from pipeline.control.recorded import (
     session_runs,
 )
 from pipeline.control.sequences import ProgramRun, make_programs, run_program, start_program
+from pipeline.control.statistics import rms
 from pipeline.dataset import Dataset, read_dataset
 from pipeline.errors import StageError
 from pipeline.fit import SEGMENT_COLUMNS
 from pipeline.io import atomic_dir, read_checked_parquet, write_json
 from pipeline.model.artifact import ControllerArtifact
+from pipeline.model.learning_curve import bench_points, load_points
+from pipeline.model.numpy_ensemble import NumpyEnsemble
 from pipeline.parallel import Progress, run_parallel
 from pipeline.paths import MaterialPaths
 from pipeline.plots import evaluate as figures
 from pipeline.plots import save
+from pipeline.plots import training as training_figures
 from pipeline.resampling import TIMESERIES_COLUMNS
 from pipeline.runner import Bundle, EnsemblePower, Setpoint, make_plan
 from pipeline.runner.evaluation_plan import PLAN_FILE
@@ -131,14 +135,20 @@ class Experiment:
     baselines: dict
     error_model: CameraErrorModel
     power_range: tuple[float, float]
+    curve: list[dict] = field(default_factory=list)  # the learning curve's ensembles (name, arrays, …), if any
 
 
 def run_specimen(exp: Experiment, specimen: int, dose_j: float, targets: list, programs: list, label: str,
-                 camera_check: int, show_progress: bool) -> tuple[list[dict], list[list[ProgramRun]], dict]:
-    """Every target and program on one specimen of the batch, as old as ``dose_j`` made it."""
+                 camera_check: int, show_progress: bool,
+                 with_curve: bool = False) -> tuple[list[dict], list[list[ProgramRun]], dict]:
+    """Every target and program on one specimen of the batch, as old as ``dose_j`` made it (``with_curve``: the
+    targets of ``evaluate.learning_curve_seeds`` run the learning curve's ensembles too)."""
     cfg, timings = exp.params.evaluate, {}
+    curve_seeds = set(cfg.learning_curve_seeds) if with_curve else set()
+    curve = {e["name"]: NumpyEnsemble(e["arrays"]) for e in exp.curve} if curve_seeds else {}
     jobs = [TargetJob(i, t, exp.params.bench, specimen, dose_j, exp.bundle, exp.baselines, cfg, exp.params.track,
-                      exp.error_model, exp.power_range, camera_check=i < camera_check, seed=t.seed + 1000 * specimen)
+                      exp.error_model, exp.power_range, camera_check=i < camera_check, seed=t.seed + 1000 * specimen,
+                      curve=curve if t.seed in curve_seeds else {})
             for i, t in enumerate(targets)]
     started = time.perf_counter()
     results = run_parallel(_target_job, jobs, len(jobs), label, "target", cfg.workers, show_progress)
@@ -212,7 +222,8 @@ def setup(params: Params, paths: MaterialPaths) -> Setup:
                                         [levels[0], levels[-1], levels[len(levels) // 2], levels[0]], seed=cfg.seeds[0])
     timings["camera_model_s"] = time.perf_counter() - started
 
-    exp = Experiment(params, runner_bundle(controller, params, paths), baselines, error_model, power_range)
+    exp = Experiment(params, runner_bundle(controller, params, paths), baselines, error_model, power_range,
+                     load_points(paths.model) if cfg.learning_curve_seeds else [])
     static = baselines["static"]
     targets = [t for seed in cfg.seeds for t in make_targets(cfg, seed, val.context, levels, (static.p_, static.d_),
                                                              env["dwells_s"])]
@@ -231,7 +242,7 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     # the specimen the data came from, as old as the recording made it (a bench recording: the dose is known)
     dose = protocols.recording_dose_j(params.acquire) if params.acquire.source == "bench" else 0.0
     results, sequences, spent = run_specimen(exp, params.bench.specimen, dose, targets, programs, "evaluate",
-                                             cfg.camera_check_targets, show_progress)
+                                             cfg.camera_check_targets, show_progress, with_curve=True)
     timings.update(spent)
     transfer = None
     if cfg.transfer_specimen is not None and cfg.transfer_specimen != params.bench.specimen:
@@ -251,8 +262,26 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     metrics["specimen_transfer"] = transfer
     metrics["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
     metrics["evaluated_version"] = meta.get("registered_version")
+    curve = curve_on_bench(results, exp.curve, cfg, meta.get("data_fraction"))
+    if curve is not None:
+        metrics["learning_curve"] = curve
     _write(results, sequences, metrics, paths, meta, cfg)
     return metrics
+
+
+def curve_on_bench(results: list[dict], index: list[dict], cfg: Any, fraction: float | None) -> dict | None:
+    """The learning curve's points on the bench (:func:`pipeline.model.learning_curve.bench_points`) over the
+    targets that ran them (None when none did)."""
+    ran = [r for r in results if "curve" in r]
+    if not ran or not index:
+        return None
+    errors = {e["name"]: np.array([r["curve"][e["name"]]["error_mm"] for r in ran]) for e in index}
+    out = bench_points(errors, index, cfg.gate.confidence, cfg.gate.resamples, fraction)
+    out.update({"targets": len(ran), "seeds": sorted({r["seed"] for r in ran}),
+                "refused": {e["name"]: int(sum(r["curve"][e["name"]]["refused"] for r in ran)) for e in index},
+                "ensemble_rmse_mm_same_targets": round(float(rms(np.array([r["ensemble_error_mm"] for r in ran]))),
+                                                       5)})
+    return out
 
 
 def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, env: dict, params: Params,
@@ -298,7 +327,7 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
 
 def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict, paths: MaterialPaths, meta: dict,
            cfg: Any) -> None:
-    scalar = {k for k, v in results[0].items() if not isinstance(v, np.ndarray)}
+    scalar = {k for k, v in results[0].items() if not isinstance(v, (np.ndarray, dict))}
     table = pd.DataFrame([{k: r[k] for k in scalar if k in r} for r in results])
     run_rows = [{"target": r["target"], "controller": c, "run": i, "t_s": t, "displacement_mm": d, "desired_mm": want}
                 for r in results for c in ALL for i, run in enumerate(r[f"{c}_runs_mm"])
@@ -309,6 +338,14 @@ def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict
     with atomic_dir(paths.evaluate) as out, atomic_dir(paths.plots("evaluate")) as plots:
         runs, programs = pd.DataFrame(run_rows), pd.DataFrame(seq_rows)
         table.to_parquet(out / "targets.parquet", index=False)
+        if "learning_curve" in metrics:  # every curve point's power and error on the targets that ran it
+            pd.DataFrame([{"target": r["target"], "point": name, **point} for r in results
+                          for name, point in r.get("curve", {}).items()]).to_parquet(out / "curve.parquet",
+                                                                                      index=False)
+            frame = training_figures.curve_frame(metrics["learning_curve"]["points"], "bench_rmse_mm", "mm")
+            frame.to_csv(plots / "learning_curve_bench.csv", index=False, float_format="%.6g")
+            save(training_figures.learning_curve(frame, "bench_rmse_mm", "mm", "bench RMSE (mm)"),
+                 plots / "learning_curve_bench.png")
         runs.to_parquet(out / "runs.parquet", index=False)
         programs.to_parquet(out / "sequences.parquet", index=False)
         shown = results[: min(6, len(results))]

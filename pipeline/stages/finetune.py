@@ -85,20 +85,24 @@ def curve_mean(curve: dict, arm: str, fraction: float) -> dict | None:
             "from": f"learning curve: mean of {len(points)} seeds × {curve['members_per_point']} members"}
 
 
-def point_offsets(prior: str, train_set: Dataset, val_set: Dataset, points: list[Any],
-                  members: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """Every stacked member's prior power on the fit, validation and inner rows, (rows, points × members): each
-    curve point's prior is fitted on its own subset's fit rows, as its ensemble trained alone would fit it (None
-    without a prior)."""
+def point_curves(prior: str, train_set: Dataset, points: list[Any]) -> list[dict[str, np.ndarray]]:
+    """Every curve point's prior, fitted on its own subset's fit rows, as its ensemble trained alone would fit it
+    (empty arrays without a prior)."""
     from pipeline.model.learning_curve import subset_mask
 
+    return [training.prior_curves(prior, train_set.rows(subset_mask(train_set, point.fraction, point.seed))
+                                  .fold("fit")) for point in points]
+
+
+def point_offsets(prior: str, train_set: Dataset, val_set: Dataset, points: list[Any],
+                  members: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Every stacked member's prior power on the fit, validation and inner rows, (rows, points × members), from
+    :func:`point_curves` (None without a prior)."""
     if prior == "none":
         return None
     fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
     columns: list[list[np.ndarray]] = [[], [], []]
-    for point in points:
-        curves = training.prior_curves(prior, train_set.rows(subset_mask(train_set, point.fraction, point.seed))
-                                       .fold("fit"))
+    for curves in point_curves(prior, train_set, points):
         for out, rows in zip(columns, (fit_all, val_set, inner_all)):
             out.append(np.repeat(training.prior_offsets(curves, rows)[:, None], members, axis=1))
     fit_off, val_off, inner_off = (np.hstack(c) for c in columns)
@@ -171,9 +175,14 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
         frame = training_plots.curve_frame(rows)
         frame.to_csv(folder / "learning_curve.csv", index=False, float_format="%.6g")
         save(training_plots.learning_curve(frame), folder / "learning_curve.png")
+    # every point's ensemble beside the controller, so the evaluate stage runs the curve on the bench too
+    with atomic_dir(paths.model / lc.CURVE_DIR) as folder:
+        lc.save_points(folder, {arm: (st, f.arrays) for arm, (st, f) in arms.items()},
+                       point_curves(tcfg.prior, train_set, points))
     return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy, "prior": tcfg.prior,
             "fine_tune_epochs": cfg.epochs, "scratch_epochs": tcfg.epochs, "seconds": round(seconds, 1),
-            "bench": "validation only: the curve's ensembles are not run on the bench"}
+            "bench": f"the evaluate stage runs every point on the bench: metrics/{paths.material}/evaluate.json: "
+                     "learning_curve"}
 
 
 def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:

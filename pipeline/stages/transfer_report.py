@@ -49,6 +49,16 @@ def report(params: Params, paths: MaterialPaths) -> dict:
         if few is not None and full is not None:  # like for like: the curve's own ensembles on both sides
             goals["curve_finetune_at_fraction_no_worse_than_scratch_all"] = few <= full
         out["learning_curve_paired"] = curve["paired"]
+    bench = ev.get("learning_curve")
+    if bench:
+        # the same goals on the bench (the curve's points run on the evaluation's targets, paired CIs in mm)
+        goals["curve_bench_finetune_beats_scratch_at_every_fraction"] = all(r["ci_mm"][0] > 0
+                                                                            for r in bench["paired"])
+        versus = bench.get("finetune_fraction_vs_scratch_all")
+        if versus is not None:  # no worse: the CI of scratch(100 %) − fine-tuned(fraction) does not lie below 0
+            goals["curve_bench_finetune_at_fraction_no_worse_than_scratch_all"] = versus["ci_mm"][1] >= 0
+        out["learning_curve_bench"] = {k: bench[k] for k in ("paired", "finetune_fraction_vs_scratch_all", "targets")
+                                       if k in bench}
     out["goals"] = goals
     out["goal_met"] = goals["no_worse_than_scratch_all_data"] and goals[f"beats_static_baseline_{factor:g}x"]
     write_json(paths.transfer_report, out)
