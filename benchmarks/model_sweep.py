@@ -11,7 +11,7 @@ would have looked like there. Needs the split stage's output (``dvc repro split@
 ``benchmarks/results/model_sweep-<material>.json``.
 
 Run: .venv/bin/python benchmarks/model_sweep.py [--root .] [--material nylon] [--inputs paper compact,history]
-     [--loss power displacement] [--l2 1.2e-3] [--prior none branch] [--epochs N]
+     [--loss power displacement] [--l2 1.2e-3] [--prior none branch] [--epochs N | --schedule 10000:2000 8000:1600]
 """
 
 from __future__ import annotations
@@ -41,6 +41,9 @@ def main() -> int:
     ap.add_argument("--prior", nargs="+", default=None, choices=("none", "branch"),
                     help="residual learning: the network predicts the correction to this prior's power")
     ap.add_argument("--epochs", type=int, default=None, help="override train.epochs (a quicker, rougher sweep)")
+    ap.add_argument("--schedule", nargs="+", default=None, metavar="EPOCHS:DECAY_EPOCHS",
+                    help="training schedules, e.g. 10000:2000 8000:1600 (the learning rate halves every DECAY_EPOCHS: "
+                         "the same decay compressed into fewer epochs); the one-SE rule then prefers the shortest")
     args = ap.parse_args()
     params = load_params(args.root / "params.yaml", material=args.material)
     base = params.train
@@ -49,27 +52,32 @@ def main() -> int:
     fit_set, inner_set = train_set.fold("fit"), train_set.fold("inner")
     if len(inner_set) == 0:
         raise SystemExit("the split has no inner rows (split.inner_fraction is 0): nothing to choose on")
+    schedules = [tuple(int(v) for v in s.split(":")) for s in args.schedule] if args.schedule else \
+        [(args.epochs or base.epochs, base.lr_decay_epochs)]
     grid = itertools.product([s.split(",") for s in args.inputs] if args.inputs else [base.inputs],
-                             args.loss or [base.loss], args.l2 or [base.l2_mean], args.prior or [base.prior])
+                             args.loss or [base.loss], args.l2 or [base.l2_mean], args.prior or [base.prior],
+                             schedules)
     sens = training.Sensitivity.from_dataset(fit_set)
     rows = []
-    for inputs, loss, l2, prior in grid:
-        update = {"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2, "prior": prior}
-        cfg = base.model_copy(update=update | ({"epochs": args.epochs} if args.epochs else {}))
+    for inputs, loss, l2, prior, (epochs, decay) in grid:
+        cfg = base.model_copy(update={"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2, "prior": prior,
+                                      "epochs": epochs, "lr_decay_epochs": decay})
         training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
         training.setup_tensorflow(cfg.seed, cfg.deterministic)
         members = training.draw_members(cfg, len(fit_set), cfg.seed)
         model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
         started = time.perf_counter()
         fitted = training.fit(model, fit_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,
-                              f"{'+'.join(inputs)} {loss} l2 {l2:g} prior {prior}", True, inner=inner_set)
+                              f"{'+'.join(inputs)} {loss} l2 {l2:g} prior {prior} {epochs}:{decay}", True,
+                              inner=inner_set)
         from pipeline.model.numpy_ensemble import NumpyEnsemble
 
         inner_mean = NumpyEnsemble(fitted.arrays).predict_members(inner_set.matrix(cfg.inputs),
                                                                    inner_set.context).mean(axis=1)
         squared = (sens.at(inner_set.targets) * (inner_mean - inner_set.targets)) ** 2
         rmse = float(np.sqrt(squared.mean()))
-        rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2, "prior": prior,
+        rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2, "prior": prior, "epochs": epochs,
+                     "lr_decay_epochs": decay, "train_seconds": round(fitted.seconds, 1),
                      "features": int(fitted.arrays["x_mean"].size),
                      "inner_rmse_mm": round(rmse, 5),
                      # the delta method: SE(√MSE) = SE(MSE) / (2√MSE)
@@ -89,16 +97,17 @@ def main() -> int:
     print(f"branch baseline alone: {branch_alone}", flush=True)
     lowest = min(rows, key=lambda r: r["inner_rmse_mm"])
     within = [r for r in rows if r["inner_rmse_mm"] <= lowest["inner_rmse_mm"] + lowest["inner_rmse_se_mm"]]
-    best = min(within, key=lambda r: (r["features"], r["inner_rmse_mm"]))
+    best = min(within, key=lambda r: (r["features"], r["epochs"], r["inner_rmse_mm"]))  # the simplest, then cheapest
+    keys = ("inputs", "loss", "l2_mean", "prior", "epochs", "lr_decay_epochs")
     result = {"benchmark": "model_sweep", "command": "python benchmarks/model_sweep.py " + " ".join(
                   f"--{k} {' '.join(map(str, v)) if isinstance(v, list) else v}" for k, v in vars(args).items()
                   if v is not None and k != "root"),
               "machine": machine(), "material": args.material, "fit_samples": len(fit_set),
-              "inner_samples": len(inner_set), "epochs": args.epochs or base.epochs, "members": base.members,
+              "inner_samples": len(inner_set), "members": base.members,
               "rows": rows, "branch_alone": branch_alone, "rule": "one standard error",
-              "lowest_on_inner": {k: lowest[k] for k in ("inputs", "loss", "l2_mean", "prior")},
-              "chosen_on_inner": {k: best[k] for k in ("inputs", "loss", "l2_mean", "prior")},
-              "configured": {"inputs": base.inputs, "loss": base.loss, "l2_mean": base.l2_mean, "prior": base.prior}}
+              "lowest_on_inner": {k: lowest[k] for k in keys}, "chosen_on_inner": {k: best[k] for k in keys},
+              "configured": {"inputs": base.inputs, "loss": base.loss, "l2_mean": base.l2_mean, "prior": base.prior,
+                             "epochs": base.epochs, "lr_decay_epochs": base.lr_decay_epochs}}
     path = save(f"model_sweep-{args.material}", result)
     print(f"chosen on the inner set: {result['chosen_on_inner']} (inner {best['inner_rmse_mm']:.4f} mm, "
           f"{best['inner_rmse_w']:.4f} W); params.yaml has {result['configured']}; saved {path}")

@@ -53,15 +53,18 @@ def ou_process(rng: np.random.Generator, n: int, dt: float, sigma: float, tau: f
     if sigma <= 0 or n == 0:
         return np.zeros(n)
     a = math.exp(-dt / tau)
-    shocks = rng.standard_normal(n) * sigma * math.sqrt(1.0 - a * a)
-    out = np.empty(n)
+    shocks = (rng.standard_normal(n) * sigma * math.sqrt(1.0 - a * a)).tolist()
+    out: list[float] = []
     x = rng.standard_normal() * sigma  # drawn either way: a seed gives the same shocks with or without ``start``
     if start is not None:
         x = start
-    for k in range(n):  # scipy.signal.lfilter would do, but this keeps the stationary start explicit
-        x = a * x + shocks[k]
-        out[k] = x
-    return out
+    # scipy.signal.lfilter would do, but this keeps the stationary start explicit; over Python floats (the same
+    # IEEE arithmetic as numpy's scalars, several times faster per step)
+    append = out.append
+    for shock in shocks:
+        x = a * x + shock
+        append(x)
+    return np.asarray(out, dtype=float)
 
 
 @dataclass
@@ -126,23 +129,38 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
     age = actuator.ageing
     age_gain, age_offset = thermal.ageing(age, dose)
     strain = dynamics.start(s, d.initial_gain() * age_gain) + age_offset
-    out = {k: np.empty(n) for k in ("v", "i", "r", "temp", "core", "strain")}
+    # the loop runs over Python floats and appends to lists: the same IEEE arithmetic as numpy's scalars, without
+    # their per-element overhead (the bench's runs are most of the evaluation's and the recording's time)
+    vs: list[float] = []
+    currents: list[float] = []
+    rs: list[float] = []
+    temps: list[float] = []
+    cores: list[float] = []
+    strains: list[float] = []
     overheated = False
-    for k in range(n):
+    damage, ageing = th.damage_c, age.dose_scale_j > 0
+    for sp, rp, amb, cv, g in zip(setpoint.tolist(), ripple.tolist(), ambient.tolist(), conv.tolist(),
+                                  gain.tolist()):
         r = dynamics.resistance(s, surface, strain)
-        v, i = supply.drive(setpoint[k], r, ripple[k])
-        o = out
-        o["v"][k], o["i"][k], o["r"][k], o["temp"][k], o["core"][k], o["strain"][k] = v, i, r, surface, core, strain
+        v, i = supply.drive(sp, r, rp)
+        vs.append(v)
+        currents.append(i)
+        rs.append(r)
+        temps.append(surface)
+        cores.append(core)
+        strains.append(strain)
         prev = core
         power = v * i
-        surface, core = heat.step(surface, core, power, ambient[k], conv[k], dt_s)
-        if surface > th.damage_c or core > th.damage_c:
+        surface, core = heat.step(surface, core, power, amb, cv, dt_s)
+        if surface > damage or core > damage:
             overheated = True
-        if age.dose_scale_j > 0:
+        if ageing:
             dose += power * dt_s
             age_gain, age_offset = thermal.ageing(age, dose)
-        strain = dynamics.step(s, core, prev, gain[k] * age_gain) + age_offset
+        strain = dynamics.step(s, core, prev, g * age_gain) + age_offset
     s.temperature_c, s.core_c, s.dose_j = surface, core, dose
     s.drift = d.final_drift(state.drift if state is not None else None)
-    return BenchRun(d.t, setpoint, out["v"], out["i"], out["r"], out["temp"], ambient, out["strain"],
-                    out["strain"] * actuator.length_mm, s, overheated, out["core"])
+    strain_array = np.asarray(strains, dtype=float)
+    return BenchRun(d.t, setpoint, np.asarray(vs, dtype=float), np.asarray(currents, dtype=float),
+                    np.asarray(rs, dtype=float), np.asarray(temps, dtype=float), ambient, strain_array,
+                    strain_array * actuator.length_mm, s, overheated, np.asarray(cores, dtype=float))

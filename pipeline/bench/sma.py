@@ -6,6 +6,7 @@ calibration (whole measured cycles at once).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,6 +56,13 @@ def cooling_fraction(temperature_c: ArrayLike, m_f: float, m_s: float) -> np.nda
     return 0.5 * (np.cos(np.pi * x) + 1.0)
 
 
+def _half_cosine(x: float) -> float:
+    """The branches' shape at one temperature, with ``math`` (a step's scalar: numpy's per-call overhead is most
+    of the wire's step time; the same values as the array functions above)."""
+    x = 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
+    return 0.5 * (math.cos(math.pi * x) + 1.0)
+
+
 @dataclass
 class Transformation:
     """ξ with memory: which branch it is on and where that branch started (for minor loops).
@@ -80,12 +88,12 @@ class Transformation:
         if heating != self.heating:  # reversal: the new branch starts here
             self.heating, self.t_reversal_c, self.xi_reversal = heating, prev_c, self.xi
         if heating:
-            ref = float(heating_fraction(self.t_reversal_c, a_s, a_f))
-            new = self.xi_reversal * float(heating_fraction(temperature_c, a_s, a_f)) / ref if ref > 1e-12 else 0.0
+            ref = _half_cosine((self.t_reversal_c - a_s) / (a_f - a_s))
+            new = self.xi_reversal * _half_cosine((temperature_c - a_s) / (a_f - a_s)) / ref if ref > 1e-12 else 0.0
             self.xi = min(self.xi, max(new, 0.0))
         else:
-            ref = 1.0 - float(cooling_fraction(self.t_reversal_c, m_f, m_s))
-            rest = (1.0 - self.xi_reversal) * (1.0 - float(cooling_fraction(temperature_c, m_f, m_s))) / ref \
+            ref = 1.0 - _half_cosine((self.t_reversal_c - m_f) / (m_s - m_f))
+            rest = (1.0 - self.xi_reversal) * (1.0 - _half_cosine((temperature_c - m_f) / (m_s - m_f))) / ref \
                 if ref > 1e-12 else 0.0
             self.xi = max(self.xi, min(1.0 - rest, 1.0))
         return self.xi
