@@ -81,12 +81,15 @@ split:                      # the network's dataset: 100 points of each denoised
 
 train:                      # the ensemble neural controller (paper Fig. 4)
   members: 20               # networks, each on its own bootstrap resample
-  epochs: 10000
+  epochs: 6000              # with the schedule below, chosen on nylon's inner set by the one-standard-error rule
+                            #   (the shortest within one SE of the best; benchmarks/model_sweep.py --schedule, inner
+                            #   first-order RMSE, mm): 10000:2000 0.187 (SE 0.029), 8000:1600 0.200, 6000:1200 0.200;
+                            #   10000 epochs took 144–158 s on the 2-core machine, over train's 120 s budget
   widths: [100, 50, 50, 20, 20, 20]   # ReLU hidden layers; 200 inputs, 1 linear output
   batch_size: 0             # 0 = full batch
   learning_rate: 0.002      # Adam, with an exponential schedule:
   lr_decay_rate: 0.5        #   × 0.5 …
-  lr_decay_epochs: 2000     #   … every 2000 epochs
+  lr_decay_epochs: 1200     #   … every 1200 epochs (the same five halvings as 2000 over 10000)
   l2_mean: 1.2e-3           # each member's L2 weight ~ N(mean, std²), redrawn while negative; the loss is in units
   l2_std: 1.2e-3            #   of the targets' std. Chosen on nylon's inner validation set (never the held-out one):
                             #   inner RMSE 0.1361/0.1211/0.1197/0.1266 W at mean = std = 2/6/12/24 × 1e-4
@@ -169,8 +172,9 @@ finetune:                   # adapt a trained controller to another material (ru
   registry: {name: "controller-{material}", alias: candidate}
   data_fraction: 0.25       # share of the new material's training transitions used
   min_samples: 4            # a fraction with fewer transitions is refused
-  epochs: 3000              # fine-tuning epochs (Adam at learning_rate, the train section's decay schedule)
+  epochs: 3000              # fine-tuning epochs (Adam at learning_rate, its own decay schedule below)
   learning_rate: 5.0e-4
+  lr_decay_epochs: 2000     # fine-tuning's own schedule (× train.lr_decay_rate every this many epochs)
   seed: 7                   # which transitions make up the fraction
   strategies: [l2sp, frozen]  # each trained on the fraction, the one with the lowest inner error kept: l2sp (L2
                             #   toward the source's weights), frozen (the body kept, the last head_layers refitted);

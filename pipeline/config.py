@@ -337,6 +337,7 @@ class FinetuneSection(_Section):
     min_samples: int = Field(4, ge=1)  # fewer transitions in the fraction: refused
     epochs: int = Field(3000, ge=1)
     learning_rate: float = Field(5e-4, gt=0, le=1)
+    lr_decay_epochs: int = Field(2000, ge=1)  # the fine-tuning's own schedule (× train.lr_decay_rate every this many)
     seed: int = Field(7, ge=0)
     # how the source's weights are adapted, each candidate trained and the one with the lowest inner error kept:
     # l2sp (L2 toward the source's weights), frozen (the body kept, the last head_layers refitted), l2 (toward zero)

@@ -279,8 +279,9 @@ def curve_on_bench(results: list[dict], index: list[dict], cfg: Any, fraction: f
     out = bench_points(errors, index, cfg.gate.confidence, cfg.gate.resamples, fraction)
     out.update({"targets": len(ran), "seeds": sorted({r["seed"] for r in ran}),
                 "refused": {e["name"]: int(sum(r["curve"][e["name"]]["refused"] for r in ran)) for e in index},
-                "ensemble_rmse_mm_same_targets": round(float(rms(np.array([r["ensemble_error_mm"] for r in ran]))),
-                                                       5)})
+                # every controller of the evaluation on the same targets, for scale
+                "rmse_mm_same_targets": {c: round(float(rms(np.array([r[f"{c}_error_mm"] for r in ran]))), 5)
+                                         for c in ALL}})
     return out
 
 

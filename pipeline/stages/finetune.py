@@ -151,8 +151,10 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
                                                          else np.zeros(len(fit_all))))
     model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
     prepare_transfer(model, strategy, cfg.head_layers)
-    arms["finetune"] = (fine_stack, training.fit(model, fit_all, val_set, fine_stack.counts, stacked, cfg.epochs,
-                                                 cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles",
+    fine_schedule = stacked.model_copy(update={"lr_decay_epochs": cfg.lr_decay_epochs})  # fine-tuning's own
+    arms["finetune"] = (fine_stack, training.fit(model, fit_all, val_set, fine_stack.counts, fine_schedule,
+                                                 cfg.epochs, cfg.learning_rate,
+                                                 f"learning curve: {size} fine-tuned ensembles",
                                                  show_progress, inner=inner_all,
                                                  inner_weights=fine_stack.inner_weights, offsets=offsets))
     scratch_stack = lc.stack(train_set, points, m, tcfg.seed, row_weights)
@@ -247,7 +249,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     for prior, strategy in ((p, s) for p in priors for s in cfg.strategies):
         key = strategy if prior == "none" else f"{strategy}+{prior}"
         kinds[key] = (strategy, prior)
-        pcfg = tcfg.model_copy(update={"prior": prior})
+        pcfg = tcfg.model_copy(update={"prior": prior, "lr_decay_epochs": cfg.lr_decay_epochs})
         model = ensemble_from_arrays(warm_for_prior(warm, source_prior, prior, few_fit), members.l2, tcfg.seed)
         prepare_transfer(model, strategy, cfg.head_layers)
         start_kernels = [np.asarray(w) for w in model.get_layer("hidden_0").get_weights()]
