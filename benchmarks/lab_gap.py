@@ -10,7 +10,9 @@ recorded`` scores it (tracked, synchronized, resampled, windowed, complete repea
 
 Each row also gives the RMS over targets of where the mean run starts against where the desired trajectory starts
 (the bench's measured start), on the rig and on the bench: a run that begins elsewhere carries that offset along
-the move.
+the move. And the same scoring of the virtual rig's *true* displacement (what its simulation did, before the camera,
+the tracking and the synchronization; kept by wrapping the virtual camera in this process, which the pipeline never
+reads): where the truth agrees with the bench and the recording does not, the gap is in the measurement.
 
 Per variant and controller: the RMSE over targets of the per-target error (mm), beside the bench evaluation's on the
 same targets (``data/processed/<m>/evaluate/targets.parquet``), and their ratio.
@@ -33,9 +35,36 @@ from _common import machine, save
 
 from pipeline.bench.protocols import recording_dose_j
 from pipeline.config import load_params
-from pipeline.control.recorded import recorded_results, session_runs
+from pipeline.control.recorded import recorded_results, session_runs, window_runs
 from pipeline.control.statistics import rms
 from pipeline.runner.cli import main as runner_main
+from pipeline.runner.drivers import VirtualCamera
+
+TRUTH = "truth.npz"
+_film = VirtualCamera.finish
+
+
+def _film_keeping_truth(self: VirtualCamera, folder: Path) -> dict:
+    """The virtual camera's footage, and beside it the simulation's true displacement on the log's clock."""
+    fields = _film(self, folder)
+    t = np.concatenate([h[0] for h in self.driver.history])
+    d = np.concatenate([h[1] for h in self.driver.history])
+    np.savez(folder / TRUTH, t_s=t, displacement_mm=d)
+    return fields
+
+
+def true_moves(folder: Path, protocol: dict) -> list[dict]:
+    """The session's scored moves (:func:`window_runs`) on the simulation's true displacement."""
+    with np.load(folder / TRUTH) as truth:
+        series = pd.DataFrame({"t_s": truth["t_s"], "displacement_mm": truth["displacement_mm"], "valid": True})
+    recording = json.loads((folder / "session.json").read_text()).get("recording") or {}
+    return window_runs(series, protocol, float(recording.get("protocol_start_in_log_s", 0.0)),
+                       recording.get("hold_starts_in_log_s"))
+
+
+def start_offset(results: list[dict], controller: str) -> float:
+    """RMS over targets of where the mean run starts against the desired trajectory's start."""
+    return float(rms(np.array([r[f"{controller}_runs_mm"].mean(axis=0)[0] - r["desired_mm"][0] for r in results])))
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,7 +97,11 @@ def main() -> int:
                     "--sim-dose-j", str(dose), "--max-hold-s", "1e6"]
             if rest is not None:
                 argv += ["--rest-s", str(rest)]
-            assert runner_main(argv) == 0
+            VirtualCamera.finish = _film_keeping_truth  # type: ignore[method-assign]
+            try:
+                assert runner_main(argv) == 0
+            finally:
+                VirtualCamera.finish = _film  # type: ignore[method-assign]
             folder = next(p for p in (out / args.material).iterdir() if p.is_dir())
             meta = json.loads((folder / "session.json").read_text())
             truth = meta["virtual_rig"]["true_video_start_in_log_s"]
@@ -77,6 +110,8 @@ def main() -> int:
                 (folder / "session.json").write_text(json.dumps(meta, indent=2))
             moves, protocol = session_runs(folder, params)
             results = recorded_results(moves, protocol["targets"], controllers)
+            truths = {r["target"]: r for r in recorded_results(true_moves(folder, protocol), protocol["targets"],
+                                                               controllers)}
         names = [r["target"] for r in results]
         row = {"variant": name, "rest_s": protocol.get("rest_s"), "targets": len(results),
                "sync_error_s": round(float(protocol["offset_s"]) - float(truth), 4), "controllers": {}}
@@ -85,14 +120,18 @@ def main() -> int:
             on_bench = float(rms(bench.loc[names, f"{c}_error_mm"].to_numpy()))
             # where the mean run starts against where the desired trajectory starts (the bench's measured start):
             # a run that begins elsewhere carries that offset along the whole move
-            start = float(rms(np.array([r[f"{c}_runs_mm"].mean(axis=0)[0] - r["desired_mm"][0] for r in results])))
+            start = start_offset(results, c)
+            true_results = [truths[n] for n in names if n in truths]
+            true_error = float(rms(np.array([r[f"{c}_error_mm"] for r in true_results])))
             first = bench_runs[(bench_runs.controller == c) & bench_runs.target.isin(names)]
             first = first[first.t_s == first.groupby("target").t_s.transform("min")]
             bench_start = float(rms((first.groupby("target").displacement_mm.mean()
                                      - first.groupby("target").desired_mm.first()).to_numpy()))
             row["controllers"][c] = {"recorded_mm": round(recorded, 4), "bench_mm": round(on_bench, 4),
                                      "ratio": round(recorded / on_bench, 3), "start_offset_mm": round(start, 4),
-                                     "bench_start_offset_mm": round(bench_start, 4)}
+                                     "bench_start_offset_mm": round(bench_start, 4),
+                                     "truth_mm": round(true_error, 4), "truth_ratio": round(true_error / on_bench, 3),
+                                     "truth_start_offset_mm": round(start_offset(true_results, c), 4)}
         rows.append(row)
         print(row, flush=True)
     result = {"benchmark": "lab_gap", "command": f"python benchmarks/lab_gap.py --root {args.root} --material "

@@ -173,7 +173,8 @@ def test_outputs_round_trip_through_a_dvc_remote(reproduced: Path, tmp_path: Pat
 def test_queued_sweep_logs_to_the_repository_store(reproduced: Path) -> None:
     import mlflow
 
-    queued = _dvc(reproduced, "exp", "run", "--queue", "-n", "l2-sweep", "-S", "train.l2_mean=0.0024")
+    # the sweep's own stage (train): what it logs is the point, and everything downstream of train would take minutes
+    queued = _dvc(reproduced, "exp", "run", "--queue", "-n", "l2-sweep", "-S", "train.l2_mean=0.0024", "train")
     assert queued.returncode == 0, queued.stderr
     started = _dvc(reproduced, "queue", "start")
     assert started.returncode == 0, started.stderr
