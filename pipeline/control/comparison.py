@@ -172,8 +172,7 @@ def evaluate_target(job: TargetJob) -> dict:
             power = target.p_from_w if refused else step.power_w
             runs = run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
                              job.tracker, job.error_model, truths)
-            out["curve"][name] = {"power_w": power, "refused": refused,
-                                           "error_mm": target_error(desired[:, 1], runs)}
+            out["curve"][name] = {"power_w": power, "refused": refused, "error_mm": target_error(desired[:, 1], runs)}
         out["curve_s"] = time.perf_counter() - started
     return out
 

@@ -219,6 +219,7 @@ def bench_points(errors: dict[str, np.ndarray], index: list[dict], confidence: f
         points.setdefault(entry["arm"], []).append({"fraction": entry["fraction"], "seed": entry["seed"],
                                                     "bench_rmse_mm": round(ci.value, 5),
                                                     "bench_rmse_mm_ci": ci.as_list()})
+
     def squared(arm: str, fraction: float) -> np.ndarray | None:
         rows = [errors[e["name"]] ** 2 for e in index if e["arm"] == arm and abs(e["fraction"] - fraction) < 1e-9]
         return np.stack(rows) if rows else None
