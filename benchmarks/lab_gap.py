@@ -77,6 +77,9 @@ def main() -> int:
     ap.add_argument("--targets", type=int, default=4)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--controllers", default="ensemble,static,branch")
+    ap.add_argument("--sim-override", action="append", default=[], metavar="KEY=VALUE",
+                    help="a bench parameter of the virtual rig (runner.py record --sim-override), repeatable")
+    ap.add_argument("--tag", default="", help="saved as lab_gap-<material>-<tag>.json (default: no tag)")
     ap.add_argument("--variants", type=int, nargs="+", default=None, help="which variants, by index (default all)")
     args = ap.parse_args()
     params = load_params(args.root / "params.yaml", material=args.material)
@@ -97,6 +100,8 @@ def main() -> int:
                     "--sim-dose-j", str(dose), "--max-hold-s", "1e6"]
             if rest is not None:
                 argv += ["--rest-s", str(rest)]
+            for item in args.sim_override:
+                argv += ["--sim-override", item]
             VirtualCamera.finish = _film_keeping_truth  # type: ignore[method-assign]
             try:
                 assert runner_main(argv) == 0
@@ -135,9 +140,11 @@ def main() -> int:
         rows.append(row)
         print(row, flush=True)
     result = {"benchmark": "lab_gap", "command": f"python benchmarks/lab_gap.py --root {args.root} --material "
-              f"{args.material} --targets {args.targets} --repeats {args.repeats} --controllers {args.controllers}",
-              "machine": machine(), "material": args.material, "rows": rows}
-    print(f"saved {save(f'lab_gap-{args.material}', result)}")
+              f"{args.material} --targets {args.targets} --repeats {args.repeats} --controllers {args.controllers}"
+              + "".join(f" --sim-override {o}" for o in args.sim_override),
+              "machine": machine(), "material": args.material, "sim_overrides": args.sim_override, "rows": rows}
+    tag = f"-{args.tag}" if args.tag else ""
+    print(f"saved {save(f'lab_gap-{args.material}{tag}', result)}")
     return 0
 
 

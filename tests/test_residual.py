@@ -164,7 +164,7 @@ def test_every_curve_point_corrects_the_prior_of_its_own_subset() -> None:
     from pipeline.dataset import Dataset
     from pipeline.model import training
     from pipeline.model.learning_curve import CurvePoint, subset_mask
-    from pipeline.stages.finetune import point_offsets
+    from pipeline.stages.finetune import point_curves, point_offsets
 
     rng = np.random.default_rng(2)
     n = 40
@@ -177,8 +177,8 @@ def test_every_curve_point_corrects_the_prior_of_its_own_subset() -> None:
     data = Dataset(np.zeros((n, 2, 2)), p, context)
     val = data.rows(np.arange(n) < 10)
     points = [CurvePoint(0.5, 1), CurvePoint(1.0, 2)]
-    assert point_offsets("none", data, val, points, 3) is None
-    offsets = point_offsets("branch", data, val, points, 3)
+    assert point_offsets("none", data, val, point_curves("none", data, points), 3) is None
+    offsets = point_offsets("branch", data, val, point_curves("branch", data, points), 3)
     assert offsets is not None
     fit_off, val_off, inner_off = offsets
     assert fit_off.shape == (int((context.fold == "fit").sum()), 6) and val_off.shape == (10, 6)

@@ -360,3 +360,21 @@ def test_a_short_evaluation_draws_its_targets_from_every_kind_and_refuses_nan_po
         load_plan(path)
     with pytest.raises(RunnerError, match="power nan is not a number"):
         execute([Hold(1, float("nan"), 1.0)], DryRunDriver(echo=lambda s: None), RunLog(None, lambda: 0.0), 4.0)
+
+
+def test_the_sim_driver_plays_a_bench_with_overrides_and_refuses_unknown_ones(tmp_path: Path, capsys) -> None:
+    from pipeline.runner.cli import parse_overrides
+
+    assert parse_overrides(["variability.ambient_drift_k=0", " strain.load_g = 50"]) == {
+        "variability.ambient_drift_k": 0.0, "strain.load_g": 50.0}
+    for bad in ("variability.ambient_drift_k", "=1", "strain.load_g=heavy"):
+        with pytest.raises(RunnerError, match="expected KEY=NUMBER"):
+            parse_overrides([bad])
+    quiet = SimDriver("nylon", overrides={"variability.ambient_drift_k": 0.0, "strain.load_g": 50.0})
+    assert quiet.actuator.variability.ambient_drift_k == 0.0 and quiet.actuator.strain.load_g == 50.0
+    assert SimDriver("nylon").actuator.variability.ambient_drift_k > 0  # the default specimen is untouched
+    with pytest.raises(RunnerError, match="sim driver:.*no_such"):
+        SimDriver("nylon", overrides={"strain.no_such": 1.0})
+    assert main(["record", "--protocol", "fig1b", "--material", "nylon", "--load-g", "50", "--driver", "sim",
+                 "--max-power-w", "6", "--sim-override", "strain.no_such=1", "--out", str(tmp_path)]) == 2
+    assert "sim driver:" in capsys.readouterr().err and not any(tmp_path.iterdir())

@@ -120,13 +120,20 @@ def evaluate_target(job: TargetJob) -> dict:
     started = time.perf_counter()
     desired = None
     truths: dict[tuple[float, float], list[np.ndarray]] = {}  # the bench's true runs from these states, per power
-    for name, model in models.items():
+
+    def controlled(model: Any) -> tuple[Any, float, bool, np.ndarray, np.ndarray]:
+        """The runner's plan of the move for ``model``, the power it sends, whether it refused, the measured runs
+        and the desired trajectory (the first plan's: every controller is scored against the same one)."""
         step = _plan(job, di, model, resistance)
-        desired = step.trajectory if desired is None else desired
+        wanted = step.trajectory if desired is None else desired
         refused = bool(step.refusals)
         power = target.p_from_w if refused else step.power_w  # refused: the runner sends nothing, the power stays
-        runs = run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
+        runs = run_power(actuator, camera, pre, power, target.duration_s, wanted[:, 0], run_seeds, cfg.measure,
                          job.tracker, job.error_model, truths)
+        return step, power, refused, runs, wanted
+
+    for name, model in models.items():
+        step, power, refused, runs, desired = controlled(model)
         out.update({f"{name}_power_w": power, f"{name}_requested_w": step.power_mean_w, f"{name}_refused": refused,
                     f"{name}_clamped": step.clamped, f"{name}_refusal": "; ".join(step.refusals),
                     f"{name}_runs_mm": runs, f"{name}_error_mm": target_error(desired[:, 1], runs)})
@@ -167,11 +174,7 @@ def evaluate_target(job: TargetJob) -> dict:
         started = time.perf_counter()
         out["curve"] = {}
         for name, ensemble in job.curve.items():
-            step = _plan(job, di, EnsemblePower(ensemble, job.bundle.envelope), resistance)
-            refused = bool(step.refusals)
-            power = target.p_from_w if refused else step.power_w
-            runs = run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
-                             job.tracker, job.error_model, truths)
+            _, power, refused, runs, _ = controlled(EnsemblePower(ensemble, job.bundle.envelope))
             out["curve"][name] = {"power_w": power, "refused": refused, "error_mm": target_error(desired[:, 1], runs)}
         out["curve_s"] = time.perf_counter() - started
     return out

@@ -49,6 +49,9 @@ def _driver_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="sim: noise seed")
     p.add_argument("--sim-dose-j", type=float, default=0.0,
                    help="sim: the specimen's age, the energy it has dissipated before (0: a fresh specimen)")
+    p.add_argument("--sim-override", action="append", default=[], metavar="KEY=VALUE",
+                   help="sim: a bench parameter, dotted as in params.yaml's bench.overrides (e.g. "
+                        "variability.ambient_drift_k=0); repeat for several")
     p.add_argument("--yes", action="store_true", help="visa: do not ask for confirmation before powering")
 
 
@@ -173,13 +176,29 @@ def evaluate_plan(argv: list[str], default_bundle: Path) -> int:
     return 0
 
 
+def parse_overrides(items: list[str]) -> dict[str, float]:
+    """``KEY=VALUE`` items (numbers) as a bench overrides mapping; a malformed item is refused by name."""
+    out: dict[str, float] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        try:
+            if not sep or not key.strip():
+                raise ValueError
+            out[key.strip()] = float(value)
+        except ValueError:
+            raise RunnerError(f"--sim-override {item!r}: expected KEY=NUMBER, e.g. "
+                              "variability.ambient_drift_k=0") from None
+    return out
+
+
 def make_driver(args: argparse.Namespace, material: str) -> Driver:
     if args.period_s <= 0 or args.watchdog_s <= 0:
         raise RunnerError("--period-s and --watchdog-s must be positive")
     if args.driver == "dry-run":
         return DryRunDriver()
     if args.driver == "sim":
-        return SimDriver(material, seed=args.seed, start_dose_j=args.sim_dose_j)
+        return SimDriver(material, seed=args.seed, start_dose_j=args.sim_dose_j,
+                         overrides=parse_overrides(args.sim_override))
     if not args.resource or not args.profile:
         raise RunnerError("--driver visa needs --resource and --profile")
     return VisaDriver(args.resource, load_profile(args.profile), args.visa_library, args.watchdog_s)

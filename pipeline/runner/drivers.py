@@ -90,13 +90,17 @@ class SimDriver(Driver):
 
     name = "sim"
 
-    def __init__(self, material: str, seed: int = 0, dt_s: float = 1 / 30, start_dose_j: float = 0.0) -> None:
+    def __init__(self, material: str, seed: int = 0, dt_s: float = 1 / 30, start_dose_j: float = 0.0,
+                 overrides: dict[str, float] | None = None) -> None:
         try:
-            from pipeline.bench import build_bench
+            from pipeline.bench import BenchError, build_bench
         except ImportError:
             raise RunnerError("the sim driver needs the project installed (pip install -e . in the repository)") \
                 from None
-        self.actuator, self.camera = build_bench(material, {}, {})
+        try:  # the default specimen, with a pipeline's bench overrides where its rig is to be played
+            self.actuator, self.camera = build_bench(material, overrides or {}, {})
+        except BenchError as exc:
+            raise RunnerError(f"sim driver: {exc}") from None
         self.material, self.seed = material, seed
         self.start_dose_j = start_dose_j  # the specimen's age: the energy it has dissipated before (0: fresh)
         self.state = None  # at rest; the bench knows each material's rest state

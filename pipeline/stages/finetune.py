@@ -94,15 +94,15 @@ def point_curves(prior: str, train_set: Dataset, points: list[Any]) -> list[dict
                                   .fold("fit")) for point in points]
 
 
-def point_offsets(prior: str, train_set: Dataset, val_set: Dataset, points: list[Any],
+def point_offsets(prior: str, train_set: Dataset, val_set: Dataset, curves_per_point: list[dict[str, np.ndarray]],
                   members: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Every stacked member's prior power on the fit, validation and inner rows, (rows, points × members), from
-    :func:`point_curves` (None without a prior)."""
+    each point's :func:`point_curves` (None without a prior)."""
     if prior == "none":
         return None
     fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
     columns: list[list[np.ndarray]] = [[], [], []]
-    for curves in point_curves(prior, train_set, points):
+    for curves in curves_per_point:
         for out, rows in zip(columns, (fit_all, val_set, inner_all)):
             out.append(np.repeat(training.prior_offsets(curves, rows)[:, None], members, axis=1))
     fit_off, val_off, inner_off = (np.hstack(c) for c in columns)
@@ -141,7 +141,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
     # the loss weights are already in the counts: the stack trains on them as given
     stacked = tcfg.model_copy(update={"loss": "power", "members": size * m, "calibration_coverage": 0.0})
-    offsets = point_offsets(tcfg.prior, train_set, val_set, points, m)
+    curves_per_point = point_curves(tcfg.prior, train_set, points)
+    offsets = point_offsets(tcfg.prior, train_set, val_set, curves_per_point, m)
     arms: dict[str, tuple[lc.Stack, training.Fitted]] = {}
     started = time.perf_counter()
     fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights)
@@ -179,8 +180,7 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
         save(training_plots.learning_curve(frame), folder / "learning_curve.png")
     # every point's ensemble beside the controller, so the evaluate stage runs the curve on the bench too
     with atomic_dir(paths.model / lc.CURVE_DIR) as folder:
-        lc.save_points(folder, {arm: (st, f.arrays) for arm, (st, f) in arms.items()},
-                       point_curves(tcfg.prior, train_set, points))
+        lc.save_points(folder, {arm: (st, f.arrays) for arm, (st, f) in arms.items()}, curves_per_point)
     return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy, "prior": tcfg.prior,
             "fine_tune_epochs": cfg.epochs, "scratch_epochs": tcfg.epochs, "seconds": round(seconds, 1),
             "bench": f"the evaluate stage runs every point on the bench: metrics/{paths.material}/evaluate.json: "
