@@ -122,20 +122,26 @@ def main() -> int:
                "sync_error_s": round(float(protocol["offset_s"]) - float(truth), 4), "controllers": {}}
         for c in controllers:
             recorded = float(rms(np.array([r[f"{c}_error_mm"] for r in results])))
+            against_plan = float(rms(np.array([r[f"{c}_plan_error_mm"] for r in results])))
             on_bench = float(rms(bench.loc[names, f"{c}_error_mm"].to_numpy()))
             # where the mean run starts against where the desired trajectory starts (the bench's measured start):
             # a run that begins elsewhere carries that offset along the whole move
             start = start_offset(results, c)
             true_results = [truths[n] for n in names if n in truths]
             true_error = float(rms(np.array([r[f"{c}_error_mm"] for r in true_results])))
+            true_plan = float(rms(np.array([r[f"{c}_plan_error_mm"] for r in true_results])))
             first = bench_runs[(bench_runs.controller == c) & bench_runs.target.isin(names)]
             first = first[first.t_s == first.groupby("target").t_s.transform("min")]
             bench_start = float(rms((first.groupby("target").displacement_mm.mean()
                                      - first.groupby("target").desired_mm.first()).to_numpy()))
             row["controllers"][c] = {"recorded_mm": round(recorded, 4), "bench_mm": round(on_bench, 4),
-                                     "ratio": round(recorded / on_bench, 3), "start_offset_mm": round(start, 4),
+                                     "ratio": round(recorded / on_bench, 3),
+                                     "recorded_against_plan_mm": round(against_plan, 4),
+                                     "ratio_against_plan": round(against_plan / on_bench, 3),
+                                     "start_offset_mm": round(start, 4),
                                      "bench_start_offset_mm": round(bench_start, 4),
                                      "truth_mm": round(true_error, 4), "truth_ratio": round(true_error / on_bench, 3),
+                                     "truth_against_plan_ratio": round(true_plan / on_bench, 3),
                                      "truth_start_offset_mm": round(start_offset(true_results, c), 4)}
         rows.append(row)
         print(row, flush=True)

@@ -98,5 +98,8 @@ def test_the_evaluation_plan_runs_on_the_virtual_rig_and_agrees_with_the_bench(e
         r = metrics["rmse_ci_mm"] if c == "ensemble" else metrics["baselines"][c]["rmse_ci_mm"]
         assert r[0] <= b.high and b.low <= r[1], (c, b, r)
     assert metrics["repeatability_floor_mm"] > 0 and metrics["floor_ratio"] > 0
+    # scored from where the rig's runs started; the error against the plan's own trajectory is reported beside it
+    assert set(metrics["against_plan"]) == {"ensemble", "static", "oracle"}
+    assert all(v["start_offset_rms_mm"] > 0 and v["plan_rmse_mm"] > 0 for v in metrics["against_plan"].values())
     verdict = json.loads((root / "data/processed/nylon/evaluate/verdict.json").read_text())
     assert verdict["source"] == "recorded" and verdict["gate_passed"] == metrics["gate_passed"]

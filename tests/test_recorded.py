@@ -140,3 +140,32 @@ def test_a_recorded_evaluation_refuses_clearly_and_keeps_the_previous_verdict(tm
     with pytest.raises(StageError, match="recorded with controller-nylon v999, but .* record the plan of this version"):
         evaluate(params, ws(tmp_path), show_progress=False)
     assert verdict.read_text() == '{"gate_passed": false}\n'
+
+
+def test_a_run_is_scored_against_the_move_from_where_it_started() -> None:
+    """A rig's runs start elsewhere than the bench's (other draws of the start state): the move from their own
+    measured start is what they are scored on; the plan's trajectory is kept beside it."""
+    from pipeline.control.recorded import anchored_desired
+    from pipeline.model.numpy_ensemble import plan
+
+    times, tau, delay = np.linspace(0.0, 4.0, 9), 1.5, 0.5
+    planned = plan(1.0, 3.0, 4.0, 9, tau, delay)
+    target = {"kind": "validation", "seed": 11, "p_before_w": 0.0, "p_from_w": 1.0, "df_mm": 3.0, "duration_s": 4.0,
+              "times_s": times.tolist(), "desired_mm": planned[:, 1].tolist(), "tau_s": tau, "delay_s": delay}
+    np.testing.assert_allclose(anchored_desired(target, 1.3), plan(1.3, 3.0, 4.0, 9, tau, delay)[:, 1])
+    shape_only = {k: v for k, v in target.items() if k not in ("tau_s", "delay_s")}  # a plan of an earlier version
+    np.testing.assert_allclose(anchored_desired(shape_only, 1.3), plan(1.3, 3.0, 4.0, 9, tau, delay)[:, 1])
+    # a session: rest at 5 mm, the start state 1.3 mm up (not the bench's 1.0), then the τ-model move from there
+    t = np.arange(0.0, 30.0, 0.1)
+    moving = plan(1.3, 3.0, 4.0, 41, tau, delay)
+    d = np.where(t < 15.0, 5.0, 6.3)
+    d = np.where(t >= 20.0, 5.0 + np.interp(t - 20.0, moving[:, 0], moving[:, 1]), d)
+    protocol = {**_protocol(), "targets": {"t": target}}
+    protocol["windows"] = [{**protocol["windows"][0], "repeat": r, "controller": c}
+                           for r in range(2) for c in ("ensemble", "static")]
+    moves = window_runs(pd.DataFrame({"t_s": t, "displacement_mm": d, "valid": np.ones(len(t), bool)}), protocol)
+    assert moves[0]["start_mm"] == pytest.approx(1.3, abs=1e-9)
+    row = recorded_results([{**m, "session": "s"} for m in moves], protocol["targets"], ["ensemble", "static"])[0]
+    assert row["ensemble_start_mm"] == pytest.approx(1.3, abs=1e-9)
+    assert row["ensemble_error_mm"] == pytest.approx(0.0, abs=1e-3)  # it made the move from where it was
+    assert row["ensemble_plan_error_mm"] > 0.1  # against the trajectory from the bench's start it is 0.3 mm off at t=0

@@ -134,6 +134,8 @@ def evaluate_target(job: TargetJob) -> dict:
 
     for name, model in models.items():
         step, power, refused, runs, desired = controlled(model)
+        out.setdefault("tau_s", step.tau_s)  # the desired trajectory's shape (the first plan's), for the rig's plan
+        out.setdefault("delay_s", step.delay_s)
         out.update({f"{name}_power_w": power, f"{name}_requested_w": step.power_mean_w, f"{name}_refused": refused,
                     f"{name}_clamped": step.clamped, f"{name}_refusal": "; ".join(step.refusals),
                     f"{name}_runs_mm": runs, f"{name}_error_mm": target_error(desired[:, 1], runs)})

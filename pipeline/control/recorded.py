@@ -7,6 +7,13 @@ controller planned, the oracle's included; ``runner.py record --protocol evaluat
 :func:`window_runs` reads each move off the session's resampled displacement, relative to the rest reached just
 before that run; :func:`score_recorded` turns them into the metrics and the gate.
 
+The desired move. The plan's trajectory starts where the bench's runs started (the mean measured start of its five
+states); a rig's runs are other draws of the documented start state, and their mean lies about the per-run spread ×
+√(1/repeats + 1/5) from the bench's (nylon: 0.17 mm per run, so 0.11–0.14 mm). Each controller is scored, as the
+bench scores it, against the move from where its runs started (:func:`anchored_desired`): the same delayed
+exponential to the target, from the runs' mean start reading. The error against the plan's own trajectory is kept
+beside it.
+
 The floor. On the bench the oracle is the best constant power, searched on the same states, which only a simulator
 can replay; the bench oracle's power run on a rig is not the rig's best (on the virtual rig, whose specimen is not the
 evaluation's, it scored 5× the bench oracle's error), so it is reported but not gated on. The rig's floor is its
@@ -40,6 +47,8 @@ from pipeline.control.statistics import (
 from pipeline.runner.evaluation_plan import PLAN_VERSION
 
 REST_WINDOW_S = 1.0  # the rest reference: the mean displacement over this long before the run's first command
+START_WINDOW_S = 0.5  # a run's measured start: the mean over this long before the move's command (as the bench reads
+#   a still load: half a second of frames)
 MIN_TARGETS = 10  # fewer scored targets fail the gate
 
 
@@ -49,6 +58,7 @@ def evaluation_plan(results: list[dict], controllers: tuple[str, ...], cfg: Eval
                 "p_from_w": float(r["p_from_w"]), "df_mm": float(r["df_mm"]), "duration_s": float(r["duration_s"]),
                 "times_s": np.round(np.asarray(r["times_s"], float), 6).tolist(),
                 "desired_mm": np.round(np.asarray(r["desired_mm"], float), 6).tolist(),
+                "tau_s": round(float(r["tau_s"]), 6), "delay_s": round(float(r["delay_s"]), 6),
                 "powers_w": {c: round(float(r[f"{c}_power_w"]), 6) for c in controllers}} for r in results]
     return {"plan_version": PLAN_VERSION, "registered_model": meta.get("registered_model"),
             "registered_version": meta.get("registered_version"), "controllers": list(controllers),
@@ -93,20 +103,47 @@ def window_runs(series: pd.DataFrame, protocol: dict, protocol_start_s: float = 
         # interpolation on the series with its NaNs left in: a move across a gap comes out NaN, never bridged
         run = np.interp(at, t, d) if inside else np.full(len(times), np.nan)
         rest = d[before]
-        run = run - (float(np.mean(rest)) if rest.size and np.all(np.isfinite(rest)) else np.nan)
-        out.append({**w, "run_mm": run, "move_start_in_log_s": float(move_start)})
+        reference = float(np.mean(rest)) if rest.size and np.all(np.isfinite(rest)) else np.nan
+        still = d[(t >= move_start - START_WINDOW_S) & (t <= move_start)]
+        start = float(np.mean(still)) - reference if still.size and np.all(np.isfinite(still)) else np.nan
+        out.append({**w, "run_mm": run - reference, "start_mm": start, "move_start_in_log_s": float(move_start)})
     return out
+
+
+def anchored_desired(target: dict, start_mm: float) -> np.ndarray:
+    """The target's desired trajectory re-planned from ``start_mm``: the same delayed exponential to ``df_mm`` (the
+    plan's τ and dead time; a plan without them, the shape of its own trajectory), from where the runs started.
+
+    The plan's trajectory starts at the bench's measured start, the mean of *its* runs; a rig's runs are other draws
+    of the start state (their mean lies about the per-run spread × √(1/repeats + 1/5) away, 0.1–0.14 mm on nylon),
+    and a controller cannot be blamed for where the preconditioning left the load. The bench scores every run
+    against the move from its own measured start; so does this.
+    """
+    times, desired = np.asarray(target["times_s"], float), np.asarray(target["desired_mm"], float)
+    df = float(target["df_mm"])
+    tau, delay = target.get("tau_s"), target.get("delay_s")
+    if tau is not None and delay is not None and float(tau) > 0:
+        shape = np.exp(-np.maximum(times - float(delay), 0.0) / float(tau))
+    elif abs(desired[0] - df) > 1e-9:
+        shape = (desired - df) / (desired[0] - df)
+    else:
+        shape = np.ones(len(times))
+    return df + (start_mm - df) * shape
 
 
 def recorded_results(runs: list[dict], targets: dict[str, dict], controllers: list[str]) -> list[dict]:
     """Per target, every controller's runs and error, over the repeats (session, repeat) in which *every*
-    controller's run is complete: a controller that lost a run does not get a mean of fewer runs than the others."""
+    controller's run is complete: a controller that lost a run does not get a mean of fewer runs than the others.
+
+    A controller's error is against the desired move from its runs' measured start (:func:`anchored_desired`; the
+    mean over the repeats scored, as the bench plans from the mean of its five); the error against the plan's own
+    trajectory is kept beside it (``<controller>_plan_error_mm``)."""
     results = []
     for name, target in targets.items():
         mine = [r for r in runs if r["target"] == name and r["controller"] in controllers]
         complete: dict[tuple, dict[str, dict]] = {}
         for r in mine:
-            if np.all(np.isfinite(r["run_mm"])):
+            if np.all(np.isfinite(r["run_mm"])) and np.isfinite(r.get("start_mm", 0.0)):
                 complete.setdefault((r.get("session"), r["repeat"]), {})[r["controller"]] = r
         repeats = [key for key, got in complete.items() if set(got) == set(controllers)]
         if not repeats:
@@ -117,8 +154,14 @@ def recorded_results(runs: list[dict], targets: dict[str, dict], controllers: li
                      "desired_mm": np.asarray(target["desired_mm"], float), "repeats": len(repeats)}
         for c in controllers:
             runs_mm = np.vstack([complete[key][c]["run_mm"] for key in repeats])
+            # a move without its start reading (windows of an earlier version) is scored from the plan's start
+            starts = [float(complete[key][c].get("start_mm", row["desired_mm"][0])) for key in repeats]
+            start = float(np.mean(starts))
             row[f"{c}_runs_mm"] = runs_mm
-            row[f"{c}_error_mm"] = target_error(row["desired_mm"], runs_mm)
+            row[f"{c}_start_mm"] = start
+            row[f"{c}_desired_mm"] = anchored_desired(target, start)
+            row[f"{c}_error_mm"] = target_error(row[f"{c}_desired_mm"], runs_mm)
+            row[f"{c}_plan_error_mm"] = target_error(row["desired_mm"], runs_mm)
             row[f"{c}_power_w"] = float(complete[repeats[0]][c]["power_w"])
             # one run's spread about the mean run (RMS over the trajectory): the rig's repeatability
             row[f"{c}_spread_mm"] = float(rms(np.std(runs_mm, axis=0, ddof=1))) if len(runs_mm) > 1 else math.nan

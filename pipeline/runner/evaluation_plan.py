@@ -156,7 +156,8 @@ def build_protocol(plan: dict, targets: int | None = None, controllers: list[str
                                 "clamped": power != float(target["powers_w"][controller])})
     hold(0.0, rest_s)  # the last move's relaxation is filmed too
     described = {t["name"]: {k: t[k] for k in ("kind", "seed", "p_before_w", "p_from_w", "df_mm", "duration_s",
-                                                "times_s", "desired_mm")} for t in picked}
+                                                "times_s", "desired_mm", "tau_s", "delay_s") if k in t}
+                 for t in picked}  # (a plan of an earlier version has no tau_s and delay_s: they are optional)
     return EvaluationProtocol(Schedule(np.asarray(levels), np.asarray(holds)), windows, described,
                               plan.get("registered_model"), plan.get("registered_version"),
                               float(plan["precondition_s"]), repeats, rest_s)

@@ -407,14 +407,20 @@ def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
         raise StageError(f"{root}: no target has a complete run of every recorded controller (lost frames, or a "
                          "session cut short)")
     metrics = score_recorded(results, controllers, cfg)
-    view = {c: aggregate([r["desired_mm"] for r in results], [r[f"{c}_runs_mm"] for r in results])
+    view = {c: aggregate([r[f"{c}_desired_mm"] for r in results], [r[f"{c}_runs_mm"] for r in results])
             for c in controllers}  # the paper's view (rmse, spread, ratio) of every recorded controller
+    # each controller is scored from where its runs started (recorded_results); against the plan's own trajectory,
+    # which starts where the bench's runs did, and how far apart the two starts are
+    against_plan = {c: {"plan_rmse_mm": round(float(rms(np.array([r[f"{c}_plan_error_mm"] for r in results]))), 5),
+                        "start_offset_rms_mm": round(float(rms(np.array([r[f"{c}_start_mm"] - r["desired_mm"][0]
+                                                                          for r in results]))), 5)}
+                    for c in controllers}
     paper = view["ensemble"]
     metrics = {**{k: round(v, 5) for k, v in paper.items()}, **metrics, "source": "recorded",
                "stroke_mm": round(env["displacement_mm"][1] - env["displacement_mm"][0], 4),
                "baseline_static_rmse_mm": round(view["static"]["rmse_mm"], 5) if "static" in view else None,
                "baseline_branch_rmse_mm": round(view["branch"]["rmse_mm"], 5) if "branch" in view else None,
-               "controllers": controllers, "evaluated_targets": len(results),
+               "controllers": controllers, "evaluated_targets": len(results), "against_plan": against_plan,
                "sessions": {p["session"]: {"video_start_in_log_s": round(p["offset_s"], 4),
                                            "runs": len(p["windows"])} for p in protocols},
                "incomplete_runs": int(sum(not np.all(np.isfinite(r["run_mm"])) for r in runs)),
@@ -425,7 +431,7 @@ def evaluate_recorded(params: Params, paths: MaterialPaths) -> dict:
     scalar = [{k: v for k, v in r.items() if not isinstance(v, np.ndarray)} for r in results]
     run_rows = [{"target": r["target"], "controller": c, "run": i, "t_s": t, "displacement_mm": d, "desired_mm": want}
                 for r in results for c in controllers for i, run in enumerate(r[f"{c}_runs_mm"])
-                for t, d, want in zip(r["times_s"], run, r["desired_mm"])]
+                for t, d, want in zip(r["times_s"], run, r[f"{c}_desired_mm"])]
     with atomic_dir(paths.evaluate) as out, atomic_dir(paths.plots("evaluate")) as plots:
         pd.DataFrame(scalar).to_parquet(out / "targets.parquet", index=False)
         runs_table = pd.DataFrame(run_rows)
@@ -456,6 +462,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"runs): ensemble {m['rmse_mm']:.3f} mm [{m['rmse_ci_mm'][0]:.3f}, {m['rmse_ci_mm'][1]:.3f}], "
                   f"floor ratio {ratio} (the bench oracle's power on the rig), repeatability "
                   f"{m['repeatability_mm']:.3f} mm; dropped targets {m['dropped_targets'] or 'none'}")
+            away = m["against_plan"]["ensemble"]
+            print(f"evaluate:   scored from where the runs started ({away['start_offset_rms_mm']:.3f} mm RMS from the "
+                  f"plan's start); against the plan's own trajectory the ensemble scores {away['plan_rmse_mm']:.3f} mm")
             for name, b in m["baselines"].items():
                 print(f"evaluate:   {name:7s} {b['rmse_mm']:.3f} mm; {name} − ensemble {b['paired_diff_mm']:+.3f} "
                       f"[{b['paired_diff_ci_mm'][0]:+.3f}, {b['paired_diff_ci_mm'][1]:+.3f}] mm")
