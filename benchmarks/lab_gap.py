@@ -36,7 +36,7 @@ from _common import machine, save
 from pipeline.bench.protocols import recording_dose_j
 from pipeline.config import load_params
 from pipeline.control.recorded import recorded_results, session_runs, window_runs
-from pipeline.control.statistics import rms
+from pipeline.control.statistics import paired_difference_ci, rms
 from pipeline.runner.cli import main as runner_main
 from pipeline.runner.drivers import VirtualCamera
 
@@ -121,14 +121,23 @@ def main() -> int:
         row = {"variant": name, "rest_s": protocol.get("rest_s"), "targets": len(results),
                "sync_error_s": round(float(protocol["offset_s"]) - float(truth), 4), "controllers": {}}
         for c in controllers:
-            recorded = float(rms(np.array([r[f"{c}_error_mm"] for r in results])))
+            per_target = np.array([r[f"{c}_error_mm"] for r in results])
+            recorded = float(rms(per_target))
             against_plan = float(rms(np.array([r[f"{c}_plan_error_mm"] for r in results])))
             on_bench = float(rms(bench.loc[names, f"{c}_error_mm"].to_numpy()))
             # where the mean run starts against where the desired trajectory starts (the bench's measured start):
             # a run that begins elsewhere carries that offset along the whole move
             start = start_offset(results, c)
             true_results = [truths[n] for n in names if n in truths]
-            true_error = float(rms(np.array([r[f"{c}_error_mm"] for r in true_results])))
+            true_per_target = np.array([r[f"{c}_error_mm"] for r in true_results])
+            true_error = float(rms(true_per_target))
+            bench_per_target = bench.loc[names, f"{c}_error_mm"].to_numpy()
+            # the rig's score minus the bench's on the same targets, targets resampled together (positive: the rig
+            # is worse); with few targets the interval is wide, and that is the point of reporting it
+            gap = paired_difference_ci(per_target, bench_per_target, resamples=9999, seed=3)
+            true_gap = paired_difference_ci(true_per_target, bench.loc[[r["target"] for r in true_results],
+                                                                       f"{c}_error_mm"].to_numpy(),
+                                            resamples=9999, seed=4)
             true_plan = float(rms(np.array([r[f"{c}_plan_error_mm"] for r in true_results])))
             first = bench_runs[(bench_runs.controller == c) & bench_runs.target.isin(names)]
             first = first[first.t_s == first.groupby("target").t_s.transform("min")]
@@ -142,6 +151,12 @@ def main() -> int:
                                      "bench_start_offset_mm": round(bench_start, 4),
                                      "truth_mm": round(true_error, 4), "truth_ratio": round(true_error / on_bench, 3),
                                      "truth_against_plan_ratio": round(true_plan / on_bench, 3),
+                                     "rig_minus_bench_mm": round(gap.value, 5), "rig_minus_bench_ci_mm": gap.as_list(),
+                                     "truth_minus_bench_mm": round(true_gap.value, 5),
+                                     "truth_minus_bench_ci_mm": true_gap.as_list(),
+                                     "per_target": {n: {"recorded_mm": round(float(e), 5),
+                                                        "bench_mm": round(float(b), 5)}
+                                                    for n, e, b in zip(names, per_target, bench_per_target)},
                                      "truth_start_offset_mm": round(start_offset(true_results, c), 4)}
         rows.append(row)
         print(row, flush=True)
