@@ -19,7 +19,8 @@ same targets (``data/processed/<m>/evaluate/targets.parquet``), and their ratio.
 
 Needs an evaluated workspace with a bundle holding ``evaluation_plan.json`` (``models/deployed/<m>``; for a material
 whose gate failed and was not deployed, ``--bundle`` a forced one).
-Run: ``.venv/bin/python benchmarks/lab_gap.py --root /tmp/pipe20 --material nitinol [--targets 4] [--repeats 2]``.
+Run: ``.venv/bin/python benchmarks/lab_gap.py --root /tmp/pipe20 --material nitinol [--targets 4] [--repeats 2]
+[--sim-override KEY=VALUE] [--keep DIR] [--tag NAME]``.
 """
 
 from __future__ import annotations
@@ -79,6 +80,7 @@ def main() -> int:
     ap.add_argument("--controllers", default="ensemble,static,branch")
     ap.add_argument("--sim-override", action="append", default=[], metavar="KEY=VALUE",
                     help="a bench parameter of the virtual rig (runner.py record --sim-override), repeatable")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the recorded sessions under this folder")
     ap.add_argument("--tag", default="", help="saved as lab_gap-<material>-<tag>.json (default: no tag)")
     ap.add_argument("--variants", type=int, nargs="+", default=None, help="which variants, by index (default all)")
     args = ap.parse_args()
@@ -93,7 +95,10 @@ def main() -> int:
     rows = []
     for name, rest, true_offset in [v for i, v in enumerate(variants) if args.variants is None or i in args.variants]:
         with tempfile.TemporaryDirectory() as tmp:
-            out = Path(tmp)
+            # --keep: the recorded sessions stay, one folder per variant, for a look at single runs afterwards
+            out = args.keep / name.replace(" ", "_").replace(",", "") if args.keep else Path(tmp)
+            if args.keep and out.exists():
+                raise SystemExit(f"{out} exists: lab_gap never overwrites a kept session")
             argv = ["record", "--protocol", "evaluation", "--bundle", str(bundle), "--targets", str(args.targets),
                     "--controllers", args.controllers, "--repeats", str(args.repeats), "--load-g", "50",
                     "--driver", "sim", "--virtual-camera", "--out", str(out), "--seed", "4",
