@@ -129,14 +129,14 @@ def main() -> int:
             per_target = np.array([r[f"{c}_error_mm"] for r in results])
             recorded = float(rms(per_target))
             against_plan = float(rms(np.array([r[f"{c}_plan_error_mm"] for r in results])))
-            on_bench = float(rms(bench.loc[names, f"{c}_error_mm"].to_numpy()))
+            bench_per_target = bench.loc[names, f"{c}_error_mm"].to_numpy()
+            on_bench = float(rms(bench_per_target))
             # where the mean run starts against where the desired trajectory starts (the bench's measured start):
             # a run that begins elsewhere carries that offset along the whole move
             start = start_offset(results, c)
             true_results = [truths[n] for n in names if n in truths]
             true_per_target = np.array([r[f"{c}_error_mm"] for r in true_results])
             true_error = float(rms(true_per_target))
-            bench_per_target = bench.loc[names, f"{c}_error_mm"].to_numpy()
             # the rig's score minus the bench's on the same targets, targets resampled together (positive: the rig
             # is worse); with few targets the interval is wide, and that is the point of reporting it
             gap = paired_difference_ci(per_target, bench_per_target, resamples=9999, seed=3)

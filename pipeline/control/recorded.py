@@ -44,6 +44,7 @@ from pipeline.control.statistics import (
     target_error,
     win_fraction,
 )
+from pipeline.model.numpy_ensemble import plan
 from pipeline.runner.evaluation_plan import PLAN_VERSION
 
 REST_WINDOW_S = 1.0  # the rest reference: the mean displacement over this long before the run's first command
@@ -123,11 +124,9 @@ def anchored_desired(target: dict, start_mm: float) -> np.ndarray:
     df = float(target["df_mm"])
     tau, delay = target.get("tau_s"), target.get("delay_s")
     if tau is not None and delay is not None and float(tau) > 0:
-        shape = np.exp(-np.maximum(times - float(delay), 0.0) / float(tau))
-    elif abs(desired[0] - df) > 1e-9:
-        shape = (desired - df) / (desired[0] - df)
-    else:
-        shape = np.ones(len(times))
+        # the planner's own trajectory (the plan's times are its uniform grid over the move)
+        return plan(start_mm, df, float(times[-1]), len(times), float(tau), float(delay))[:, 1]
+    shape = (desired - df) / (desired[0] - df) if abs(desired[0] - df) > 1e-9 else np.ones(len(times))
     return df + (start_mm - df) * shape
 
 
