@@ -63,8 +63,8 @@ def main() -> int:
     original = comparison.run_power
 
     def uncached(*a: Any, truths: Any = None, **k: Any) -> Any:  # every call simulates anew, as before
-        if len(a) > 10:
-            a = a[:10]
+        if len(a) > 9:  # truths given by position
+            a = a[:9]
         return original(*a, **k)
 
     rows = []

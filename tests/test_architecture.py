@@ -161,3 +161,20 @@ def test_the_summary_takes_each_headline_from_the_report_that_has_it(workspace: 
     assert summarize(nitinol)["val_rmse_w"] == 0.02 and summarize(nitinol)["train_s"] == 30.0
     with pytest.raises(PipelineError, match="no stage reports"):
         summarize(ws(workspace, "toy"))
+
+
+def test_the_evaluation_runs_the_bench_only_through_the_virtual_rig() -> None:
+    """#16: what is evaluated is what the runner does. No evaluation module imports the simulator; its runs go
+    through the runner's executor on the sim driver (``pipeline.control.virtual_rig``)."""
+    import ast
+
+    modules = [*sorted((REPO / "pipeline" / "control").glob("*.py")), REPO / "pipeline" / "stages" / "evaluate.py"]
+    for path in modules:
+        tree = ast.parse(path.read_text())
+        imported = {node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) and node.module}
+        imported |= {a.name for node in ast.walk(tree) if isinstance(node, ast.Import) for a in node.names}
+        assert "pipeline.bench.simulate" not in imported, path.name
+        names = {a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom) for a in node.names}
+        assert "simulate" not in names, path.name
+    rig = (REPO / "pipeline" / "control" / "virtual_rig.py").read_text()
+    assert "from pipeline.runner.execution import Hold, execute" in rig

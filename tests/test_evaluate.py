@@ -28,6 +28,7 @@ from pipeline.control.evaluation import (
     trajectory_metrics,
 )
 from pipeline.control.statistics import GateSettings, Interval, gate_failures, paired_difference_ci, score_ci
+from pipeline.control.virtual_rig import VirtualRig
 from pipeline.runner import MoveRequest
 
 
@@ -151,35 +152,36 @@ def test_baselines_invert_their_curves_and_the_gp_learns_a_known_map() -> None:
 
 
 def test_camera_path_agrees_with_the_bench_and_its_error_model_is_small(tiny_params) -> None:
-    actuator, camera = build_bench("nylon", profile="ideal")
+    rig = VirtualRig(*build_bench("nylon", profile="ideal"), 6.0)
     target = Target("t", "validation", 0, 0.0, 1.0, 4.0, 10.0)
     seeds = np.random.SeedSequence(5).spawn(3)
-    pre = precondition(actuator, target, 3, 20.0, 1 / 30, seeds)
+    pre = precondition(rig, target, 3, 20.0, seeds)
     times = np.linspace(0, 10, 100)
     settings = TrackSection(subpixel="gaussian")
     run_seeds = np.random.SeedSequence(6).spawn(3)
-    direct = run_power(actuator, camera, pre, 3.0, 10.0, times, run_seeds, "direct", settings)
-    camera_runs = run_power(actuator, camera, pre, 3.0, 10.0, times, run_seeds, "camera", settings)
+    direct = run_power(rig, pre, 3.0, 10.0, times, run_seeds, "direct", settings)
+    camera_runs = run_power(rig, pre, 3.0, 10.0, times, run_seeds, "camera", settings)
     assert np.abs(camera_runs - direct).max() < 0.02  # mm: the tracking path's error
     # the bench's true runs kept per (power, duration): the same answers as simulating anew, and simulated once
     truths: dict = {}
     for _ in range(2):
-        np.testing.assert_array_equal(run_power(actuator, camera, pre, 3.0, 10.0, times, run_seeds, "direct",
+        np.testing.assert_array_equal(run_power(rig, pre, 3.0, 10.0, times, run_seeds, "direct",
                                                 settings, truths=truths), direct)
     assert list(truths) == [(3.0, 10.0)]
-    shorter = run_power(actuator, camera, pre, 3.0, 5.0, times[:50], run_seeds, "direct", settings, truths=truths)
+    shorter = run_power(rig, pre, 3.0, 5.0, times[:50], run_seeds, "direct", settings, truths=truths)
     assert len(truths) == 2 and shorter.shape == (3, 50)  # another duration is another simulation (its own noise)
     assert direct[:, -1].mean() > direct[:, 0].mean() + 1.0  # 1 → 3 W contracts the actuator
-    model = identify_camera_error(actuator, camera, settings, [0.0, 3.0, 1.0], seed=2, step_s=5.0)
+    model = identify_camera_error(rig, settings, [0.0, 3.0, 1.0], seed=2, step_s=5.0)
     assert abs(model.scale) < 0.003 and model.sigma_mm < 0.01
-    real_actuator, real_camera = build_bench("nylon")  # the ruler's 1 % and the load's own motion, identified
-    real = identify_camera_error(real_actuator, real_camera, settings, [0.0, 4.0, 2.0, 0.0], seed=2)
+    real_rig = VirtualRig(*build_bench("nylon"), 6.0)  # the ruler's 1 % and the load's own motion, identified
+    real_camera = real_rig.driver.camera
+    real = identify_camera_error(real_rig, settings, [0.0, 4.0, 2.0, 0.0], seed=2)
     assert real.scale == pytest.approx(1 / real_camera.ruler_magnification - 1, abs=0.003)
     assert 0.002 < real.sigma_mm < 0.03
     # from a state far from rest (4 W held: ≈5 mm up), the rest still and the run are two takes: tracked throughout
-    far = precondition(real_actuator, Target("far", "validation", 0, 0.0, 4.0, 3.0, 10.0), 2, 20.0, 1 / 30, seeds)
-    far_direct = run_power(real_actuator, real_camera, far, 3.0, 10.0, times, run_seeds, "direct", settings)
-    far_camera = run_power(real_actuator, real_camera, far, 3.0, 10.0, times, run_seeds, "camera", settings)
+    far = precondition(real_rig, Target("far", "validation", 0, 0.0, 4.0, 3.0, 10.0), 2, 20.0, seeds)
+    far_direct = run_power(real_rig, far, 3.0, 10.0, times, run_seeds, "direct", settings)
+    far_camera = run_power(real_rig, far, 3.0, 10.0, times, run_seeds, "camera", settings)
     assert far_direct[:, 0].min() > 3.0 and np.isfinite(far_camera).all()
     assert np.abs(far_camera - far_direct).max() < 0.15  # mm: the ruler's 1 %, the load's swing, the sensor noise
     noisy = CameraErrorModel(0.01, 0.005, 0.5).measure(np.linspace(0, 4, 20000), np.random.default_rng(0))

@@ -96,15 +96,22 @@ def test_denoise_records_the_resistance_and_holds_before_each_command() -> None:
     assert second["history_w"] == [2.0, 0.0, 0.0] and second["history_s"] == [30.0, 30.0, 0.0]
 
 
-def test_the_evaluation_reads_the_resistance_as_the_supply_does() -> None:
-    from pipeline.control.evaluation import read_resistance
+def test_the_virtual_rig_reads_the_resistance_as_the_supply_does() -> None:
+    """The sim driver's read-back carries the recorder's supply spec (0.05 % on V and on I), a fresh draw per
+    reading, so R read at rest scatters by about √2·0.05 % around the element's own."""
+    from pipeline.bench.recorder import Instrument
+    from pipeline.runner.drivers import READ_BACK_NOISE, SimDriver
 
-    t = np.arange(0.0, 10.0, 1 / 30)
-    run = SimpleNamespace(t_s=t, resistance_ohm=np.where(t < 5, 10.0, 11.0))
-    rng = np.random.default_rng(0)
-    assert read_resistance(run, 4.99, rng) == pytest.approx(10.0, rel=2e-3)
-    assert read_resistance(run, 10.0, rng) == pytest.approx(11.0, rel=2e-3)
-    assert read_resistance(run, 10.0, rng) != read_resistance(run, 10.0, rng)  # the read-back noise
+    assert Instrument(10.0).relative_noise == READ_BACK_NOISE
+    driver = SimDriver("nylon", overrides={"variability.ambient_drift_k": 0.0}, seed=3)
+    driver.open(RunLog(None, driver.now))
+    driver.output(True)
+    readings = []
+    for _ in range(400):
+        readings.append(driver.read_resistance())
+        driver.set_power(0.0)  # a new setting: the next reading is a new one
+    r = np.array(readings)
+    assert np.std(r) / np.mean(r) == pytest.approx(np.sqrt(2) * READ_BACK_NOISE, rel=0.15)
 
 
 def test_the_sensitivity_weighted_loss_counts_millimetres() -> None:

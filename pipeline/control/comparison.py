@@ -37,6 +37,7 @@ from pipeline.control.statistics import (
     target_error,
     win_fraction,
 )
+from pipeline.control.virtual_rig import VirtualRig
 from pipeline.runner import Bundle, EnsemblePower, Resistance, Setpoint, make_plan
 
 DEPLOYABLE = ("ensemble", *BASELINES)
@@ -89,20 +90,26 @@ def _plan(job: TargetJob, di: float, model: Any, resistance: Resistance) -> Any:
     return steps[0]
 
 
+def target_rig(job: TargetJob) -> VirtualRig:
+    """The specimen on the virtual rig; its executor clamps at the bundle's limit, or higher where the oracle's
+    search range reaches beyond it (the floor is the bench's, not a command the runner would refuse)."""
+    actuator, camera = bench_for(job.bench, job.specimen)
+    return VirtualRig(actuator, camera, max(job.bundle.max_power_w, job.power_range_w[1]))
+
+
 def evaluate_target(job: TargetJob) -> dict:
     """Precondition five states, plan the move for every controller, apply each power to the same states with the
     same noise, find the oracle; every error and power comes back."""
     import cv2
 
     cv2.setNumThreads(1)  # one process per core already: OpenCV's own threads would only contend
-    actuator, camera = bench_for(job.bench, job.specimen)
+    rig = target_rig(job)
     cfg, target = job.cfg, job.target
-    dt = 1.0 / camera.fps
     root = np.random.SeedSequence([job.seed, job.index])
     pre_seeds = [child_seed(root, r) for r in range(cfg.runs)]
     run_seeds = [child_seed(root, 1000 + r) for r in range(cfg.runs)]  # shared by every controller: paired runs
     measured = None if cfg.measure == "direct" else job.error_model
-    pre = precondition(actuator, target, cfg.runs, cfg.precondition_s, dt, pre_seeds, measured, job.start_dose_j)
+    pre = precondition(rig, target, cfg.runs, cfg.precondition_s, pre_seeds, measured, job.start_dose_j)
     di = float(np.mean(pre.measured_start_mm))
     resistance = Resistance(*np.mean(pre.resistance_ohm, axis=0).tolist())  # one plan for the five runs, as for Di
     ensemble = EnsemblePower(job.bundle.ensemble, job.bundle.envelope)
@@ -128,7 +135,7 @@ def evaluate_target(job: TargetJob) -> dict:
         wanted = step.trajectory if desired is None else desired
         refused = bool(step.refusals)
         power = target.p_from_w if refused else step.power_w  # refused: the runner sends nothing, the power stays
-        runs = run_power(actuator, camera, pre, power, target.duration_s, wanted[:, 0], run_seeds, cfg.measure,
+        runs = run_power(rig, pre, power, target.duration_s, wanted[:, 0], run_seeds, cfg.measure,
                          job.tracker, job.error_model, truths)
         return step, power, refused, runs, wanted
 
@@ -152,12 +159,12 @@ def evaluate_target(job: TargetJob) -> dict:
     lo, hi = job.power_range_w
 
     def direct_error(power: float) -> float:
-        return target_error(desired[:, 1], run_power(actuator, camera, pre, power, target.duration_s, desired[:, 0],
+        return target_error(desired[:, 1], run_power(rig, pre, power, target.duration_s, desired[:, 0],
                                                      run_seeds, "direct", job.tracker, truths=truths))
 
     tried = [out[f"{name}_power_w"] for name in models]
     p_oracle, _ = oracle_power(direct_error, (lo, hi), cfg.oracle_tolerance * (hi - lo), candidates=tried)
-    runs = run_power(actuator, camera, pre, p_oracle, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
+    runs = run_power(rig, pre, p_oracle, target.duration_s, desired[:, 0], run_seeds, cfg.measure,
                      job.tracker, job.error_model, truths)
     out.update({"oracle_power_w": p_oracle, "oracle_refused": False, "oracle_clamped": False, "oracle_runs_mm": runs,
                 "oracle_error_mm": target_error(desired[:, 1], runs)})
@@ -167,7 +174,7 @@ def evaluate_target(job: TargetJob) -> dict:
     if job.camera_check and cfg.measure != "camera":
         started = time.perf_counter()
         for name in ALL:
-            runs = run_power(actuator, camera, pre, out[f"{name}_power_w"], target.duration_s, desired[:, 0],
+            runs = run_power(rig, pre, out[f"{name}_power_w"], target.duration_s, desired[:, 0],
                              run_seeds, "camera", job.tracker, truths=truths)
             out[f"{name}_camera_error_mm"] = target_error(desired[:, 1], runs)
         out["camera_check_s"] = time.perf_counter() - started

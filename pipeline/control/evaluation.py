@@ -10,6 +10,10 @@ of the five repeats' readings: what a user who calibrated the rig knows), and th
 the runner knows. Every controller's power is applied to the same five states with the same noise seeds (paired
 runs). A request the runner refuses leaves the actuator at ``p_from_w`` and counts against that controller alone.
 
+Every run, the preconditioning included, is executed by the runner's executor on its sim driver (the virtual rig,
+:mod:`pipeline.control.virtual_rig`): the evaluation scores what the runner does, and never calls the simulator
+itself. The replay from the same states is the one thing a real rig cannot do (a snapshot of the driver).
+
 Measurement: ``camera`` renders every run to a video and tracks it, exactly as recordings are; ``model`` (the
 default, for speed) takes the bench's output through the camera's *measured* error model (:class:`CameraErrorModel`,
 identified from rendered and tracked calibration runs), and a subset of targets is measured both ways to check the
@@ -24,7 +28,6 @@ import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -32,11 +35,10 @@ from scipy.optimize import minimize_scalar
 
 from pipeline.bench.camera import CameraParams, marker_speed, noise_bank, write_video
 from pipeline.bench.load import LoadParams, load_motion
-from pipeline.bench.material import Material
-from pipeline.bench.protocols import Schedule
-from pipeline.bench.simulate import simulate
 from pipeline.config import TrackSection
 from pipeline.control.statistics import rms
+from pipeline.control.virtual_rig import VirtualRig, holds
+from pipeline.runner.drivers import SimSnapshot
 from pipeline.vision.tracking import LOST, MarkerTracker
 
 
@@ -147,17 +149,16 @@ def camera_track(camera: CameraParams, rest_mm: float, displacement_mm: np.ndarr
     return (rows[0] - rows[1:]) * mm_per_px(camera)  # contraction moves the load up: y decreases
 
 
-def identify_camera_error(actuator: Material, camera: CameraParams, tracker: TrackSection, powers_w: Sequence[float],
-                          seed: int, step_s: float = 15.0) -> CameraErrorModel:
-    """Render and track a calibration run (rest, then a staircase over ``powers_w``) with the load's own motion,
-    compare with the actuator's truth, and fit the scale error (least squares of the error on the truth) and the
-    residual's std and lag-1 autocorrelation: everything between the actuator and the number the camera reports."""
-    dt = 1.0 / camera.fps
-    schedule = Schedule(np.asarray(powers_w, float), np.full(len(powers_w), step_s))
-    run = simulate(actuator, schedule, dt, np.random.default_rng(seed))
-    rest = float(run.displacement_mm[0])
-    measured = camera_track(camera, rest, run.displacement_mm, seed + 1, tracker, actuator.load)
-    true = run.displacement_mm - rest
+def identify_camera_error(rig: VirtualRig, tracker: TrackSection, powers_w: Sequence[float], seed: int,
+                          step_s: float = 15.0) -> CameraErrorModel:
+    """Record a calibration run on the virtual rig (rest, then a staircase over ``powers_w``), render and track it
+    with the load's own motion, compare with the actuator's truth, and fit the scale error (least squares of the
+    error on the truth) and the residual's std and lag-1 autocorrelation: everything between the actuator and the
+    number the camera reports."""
+    actuator, camera = rig.driver.actuator, rig.driver.camera
+    run = rig.run(rig.at_rest(), holds(powers_w, [step_s] * len(powers_w)), physics=np.random.SeedSequence(seed))
+    true = run.displacement_mm
+    measured = camera_track(camera, run.rest_mm, true + run.rest_mm, seed + 1, tracker, actuator.load)
     good = np.isfinite(measured)
     err, x = measured[good] - true[good], true[good]
     scale = float(x @ err / (x @ x)) if x @ x > 0 else 0.0
@@ -171,7 +172,7 @@ def identify_camera_error(actuator: Material, camera: CameraParams, tracker: Tra
 
 @dataclass
 class Preconditioned:
-    states: list[Any]
+    states: list[SimSnapshot]  # the virtual rig at the end of each run's preconditioning
     rest_mm: list[float]
     start_mm: list[float]  # true displacement relative to rest at the end of preconditioning, per run
     measured_start_mm: list[float]  # what the camera reads there
@@ -179,82 +180,69 @@ class Preconditioned:
     #   previous command, at rest (the runner's Resistance)
 
 
-#: the supply's read-back: relative std of V and I per reading (the recorder's :class:`Instrument`), and how many
-#: readings (10 Hz, one second) the runner's median takes
-READ_NOISE, READINGS = 5e-4, 10
+def measured_still(camera: CameraErrorModel | None, true_mm: float, seed: np.random.SeedSequence) -> float:
+    """What a user reads for a still load at ``true_mm``: half a second of frames through the camera's error model,
+    averaged (the truth without one)."""
+    if camera is None:
+        return true_mm
+    return float(camera.measure(np.full(15, true_mm), np.random.default_rng(seed)).mean())
 
 
-def read_resistance(run: Any, t_end_s: float, rng: np.random.Generator) -> float:
-    """The supply's reading of the element's resistance over the second before ``t_end_s`` (median of noisy V/I; at
-    the run's first sample, the element as it was before any command)."""
-    sel = (run.t_s > t_end_s - 1.0) & (run.t_s <= t_end_s)
-    r = run.resistance_ohm[sel] if sel.any() else run.resistance_ohm[:1]
-    picks = r[np.linspace(0, len(r) - 1, READINGS).astype(int)]
-    noise = (1 + READ_NOISE * rng.standard_normal(READINGS)) / (1 + READ_NOISE * rng.standard_normal(READINGS))
-    return float(np.median(picks * noise))
-
-
-def precondition(actuator: Material, target: Target, runs: int, hold_s: float, dt: float,
-                 seeds: list[np.random.SeedSequence], camera: CameraErrorModel | None = None,
-                 start_dose_j: float = 0.0) -> Preconditioned:
-    """Bring the actuator ``runs`` times from rest (after ``start_dose_j`` of use: its age) to the target's
-    documented start state; ``camera`` (the error model) gives each run's measured start (else the true one)."""
+def precondition(rig: VirtualRig, target: Target, runs: int, hold_s: float, seeds: list[np.random.SeedSequence],
+                 camera: CameraErrorModel | None = None, start_dose_j: float = 0.0) -> Preconditioned:
+    """Bring the specimen ``runs`` times from rest (after ``start_dose_j`` of use: its age) to the target's
+    documented start state on the virtual rig; ``camera`` (the error model) gives each run's measured start (else
+    the true one)."""
     states, rest, start, measured, resistance = [], [], [], [], []
+    rest_state = rig.at_rest(start_dose_j)
     for seed in seeds[:runs]:
-        schedule = Schedule(np.array([target.p_before_w, target.p_from_w]), np.array([hold_s, target.duration_s]))
-        run = simulate(actuator, schedule, dt, np.random.default_rng(child_seed(seed, 0)), start_dose_j=start_dose_j)
-        reads = np.random.default_rng(child_seed(seed, 2))
-        resistance.append((read_resistance(run, float(run.t_s[-1]), reads), read_resistance(run, hold_s, reads),
-                           read_resistance(run, float(run.t_s[0]), reads)))  # at rest: before the first command
-        states.append(run.final_state)
-        rest.append(float(run.displacement_mm[0]))
-        true = float(run.displacement_mm[-1] - run.displacement_mm[0])
+        run = rig.run(rest_state, holds([target.p_before_w, target.p_from_w], [hold_s, target.duration_s]),
+                      physics=child_seed(seed, 0), reads=child_seed(seed, 2), resistance=True)
+        at_rest, before_previous = run.resistance_before_ohm
+        resistance.append((run.resistance_end_ohm, before_previous, at_rest))
+        states.append(run.end)
+        rest.append(run.rest_mm)
+        true = float(run.displacement_mm[-1])
         start.append(true)
-        reading = camera.measure(np.full(15, true), np.random.default_rng(child_seed(seed, 1))).mean() \
-            if camera is not None else true  # half a second of frames, averaged, as a user reads a still load
-        measured.append(float(reading))
+        measured.append(measured_still(camera, true, child_seed(seed, 1)))
     return Preconditioned(states, rest, start, measured, resistance)
 
 
-def true_runs(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float, duration_s: float,
+def true_runs(rig: VirtualRig, pre: Preconditioned, power_w: float, duration_s: float,
               seeds: list[np.random.SeedSequence]) -> list[np.ndarray]:
-    """The bench's true displacement (relative to rest, per frame) of every run after applying ``power_w`` to the
+    """The true displacement (relative to rest, per frame) of every run after the rig holds ``power_w`` from the
     preconditioned states, run ``r`` with the physical noise of ``seeds[r]``."""
-    dt = 1.0 / camera.fps
-    frame_t = np.arange(int(duration_s * camera.fps) + 1) / camera.fps
-    out = []
-    for r, (state, seed) in enumerate(zip(pre.states, seeds)):
-        run = simulate(actuator, Schedule(np.array([power_w]), np.array([duration_s + dt])), dt,
-                       np.random.default_rng(child_seed(seed, 0)), state=state.copy())
-        out.append(np.interp(frame_t, run.t_s, run.displacement_mm) - pre.rest_mm[r])
-    return out
+    frame_t = np.arange(int(duration_s / rig.dt + 1e-9) + 1) * rig.dt
+    return [rig.run(state, holds([power_w], [duration_s]), physics=child_seed(seed, 0)).at(frame_t)
+            for state, seed in zip(pre.states, seeds)]
 
 
-def run_power(actuator: Material, camera: CameraParams, pre: Preconditioned, power_w: float, duration_s: float,
+def run_power(rig: VirtualRig, pre: Preconditioned, power_w: float, duration_s: float,
               times: np.ndarray, seeds: list[np.random.SeedSequence], measure: str, tracker: TrackSection,
               error_model: CameraErrorModel | None = None,
               truths: dict[tuple[float, float], list[np.ndarray]] | None = None) -> np.ndarray:
-    """(runs, len(times)) displacement (relative to rest) after applying ``power_w`` to every preconditioned state.
+    """(runs, len(times)) displacement (relative to rest) after the rig holds ``power_w`` from every preconditioned
+    state.
 
     ``measure``: ``direct`` (the bench's truth), ``model`` (the truth through ``error_model``) or ``camera``
     (rendered and tracked). Run ``r`` draws its noise from ``seeds[r]`` alone, so every controller meets the same
-    realisations. ``truths`` ((power, duration) → :func:`true_runs`) keeps the simulations of one ``pre`` and one set
+    realisations. ``truths`` ((power, duration) → :func:`true_runs`) keeps the runs of one ``pre`` and one set
     of ``seeds`` (one target's; never share it between targets): the oracle's search, the measured runs and the
     camera check apply the same powers to the same states with the same noise, and the bench's answer is the same
-    each time, so it is computed once.
+    each time, so it is run once.
     """
     if truths is None:
         truths = {}
     key = (float(power_w), float(duration_s))
     if key not in truths:
-        truths[key] = true_runs(actuator, camera, pre, power_w, duration_s, seeds)
+        truths[key] = true_runs(rig, pre, power_w, duration_s, seeds)
+    camera, load = rig.driver.camera, rig.driver.actuator.load
     out = np.empty((len(pre.states), len(times)))
-    frame_t = np.arange(int(duration_s * camera.fps) + 1) / camera.fps
+    frame_t = np.arange(len(truths[key][0])) * rig.dt
     for r, (truth, seed) in enumerate(zip(truths[key], seeds)):
         cam = child_seed(seed, 1)
         if measure == "camera":
-            measured = camera_track(camera, pre.rest_mm[r], truth + pre.rest_mm[r], seed_int(cam), tracker,
-                                    actuator.load)
+            measured = camera_track(camera, pre.rest_mm[r], truth + pre.rest_mm[r], seed_int(cam), tracker, load)
         elif measure == "model":
             assert error_model is not None
             measured = error_model.measure(truth, np.random.default_rng(cam))

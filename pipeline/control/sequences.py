@@ -3,10 +3,11 @@ run five times from the same start on the bench, for every deployable controller
 
 A program mixes directions, small and large moves and holds of different lengths, inside the training envelope.
 Each run starts from rest, is held at the lowest trained power for ``precondition_s``, and then follows the
-plan's powers (a refused move holds the previous power: the runner would not have sent it). The planned
-trajectory is each move's τ-model trajectory over its span, then the target for the rest of its hold. The runs go
-move by move, as the runner executes: a controller that takes the resistance is asked again before each move with
-the supply's reading then (the mean over the five runs, as for the start), and the powers applied so far.
+plan's powers on the virtual rig (the runner's executor on its sim driver, :mod:`pipeline.control.virtual_rig`;
+a refused move holds the previous power: the runner would not have sent it). The planned trajectory is each
+move's τ-model trajectory over its span, then the target for the rest of its hold. The runs go move by move, as
+the runner executes: a controller that takes the resistance is asked again before each move with the supply's
+reading then (the mean over the five runs, as for the start), and the powers applied so far.
 """
 
 from __future__ import annotations
@@ -16,13 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.bench.camera import CameraParams
-from pipeline.bench.material import Material
-from pipeline.bench.protocols import Schedule
-from pipeline.bench.simulate import simulate
-from pipeline.control.evaluation import CameraErrorModel, child_seed, read_resistance
+from pipeline.control.evaluation import CameraErrorModel, child_seed, measured_still
 from pipeline.control.statistics import rms
+from pipeline.control.virtual_rig import VirtualRig, holds
 from pipeline.runner import Bundle, Resistance, Setpoint, Step, make_plan
+from pipeline.runner.drivers import SimSnapshot
+from pipeline.runner.execution import Hold
 
 
 @dataclass(frozen=True)
@@ -94,45 +94,39 @@ class ProgramRun:
 
 @dataclass
 class ProgramStart:
-    """The runs' common start: each run's state after preconditioning and its rest reading; the measured start."""
+    """The runs' common start: each run's virtual rig after preconditioning and its rest reading; the measured
+    start."""
 
-    states: list[Any]
+    states: list[SimSnapshot]
     rest_mm: list[float]
     start_mm: float
     resistance: Resistance  # the supply's readings (mean over the runs): now, before the start power, at rest
 
 
-def start_program(actuator: Material, program: Program, runs: int, hold_s: float, dt: float,
-                  seeds: list[np.random.SeedSequence], error_model: CameraErrorModel,
-                  start_dose_j: float = 0.0) -> ProgramStart:
+def start_program(rig: VirtualRig, program: Program, runs: int, hold_s: float, seeds: list[np.random.SeedSequence],
+                  error_model: CameraErrorModel, start_dose_j: float = 0.0) -> ProgramStart:
     states, rest, measured, readings = [], [], [], []
+    at_rest = rig.at_rest(start_dose_j)
     for seed in seeds[:runs]:
-        run = simulate(actuator, Schedule(np.array([program.start_power_w]), np.array([hold_s])), dt,
-                       np.random.default_rng(child_seed(seed, 0)), start_dose_j=start_dose_j)
-        reads = np.random.default_rng(child_seed(seed, 4))
-        now, at_rest = read_resistance(run, float(run.t_s[-1]), reads), read_resistance(run, float(run.t_s[0]), reads)
-        readings.append((now, at_rest, at_rest))
-        states.append(run.final_state)
-        rest.append(float(run.displacement_mm[0]))
-        true = float(run.displacement_mm[-1] - run.displacement_mm[0])
-        reading = error_model.measure(np.full(15, true), np.random.default_rng(child_seed(seed, 1)))
-        measured.append(float(reading.mean()))
+        run = rig.run(at_rest, holds([program.start_power_w], [hold_s]), physics=child_seed(seed, 0),
+                      reads=child_seed(seed, 4), resistance=True)
+        readings.append((run.resistance_end_ohm, run.resistance_before_ohm[0], run.resistance_before_ohm[0]))
+        states.append(run.end)
+        rest.append(run.rest_mm)
+        measured.append(measured_still(error_model, float(run.displacement_mm[-1]), child_seed(seed, 1)))
     return ProgramStart(states, rest, float(np.mean(measured)), Resistance(*np.mean(readings, axis=0).tolist()))
 
 
-def run_program(actuator: Material, camera: CameraParams, bundle: Bundle, program: Program, start: ProgramStart,
-                power_model: Any, hold_s: float, seeds: list[np.random.SeedSequence],
-                error_model: CameraErrorModel, sample_s: float = 0.1) -> ProgramRun:
-    """Plan ``program`` with the runner's planner for ``power_model`` and run it from every start state, move by
-    move (see the module docstring)."""
+def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: ProgramStart, power_model: Any,
+                hold_s: float, seeds: list[np.random.SeedSequence], error_model: CameraErrorModel,
+                sample_s: float = 0.1) -> ProgramRun:
+    """Plan ``program`` with the runner's planner for ``power_model`` and run it on the virtual rig from every start
+    state, move by move (see the module docstring)."""
     steps = make_plan(bundle, list(program.setpoints), start.start_mm, power_model=power_model,
                       history=((program.start_power_w, hold_s),), strict=False, previous="rest",
                       resistance=start.resistance)
     reask = bool(getattr(power_model, "needs_resistance", False))
-    dt = 1.0 / camera.fps
     states = list(start.states)
-    physics = [np.random.default_rng(child_seed(seed, 2)) for seed in seeds]
-    reads = [np.random.default_rng(child_seed(seed, 5)) for seed in seeds]
     traces: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in states]
     applied, held = [(program.start_power_w, hold_s)], program.start_power_w
     r_prev, r_now, t0 = start.resistance.previous_ohm, start.resistance.start_ohm, 0.0
@@ -142,22 +136,23 @@ def run_program(actuator: Material, camera: CameraParams, bundle: Bundle, progra
         if not step.refusals:
             held = step.power_w
         applied.append((held, step.hold_s))
+        move: Step | Hold = step if not step.refusals else Hold(step.index, held, step.hold_s)
         ends = []
         for r in range(len(states)):
-            run = simulate(actuator, Schedule(np.array([held]), np.array([step.hold_s])), dt, physics[r],
-                           state=states[r])
-            states[r] = run.final_state
+            # the first move seeds the run's noise, the later ones continue its streams
+            run = rig.run(states[r], [move], physics=child_seed(seeds[r], 2) if k == 0 else None,
+                          reads=child_seed(seeds[r], 5) if k == 0 else None, resistance=True)
+            states[r] = run.end
             first = 1 if k else 0  # each move's first sample is the previous one's last
             traces[r].append((run.t_s[first:] + t0, run.displacement_mm[first:]))
-            ends.append(read_resistance(run, float(run.t_s[-1]), reads[r]))
+            ends.append(run.resistance_end_ohm)
         r_prev, r_now, t0 = r_now, float(np.mean(ends)), t0 + step.hold_s
     times, planned = planned_trajectory(steps, sample_s)
     runs = np.empty((len(states), len(times)))
     for r, seed in enumerate(seeds[:len(states)]):
         t_run = np.concatenate([t for t, _ in traces[r]])
         d_run = np.concatenate([d for _, d in traces[r]])
-        truth = np.interp(times, t_run, d_run) - start.rest_mm[r]
-        runs[r] = error_model.measure(truth, np.random.default_rng(child_seed(seed, 3)))
+        runs[r] = error_model.measure(np.interp(times, t_run, d_run), np.random.default_rng(child_seed(seed, 3)))
     ends_s = np.cumsum([s.hold_s for s in steps])
     end_idx = np.clip(np.searchsorted(times, ends_s - sample_s / 2) - 1, 0, len(times) - 1)
     finals = runs.mean(axis=0)[end_idx] - np.array([s.df_mm for s in steps])

@@ -276,7 +276,7 @@ def run(argv: list[str], default_bundle: Path) -> int:
                                                 else args.max_std_w)
         execute(steps, driver, log, bundle.max_power_w, args.period_s, controller, max_std)
         if isinstance(driver, SimDriver):
-            print(f"sim: final displacement {driver.last.get('displacement_mm', float('nan')):.3f} mm "
+            print(f"sim: final displacement {driver.measure().get('displacement_mm', float('nan')):.3f} mm "
                   f"(target {steps[-1].df_mm:.3f} mm)")
         return 0
 

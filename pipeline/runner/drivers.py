@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +85,28 @@ class DryRunDriver(Driver):
         return self.t
 
 
+#: relative std of the sim driver's V and I read-backs: the bench recorder's supply spec
+#: (:class:`pipeline.bench.recorder.Instrument`, 0.05 %), so the runner reads R as training data was logged
+READ_BACK_NOISE = 5e-4
+
+
+@dataclass(frozen=True)
+class SimSnapshot:
+    """Everything a :class:`SimDriver` is at one instant: the bench's state, the clocks, the setting and the random
+    streams. Only a simulator can be put back: the evaluation replays every controller from one snapshot (paired
+    runs, :mod:`pipeline.control.virtual_rig`)."""
+
+    state: Any
+    t: float
+    sim_t: float
+    power: float
+    on: bool
+    rest_mm: float | None
+    start_dose_j: float
+    rng: Mapping[str, Any]
+    read_rng: Mapping[str, Any]
+
+
 class SimDriver(Driver):
     """The project's simulated bench behind the same calls, in virtual time; it also reports the true displacement
     (which a real rig does not have), so a user can see what the open-loop plan achieves."""
@@ -98,42 +121,64 @@ class SimDriver(Driver):
             raise RunnerError("the sim driver needs the project installed (pip install -e . in the repository)") \
                 from None
         try:  # the default specimen, with a pipeline's bench overrides where its rig is to be played
-            self.actuator, self.camera = build_bench(material, overrides or {}, {})
+            actuator, camera = build_bench(material, overrides or {}, {})
         except BenchError as exc:
             raise RunnerError(f"sim driver: {exc}") from None
+        self._setup(actuator, camera, material, seed, dt_s, start_dose_j)
+
+    @classmethod
+    def on_bench(cls, actuator: Any, camera: Any, seed: int = 0, start_dose_j: float = 0.0) -> SimDriver:
+        """A driver of a bench already built (an evaluation's specimen, with its overrides), at the camera's frame
+        interval."""
+        driver = cls.__new__(cls)
+        driver._setup(actuator, camera, getattr(actuator, "name", "bench"), seed, 1.0 / camera.fps, start_dose_j)
+        return driver
+
+    def _setup(self, actuator: Any, camera: Any, material: str, seed: int, dt_s: float, start_dose_j: float) -> None:
+        self.actuator, self.camera = actuator, camera
         self.material, self.seed = material, seed
         self.start_dose_j = start_dose_j  # the specimen's age: the energy it has dissipated before (0: fresh)
         self.state = None  # at rest; the bench knows each material's rest state
         self.rng, self.dt, self.t, self.power, self.on = np.random.default_rng(seed), dt_s, 0.0, 0.0, False
         self.sim_t = 0.0  # the physics' own clock, in whole frames (within a frame of ``t``)
         self.rest_mm: float | None = None
+        self.now_mm = float("nan")  # the true displacement (absolute) at the last read-back
         self.last: dict[str, float] = {"voltage_v": 0.0, "current_a": 0.0, "power_w": 0.0}
+        self._stale = True  # the read-back is made when it is asked for, under the setting then
+        self._now_valid = False  # ``now_mm`` is of the present state (a setting does not move it: no time passes)
         self.history: list[tuple[np.ndarray, np.ndarray]] = []  # (t, true displacement) of every simulated frame
         self._read_rng = np.random.default_rng([seed, 1])  # the read-backs' own draws: the physics' stay as they were
 
     def set_power(self, watts: float) -> None:
         self.power = watts
         self.log("command", f"set power {watts:.4f} W", power_set_w=watts)
-        self._read_now()
+        self._stale = True
 
     def output(self, on: bool) -> None:
         self.on = on
         self.log("command", f"output {'on' if on else 'off'}")
-        self._read_now()
+        self._stale = True
 
     def _read_now(self) -> None:
         """The supply's read-back at this instant, under the present setting: one frame simulated from the present
-        state and not kept (a run's last sample is a frame old: readings would fall a frame late on the log)."""
+        state and not kept (a run's last sample is a frame old: readings would fall a frame late on the log).
+        Made only when a reading is asked for: no time passes between commands, so a reading is the same whenever
+        it is taken before the next wait."""
         from pipeline.bench.simulate import simulate
 
         from .protocols import Schedule
 
         now = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]), np.array([self.dt])),
                        self.dt, self._read_rng, state=self.state, start_dose_j=self.start_dose_j)
-        if self.rest_mm is None:
-            self.rest_mm = float(now.displacement_mm[0])
-        self.last = {"voltage_v": float(now.voltage_v[0]), "current_a": float(now.current_a[0]),
-                     "power_w": float(now.power_w[0]), "displacement_mm": float(now.displacement_mm[0] - self.rest_mm)}
+        self.now_mm = float(now.displacement_mm[0])
+        if self.rest_mm is None and self.state is not None:
+            raise RunnerError("sim driver: the rest reading is missing (restored from a snapshot without one)")
+        # the supply reads V and I back to its spec (the bench recorder's), each reading its own draw
+        v, i = (float(x) * (1.0 + READ_BACK_NOISE * n) for x, n in zip((now.voltage_v[0], now.current_a[0]),
+                                                                          self._read_rng.standard_normal(2)))
+        moved = self.now_mm - self.rest_mm if self.rest_mm is not None else 0.0  # at rest before any wait
+        self.last = {"voltage_v": v, "current_a": i, "power_w": v * i, "displacement_mm": moved}
+        self._stale, self._now_valid = False, True
 
     def wait(self, seconds: float) -> None:
         from pipeline.bench.simulate import simulate
@@ -152,23 +197,59 @@ class SimDriver(Driver):
         run = simulate(self.actuator, Schedule(np.array([self.power if self.on else 0.0]),
                                                np.array([steps * self.dt])), self.dt, self.rng, state=self.state,
                        start_dose_j=self.start_dose_j)
+        if self.rest_mm is None:  # the physics' own rest frame (a read-back at rest draws its own ambient)
+            self.rest_mm = float(run.displacement_mm[0])
         self.state = run.final_state
         self.history.append((self.sim_t + run.t_s, run.displacement_mm))
         self.sim_t += steps * self.dt
-        self._read_now()
+        self._stale, self._now_valid = True, False
 
     def measure(self) -> dict[str, float]:
+        if self._stale:
+            self._read_now()
         return dict(self.last)
 
     def read_resistance(self) -> float | None:
         """V/I of the bench's supply (its sense current keeps it readable at 0 W)."""
-        if not self.last.get("current_a"):
+        if self._stale:
             self._read_now()
         v, i = self.last.get("voltage_v", 0.0), self.last.get("current_a", 0.0)
         return v / i if i > 0 else None
 
     def now(self) -> float:
         return self.t
+
+    # ------------------------------------------------------------------------------------- a simulator's extras
+
+    def snapshot(self) -> SimSnapshot:
+        """This instant, to :meth:`restore` (the history of frames is not part of it)."""
+        return SimSnapshot(self.state.copy() if self.state is not None else None, self.t, self.sim_t, self.power,
+                           self.on, self.rest_mm, self.start_dose_j, self.rng.bit_generator.state,
+                           self._read_rng.bit_generator.state)
+
+    def restore(self, snapshot: SimSnapshot) -> None:
+        """Back to ``snapshot``, random streams included; the history of frames starts empty."""
+        self.state = snapshot.state.copy() if snapshot.state is not None else None
+        self.t, self.sim_t, self.power, self.on = snapshot.t, snapshot.sim_t, snapshot.power, snapshot.on
+        self.rest_mm, self.start_dose_j = snapshot.rest_mm, snapshot.start_dose_j
+        self.rng.bit_generator.state = snapshot.rng
+        self._read_rng.bit_generator.state = snapshot.read_rng
+        self.history, self._stale, self._now_valid = [], True, False
+
+    def reseed(self, physics: Any, reads: Any = None) -> None:
+        """New random streams for the physics (and the read-backs): what a run's noise seed decides."""
+        self.rng = np.random.default_rng(physics)
+        if reads is not None:
+            self._read_rng = np.random.default_rng(reads)
+
+    def trace(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every frame simulated since the start or the last :meth:`restore`, and the present instant: (t on the
+        physics' clock, true displacement, absolute)."""
+        if not self._now_valid:
+            self._read_now()
+        t = [h[0] for h in self.history] + [np.array([self.sim_t])]
+        d = [h[1] for h in self.history] + [np.array([self.now_mm])]
+        return np.concatenate(t), np.concatenate(d)
 
 
 class VirtualCamera:

@@ -5,7 +5,8 @@ same preconditioned states, with the same noise seeds for every controller: the 
 branch-aware inverses, a Gaussian-process regression and an identified heat balance + generalized
 Prandtl–Ishlinskii model (:mod:`pipeline.control.baselines`; all fitted on exactly the data the ensemble had), and
 the oracle, the best constant power found on the bench (the floor). Sequences of setpoints are planned by the
-runner's own planner and run five times per controller. Statistics: bootstrap 95 % CIs over targets, paired
+runner's own planner and run five times per controller. Every run goes through the virtual rig, the runner's
+executor on its sim driver (:mod:`pipeline.control.virtual_rig`): this stage never calls the simulator itself. Statistics: bootstrap 95 % CIs over targets, paired
 differences against the ensemble, wins (:mod:`pipeline.control.statistics`). The gate promotes the evaluated
 registry version to ``@champion`` only when the ensemble is significantly better than ``gate.must_beat``, not
 significantly worse than ``gate.not_worse_than`` and within ``gate.max_floor_ratio`` of the oracle; otherwise it
@@ -57,6 +58,7 @@ from pipeline.control.recorded import (
 )
 from pipeline.control.sequences import ProgramRun, make_programs, run_program, start_program
 from pipeline.control.statistics import rms
+from pipeline.control.virtual_rig import VirtualRig
 from pipeline.dataset import Dataset, read_dataset
 from pipeline.errors import StageError
 from pipeline.fit import SEGMENT_COLUMNS
@@ -113,13 +115,13 @@ def _target_job(job: TargetJob, progress: Progress | None) -> dict:
 
 
 def _program_job(job: dict, progress: Progress | None) -> list[ProgramRun]:
-    actuator, camera = bench_for(job["bench"], job["specimen"])
+    rig = VirtualRig(*bench_for(job["bench"], job["specimen"]), job["bundle"].max_power_w)
     cfg = job["cfg"]
     root = np.random.SeedSequence([cfg.sequences.seed, job["index"]])
     seeds = [child_seed(root, r) for r in range(cfg.runs)]
-    start = start_program(actuator, job["program"], cfg.runs, cfg.precondition_s, 1.0 / camera.fps, seeds,
-                          job["error_model"], job["start_dose_j"])
-    runs = [run_program(actuator, camera, job["bundle"], job["program"], start, model, cfg.precondition_s, seeds,
+    start = start_program(rig, job["program"], cfg.runs, cfg.precondition_s, seeds, job["error_model"],
+                          job["start_dose_j"])
+    runs = [run_program(rig, job["bundle"], job["program"], start, model, cfg.precondition_s, seeds,
                         job["error_model"]) for model in job["controllers"]]
     if progress:
         progress(1)
@@ -216,9 +218,8 @@ def setup(params: Params, paths: MaterialPaths) -> Setup:
     timings["fit_baselines_s"] = time.perf_counter() - started
 
     started = time.perf_counter()
-    actuator, camera = bench_for(params.bench)
     levels = np.unique(np.round(np.concatenate([data.context.p_from_w, data.context.target_power_w]), 6))
-    error_model = identify_camera_error(actuator, camera, params.track,
+    error_model = identify_camera_error(VirtualRig(*bench_for(params.bench), float(levels[-1])), params.track,
                                         [levels[0], levels[-1], levels[len(levels) // 2], levels[0]], seed=cfg.seeds[0])
     timings["camera_model_s"] = time.perf_counter() - started
 
