@@ -321,9 +321,28 @@ def test_the_spread_is_calibrated_on_the_inner_set() -> None:
               "bias_0": np.array([[0.0], [2.0]]), "y_scale": np.array(1.0), "y_offset": np.array(0.0),
               "std_scale": np.array(2.5)}
     assert NumpyEnsemble(arrays).predict(np.zeros((1, 1)))[1][0] == pytest.approx(2.5)  # spread 1 × 2.5
-    # three inner moves have no 95 % point: the largest of three errors would shrink the spread, so it stays raw
-    assert calibration_rows(0.95) == 20 and calibration_rows(0.9) == 10
-    assert calibrate_std(members[:19], targets[:19], 0.95) == 1.0 != calibrate_std(members[:20], targets[:20], 0.95)
+    # fewer than 19 inner moves have no 95 % point for a new move: the spread stays raw
+    assert calibration_rows(0.95) == 19 and calibration_rows(0.9) == 9
+    assert calibrate_std(members[:18], targets[:18], 0.95) == 1.0 != calibrate_std(members[:19], targets[:19], 0.95)
+    z = np.abs(errors[:19]) / 1.0
+    assert calibrate_std(members[:19], targets[:19], 0.95) == pytest.approx(z.max() / 2)  # the 19th of 19
+
+
+def test_the_calibrated_spread_covers_new_moves_as_promised_with_few_inner_moves() -> None:
+    """Split conformal: with 19 or 30 inner moves, ±2σ covers a new move at least 95 % of the time (over many
+    draws), where the plain 95 % quantile of the inner errors falls short."""
+    from pipeline.model.training import calibrate_std
+
+    rng = np.random.default_rng(1)
+    spread = np.array([-1.0, 1.0])[None, :]
+    for n in (19, 30):
+        covered, plain = [], []
+        for _ in range(4000):
+            errors = rng.standard_t(4, n + 1) * 2.0  # heavy-tailed: nothing Gaussian is assumed
+            scale = calibrate_std(errors[:n, None] + spread, np.zeros(n), 0.95)
+            covered.append(abs(errors[n]) <= 2 * scale)
+            plain.append(abs(errors[n]) <= np.quantile(np.abs(errors[:n]), 0.95))
+        assert np.mean(covered) >= 0.945 and np.mean(plain) < np.mean(covered)
 
 
 def test_training_reports_coverage_and_a_reliability_diagram(tiny_trained: Path) -> None:

@@ -97,20 +97,28 @@ class Sensitivity:
 
 
 def calibration_rows(coverage: float) -> int:
-    """The fewest inner moves whose ``coverage`` quantile is observed rather than guessed: 1/(1 − coverage), 20 for
-    95 % (with three moves, the "95 % point" is the largest of three errors, and it can shrink the spread)."""
-    return math.ceil(round(1.0 / (1.0 - coverage), 9))
+    """The fewest inner moves that can calibrate ``coverage``: n with ⌈(n + 1)·coverage⌉ ≤ n, 19 for 95 % (with
+    fewer, even the largest inner error is not a ``coverage`` point for a new move)."""
+    return math.ceil(round(coverage / (1.0 - coverage), 9))
 
 
 def calibrate_std(members: np.ndarray, targets: np.ndarray, coverage: float) -> float:
-    """The factor on the members' spread that makes mean ± 2·factor·σ cover ``coverage`` of ``targets`` (the inner
-    set's): a bootstrap ensemble's spread measures the model's variance but not its bias, so it is too narrow. With
-    fewer than :func:`calibration_rows` targets nothing can be calibrated: 1 (the raw spread)."""
-    if len(targets) < calibration_rows(coverage):
+    """The factor on the members' spread that makes mean ± 2·factor·σ cover ``coverage`` of new moves, from the
+    inner set's ``targets``: a bootstrap ensemble's spread measures the model's variance but not its bias, so it is
+    too narrow.
+
+    The split-conformal quantile (Vovk et al.; Lei et al. 2018): the ⌈(n + 1)·coverage⌉-th smallest of the n inner
+    z = |error|/σ, which covers a new move exchangeable with the inner ones with probability ≥ ``coverage``; the
+    plain ``coverage`` quantile of n points covers less (about n/(n + 1) of it, and the inner set's own errors are
+    a little optimistic: it also chose each member's epoch). With fewer than :func:`calibration_rows` targets
+    nothing can be calibrated: 1 (the raw spread)."""
+    n = len(targets)
+    if n < calibration_rows(coverage):
         return 1.0
     spread = members.std(axis=1)
-    z = np.abs(members.mean(axis=1) - targets) / np.maximum(spread, 1e-12)
-    return float(np.quantile(z, coverage) / 2.0)
+    z = np.sort(np.abs(members.mean(axis=1) - targets) / np.maximum(spread, 1e-12))
+    rank = math.ceil(round((n + 1) * coverage, 9))
+    return float(z[rank - 1] / 2.0)
 
 
 def ensemble_metrics(members: np.ndarray, targets: np.ndarray, std_scale: float = 1.0) -> dict:

@@ -1,16 +1,16 @@
 """evaluate: the ensemble against the controllers a practitioner would use, on the bench, and the promotion gate.
 
-Targets (``evaluate.seeds`` draws of held-out validation moves plus off-grid moves) are run five times from the
-same preconditioned states, with the same noise seeds for every controller: the ensemble, the static and
-branch-aware inverses, a Gaussian-process regression and an identified heat balance + generalized
-Prandtl–Ishlinskii model (:mod:`pipeline.control.baselines`; all fitted on exactly the data the ensemble had), and
-the oracle, the best constant power found on the bench (the floor). Sequences of setpoints are planned by the
-runner's own planner and run five times per controller. Every run goes through the virtual rig, the runner's
-executor on its sim driver (:mod:`pipeline.control.virtual_rig`): this stage never calls the simulator itself. Statistics: bootstrap 95 % CIs over targets, paired
-differences against the ensemble, wins (:mod:`pipeline.control.statistics`). The gate promotes the evaluated
-registry version to ``@champion`` only when the ensemble is significantly better than ``gate.must_beat``, not
-significantly worse than ``gate.not_worse_than`` and within ``gate.max_floor_ratio`` of the oracle; otherwise it
-says which condition failed, with the numbers.
+Targets (``evaluate.seeds`` draws of held-out validation moves plus off-grid moves) are run five times from the same
+preconditioned states, with the same noise seeds for every controller: the ensemble, the static and branch-aware
+inverses, a Gaussian-process regression and an identified heat balance + generalized Prandtl–Ishlinskii model
+(:mod:`pipeline.control.baselines`; all fitted on exactly the data the ensemble had), and the oracle, the best
+constant power found on the bench (the floor). Sequences of setpoints are planned by the runner's own planner and
+run five times per controller. Every run goes through the virtual rig, the runner's executor on its sim driver
+(:mod:`pipeline.control.virtual_rig`): this stage never calls the simulator itself. Statistics: bootstrap 95 % CIs
+over targets, paired differences against the ensemble, wins (:mod:`pipeline.control.statistics`). The gate promotes
+the evaluated registry version to ``@champion`` only when the ensemble is significantly better than
+``gate.must_beat``, not significantly worse than ``gate.not_worse_than`` and within ``gate.max_floor_ratio`` of the
+oracle; otherwise it says which condition failed, with the numbers.
 
 Reads ``models/<material>/``, the dataset, the time series and segments (for the model baseline); writes
 ``metrics/<material>/evaluate.json``, ``data/processed/<material>/evaluate/`` (``targets.parquet``, ``runs.parquet``,
