@@ -94,27 +94,24 @@ class ProgramRun:
 
 @dataclass
 class ProgramStart:
-    """The runs' common start: each run's virtual rig after preconditioning and its rest reading; the measured
-    start."""
+    """The runs' common start: each run's virtual rig after preconditioning; the measured start."""
 
     states: list[SimSnapshot]
-    rest_mm: list[float]
     start_mm: float
     resistance: Resistance  # the supply's readings (mean over the runs): now, before the start power, at rest
 
 
 def start_program(rig: VirtualRig, program: Program, runs: int, hold_s: float, seeds: list[np.random.SeedSequence],
                   error_model: CameraErrorModel, start_dose_j: float = 0.0) -> ProgramStart:
-    states, rest, measured, readings = [], [], [], []
+    states, measured, readings = [], [], []
     at_rest = rig.at_rest(start_dose_j)
     for seed in seeds[:runs]:
         run = rig.run(at_rest, holds([program.start_power_w], [hold_s]), physics=child_seed(seed, 0),
                       reads=child_seed(seed, 4), resistance=True)
         readings.append((run.resistance_end_ohm, run.resistance_before_ohm[0], run.resistance_before_ohm[0]))
         states.append(run.end)
-        rest.append(run.rest_mm)
         measured.append(measured_still(error_model, float(run.displacement_mm[-1]), child_seed(seed, 1)))
-    return ProgramStart(states, rest, float(np.mean(measured)), Resistance(*np.mean(readings, axis=0).tolist()))
+    return ProgramStart(states, float(np.mean(measured)), Resistance(*np.mean(readings, axis=0).tolist()))
 
 
 def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: ProgramStart, power_model: Any,
@@ -139,9 +136,10 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
         move: Step | Hold = step if not step.refusals else Hold(step.index, held, step.hold_s)
         ends = []
         for r in range(len(states)):
-            # the first move seeds the run's noise, the later ones continue its streams
+            # the first move seeds the run's noise, the later ones continue its streams; R is read only for a
+            # controller that is asked again with it (a reading draws on the read-back stream alone)
             run = rig.run(states[r], [move], physics=child_seed(seeds[r], 2) if k == 0 else None,
-                          reads=child_seed(seeds[r], 5) if k == 0 else None, resistance=True)
+                          reads=child_seed(seeds[r], 5) if k == 0 else None, resistance=reask)
             states[r] = run.end
             first = 1 if k else 0  # each move's first sample is the previous one's last
             traces[r].append((run.t_s[first:] + t0, run.displacement_mm[first:]))
