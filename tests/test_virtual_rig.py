@@ -73,3 +73,17 @@ def test_the_executor_clamps_a_command_above_the_rig_limit() -> None:
     capped = rig.run(rig.at_rest(), holds([9.0], [10.0]), physics=np.random.SeedSequence(0))
     at_limit = rig.run(rig.at_rest(), holds([6.0], [10.0]), physics=np.random.SeedSequence(0))
     np.testing.assert_allclose(capped.displacement_mm, at_limit.displacement_mm, atol=1e-12)
+
+
+def test_a_snapshot_without_its_rest_reading_is_refused_clearly() -> None:
+    """A restored state with no rest frame has nothing to measure against: a clear error, not a silent 0 mm."""
+    from dataclasses import replace
+
+    from pipeline.runner.errors import RunnerError
+
+    rig = _quiet()
+    pre = rig.run(rig.at_rest(), holds([1.0], [5.0]), physics=np.random.SeedSequence(0))
+    rig.driver.restore(replace(pre.end, rest_mm=None))
+    with pytest.raises(RunnerError, match="rest reading is missing"):
+        rig.driver.measure()
+    assert rig.run(pre.end, holds([1.0], [1.0])).displacement_mm.size > 1  # the good snapshot is untouched
