@@ -162,12 +162,13 @@ def test_camera_path_agrees_with_the_bench_and_its_error_model_is_small(tiny_par
     direct = run_power(rig, pre, 3.0, 10.0, times, run_seeds, "direct", settings)
     camera_runs = run_power(rig, pre, 3.0, 10.0, times, run_seeds, "camera", settings)
     assert np.abs(camera_runs - direct).max() < 0.02  # mm: the tracking path's error
-    # the bench's true runs kept per (power, duration): the same answers as simulating anew, and simulated once
+    # the bench's true runs kept per (per-run powers, duration): the same answers as simulating anew, and simulated
+    # once; one power and that power given per run are the same runs
     truths: dict = {}
-    for _ in range(2):
-        np.testing.assert_array_equal(run_power(rig, pre, 3.0, 10.0, times, run_seeds, "direct",
+    for power in (3.0, [3.0, 3.0, 3.0]):
+        np.testing.assert_array_equal(run_power(rig, pre, power, 10.0, times, run_seeds, "direct",
                                                 settings, truths=truths), direct)
-    assert list(truths) == [(3.0, 10.0)]
+    assert list(truths) == [((3.0, 3.0, 3.0), 10.0)]
     shorter = run_power(rig, pre, 3.0, 5.0, times[:50], run_seeds, "direct", settings, truths=truths)
     assert len(truths) == 2 and shorter.shape == (3, 50)  # another duration is another simulation (its own noise)
     assert direct[:, -1].mean() > direct[:, 0].mean() + 1.0  # 1 → 3 W contracts the actuator

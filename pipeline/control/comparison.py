@@ -23,6 +23,7 @@ from pipeline.control.evaluation import (
     aggregate,
     child_seed,
     oracle_power,
+    per_run_steps,
     precondition,
     run_power,
     trajectory_metrics,
@@ -90,6 +91,12 @@ def _plan(job: TargetJob, di: float, model: Any, resistance: Resistance) -> Any:
     return steps[0]
 
 
+def mean_power(powers: list[float]) -> float:
+    """The power a controller sent over the runs: the one power itself where every run sent it (exactly, not a mean
+    off by its rounding), else the mean."""
+    return float(powers[0]) if len(set(powers)) == 1 else float(np.mean(powers))
+
+
 def target_rig(job: TargetJob) -> VirtualRig:
     """The specimen on the virtual rig; its executor clamps at the bundle's limit, or higher where the oracle's
     search range reaches beyond it (the floor is the bench's, not a command the runner would refuse)."""
@@ -126,31 +133,38 @@ def evaluate_target(job: TargetJob) -> dict:
                                                     and job.bundle.within_envelope(target.df_mm))}
     started = time.perf_counter()
     desired = None
-    truths: dict[tuple[float, float], list[np.ndarray]] = {}  # the bench's true runs from these states, per power
+    # the bench's true runs from these states, per (per-run powers, duration)
+    truths: dict[tuple[tuple[float, ...], float], list[np.ndarray]] = {}
 
-    def controlled(model: Any) -> tuple[Any, float, bool, np.ndarray, np.ndarray]:
-        """The runner's plan of the move for ``model``, the power it sends, whether it refused, the measured runs
-        and the desired trajectory (the first plan's: every controller is scored against the same one)."""
+    def controlled(model: Any) -> tuple[Any, list[Any], list[float], bool, np.ndarray, np.ndarray]:
+        """The runner's plan of the move for ``model``, the move as each run sends it (:func:`per_run_steps`), the
+        power each run sends, whether any run refused, the measured runs and the desired trajectory (the first
+        plan's: every controller is scored against the same one)."""
         step = _plan(job, di, model, resistance)
         wanted = step.trajectory if desired is None else desired
-        refused = bool(step.refusals)
-        power = target.p_from_w if refused else step.power_w  # refused: the runner sends nothing, the power stays
-        runs = run_power(rig, pre, power, target.duration_s, wanted[:, 0], run_seeds, cfg.measure,
+        sent = per_run_steps(step, model, pre, job.bundle)
+        # a refused run: the runner sends nothing, the power stays
+        powers = [target.p_from_w if s.refusals else s.power_w for s in sent]
+        runs = run_power(rig, pre, powers, target.duration_s, wanted[:, 0], run_seeds, cfg.measure,
                          job.tracker, job.error_model, truths)
-        return step, power, refused, runs, wanted
+        return step, sent, powers, any(s.refusals for s in sent), runs, wanted
 
     for name, model in models.items():
-        step, power, refused, runs, desired = controlled(model)
+        step, sent, powers, refused, runs, desired = controlled(model)
         out.setdefault("tau_s", step.tau_s)  # the desired trajectory's shape (the first plan's), for the rig's plan
         out.setdefault("delay_s", step.delay_s)
-        out.update({f"{name}_power_w": power, f"{name}_requested_w": step.power_mean_w, f"{name}_refused": refused,
-                    f"{name}_clamped": step.clamped, f"{name}_refusal": "; ".join(step.refusals),
+        out.update({f"{name}_power_w": mean_power(powers), f"{name}_run_powers_w": np.array(powers),
+                    f"{name}_requested_w": float(np.mean([s.power_mean_w for s in sent])),
+                    f"{name}_refused": refused, f"{name}_refused_runs": sum(bool(s.refusals) for s in sent),
+                    f"{name}_clamped": any(s.clamped for s in sent),
+                    f"{name}_refusal": "; ".join(dict.fromkeys(r for s in sent for r in s.refusals)),
                     f"{name}_runs_mm": runs, f"{name}_error_mm": target_error(desired[:, 1], runs)})
         out.update({f"{name}_{k}": v for k, v in trajectory_metrics(desired[:, 1], runs).items()})
         if name == "ensemble":
-            out["member_powers_w"] = job.bundle.ensemble.predict_members(ensemble.features(step.request),
-                                                                      ensemble.move(step.request))[0]
-            out["ensemble_std_w"] = step.power_std_w
+            asked = list({id(s): s for s in sent}.values())  # one plan, or one per run
+            out["member_powers_w"] = np.mean([job.bundle.ensemble.predict_members(
+                ensemble.features(s.request), ensemble.move(s.request))[0] for s in asked], axis=0)
+            out["ensemble_std_w"] = float(np.mean([s.power_std_w for s in sent]))
     assert desired is not None
     out["times_s"], out["desired_mm"] = desired[:, 0], desired[:, 1]
     out["controllers_s"] = time.perf_counter() - started
@@ -174,8 +188,9 @@ def evaluate_target(job: TargetJob) -> dict:
     if job.camera_check and cfg.measure != "camera":
         started = time.perf_counter()
         for name in ALL:
-            runs = run_power(rig, pre, out[f"{name}_power_w"], target.duration_s, desired[:, 0],
-                             run_seeds, "camera", job.tracker, truths=truths)
+            sent = out.get(f"{name}_run_powers_w", out[f"{name}_power_w"])  # the oracle's is one power
+            runs = run_power(rig, pre, sent, target.duration_s, desired[:, 0], run_seeds, "camera", job.tracker,
+                             truths=truths)
             out[f"{name}_camera_error_mm"] = target_error(desired[:, 1], runs)
         out["camera_check_s"] = time.perf_counter() - started
     if job.curve:
@@ -183,8 +198,9 @@ def evaluate_target(job: TargetJob) -> dict:
         started = time.perf_counter()
         out["curve"] = {}
         for name, ensemble in job.curve.items():
-            _, power, refused, runs, _ = controlled(EnsemblePower(ensemble, job.bundle.envelope))
-            out["curve"][name] = {"power_w": power, "refused": refused, "error_mm": target_error(desired[:, 1], runs)}
+            _, _, powers, refused, runs, _ = controlled(EnsemblePower(ensemble, job.bundle.envelope))
+            out["curve"][name] = {"power_w": mean_power(powers), "refused": refused,
+                                  "error_mm": target_error(desired[:, 1], runs)}
         out["curve_s"] = time.perf_counter() - started
     return out
 

@@ -26,8 +26,9 @@ from __future__ import annotations
 import functools
 import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -38,6 +39,7 @@ from pipeline.bench.load import LoadParams, load_motion
 from pipeline.config import TrackSection
 from pipeline.control.statistics import rms
 from pipeline.control.virtual_rig import VirtualRig, holds
+from pipeline.runner import Bundle, Resistance, Step
 from pipeline.runner.drivers import SimSnapshot
 from pipeline.vision.tracking import LOST, MarkerTracker
 
@@ -208,34 +210,71 @@ def precondition(rig: VirtualRig, target: Target, runs: int, hold_s: float, seed
     return Preconditioned(states, rest, start, measured, resistance)
 
 
-def true_runs(rig: VirtualRig, pre: Preconditioned, power_w: float, duration_s: float,
+def asked_again(step: Step, power_model: Any, resistance: Resistance, applied: tuple[tuple[float, float], ...],
+                bundle: Bundle) -> Step:
+    """What the runner does before a move (:func:`pipeline.runner.execution.reask`): ``step`` as the controller
+    plans it when asked again with the resistance read now and the powers applied (a copy; ``step`` is kept). A move
+    it is then unsure of is refused: the runner would stop, so the power before it stays and the refusal counts
+    against the controller."""
+    assert step.request is not None
+    request = replace(step.request, resistance=resistance, history=applied)
+    mean, std = power_model.power(request)
+    refusals = list(step.refusals)
+    if std > bundle.manifest["max_std_w"]:
+        refusals.append(f"move {step.index}: with the measured resistance the ensemble std is {std:.3f} W "
+                        f"(members disagree)")
+    return replace(step, request=request, power_mean_w=mean, power_std_w=std,
+                   power_w=min(max(mean, 0.0), bundle.max_power_w), refusals=refusals, notes=list(step.notes))
+
+
+def per_run_steps(step: Step, power_model: Any, pre: Preconditioned, bundle: Bundle) -> list[Step]:
+    """The move as each run sends it. A controller that takes the measured resistance is asked again before every
+    run with that run's own readings, as the runner asks before every move (planning once from the five runs' mean
+    would hide the very state the input carries); any other controller's one plan serves all five runs."""
+    if not getattr(power_model, "needs_resistance", False) or step.refusals or step.request is None:
+        return [step] * len(pre.states)
+    return [asked_again(step, power_model, Resistance(*reading), step.request.history, bundle)
+            for reading in pre.resistance_ohm]
+
+
+def true_runs(rig: VirtualRig, pre: Preconditioned, power_w: float | Sequence[float], duration_s: float,
               seeds: list[np.random.SeedSequence]) -> list[np.ndarray]:
-    """The true displacement (relative to rest, per frame) of every run after the rig holds ``power_w`` from the
-    preconditioned states, run ``r`` with the physical noise of ``seeds[r]``."""
+    """The true displacement (relative to rest, per frame) of every run after the rig holds ``power_w`` (one power,
+    or one per run) from the preconditioned states, run ``r`` with the physical noise of ``seeds[r]``."""
     frame_t = np.arange(int(duration_s / rig.dt + 1e-9) + 1) * rig.dt
-    return [rig.run(state, holds([power_w], [duration_s]), physics=child_seed(seed, 0)).at(frame_t)
-            for state, seed in zip(pre.states, seeds)]
+    return [rig.run(state, holds([power], [duration_s]), physics=child_seed(seed, 0)).at(frame_t)
+            for state, power, seed in zip(pre.states, run_powers(power_w, len(pre.states)), seeds)]
 
 
-def run_power(rig: VirtualRig, pre: Preconditioned, power_w: float, duration_s: float,
+def run_powers(power_w: float | Sequence[float], runs: int) -> tuple[float, ...]:
+    """One power per run: ``power_w`` itself, or the one power repeated."""
+    if isinstance(power_w, (int, float, np.floating)):
+        return (float(power_w),) * runs
+    powers = tuple(float(p) for p in power_w)
+    if len(powers) != runs:
+        raise ValueError(f"{len(powers)} powers for {runs} runs")
+    return powers
+
+
+def run_power(rig: VirtualRig, pre: Preconditioned, power_w: float | Sequence[float], duration_s: float,
               times: np.ndarray, seeds: list[np.random.SeedSequence], measure: str, tracker: TrackSection,
               error_model: CameraErrorModel | None = None,
-              truths: dict[tuple[float, float], list[np.ndarray]] | None = None) -> np.ndarray:
-    """(runs, len(times)) displacement (relative to rest) after the rig holds ``power_w`` from every preconditioned
-    state.
+              truths: dict[tuple[tuple[float, ...], float], list[np.ndarray]] | None = None) -> np.ndarray:
+    """(runs, len(times)) displacement (relative to rest) after the rig holds ``power_w`` (one power, or one per run)
+    from every preconditioned state.
 
     ``measure``: ``direct`` (the bench's truth), ``model`` (the truth through ``error_model``) or ``camera``
     (rendered and tracked). Run ``r`` draws its noise from ``seeds[r]`` alone, so every controller meets the same
-    realisations. ``truths`` ((power, duration) → :func:`true_runs`) keeps the runs of one ``pre`` and one set
+    realisations. ``truths`` ((per-run powers, duration) → :func:`true_runs`) keeps the runs of one ``pre`` and one set
     of ``seeds`` (one target's; never share it between targets): the oracle's search, the measured runs and the
     camera check apply the same powers to the same states with the same noise, and the bench's answer is the same
     each time, so it is run once.
     """
     if truths is None:
         truths = {}
-    key = (float(power_w), float(duration_s))
+    key = (run_powers(power_w, len(pre.states)), float(duration_s))
     if key not in truths:
-        truths[key] = true_runs(rig, pre, power_w, duration_s, seeds)
+        truths[key] = true_runs(rig, pre, key[0], duration_s, seeds)
     camera, load = rig.driver.camera, rig.driver.actuator.load
     out = np.empty((len(pre.states), len(times)))
     frame_t = np.arange(len(truths[key][0])) * rig.dt

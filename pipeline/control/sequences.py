@@ -6,18 +6,18 @@ Each run starts from rest, is held at the lowest trained power for ``preconditio
 plan's powers on the virtual rig (the runner's executor on its sim driver, :mod:`pipeline.control.virtual_rig`;
 a refused move holds the previous power: the runner would not have sent it). The planned trajectory is each
 move's τ-model trajectory over its span, then the target for the rest of its hold. The runs go move by move, as
-the runner executes: a controller that takes the resistance is asked again before each move with the supply's
-reading then (the mean over the five runs, as for the start), and the powers applied so far.
+the runner executes: a controller that takes the resistance is asked again before each move of each run with
+that run's own reading then (:func:`pipeline.control.evaluation.asked_again`) and the powers that run has applied.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import astuple, dataclass
 from typing import Any
 
 import numpy as np
 
-from pipeline.control.evaluation import CameraErrorModel, child_seed, measured_still
+from pipeline.control.evaluation import CameraErrorModel, asked_again, child_seed, measured_still
 from pipeline.control.statistics import rms
 from pipeline.control.virtual_rig import VirtualRig, holds
 from pipeline.runner import Bundle, Resistance, Setpoint, Step, make_plan
@@ -98,7 +98,12 @@ class ProgramStart:
 
     states: list[SimSnapshot]
     start_mm: float
-    resistance: Resistance  # the supply's readings (mean over the runs): now, before the start power, at rest
+    readings: list[Resistance]  # each run's supply readings: now, before the start power, at rest
+
+    @property
+    def resistance(self) -> Resistance:
+        """The runs' mean readings: what the plan (made once, before any run) assumes."""
+        return Resistance(*np.mean([astuple(r) for r in self.readings], axis=0).tolist())
 
 
 def start_program(rig: VirtualRig, program: Program, runs: int, hold_s: float, seeds: list[np.random.SeedSequence],
@@ -108,10 +113,10 @@ def start_program(rig: VirtualRig, program: Program, runs: int, hold_s: float, s
     for seed in seeds[:runs]:
         run = rig.run(at_rest, holds([program.start_power_w], [hold_s]), physics=child_seed(seed, 0),
                       reads=child_seed(seed, 4), resistance=True)
-        readings.append((run.resistance_end_ohm, run.resistance_before_ohm[0], run.resistance_before_ohm[0]))
+        readings.append(Resistance(run.resistance_end_ohm, run.resistance_before_ohm[0], run.resistance_before_ohm[0]))
         states.append(run.end)
         measured.append(measured_still(error_model, float(run.displacement_mm[-1]), child_seed(seed, 1)))
-    return ProgramStart(states, float(np.mean(measured)), Resistance(*np.mean(readings, axis=0).tolist()))
+    return ProgramStart(states, float(np.mean(measured)), readings)
 
 
 def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: ProgramStart, power_model: Any,
@@ -125,17 +130,23 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
     reask = bool(getattr(power_model, "needs_resistance", False))
     states = list(start.states)
     traces: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in states]
-    applied, held = [(program.start_power_w, hold_s)], program.start_power_w
-    r_prev, r_now, t0 = start.resistance.previous_ohm, start.resistance.start_ohm, 0.0
+    applied = [[(program.start_power_w, hold_s)] for _ in states]  # each run's powers so far
+    held = [program.start_power_w] * len(states)
+    readings = [(r.start_ohm, r.previous_ohm) for r in start.readings]  # each run's: now, before the previous
+    refused, t0 = 0, 0.0
     for k, step in enumerate(steps):
-        if reask and k > 0 and not step.refusals and step.request is not None:
-            ask_again(step, power_model, Resistance(r_now, r_prev, start.resistance.rest_ohm), tuple(applied), bundle)
-        if not step.refusals:
-            held = step.power_w
-        applied.append((held, step.hold_s))
-        move: Step | Hold = step if not step.refusals else Hold(step.index, held, step.hold_s)
-        ends = []
+        any_refused = bool(step.refusals)
         for r in range(len(states)):
+            sent = step
+            if reask and not step.refusals and step.request is not None:
+                now, previous = readings[r]
+                sent = asked_again(step, power_model, Resistance(now, previous, start.readings[r].rest_ohm),
+                                   tuple(applied[r]), bundle)
+                any_refused = any_refused or bool(sent.refusals)
+            if not sent.refusals:
+                held[r] = sent.power_w
+            applied[r].append((held[r], step.hold_s))
+            move: Step | Hold = sent if not sent.refusals else Hold(step.index, held[r], step.hold_s)
             # the first move seeds the run's noise, the later ones continue its streams; R is read only for a
             # controller that is asked again with it (a reading draws on the read-back stream alone)
             run = rig.run(states[r], [move], physics=child_seed(seeds[r], 2) if k == 0 else None,
@@ -143,8 +154,9 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
             states[r] = run.end
             first = 1 if k else 0  # each move's first sample is the previous one's last
             traces[r].append((run.t_s[first:] + t0, run.displacement_mm[first:]))
-            ends.append(run.resistance_end_ohm)
-        r_prev, r_now, t0 = r_now, float(np.mean(ends)), t0 + step.hold_s
+            readings[r] = (run.resistance_end_ohm, readings[r][0])
+        refused += any_refused
+        t0 += step.hold_s
     times, planned = planned_trajectory(steps, sample_s)
     runs = np.empty((len(states), len(times)))
     for r, seed in enumerate(seeds[:len(states)]):
@@ -154,20 +166,4 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
     ends_s = np.cumsum([s.hold_s for s in steps])
     end_idx = np.clip(np.searchsorted(times, ends_s - sample_s / 2) - 1, 0, len(times) - 1)
     finals = runs.mean(axis=0)[end_idx] - np.array([s.df_mm for s in steps])
-    return ProgramRun(getattr(power_model, "name", "controller"), steps, times, planned, runs, finals,
-                      sum(bool(s.refusals) for s in steps))
-
-
-def ask_again(step: Step, power_model: Any, resistance: Resistance, applied: tuple[tuple[float, float], ...],
-              bundle: Bundle) -> None:
-    """What the runner does before a move (:func:`pipeline.runner.execution.reask`): the controller asked with the
-    resistance read now and the powers applied; a move it is then unsure of is refused (the runner would stop: here
-    the power before it stays, and the refusal counts against the controller)."""
-    assert step.request is not None
-    request = replace(step.request, resistance=resistance, history=applied)
-    mean, std = power_model.power(request)
-    step.request, step.power_mean_w, step.power_std_w = request, mean, std
-    step.power_w = min(max(mean, 0.0), bundle.max_power_w)
-    if std > bundle.manifest["max_std_w"]:
-        step.refusals.append(f"move {step.index}: with the measured resistance the ensemble std is {std:.3f} W "
-                             f"(members disagree)")
+    return ProgramRun(getattr(power_model, "name", "controller"), steps, times, planned, runs, finals, refused)

@@ -331,7 +331,11 @@ def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict
            cfg: Any) -> None:
     scalar = {k for k, v in results[0].items() if not isinstance(v, (np.ndarray, dict))}
     table = pd.DataFrame([{k: r[k] for k in scalar if k in r} for r in results])
-    run_rows = [{"target": r["target"], "controller": c, "run": i, "t_s": t, "displacement_mm": d, "desired_mm": want}
+    def sent(r: dict, c: str, i: int) -> float:  # the power run i sent (a controller that takes R: its own)
+        return float(r[f"{c}_run_powers_w"][i]) if f"{c}_run_powers_w" in r else float(r[f"{c}_power_w"])
+
+    run_rows = [{"target": r["target"], "controller": c, "run": i, "power_w": sent(r, c, i), "t_s": t,
+                 "displacement_mm": d, "desired_mm": want}
                 for r in results for c in ALL for i, run in enumerate(r[f"{c}_runs_mm"])
                 for t, d, want in zip(r["times_s"], run, r["desired_mm"])]
     seq_rows = [{"program": k, "controller": p.controller, "run": i, "t_s": t, "displacement_mm": d, "planned_mm": want}
