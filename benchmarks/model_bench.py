@@ -3,7 +3,9 @@ would (the train and evaluate stages' own functions), for the comparison table o
 
 ``benchmarks/model_sweep.py`` chooses on the inner set; this script shows what each choice does where it matters:
 validation RMSE (W and first-order mm), the bench RMSE with its CI, the paired differences against every
-baseline, the floor ratio and the sequence RMSE. It never chooses anything. Each ``--config`` is
+baseline, the paired difference against the first configuration's ensemble (the evaluation draws the same targets,
+states and noise for every configuration, so the pairs are exact), the floor ratio, the refused targets and the
+sequence RMSE. It never chooses anything. Each ``--config`` is
 ``inputs[/loss]``, e.g. ``paper``, ``paper/displacement``, ``compact,history,resistance/power``. Runs in a
 scratch workspace (``--root``, holding the split stage's output and a ``params.yaml``): it overwrites that
 workspace's ``models/``, metrics and MLflow store. Writes ``benchmarks/results/model_bench-<material>.json``.
@@ -17,9 +19,11 @@ import argparse
 import time
 from pathlib import Path
 
+import pandas as pd
 from _common import machine, save
 
 from pipeline.config import load_params
+from pipeline.control.statistics import paired_difference_ci
 from pipeline.paths import MaterialPaths
 
 
@@ -28,10 +32,12 @@ def headline(ev: dict, tr: dict) -> dict:
     return {"val_rmse_w": tr["val_rmse_w"], "val_rmse_mm_first_order": tr.get("val_rmse_mm_first_order"),
             "val_within_2sigma": tr["val_within_2sigma"], "bench_rmse_mm": ev["rmse_mm"],
             "bench_rmse_ci_mm": ev["rmse_ci_mm"], "floor_ratio": ev["floor_ratio"], "gate_passed": ev["gate_passed"],
+            "refused_targets": ev["refused"],
             "paired_diff_mm": {c: [b["paired_diff_mm"], b["paired_diff_ci_mm"]] for c, b in ev["baselines"].items()
                                if c != "oracle"},
             "sequence_rmse_mm": ev["sequence"].get("ensemble", {}).get("rmse_mm"),
             "sequence_final_mm": ev["sequence"].get("ensemble", {}).get("final_error_rms_mm"),
+            "sequence_refused": ev["sequence"].get("ensemble", {}).get("refused"),
             "twin_rmse_mm": (ev.get("specimen_transfer") or {}).get("rmse_mm")}
 
 
@@ -49,6 +55,7 @@ def main() -> int:
     base = load_params(args.root / "params.yaml", material=args.material)
     paths = MaterialPaths(args.material, args.root)
     rows = []
+    first: pd.Series | None = None  # the first configuration's per-target ensemble errors, the pairs' reference
     for config in args.config:
         inputs, _, loss = config.partition("/")
         chosen = base.train.model_validate({**base.train.model_dump(), "inputs": inputs.split(","),
@@ -58,8 +65,14 @@ def main() -> int:
         train(params, paths, show_progress=False)
         tr = json.loads(paths.metrics("train").read_text())
         ev = evaluate(params, paths, show_progress=False)
-        rows.append({"config": config, "inputs": params.train.inputs, "loss": params.train.loss,
-                     **headline(ev, tr), "seconds": round(time.perf_counter() - started, 1)})
+        errors = pd.read_parquet(paths.evaluate / "targets.parquet").set_index("target").ensemble_error_mm
+        row = {"config": config, "inputs": params.train.inputs, "loss": params.train.loss, **headline(ev, tr)}
+        if first is None:
+            first = errors
+        else:  # positive: this configuration is worse than the first
+            diff = paired_difference_ci(errors.loc[first.index].to_numpy(), first.to_numpy())
+            row["minus_first_mm"] = [round(diff.value, 5), [round(diff.low, 5), round(diff.high, 5)]]
+        rows.append({**row, "seconds": round(time.perf_counter() - started, 1)})
         print(json.dumps(rows[-1]), flush=True)
     path = save(f"model_bench-{args.material}", {
         "benchmark": "model_bench", "command": f"python benchmarks/model_bench.py --material {args.material} "
