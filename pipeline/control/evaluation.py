@@ -26,7 +26,7 @@ from __future__ import annotations
 import functools
 import tempfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +41,7 @@ from pipeline.control.statistics import rms
 from pipeline.control.virtual_rig import VirtualRig, holds
 from pipeline.runner import Bundle, Resistance, Step
 from pipeline.runner.drivers import SimSnapshot
+from pipeline.runner.planning import asked_again as reasked
 from pipeline.vision.tracking import LOST, MarkerTracker
 
 
@@ -212,19 +213,14 @@ def precondition(rig: VirtualRig, target: Target, runs: int, hold_s: float, seed
 
 def asked_again(step: Step, power_model: Any, resistance: Resistance, applied: tuple[tuple[float, float], ...],
                 bundle: Bundle) -> Step:
-    """What the runner does before a move (:func:`pipeline.runner.execution.reask`): ``step`` as the controller
-    plans it when asked again with the resistance read now and the powers applied (a copy; ``step`` is kept). A move
-    it is then unsure of is refused: the runner would stop, so the power before it stays and the refusal counts
-    against the controller."""
-    assert step.request is not None
-    request = replace(step.request, resistance=resistance, history=applied)
-    mean, std = power_model.power(request)
-    refusals = list(step.refusals)
-    if std > bundle.manifest["max_std_w"]:
-        refusals.append(f"move {step.index}: with the measured resistance the ensemble std is {std:.3f} W "
-                        f"(members disagree)")
-    return replace(step, request=request, power_mean_w=mean, power_std_w=std,
-                   power_w=min(max(mean, 0.0), bundle.max_power_w), refusals=refusals, notes=list(step.notes))
+    """The runner's re-ask before a move (:func:`pipeline.runner.planning.asked_again`, a copy of ``step``), where a
+    move the controller is then unsure of is refused: the runner would stop, so the power before it stays and the
+    refusal counts against the controller."""
+    asked = reasked(step, power_model, resistance, applied, bundle.max_power_w)
+    if asked.power_std_w > bundle.manifest["max_std_w"]:
+        asked.refusals.append(f"move {step.index}: with the measured resistance the ensemble std is "
+                              f"{asked.power_std_w:.3f} W (members disagree)")
+    return asked
 
 
 def per_run_steps(step: Step, power_model: Any, pre: Preconditioned, bundle: Bundle) -> list[Step]:

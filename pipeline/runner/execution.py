@@ -5,12 +5,12 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from .drivers import Driver
 from .errors import RunnerError
 from .instruments import attempt_all
-from .planning import EnsemblePower, MoveRequest, Resistance, Step
+from .planning import EnsemblePower, MoveRequest, Resistance, Step, asked_again
 from .runlog import RunLog
 
 
@@ -88,15 +88,14 @@ def reask(step: Step, driver: Driver, controller: EnsemblePower, readings: list[
         return
     readings.append(r)
     rest, previous = readings[0], readings[-2] if len(readings) > 1 else r
-    request = replace(step.request, resistance=Resistance(r, previous, rest), history=applied)
-    mean, std = controller.power(request)
+    asked = asked_again(step, controller, Resistance(r, previous, rest), applied, max_power_w)
+    mean, std = asked.power_mean_w, asked.power_std_w
     log("resistance", f"move {step.index}: R {r:.5g} Ω (rest {rest:.5g} Ω): {mean:.4f} ± {std:.4f} W "
         f"(planned {step.power_w:.4f} W)", step=step.index, resistance_ohm=r)
     if std > max_std_w:
         raise RunnerError(f"move {step.index}: with the measured resistance the ensemble std is {std:.3f} W, above "
                           f"--max-std-w {max_std_w:.3f} W (members disagree); stopped, output off")
-    step.request, step.power_mean_w, step.power_std_w = request, mean, std
-    step.power_w = min(max(mean, 0.0), max_power_w)
+    step.request, step.power_mean_w, step.power_std_w, step.power_w = asked.request, mean, std, asked.power_w
 
 
 def switch_off(driver: Driver, log: RunLog) -> None:

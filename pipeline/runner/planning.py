@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import csv
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -176,6 +176,18 @@ class Step:
     @property
     def label(self) -> str:
         return f"move {self.index}: {self.di_mm:.3f} → {self.df_mm:.3f} mm"
+
+
+def asked_again(step: Step, controller: Any, resistance: Resistance, applied: tuple[tuple[float, float], ...],
+                max_power_w: float) -> Step:
+    """``step`` as ``controller`` plans it when asked again just before the move, with the resistance read then and
+    the powers applied so far, the power clamped to [0, ``max_power_w``] (a copy; ``step`` is kept). What the runner
+    sends (:func:`.execution.reask`) and what the evaluation's bench runs send."""
+    assert step.request is not None
+    request = replace(step.request, resistance=resistance, history=applied)
+    mean, std = controller.power(request)
+    return replace(step, request=request, power_mean_w=mean, power_std_w=std, power_w=min(max(mean, 0.0), max_power_w),
+                   notes=list(step.notes), refusals=list(step.refusals))
 
 
 def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None = None,
