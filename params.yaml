@@ -113,8 +113,14 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   0.261, paper+compact 0.184 / 0.199 (SE ≈ 0.026; the branch curves alone 0.321);
                             #   nitinol from scratch, paper 0.353 / 0.141 (SE 0.13 / 0.03; the curves alone 0.225).
                             #   One-SE rule on nylon: none. Nitinol is fine-tuned: finetune.priors
-  calibration_coverage: 0.95  # the members' spread is scaled so that ±2σ covers this share of the inner set (the
-                            #   runner's refusal threshold reads the calibrated σ; 0 keeps the raw spread)
+  bootstrap: pair           # what each member resamples: pair (whole (P_from, P_to) pairs, every dwell of a pair
+                            #   together: a member that left a move out saw none of its pair, so its out-of-bag moves
+                            #   are new moves to it, as the validation's and the rig's are) or row (single moves)
+  calibration_coverage: 0.95  # the members' spread is scaled so that ±2σ covers this share of new moves: the split-
+                            #   conformal quantile of the inner moves' z-scores and, with bootstrap: pair, every fit
+                            #   move's from the members that left it out (jackknife+-after-bootstrap), so a small
+                            #   dataset (nitinol's fine-tuning fraction: 3 inner moves) is calibrated too. The
+                            #   runner's refusal threshold reads the calibrated σ; 0 keeps the raw spread
   early_stopping: true      # each member keeps its weights from its best logged epoch on the inner validation set
   deterministic: true       # bit-identical models for a seed (TensorFlow op determinism; rules out XLA)
   registry: {name: "controller-{material}", alias: candidate}
@@ -159,8 +165,10 @@ deploy:                     # the registered model → a self-contained runner b
   target: models/deployed/{material}   # may be a mounted device path
   max_power_w: null         # P_max the runner clamps to (null: the highest trained power)
   max_std_w: 0.3            # the runner refuses moves whose ensemble std exceeds this (W). The std is the calibrated
-                            #   one (train.calibration_coverage): 0.3 W is the earlier 0.2 W of raw member spread at
-                            #   nylon's measured std_scale 1.52 (the same refusals, in honest units)
+                            #   one (train.calibration_coverage), so the threshold means what it says: ±2σ = ±0.6 W
+                            #   covers 95 % of new moves. Set when nylon's factor was 1.52 (inner set alone, which
+                            #   covered 89 %); the out-of-bag calibration's 2.29 (95 %) makes it refuse 28 of 144
+                            #   bench targets, the hardest (evaluate.json: accepted). Not raised to hide that
 
 finetune:                   # adapt a trained controller to another material (runs for nitinol, from nylon)
   source_material: nylon

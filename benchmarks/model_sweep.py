@@ -64,7 +64,7 @@ def main() -> int:
                                       "epochs": epochs, "lr_decay_epochs": decay})
         training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
         training.setup_tensorflow(cfg.seed, cfg.deterministic)
-        members = training.draw_members(cfg, len(fit_set), cfg.seed)
+        members = training.draw_members(cfg, fit_set, cfg.seed)
         model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
         started = time.perf_counter()
         fitted = training.fit(model, fit_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,

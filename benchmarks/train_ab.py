@@ -31,7 +31,7 @@ def main() -> int:
     train, val = read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
     fit, inner = train.fold("fit"), train.fold("inner")
     training.setup_tensorflow(cfg.seed, cfg.deterministic)
-    members = training.draw_members(cfg, len(fit), cfg.seed)
+    members = training.draw_members(cfg, fit, cfg.seed)
     model = training.fresh_model(cfg, fit, members.l2, cfg.seed)
     fitted = training.fit(model, fit, val, members.counts, cfg, cfg.epochs, cfg.learning_rate, "a/b", False,
                           inner=inner)

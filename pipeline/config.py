@@ -225,7 +225,8 @@ class TrainSection(_Section):
     inputs: list[str] = Field(default_factory=lambda: ["paper"], min_length=1)  # what the network is given
     loss: Literal["power", "displacement"] = "displacement"  # displacement: power errors weighted by (dD/dP)²
     prior: Literal["none", "branch"] = "none"  # branch: the network predicts the correction to the branch baseline
-    calibration_coverage: float = Field(0.95, ge=0, lt=1)  # ±2σ covers this share of the inner set (0: raw spread)
+    bootstrap: Literal["pair", "row"] = "pair"  # what a member resamples: whole (P_from, P_to) pairs, or rows
+    calibration_coverage: float = Field(0.95, ge=0, lt=1)  # ±2σ covers this share of new moves (0: raw spread)
     early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set
     deterministic: bool = True
     registry: RegistrySection = RegistrySection()

@@ -116,6 +116,24 @@ def test_l2_weights_are_non_negative_and_bootstrap_counts_resample() -> None:
     assert not np.array_equal(counts[:, 0], counts[:, 1])
 
 
+def test_a_pair_bootstrap_resamples_whole_pairs() -> None:
+    """Every row of a pair carries its pair's count (a member that leaves a move out saw none of its pair), each
+    member's counts sum to the rows' number, about 1/e of the pairs are left out, and rows without groups are
+    drawn exactly as before (the row bootstrap's counts are unchanged)."""
+    groups = np.repeat([f"p{i}" for i in range(40)], [3, 1, 2, 3] * 10)
+    counts = bootstrap_counts(len(groups), 30, range(30), groups)
+    for g in np.unique(groups):
+        rows = counts[groups == g]
+        assert (rows == rows[0]).all()
+    np.testing.assert_allclose(counts.sum(axis=0), len(groups))
+    left_out = np.array([[(counts[groups == g, m] == 0).all() for g in np.unique(groups)] for m in range(30)])
+    assert 0.28 < left_out.mean() < 0.46
+    rows = bootstrap_counts(50, 3, [4, 5, 6])
+    for m, seed in enumerate([4, 5, 6]):
+        np.testing.assert_array_equal(rows[:, m], np.bincount(np.random.default_rng(seed).integers(0, 50, 50),
+                                                              minlength=50))
+
+
 def test_tau_model_learns_a_known_relation_and_exports_exactly() -> None:
     rng = np.random.default_rng(0)
     di, df = rng.uniform(0, 8, 300), rng.uniform(0, 8, 300)

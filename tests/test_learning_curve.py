@@ -35,6 +35,24 @@ def test_each_point_sees_only_its_subset() -> None:
     assert subset_mask(data, 1.0, 5).all()
 
 
+def test_a_points_members_resample_whole_pairs_when_told() -> None:
+    data = _dataset()
+    units = np.array([f"pair{i // 3}" for i in range(len(data))])
+    points = [CurvePoint(0.6, 1), CurvePoint(1.0, 2)]
+    st = stack(data, points, 4, seed=0, units=units)
+    is_fit = (data.context.fold == "fit").to_numpy()
+    fit_units = units[is_fit]
+    for k, point in enumerate(points):
+        mask = subset_mask(data, point.fraction, point.seed)[is_fit]
+        counts = st.counts[:, st.columns(k)]
+        assert (counts[~mask] == 0).all()
+        np.testing.assert_allclose(counts.sum(axis=0), mask.sum())
+        for u in np.unique(fit_units[mask]):
+            rows = counts[mask & (fit_units == u)]
+            assert (rows == rows[0]).all()  # the subset's rows of a pair are drawn together
+    np.testing.assert_array_equal(stack(data, points, 4, seed=0).counts, stack(data, points, 4, seed=0).counts)
+
+
 def test_the_stacked_curve_matches_separately_trained_ensembles() -> None:
     from pipeline.model.ensemble import build_ensemble, ensemble_from_arrays, export_arrays, train_ensemble
 

@@ -135,8 +135,11 @@ def test_a_residual_model_is_served_as_it_was_trained(residual: Path) -> None:
         np.testing.assert_allclose(controller.arrays[key], value)
     mean, std = controller.ensemble.predict(val.matrix(["paper"]), val.context)
     metrics = json.loads((residual / "metrics/nylon/train.json").read_text())
-    inner_rows = len(train_set.fold("inner"))  # the σ is calibrated only where the inner set has a 95 % point
-    assert metrics["std_calibrated"] == float(inner_rows >= 20) and (metrics["std_scale"] == 1.0) == (inner_rows < 20)
+    # σ is calibrated on the inner moves and the fit moves' out-of-bag scores, where they hold a 95 % point
+    moves = metrics["calibration_moves"]
+    assert moves > len(train_set.fold("inner"))  # the pair bootstrap's out-of-bag rows join the inner set's
+    assert metrics["std_calibrated"] == float(moves >= training.calibration_rows(0.95))
+    assert (metrics["std_scale"] == 1.0) == (moves < training.calibration_rows(0.95))
     assert metrics["val_rmse_w"] == pytest.approx(float(np.sqrt(np.mean((mean - val.targets) ** 2))), rel=1e-5)
     # the registered model serves the dataset's rows as they are, and the runner plans the same powers
     model = mlflow.pyfunc.load_model(f"models:/residual-nylon/{controller.metadata['registered_version']}")

@@ -168,12 +168,25 @@ def bootstrap_mse(y_true: Any, y_pred: Any) -> Any:
     return ops.sum(weights * ops.square(y_pred - target), axis=-1)
 
 
-def bootstrap_counts(n: int, members: int, seeds: Sequence[int]) -> np.ndarray:
-    """(n, members) counts: how often each sample is drawn in member m's bootstrap resample of size n."""
+def bootstrap_counts(n: int, members: int, seeds: Sequence[int | np.random.SeedSequence],
+                     groups: np.ndarray | None = None) -> np.ndarray:
+    """(n, members) counts: how often each sample is drawn in member m's bootstrap resample of size n.
+
+    With ``groups`` (one label per sample) whole groups are resampled, as many draws as there are groups (the
+    cluster bootstrap): every sample of a group carries its group's count, so a member that leaves a group out has
+    seen none of it. The counts are then scaled to sum to n per member, so each member's loss keeps the scale (and
+    its L2 weight the meaning) of a resample of n samples.
+    """
     counts = np.zeros((n, members))
-    for m, seed in enumerate(seeds):
-        draws = np.random.default_rng(seed).integers(0, n, n)
-        counts[:, m] = np.bincount(draws, minlength=n)
+    if groups is None or n == 0:
+        for m, seed in enumerate(seeds):
+            counts[:, m] = np.bincount(np.random.default_rng(seed).integers(0, n, n), minlength=n)
+        return counts
+    labels, index = np.unique(np.asarray(groups), return_inverse=True)
+    k = len(labels)
+    for m, seed in enumerate(seeds):  # k draws pick at least one group: the sum is never 0
+        per_group = np.bincount(np.random.default_rng(seed).integers(0, k, k), minlength=k)[index].astype(float)
+        counts[:, m] = per_group * (n / per_group.sum())
     return counts
 
 

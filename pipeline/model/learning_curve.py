@@ -53,12 +53,16 @@ class Stack:
 
 
 def stack(train: Dataset, points: list[CurvePoint], members: int, seed: int,
-          row_weights: Any = None) -> Stack:
+          row_weights: Any = None, units: np.ndarray | None = None) -> Stack:
     """Counts and inner weights for every point's members over ``train`` (fit and inner rows together).
 
     ``row_weights(subset) -> weights`` (one per row of the point's subset, in its order) weighs each point's rows,
-    e.g. the displacement loss from that point's own data; by default every row weighs 1.
+    e.g. the displacement loss from that point's own data; by default every row weighs 1. ``units`` (one label per
+    row of ``train``, e.g. :func:`pipeline.model.training.bootstrap_units`) makes every member resample whole units
+    of its point's fit rows, as :func:`pipeline.model.ensemble.bootstrap_counts` does; by default single rows.
     """
+    from pipeline.model.ensemble import bootstrap_counts
+
     is_fit = (train.context.fold == "fit").to_numpy()
     fit_rows, inner_rows = np.flatnonzero(is_fit), np.flatnonzero(~is_fit)
     counts = np.zeros((len(fit_rows), len(points) * members))
@@ -72,8 +76,8 @@ def stack(train: Dataset, points: list[CurvePoint], members: int, seed: int,
         for m, draw in enumerate(child.spawn(members)):
             col = np.zeros(len(fit_rows))
             if len(mine):
-                np.add.at(col, mine[np.random.default_rng(draw).integers(0, len(mine), len(mine))], 1.0)
-                col[mine] *= weights[own_fit]
+                col[mine] = bootstrap_counts(len(mine), 1, [draw], None if units is None else
+                                             units[fit_rows[mine]])[:, 0] * weights[own_fit]
             counts[:, k * members + m] = col
         in_inner = np.zeros(len(inner_rows))
         in_inner[np.flatnonzero(mask[inner_rows])] = weights[~own_fit]

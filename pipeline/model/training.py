@@ -102,23 +102,60 @@ def calibration_rows(coverage: float) -> int:
     return math.ceil(round(coverage / (1.0 - coverage), 9))
 
 
-def calibrate_std(members: np.ndarray, targets: np.ndarray, coverage: float) -> float:
-    """The factor on the members' spread that makes mean ± 2·factor·σ cover ``coverage`` of new moves, from the
-    inner set's ``targets``: a bootstrap ensemble's spread measures the model's variance but not its bias, so it is
-    too narrow.
+def z_scores(members: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """|ensemble mean − target| in units of the members' spread, per row of ``members`` (rows, members)."""
+    return np.abs(members.mean(axis=1) - targets) / np.maximum(members.std(axis=1), 1e-12)
 
-    The split-conformal quantile (Vovk et al.; Lei et al. 2018): the ⌈(n + 1)·coverage⌉-th smallest of the n inner
-    z = |error|/σ, which covers a new move exchangeable with the inner ones with probability ≥ ``coverage``; the
-    plain ``coverage`` quantile of n points covers less (about n/(n + 1) of it, and the inner set's own errors are
-    a little optimistic: it also chose each member's epoch). With fewer than :func:`calibration_rows` targets
-    nothing can be calibrated: 1 (the raw spread)."""
-    n = len(targets)
+
+def spread_bias(k: int) -> float:
+    """E[spread]/σ of k normal draws, for the spread the ensemble reports (numpy's std, ddof 0): c4(k)·√((k−1)/k).
+    A spread over 7 members is ~9 % smaller in expectation than one over 20, so z-scores from few members are
+    rescaled by ``spread_bias(k) / spread_bias(members)`` to be on the full ensemble's scale."""
+    if k < 2:
+        return 0.0
+    c4 = math.sqrt(2.0 / (k - 1)) * math.exp(math.lgamma(k / 2) - math.lgamma((k - 1) / 2))
+    return c4 * math.sqrt((k - 1) / k)
+
+
+def out_of_bag_z_scores(members: np.ndarray, targets: np.ndarray, counts: np.ndarray,
+                        min_members: int = 3) -> np.ndarray:
+    """The z-score of every training row from the members that never saw it (``counts`` 0: out of bag), on the full
+    ensemble's spread scale (:func:`spread_bias`); rows left out by fewer than ``min_members`` are skipped.
+
+    Jackknife+-after-bootstrap (Kim, Xu & Barber 2020) in its studentized form: a row's out-of-bag members predict
+    it as the whole ensemble predicts a new move, so with a bootstrap over whole pairs every fit row becomes a
+    calibration row at no training cost. Their mean averages fewer members than the ensemble's, so these scores
+    err on the wide side."""
+    out = counts == 0
+    k = out.sum(axis=1)
+    full = spread_bias(members.shape[1])
+    scores = []
+    for row in np.flatnonzero(k >= min_members):
+        mine = members[row, out[row]]
+        scores.append(abs(mine.mean() - targets[row]) / max(mine.std(), 1e-12) * spread_bias(int(k[row])) / full)
+    return np.asarray(scores, dtype=float)
+
+
+def conformal_scale(z: np.ndarray, coverage: float) -> float:
+    """The factor on the members' spread that makes mean ± 2·factor·σ cover ``coverage`` of new moves, from the
+    z-scores of calibration moves (:func:`z_scores`, :func:`out_of_bag_z_scores`): a bootstrap ensemble's spread
+    measures the model's variance but not its bias, so it is too narrow.
+
+    The split-conformal quantile (Vovk et al.; Lei et al. 2018): the ⌈(n + 1)·coverage⌉-th smallest of the n
+    z-scores, which covers a new move exchangeable with the calibration moves with probability ≥ ``coverage``; the
+    plain ``coverage`` quantile of n points covers less (about n/(n + 1) of it). With fewer than
+    :func:`calibration_rows` scores nothing can be calibrated: 1 (the raw spread)."""
+    n = len(z)
     if n < calibration_rows(coverage):
         return 1.0
-    spread = members.std(axis=1)
-    z = np.sort(np.abs(members.mean(axis=1) - targets) / np.maximum(spread, 1e-12))
     rank = math.ceil(round((n + 1) * coverage, 9))
-    return float(z[rank - 1] / 2.0)
+    return float(np.sort(z)[rank - 1] / 2.0)
+
+
+def calibrate_std(members: np.ndarray, targets: np.ndarray, coverage: float) -> float:
+    """:func:`conformal_scale` from held-out moves the members predict, e.g. the inner set's (a little optimistic:
+    it also chose each member's epoch)."""
+    return conformal_scale(z_scores(members, targets), coverage)
 
 
 def ensemble_metrics(members: np.ndarray, targets: np.ndarray, std_scale: float = 1.0) -> dict:
@@ -156,13 +193,24 @@ class Members:
     counts: np.ndarray
 
 
-def draw_members(cfg: TrainSection, n_samples: int, seed: int) -> Members:
+def bootstrap_units(data: Dataset, bootstrap: str) -> np.ndarray | None:
+    """What a member's bootstrap resamples in ``data``: each row's (P_from, P_to) pair for ``pair`` (so a member
+    that leaves a move out has seen none of its pair, at any dwell: its out-of-bag moves are new pairs to it, as the
+    validation's and the rig's are), or None for single rows."""
+    from pipeline.dataset import pair_key
+
+    return pair_key(data.context).to_numpy() if bootstrap == "pair" else None
+
+
+def draw_members(cfg: TrainSection, fit_rows: Dataset, seed: int) -> Members:
+    """The members' L2 weights and their bootstrap counts over ``fit_rows`` (by ``train.bootstrap``)."""
     from pipeline.model.ensemble import bootstrap_counts, draw_l2
 
     seeds = np.random.SeedSequence(seed)
     bootstrap_seeds = [int(s.generate_state(1)[0]) for s in seeds.spawn(cfg.members)]
     l2 = draw_l2(cfg.members, cfg.l2_mean, cfg.l2_std, int(seeds.generate_state(2)[1]))
-    return Members(l2, bootstrap_seeds, bootstrap_counts(n_samples, cfg.members, bootstrap_seeds))
+    return Members(l2, bootstrap_seeds, bootstrap_counts(len(fit_rows), cfg.members, bootstrap_seeds,
+                                                          bootstrap_units(fit_rows, cfg.bootstrap)))
 
 
 def prior_curves(prior: str, data: Dataset) -> dict[str, np.ndarray]:
@@ -217,6 +265,22 @@ def fresh_model(cfg: TrainSection, train: Dataset, l2: np.ndarray, seed: int,
         offsets = prior_offsets(prior_curves(cfg.prior, train), train)
     return build_ensemble(cfg.members, x.shape[1], cfg.widths, l2, x.mean(axis=0), x_var,
                           *output_scaling(network_targets(train, offsets)), seed)
+
+
+def calibration_scores(cfg: TrainSection, network: Any, train: Dataset, inner_set: Dataset,
+                       members_inner: np.ndarray | None, counts: np.ndarray, off_train: np.ndarray) -> np.ndarray:
+    """The z-scores σ is calibrated on: the inner set's, and with ``train.bootstrap: pair`` every fit row's from its
+    out-of-bag members (a member that left a move out has seen none of its pair). A row bootstrap leaves a move's
+    pair in the bag at another dwell, so its out-of-bag rows are not new moves: the inner set alone is used."""
+    from pipeline.model.numpy_ensemble import per_member
+
+    if cfg.calibration_coverage <= 0:
+        return np.zeros(0)
+    scores = [z_scores(members_inner, inner_set.targets)] if members_inner is not None else []
+    if cfg.bootstrap == "pair" and len(train):
+        members_fit = network.predict_members(train.matrix(cfg.inputs)) + per_member(off_train)
+        scores.append(out_of_bag_z_scores(members_fit, train.targets, counts))
+    return np.concatenate(scores) if scores else np.zeros(0)
 
 
 @dataclass
@@ -284,11 +348,13 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     members_inner = network.predict_members(inner_set.matrix(cfg.inputs)) + per_member(off_inner) \
         if len(inner_set) else None
     arrays.update(curves)
-    if members_inner is not None and cfg.calibration_coverage > 0:
-        arrays["std_scale"] = np.asarray(calibrate_std(members_inner, inner_set.targets, cfg.calibration_coverage))
+    z = calibration_scores(cfg, network, train, inner_set, members_inner, counts, off_train)
+    if cfg.calibration_coverage > 0:
+        arrays["std_scale"] = np.asarray(conformal_scale(z, cfg.calibration_coverage))
     metrics = ensemble_metrics(members_val, val.targets, float(arrays.get("std_scale", 1.0)))
-    metrics["std_calibrated"] = float(members_inner is not None and cfg.calibration_coverage > 0
-                                      and len(inner_set) >= calibration_rows(cfg.calibration_coverage))
+    metrics["std_calibrated"] = float(cfg.calibration_coverage > 0
+                                      and len(z) >= calibration_rows(cfg.calibration_coverage))
+    metrics["calibration_moves"] = float(len(z))
     metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets)
     if members_inner is not None:
         metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner_set.targets) ** 2)))

@@ -145,7 +145,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     offsets = point_offsets(tcfg.prior, train_set, val_set, curves_per_point, m)
     arms: dict[str, tuple[lc.Stack, training.Fitted]] = {}
     started = time.perf_counter()
-    fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights)
+    units = training.bootstrap_units(train_set, tcfg.bootstrap)
+    fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights, units)
     start = lc.tile_members(warm, m, size)
     if tcfg.prior != source_prior:  # the head learns another quantity: its scale from the rows the stack sees
         start = rescaled(start, training.network_targets(fit_all, offsets[0] if offsets is not None
@@ -158,8 +159,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
                                                  f"learning curve: {size} fine-tuned ensembles",
                                                  show_progress, inner=inner_all,
                                                  inner_weights=fine_stack.inner_weights, offsets=offsets))
-    scratch_stack = lc.stack(train_set, points, m, tcfg.seed, row_weights)
-    draws = training.draw_members(stacked, len(fit_all), tcfg.seed)
+    scratch_stack = lc.stack(train_set, points, m, tcfg.seed, row_weights, units)
+    draws = training.draw_members(stacked, fit_all, tcfg.seed)
     scratch_model = training.fresh_model(stacked, fit_all, draws.l2, tcfg.seed,
                                          None if offsets is None else offsets[0])
     arms["scratch"] = (scratch_stack, training.fit(scratch_model, fit_all, val_set, scratch_stack.counts, stacked,
@@ -238,7 +239,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
 
     # 1. fine-tune the source's weights on the fraction, once per strategy; the inner set chooses which is kept
     few_fit, few_inner = few.fold("fit"), few.fold("inner")
-    members = training.draw_members(tcfg.model_copy(update={"members": src_members}), len(few_fit), cfg.seed)
+    members = training.draw_members(tcfg.model_copy(update={"members": src_members}), few_fit, cfg.seed)
     if src_l2 is not None and len(src_l2) == src_members:
         members.l2 = np.asarray(src_l2, dtype=float)  # every member keeps its own regularization
     sens = training.Sensitivity.from_dataset(few_fit)
@@ -317,7 +318,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
             results[variant] = {**from_curve, "samples": len(data)}
             continue
         data_fit, data_inner = data.fold("fit"), data.fold("inner")
-        draws = training.draw_members(tcfg, len(data_fit), tcfg.seed)
+        draws = training.draw_members(tcfg, data_fit, tcfg.seed)
         scratch_model = training.fresh_model(tcfg, data_fit, draws.l2, tcfg.seed)
         with mlflow.start_run(experiment_id=experiment_id, run_name=f"{variant.replace('_', '-')}-{material}"):
             mlflow.set_tags({**common_tags, "role": "comparison", "variant": variant})

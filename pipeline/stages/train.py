@@ -26,7 +26,7 @@ def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> d
     fit_set, inner_set = train_set.fold("fit"), train_set.fold("inner")
     training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
     training.setup_tensorflow(cfg.seed, cfg.deterministic)
-    members = training.draw_members(cfg, len(fit_set), cfg.seed)
+    members = training.draw_members(cfg, fit_set, cfg.seed)
     model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
 
     experiment.configure_mlflow()
