@@ -132,6 +132,39 @@ def test_a_refused_request_counts_against_its_controller_alone() -> None:
     assert after["rmse_mm"] == before["rmse_mm"]
 
 
+def test_the_accepted_view_compares_every_controller_on_the_targets_the_ensemble_ran() -> None:
+    """Refused targets leave the accepted view (for every controller alike), never the headline or the gate."""
+    cfg = EvaluateSection(gate={"resamples": 199})
+    rng = np.random.default_rng(2)
+    results = [_result({c: float(rng.uniform(0.05, 0.1)) for c in ("ensemble", "static", "branch", "gp", "model")}
+                       | {"oracle": 0.04}) for _ in range(12)]
+    for k in (2, 7):
+        results[k] = {**results[k], "ensemble_error_mm": 3.0, "ensemble_refused": True, "branch_error_mm": 0.5}
+    scored = score(results, cfg)
+    kept = [r for i, r in enumerate(results) if i not in (2, 7)]
+    view = scored["accepted"]
+    assert view["targets"] == 10 and view["refused_targets"] == 2 and scored["refused"] == 2
+    assert view["rmse_mm"] == pytest.approx(np.sqrt(np.mean([r["ensemble_error_mm"] ** 2 for r in kept])), abs=1e-5)
+    branch = np.sqrt(np.mean([r["branch_error_mm"] ** 2 for r in kept]))
+    assert view["baselines"]["branch"]["rmse_mm"] == pytest.approx(branch, abs=1e-5)  # its two hard targets left too
+    assert view["baselines"]["branch"]["paired_diff_mm"] == pytest.approx(branch - view["rmse_mm"], abs=2e-5)
+    assert scored["rmse_mm"] > 0.8 and view["floor_ratio"] == pytest.approx(view["rmse_mm"] / 0.04, rel=1e-3)
+    assert score(results[:1] + results[2:3] + results[7:8], cfg)["accepted"] == {"targets": 1, "refused_targets": 2}
+
+
+def test_the_selective_curve_scores_the_surest_targets_first() -> None:
+    from pipeline.plots.evaluate import selective, selective_frame
+
+    table = pd.DataFrame({"ensemble_std_w": [0.3, 0.1, 0.2, 0.5], "ensemble_refused": [False, False, False, True],
+                          "ensemble_error_mm": [0.4, 0.1, 0.2, 3.0], "branch_error_mm": [0.2, 0.3, 0.3, 0.3]})
+    frame = selective_frame(table, ["ensemble", "branch"], min_targets=1)
+    assert frame.accepted.tolist() == [1, 2, 3] and frame.max_std_w.tolist() == [0.1, 0.2, 0.3]  # refused: left out
+    np.testing.assert_allclose(frame.accepted_share, [0.25, 0.5, 0.75])
+    np.testing.assert_allclose(frame.ensemble, [0.1, np.sqrt((0.01 + 0.04) / 2), np.sqrt((0.01 + 0.04 + 0.16) / 3)])
+    np.testing.assert_allclose(frame.branch, [0.3, 0.3, np.sqrt((0.09 * 2 + 0.04) / 3)])
+    assert len(selective(frame, ["ensemble", "branch"], 0.3).axes) == 1
+
+
 def test_baselines_invert_their_curves_and_the_gp_learns_a_known_map() -> None:
     ctx = pd.DataFrame({"target_power_w": [0, 1, 2, 0, 1, 2], "df_mm": [0, 2, 4, 0.5, 3, 4],
                         "direction": ["heating"] * 3 + ["cooling"] * 3})

@@ -232,7 +232,31 @@ def score(results: list[dict], cfg: EvaluateSection) -> dict:
             "win_fraction": round(best["ensemble"], 4),
             "refused": int(sum(r["ensemble_refused"] for r in results)),
             "clamped": int(sum(r["ensemble_clamped"] for r in results)),
-            "baselines": baselines, "gate_passed": not failures, "gate_failures": failures, "targets": len(results)}
+            "baselines": baselines, "gate_passed": not failures, "gate_failures": failures, "targets": len(results),
+            "accepted": accepted_view(results, cfg)}
+
+
+def accepted_view(results: list[dict], cfg: EvaluateSection) -> dict:
+    """The comparison on the targets the ensemble accepted (no run refused: its calibrated σ within
+    ``deploy.max_std_w``), every controller on those same targets: what the ensemble achieves where it acts, and so
+    what its σ is worth (selective prediction). A report beside the gate, which judges every target (a refused move
+    holds the power before it, and counts)."""
+    kept = [r for r in results if not r["ensemble_refused"]]
+    out: dict = {"targets": len(kept), "refused_targets": len(results) - len(kept)}
+    if len(kept) < 3:
+        return out
+    conf, res = cfg.gate.confidence, cfg.gate.resamples
+    errors = {c: np.array([r[f"{c}_error_mm"] for r in kept]) for c in ALL}
+    ensemble = score_ci(errors["ensemble"], conf, res, seed=40)
+    oracle = float(rms(errors["oracle"]))
+    out.update({"rmse_mm": round(ensemble.value, 5), "rmse_ci_mm": ensemble.as_list(),
+                "oracle_rmse_mm": round(oracle, 5),
+                "floor_ratio": round(ensemble.value / oracle, 4) if oracle > 0 else None, "baselines": {}})
+    for i, c in enumerate(c for c in ALL if c != "ensemble"):
+        diff = paired_difference_ci(errors[c], errors["ensemble"], conf, res, seed=50 + i)
+        out["baselines"][c] = {"rmse_mm": round(float(rms(errors[c])), 5), "paired_diff_mm": round(diff.value, 5),
+                               "paired_diff_ci_mm": diff.as_list()}
+    return out
 
 
 def camera_agreement(results: list[dict]) -> dict:

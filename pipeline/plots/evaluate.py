@@ -83,6 +83,33 @@ def error_vs_move(table: pd.DataFrame, controllers: Sequence[str]) -> Figure:
     return fig
 
 
+def selective_frame(table: pd.DataFrame, controllers: Sequence[str], min_targets: int = 10) -> pd.DataFrame:
+    """Every controller's RMSE on the targets the ensemble is surest of, as its σ threshold rises through the
+    accepted targets' σ (``targets.parquet``'s rows; refused targets, never run, are left out): a σ that ranks the
+    moves by difficulty makes the ensemble's curve rise with the share accepted."""
+    kept = table[~table.ensemble_refused.astype(bool)].sort_values("ensemble_std_w")
+    rows = []
+    for k in range(min(min_targets, len(kept)), len(kept) + 1):
+        part = kept.iloc[:k]
+        rows.append({"max_std_w": float(part.ensemble_std_w.iloc[-1]), "accepted": k,
+                     "accepted_share": k / len(table),
+                     **{c: float(np.sqrt(np.mean(part[f"{c}_error_mm"] ** 2))) for c in controllers}})
+    return pd.DataFrame(rows)
+
+
+def selective(frame: pd.DataFrame, controllers: Sequence[str], max_std_w: float) -> Figure:
+    """:func:`selective_frame` as curves: RMSE on the accepted targets against the share of all targets accepted."""
+    fig = new_figure(6.4, 4.2)
+    ax = fig.subplots()
+    for c in controllers:
+        ax.plot(frame.accepted_share, frame[c], lw=2.0 if c == "ensemble" else 1.0, label=c)
+    ax.set(xlabel="share of targets accepted (ensemble σ ≤ threshold)", ylabel="RMSE on the accepted targets (mm)",
+           xlim=(0, 1), title=f"what the ensemble's σ is worth (deploy.max_std_w {max_std_w:g} W at the right end)")
+    ax.legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    return fig
+
+
 def sequence(frame: pd.DataFrame, program: int, controllers: Sequence[str]) -> Figure:
     """One program (``sequences.parquet``'s rows): planned trajectory against the five runs, per controller."""
     fig = new_figure(11, 2.6 * len(controllers))

@@ -266,7 +266,7 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     curve = curve_on_bench(results, exp.curve, cfg, meta.get("data_fraction"))
     if curve is not None:
         metrics["learning_curve"] = curve
-    _write(results, sequences, metrics, paths, meta, cfg)
+    _write(results, sequences, metrics, paths, meta, cfg, params.deploy.max_std_w)
     return metrics
 
 
@@ -328,7 +328,7 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
 
 
 def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict, paths: MaterialPaths, meta: dict,
-           cfg: Any) -> None:
+           cfg: Any, max_std_w: float) -> None:
     scalar = {k for k, v in results[0].items() if not isinstance(v, (np.ndarray, dict))}
     table = pd.DataFrame([{k: r[k] for k in scalar if k in r} for r in results])
     def sent(r: dict, c: str, i: int) -> float:  # the power run i sent (a controller that takes R: its own)
@@ -361,6 +361,10 @@ def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict
              plots / "fig5c_runs.png")
         save(figures.forest(metrics), plots / "forest.png")
         save(figures.error_vs_move(table, ALL), plots / "error_vs_move.png")
+        selective = figures.selective_frame(table, ALL)
+        if len(selective):
+            selective.to_csv(plots / "selective.csv", index=False, float_format="%.6g")
+            save(figures.selective(selective, ALL, max_std_w), plots / "selective.png")
         if sequences:
             best = min((c for c in DEPLOYABLE if c != "ensemble"), key=lambda c: metrics["sequence"][c]["rmse_mm"])
             save(figures.sequence(programs, 0, ["ensemble", best]), plots / "sequence.png")
@@ -482,6 +486,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f"evaluate:   {name:7s} {b['rmse_mm']:.3f} mm [{b['rmse_ci_mm'][0]:.3f}, {b['rmse_ci_mm'][1]:.3f}]; "
                   f"{name} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
                   f"{b['paired_diff_ci_mm'][1]:+.3f}] mm; wins {b['win_fraction']:.0%}")
+        kept = m["accepted"]
+        if kept["refused_targets"] and "rmse_mm" in kept:
+            print(f"evaluate:   on the {kept['targets']} targets the ensemble accepts ({kept['refused_targets']} "
+                  f"refused: calibrated std above deploy.max_std_w) it scores {kept['rmse_mm']:.3f} mm; "
+                  + ", ".join(f"{k} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
+                              f"{b['paired_diff_ci_mm'][1]:+.3f}]" for k, b in kept["baselines"].items()))
         for name, s in m["sequence"].items():
             print(f"evaluate:   sequence {name:7s} {s['rmse_mm']:.3f} mm along, {s['final_error_rms_mm']:.3f} mm final")
         if m["specimen_transfer"]:
