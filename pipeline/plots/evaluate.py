@@ -103,8 +103,8 @@ def selective(frame: pd.DataFrame, controllers: Sequence[str], max_std_w: float)
     ax = fig.subplots()
     for c in controllers:
         ax.plot(frame.accepted_share, frame[c], lw=2.0 if c == "ensemble" else 1.0, label=c)
-    ax.set(xlabel="share of targets accepted (ensemble σ ≤ threshold)", ylabel="RMSE on the accepted targets (mm)",
-           xlim=(0, 1), title=f"what the ensemble's σ is worth (deploy.max_std_w {max_std_w:g} W at the right end)")
+    ax.set(xlabel=f"share of targets accepted (ensemble σ ≤ a threshold; right end: deploy.max_std_w {max_std_w:g} W)",
+           ylabel="RMSE on the accepted targets (mm)", xlim=(0, 1), title="on the targets the ensemble is surest of")
     ax.legend(fontsize=8, ncol=3)
     fig.tight_layout()
     return fig

@@ -84,7 +84,8 @@ def reliability(frame: pd.DataFrame, std_scale: float) -> Figure:
     ax = fig.subplots()
     ax.plot([0, 1], [0, 1], "k--", lw=0.8, label="calibrated")
     ax.plot(frame.nominal, frame.observed_raw, "o-", ms=3, label="members' spread")
-    ax.plot(frame.nominal, frame.observed_calibrated, "s-", ms=3, label=f"× {std_scale:.2f} (chosen on inner)")
+    ax.plot(frame.nominal, frame.observed_calibrated, "s-", ms=3,
+            label=f"× {std_scale:.2f} (conformal: inner + out-of-bag)")
     ax.axvspan(0.90, 0.98, color="tab:green", alpha=0.1, lw=0)
     ax.set(xlabel="nominal coverage of mean ± zσ", ylabel="observed on validation", xlim=(0, 1), ylim=(0, 1),
            title="reliability of the ensemble's σ")
