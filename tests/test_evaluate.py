@@ -163,6 +163,7 @@ def test_the_selective_curve_scores_the_surest_targets_first() -> None:
     np.testing.assert_allclose(frame.ensemble, [0.1, np.sqrt((0.01 + 0.04) / 2), np.sqrt((0.01 + 0.04 + 0.16) / 3)])
     np.testing.assert_allclose(frame.branch, [0.3, 0.3, np.sqrt((0.09 * 2 + 0.04) / 3)])
     assert len(selective(frame, ["ensemble", "branch"], 0.3).axes) == 1
+    assert selective_frame(table.assign(ensemble_refused=True), ["ensemble"]).empty  # every target refused
 
 
 def test_baselines_invert_their_curves_and_the_gp_learns_a_known_map() -> None:

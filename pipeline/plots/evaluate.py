@@ -89,7 +89,7 @@ def selective_frame(table: pd.DataFrame, controllers: Sequence[str], min_targets
     moves by difficulty makes the ensemble's curve rise with the share accepted."""
     kept = table[~table.ensemble_refused.astype(bool)].sort_values("ensemble_std_w")
     rows = []
-    for k in range(min(min_targets, len(kept)), len(kept) + 1):
+    for k in range(max(1, min(min_targets, len(kept))), len(kept) + 1):  # none accepted: an empty frame
         part = kept.iloc[:k]
         rows.append({"max_std_w": float(part.ensemble_std_w.iloc[-1]), "accepted": k,
                      "accepted_share": k / len(table),
