@@ -156,6 +156,7 @@ def evaluate_target(job: TargetJob) -> dict:
         out.update({f"{name}_power_w": mean_power(powers), f"{name}_run_powers_w": np.array(powers),
                     f"{name}_requested_w": float(np.mean([s.power_mean_w for s in sent])),
                     f"{name}_refused": refused, f"{name}_refused_runs": sum(bool(s.refusals) for s in sent),
+                    f"{name}_fallback": any(s.fallback for s in sent),
                     f"{name}_clamped": any(s.clamped for s in sent),
                     f"{name}_refusal": "; ".join(dict.fromkeys(r for s in sent for r in s.refusals)),
                     f"{name}_runs_mm": runs, f"{name}_error_mm": target_error(desired[:, 1], runs)})
@@ -197,8 +198,10 @@ def evaluate_target(job: TargetJob) -> dict:
         # after the oracle, which they must not move: the curve's points are measured, not candidates of the floor
         started = time.perf_counter()
         out["curve"] = {}
+        # the curve's ensembles are scored on their own: no point borrows the deployed model's fallback curves
+        alone = {k: v for k, v in job.bundle.envelope.items() if k != "fallback"}
         for name, ensemble in job.curve.items():
-            _, _, powers, refused, runs, _ = controlled(EnsemblePower(ensemble, job.bundle.envelope))
+            _, _, powers, refused, runs, _ = controlled(EnsemblePower(ensemble, alone))
             out["curve"][name] = {"power_w": mean_power(powers), "refused": refused,
                                   "error_mm": target_error(desired[:, 1], runs)}
         out["curve_s"] = time.perf_counter() - started
@@ -231,18 +234,25 @@ def score(results: list[dict], cfg: EvaluateSection) -> dict:
             "oracle_rmse_mm": round(oracle, 5), "floor_ratio": round(floor_ratio, 4),
             "win_fraction": round(best["ensemble"], 4),
             "refused": int(sum(r["ensemble_refused"] for r in results)),
+            "fallback": int(sum(played_by_fallback(r) for r in results)),
             "clamped": int(sum(r["ensemble_clamped"] for r in results)),
             "baselines": baselines, "gate_passed": not failures, "gate_failures": failures, "targets": len(results),
             "accepted": accepted_view(results, cfg)}
 
 
+def played_by_fallback(result: dict) -> bool:
+    """Whether the ensemble handed any run of the target to its fallback (its calibrated σ above the threshold)."""
+    return bool(result.get("ensemble_fallback", False))
+
+
 def accepted_view(results: list[dict], cfg: EvaluateSection) -> dict:
-    """The comparison on the targets the ensemble accepted (no run refused: its calibrated σ within
-    ``deploy.max_std_w``), every controller on those same targets: what the ensemble achieves where it acts, and so
-    what its σ is worth (selective prediction). A report beside the gate, which judges every target (a refused move
-    holds the power before it, and counts)."""
-    kept = [r for r in results if not r["ensemble_refused"]]
-    out: dict = {"targets": len(kept), "refused_targets": len(results) - len(kept)}
+    """The comparison on the targets the ensemble played itself (no run refused or handed to its fallback: its
+    calibrated σ within ``deploy.max_std_w``), every controller on those same targets: what the ensemble achieves
+    where it acts, and so what its σ is worth (selective prediction). A report beside the gate, which judges every
+    target (a refused move holds the power before it, a fallback's move is the fallback's, and both count)."""
+    kept = [r for r in results if not r["ensemble_refused"] and not played_by_fallback(r)]
+    out: dict = {"targets": len(kept), "refused_targets": int(sum(bool(r["ensemble_refused"]) for r in results)),
+                 "fallback_targets": int(sum(played_by_fallback(r) for r in results))}
     if len(kept) < 3:
         return out
     conf, res = cfg.gate.confidence, cfg.gate.resamples

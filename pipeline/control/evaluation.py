@@ -42,6 +42,7 @@ from pipeline.control.virtual_rig import VirtualRig, holds
 from pipeline.runner import Bundle, Resistance, Step
 from pipeline.runner.drivers import SimSnapshot
 from pipeline.runner.planning import asked_again as reasked
+from pipeline.runner.planning import fall_back
 from pipeline.vision.tracking import LOST, MarkerTracker
 
 
@@ -214,12 +215,14 @@ def precondition(rig: VirtualRig, target: Target, runs: int, hold_s: float, seed
 def asked_again(step: Step, power_model: Any, resistance: Resistance, applied: tuple[tuple[float, float], ...],
                 bundle: Bundle) -> Step:
     """The runner's re-ask before a move (:func:`pipeline.runner.planning.asked_again`, a copy of ``step``), where a
-    move the controller is then unsure of is refused: the runner would stop, so the power before it stays and the
-    refusal counts against the controller."""
+    move the controller is then unsure of goes to its fallback (``on_uncertain: fallback``) or is refused: the
+    runner would stop, so the power before it stays and the refusal counts against the controller."""
     asked = reasked(step, power_model, resistance, applied, bundle.max_power_w)
     if asked.power_std_w > bundle.manifest["max_std_w"]:
-        asked.refusals.append(f"move {step.index}: with the measured resistance the ensemble std is "
-                              f"{asked.power_std_w:.3f} W (members disagree)")
+        why = f"move {step.index}: with the measured resistance the ensemble std is {asked.power_std_w:.3f} W " \
+              "(members disagree)"
+        if not fall_back(asked, power_model, bundle.max_power_w, bundle.on_uncertain, why):
+            asked.refusals.append(why)
     return asked
 
 

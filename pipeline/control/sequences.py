@@ -82,6 +82,7 @@ class ProgramRun:
     runs_mm: np.ndarray  # (runs, len(times))
     final_errors_mm: np.ndarray  # (moves,) mean of the runs at the end of each hold, minus its target
     refused: int
+    fallback: int = 0  # moves any run handed to the controller's fallback
 
     @property
     def rmse_mm(self) -> float:
@@ -133,9 +134,9 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
     applied = [[(program.start_power_w, hold_s)] for _ in states]  # each run's powers so far
     held = [program.start_power_w] * len(states)
     readings = [(r.start_ohm, r.previous_ohm) for r in start.readings]  # each run's: now, before the previous
-    refused, t0 = 0, 0.0
+    refused, fallback, t0 = 0, 0, 0.0
     for k, step in enumerate(steps):
-        any_refused = bool(step.refusals)
+        any_refused, any_fallback = bool(step.refusals), step.fallback
         for r in range(len(states)):
             sent = step
             if reask and not step.refusals and step.request is not None:
@@ -143,6 +144,7 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
                 sent = asked_again(step, power_model, Resistance(now, previous, start.readings[r].rest_ohm),
                                    tuple(applied[r]), bundle)
                 any_refused = any_refused or bool(sent.refusals)
+                any_fallback = any_fallback or sent.fallback
             if not sent.refusals:
                 held[r] = sent.power_w
             applied[r].append((held[r], step.hold_s))
@@ -156,6 +158,7 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
             traces[r].append((run.t_s[first:] + t0, run.displacement_mm[first:]))
             readings[r] = (run.resistance_end_ohm, readings[r][0])
         refused += any_refused
+        fallback += any_fallback
         t0 += step.hold_s
     times, planned = planned_trajectory(steps, sample_s)
     runs = np.empty((len(states), len(times)))
@@ -166,4 +169,5 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
     ends_s = np.cumsum([s.hold_s for s in steps])
     end_idx = np.clip(np.searchsorted(times, ends_s - sample_s / 2) - 1, 0, len(times) - 1)
     finals = runs.mean(axis=0)[end_idx] - np.array([s.df_mm for s in steps])
-    return ProgramRun(getattr(power_model, "name", "controller"), steps, times, planned, runs, finals, refused)
+    return ProgramRun(getattr(power_model, "name", "controller"), steps, times, planned, runs, finals, refused,
+                      fallback)

@@ -57,7 +57,24 @@ def training_envelope(train: Dataset, inputs: Sequence[str] = ("paper",)) -> dic
     if "resistance" in inputs:
         m = train.matrix(["resistance"])
         env["resistance"] = {"rise_median": float(np.median(m[:, 0])), "change_median": float(np.median(m[:, 1]))}
+    fallback = fallback_curves(train)
+    if fallback is not None:
+        env["fallback"] = fallback
     return env
+
+
+def fallback_curves(train: Dataset) -> dict | None:
+    """What the runner plays where the ensemble is unsure (``deploy.on_uncertain: fallback``): the branch-aware
+    baseline's heating and cooling curves of these transitions (:func:`pipeline.model.numpy_ensemble.branch_curves`,
+    the evaluation's ``branch`` controller fitted on the same rows), as JSON lists. None when the transitions lack a
+    direction (no fallback: such a move is refused)."""
+    from pipeline.model.numpy_ensemble import branch_curves
+
+    try:
+        curves = branch_curves(train.context.direction, train.context.target_power_w, train.context.df_mm)
+    except ValueError:
+        return None
+    return {"kind": "branch", **{k: [float(v) for v in a] for k, a in curves.items()}}
 
 
 @dataclass(frozen=True)

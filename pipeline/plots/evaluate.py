@@ -85,9 +85,12 @@ def error_vs_move(table: pd.DataFrame, controllers: Sequence[str]) -> Figure:
 
 def selective_frame(table: pd.DataFrame, controllers: Sequence[str], min_targets: int = 10) -> pd.DataFrame:
     """Every controller's RMSE on the targets the ensemble is surest of, as its σ threshold rises through the
-    accepted targets' σ (``targets.parquet``'s rows; refused targets, never run, are left out): a σ that ranks the
-    moves by difficulty makes the ensemble's curve rise with the share accepted."""
-    kept = table[~table.ensemble_refused.astype(bool)].sort_values("ensemble_std_w")
+    accepted targets' σ (``targets.parquet``'s rows; targets it refused or handed to its fallback are left out): a σ
+    that ranks the moves by difficulty makes the ensemble's curve rise with the share accepted."""
+    played = ~table.ensemble_refused.astype(bool)
+    if "ensemble_fallback" in table:
+        played &= ~table.ensemble_fallback.astype(bool)
+    kept = table[played].sort_values("ensemble_std_w")
     rows = []
     for k in range(max(1, min(min_targets, len(kept))), len(kept) + 1):  # none accepted: an empty frame
         part = kept.iloc[:k]

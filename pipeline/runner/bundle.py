@@ -59,6 +59,12 @@ class Bundle:
         return float(self.manifest["max_power_w"])
 
     @property
+    def on_uncertain(self) -> str:
+        """What a move the ensemble is unsure of becomes: ``fallback`` (the envelope's branch-aware fallback plays
+        it) or ``refuse`` (a bundle deployed before fallbacks existed refuses, as it did)."""
+        return str(self.manifest.get("on_uncertain", "refuse"))
+
+    @property
     def points(self) -> int:
         return int(self.envelope["points"])
 

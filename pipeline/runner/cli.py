@@ -71,6 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{DEFAULT_MAX_HOLD_S:g} s)")
     p.add_argument("--allow-extrapolation", action="store_true", help="plan moves outside the training envelope")
     p.add_argument("--force", action="store_true", help="run moves whose ensemble std exceeds the threshold")
+    p.add_argument("--on-uncertain", choices=["fallback", "refuse"], default=None,
+                   help="a move whose ensemble std exceeds the threshold: play the bundle's branch-aware fallback, "
+                        "or refuse it (default: the bundle's deploy.on_uncertain)")
     _driver_arguments(p)
     return p
 
@@ -259,7 +262,7 @@ def run(argv: list[str], default_bundle: Path) -> int:
         setpoints = parse_targets(args.targets) if args.targets else read_targets_csv(args.csv)
         bundle = Bundle.load(args.bundle or default_bundle)
         steps = make_plan(bundle, setpoints, args.start_mm, args.max_std_w, args.allow_extrapolation, args.force,
-                          max_hold_s=args.max_hold_s)
+                          max_hold_s=args.max_hold_s, on_uncertain=args.on_uncertain)
         print(format_plan(bundle, steps))
         driver = make_driver(args, bundle.manifest["material"])
     except RunnerError as exc:
@@ -274,7 +277,8 @@ def run(argv: list[str], default_bundle: Path) -> int:
         controller = EnsemblePower(bundle.ensemble, bundle.envelope)
         max_std = math.inf if args.force else (bundle.manifest["max_std_w"] if args.max_std_w is None
                                                 else args.max_std_w)
-        execute(steps, driver, log, bundle.max_power_w, args.period_s, controller, max_std)
+        execute(steps, driver, log, bundle.max_power_w, args.period_s, controller, max_std,
+                on_uncertain=args.on_uncertain or bundle.on_uncertain)
         if isinstance(driver, SimDriver):
             print(f"sim: final displacement {driver.measure().get('displacement_mm', float('nan')):.3f} mm "
                   f"(target {steps[-1].df_mm:.3f} mm)")

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from .drivers import Driver
 from .errors import RunnerError
 from .instruments import attempt_all
-from .planning import EnsemblePower, MoveRequest, Resistance, Step, asked_again
+from .planning import EnsemblePower, MoveRequest, Resistance, Step, asked_again, fall_back
 from .runlog import RunLog
 
 
@@ -29,12 +29,14 @@ class Hold:
 
 def execute(steps: Sequence[Step | Hold], driver: Driver, log: RunLog, max_power_w: float, period_s: float = 0.1,
             controller: EnsemblePower | None = None, max_std_w: float = math.inf,
-            probe_first: bool = False, on_step: Callable[[int], None] | None = None) -> None:
+            probe_first: bool = False, on_step: Callable[[int], None] | None = None,
+            on_uncertain: str = "refuse") -> None:
     """Apply every step's power for its hold time, measuring every ``period_s``; the output ends off, always.
 
     A ``controller`` that takes the resistance is asked again just before each move, with the resistance the driver
-    reads then and the powers actually applied; a move it is then unsure of (std above ``max_std_w``) stops the run
-    (:class:`RunnerError`, output off). ``probe_first`` reads the resistance once before the first power (the
+    reads then and the powers actually applied; a move it is then unsure of (std above ``max_std_w``) is sent its
+    fallback's power (``on_uncertain: fallback``, :func:`.planning.fall_back`) or stops the run (:class:`RunnerError`,
+    output off). ``probe_first`` reads the resistance once before the first power (the
     rest value a recording's power log carries while the output is at 0 W). ``on_step`` is called with each step's
     index just before its command (a recording stops its camera there).
     """
@@ -55,7 +57,7 @@ def execute(steps: Sequence[Step | Hold], driver: Driver, log: RunLog, max_power
                 on_step(step.index)
             if controller is not None and controller.needs_resistance and isinstance(step, Step) \
                     and step.request is not None:
-                reask(step, driver, controller, readings, tuple(applied), log, max_power_w, max_std_w)
+                reask(step, driver, controller, readings, tuple(applied), log, max_power_w, max_std_w, on_uncertain)
             if not math.isfinite(step.power_w):
                 raise RunnerError(f"{step.label}: power {step.power_w!r} is not a number; stopped, output off")
             power = min(max(step.power_w, 0.0), max_power_w)  # the last line of defence, whatever the plan says
@@ -79,7 +81,8 @@ def execute(steps: Sequence[Step | Hold], driver: Driver, log: RunLog, max_power
 
 
 def reask(step: Step, driver: Driver, controller: EnsemblePower, readings: list[float],
-          applied: tuple[tuple[float, float], ...], log: RunLog, max_power_w: float, max_std_w: float) -> None:
+          applied: tuple[tuple[float, float], ...], log: RunLog, max_power_w: float, max_std_w: float,
+          on_uncertain: str = "refuse") -> None:
     """Update ``step``'s power from the resistance read now (the first reading of the session is the rest one)."""
     assert step.request is not None
     r = driver.read_resistance()
@@ -93,9 +96,13 @@ def reask(step: Step, driver: Driver, controller: EnsemblePower, readings: list[
     log("resistance", f"move {step.index}: R {r:.5g} Ω (rest {rest:.5g} Ω): {mean:.4f} ± {std:.4f} W "
         f"(planned {step.power_w:.4f} W)", step=step.index, resistance_ohm=r)
     if std > max_std_w:
-        raise RunnerError(f"move {step.index}: with the measured resistance the ensemble std is {std:.3f} W, above "
-                          f"--max-std-w {max_std_w:.3f} W (members disagree); stopped, output off")
+        why = f"move {step.index}: with the measured resistance the ensemble std is {std:.3f} W, above --max-std-w " \
+              f"{max_std_w:.3f} W (members disagree)"
+        if not fall_back(asked, controller, max_power_w, on_uncertain, why):
+            raise RunnerError(f"{why}; stopped, output off")
+        log("fallback", asked.notes[-1], step=step.index, power_set_w=asked.power_w)
     step.request, step.power_mean_w, step.power_std_w, step.power_w = asked.request, mean, std, asked.power_w
+    step.fallback = asked.fallback
 
 
 def switch_off(driver: Driver, log: RunLog) -> None:

@@ -123,6 +123,8 @@ class EnsemblePower:
         typical = env.get("resistance", {})
         rise, change = float(typical.get("rise_median", 0.0)), float(typical.get("change_median", 0.0))
         self.typical = Resistance(1.0 + rise, 1.0 + rise - change, 1.0)
+        fallback = env.get("fallback") or {}
+        self.fallback = {k: np.asarray(v, float) for k, v in fallback.items() if k != "kind"} or None
 
     @property
     def needs_resistance(self) -> bool:
@@ -145,6 +147,13 @@ class EnsemblePower:
         mean, std = self.ensemble.predict(self.features(request), self.move(request))
         return float(mean[0]), float(std[0])
 
+    def fallback_power(self, request: MoveRequest) -> float | None:
+        """The branch-aware fallback's power for the move (the envelope's heating or cooling curve of the training
+        moves, inverted at the target), or None for a bundle without one."""
+        if self.fallback is None:
+            return None
+        return float(_ne.branch_power(self.fallback, request.di_mm, request.df_mm)[0])
+
 
 @dataclass
 class Step:
@@ -164,6 +173,7 @@ class Step:
     refusals: list[str] = field(default_factory=list)  # why this move would not be run (strict plans raise)
     request: MoveRequest | None = field(default=None, repr=False)  # what the controller was asked (re-asked with
     #   the measured resistance just before the move, when the controller takes it)
+    fallback: bool = False  # the controller was unsure: power_w is its fallback's (deploy.on_uncertain)
 
     @property
     def direction(self) -> str:
@@ -171,7 +181,7 @@ class Step:
 
     @property
     def clamped(self) -> bool:
-        return self.power_w != self.power_mean_w
+        return not self.fallback and self.power_w != self.power_mean_w
 
     @property
     def label(self) -> str:
@@ -187,14 +197,33 @@ def asked_again(step: Step, controller: Any, resistance: Resistance, applied: tu
     request = replace(step.request, resistance=resistance, history=applied)
     mean, std = controller.power(request)
     return replace(step, request=request, power_mean_w=mean, power_std_w=std, power_w=min(max(mean, 0.0), max_power_w),
-                   notes=list(step.notes), refusals=list(step.refusals))
+                   fallback=False, notes=list(step.notes), refusals=list(step.refusals))
+
+
+def fall_back(step: Step, controller: Any, max_power_w: float, on_uncertain: str, why: str) -> bool:
+    """Hand a move the controller is unsure of (``why``: its std against the threshold) to the controller's
+    fallback when ``on_uncertain`` is ``fallback`` and it carries one: ``step`` then sends the fallback's power,
+    clamped to [0, ``max_power_w``], and a note says so. Returns whether it did (if not, the caller refuses).
+
+    Holding the power before the move is the worst answer to an unsure ensemble: on nylon's inner set (the moves
+    every model choice is made on) its 6 flagged moves cost 1.56 mm first order held, 0.66 mm with the branch-aware
+    fallback (benchmarks/refusal.py)."""
+    fallback = getattr(controller, "fallback_power", None)
+    if on_uncertain != "fallback" or fallback is None or step.request is None:
+        return False
+    power = fallback(step.request)
+    if power is None or not math.isfinite(power):
+        return False
+    step.power_w, step.fallback = min(max(power, 0.0), max_power_w), True
+    step.notes.append(f"{why}: the branch-aware fallback's {step.power_w:.3f} W is sent instead")
+    return True
 
 
 def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None = None,
               max_std_w: float | None = None, allow_extrapolation: bool = False, force: bool = False,
               power_model: Any = None, history: tuple[tuple[float, float], ...] = (),
               previous: str = "rest", strict: bool = True, resistance: Resistance | None = None,
-              max_hold_s: float = DEFAULT_MAX_HOLD_S) -> list[Step]:
+              max_hold_s: float = DEFAULT_MAX_HOLD_S, on_uncertain: str | None = None) -> list[Step]:
     """Plan every transition with the τ-model and ask ``power_model`` (default: the bundle's ensemble) for each
     move's constant power; refuse (with every reason at once) what the controller was not trained for.
 
@@ -202,13 +231,16 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
     for controllers that replay it; ``resistance`` is what the supply read before the first move (later moves are
     planned with the controller's typical value, and re-asked at execution). A plan whose total or any one hold
     exceeds ``max_hold_s`` is refused (``--max-hold-s``: a typo such as ``3.0:1e12`` must not power a muscle for
-    ever). With ``strict=False`` nothing is raised: each step lists its ``refusals``.
+    ever). A move whose std exceeds ``max_std_w`` is played by the controller's fallback or refused, as
+    ``on_uncertain`` (default: the bundle's) says (:func:`fall_back`); ``force`` plays the ensemble's own power.
+    With ``strict=False`` nothing is raised: each step lists its ``refusals``.
     """
     env = bundle.envelope
     model = power_model if power_model is not None else EnsemblePower(bundle.ensemble, env)
     lo, hi = env["displacement_mm"]
     dwell_lo, dwell_hi = env["duration_s"]
     max_std = bundle.manifest["max_std_w"] if max_std_w is None else max_std_w
+    policy = bundle.on_uncertain if on_uncertain is None else on_uncertain
     current = float(lo if start_mm is None else start_mm)
     applied = list(history)
     problems: list[str] = []
@@ -239,12 +271,17 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
         if power != mean:
             notes.append(f"move {k}: {getattr(model, 'name', 'the controller')} asks {mean:.3f} W, clamped to "
                          f"{power:.3f} W")
+        step = Step(k, current, sp.displacement_mm, sp.hold_s, move_s, previous, tau, delay, mean, std, power,
+                    trajectory, notes, refusals, request)
         if std > max_std:
             msg = f"move {k}: ensemble std {std:.3f} W exceeds --max-std-w {max_std:.3f} W (members disagree)"
-            (notes if force else refusals).append(msg)
+            if force:
+                notes.append(msg)
+            elif not fall_back(step, model, bundle.max_power_w, policy, msg):
+                refusals.append(msg)
         problems += refusals
-        steps.append(Step(k, current, sp.displacement_mm, sp.hold_s, move_s, previous, tau, delay, mean, std, power,
-                          trajectory, notes, refusals, request))
+        steps.append(step)
+        power = step.power_w
         # a refused move sends nothing: the power before it stays on (what a non-strict caller runs)
         held = applied[-1][0] if applied else 0.0
         applied.append((held if refusals else power, sp.hold_s))
@@ -265,7 +302,8 @@ def format_plan(bundle: Bundle, steps: list[Step]) -> str:
                  f"{'± std W':>8}")
     for s in steps:
         lines.append(f"{s.index:>4} {s.di_mm:>8.3f} {s.df_mm:>8.3f} {s.hold_s:>7.1f} {s.tau_s:>6.2f} "
-                     f"{s.delay_s:>7.2f} {s.power_w:>8.3f} {s.power_std_w:>8.3f}")
+                     f"{s.delay_s:>7.2f} {s.power_w:>8.3f} {s.power_std_w:>8.3f}"
+                     + ("  fallback" if s.fallback else ""))
         lines.extend(f"     note: {n}" for n in s.notes)
     lines.append(f"total {sum(s.hold_s for s in steps):.1f} s")
     inputs = bundle.envelope.get("inputs", ["paper"])

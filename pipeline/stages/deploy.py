@@ -95,7 +95,7 @@ def deploy(params: Params, paths: MaterialPaths) -> dict:
             "alias": resolved.alias, "forced": resolved.forced,
             "gate": ("failed: " + "; ".join(experiment.gate_failures(paths.verdict))) if resolved.forced else "passed",
             "run_id": resolved.run_id,
-            "max_power_w": max_power, "max_std_w": cfg.max_std_w,
+            "max_power_w": max_power, "max_std_w": cfg.max_std_w, "on_uncertain": cfg.on_uncertain,
             "envelope_margin": params.evaluate.envelope_margin,
             "files": {f.key: f.filename for f in artifact.DEPLOYED},
             "sha256": {name: sha256(out / name)

@@ -186,7 +186,8 @@ def runner_bundle(controller: ControllerArtifact, params: Params, paths: Materia
     max_power = params.deploy.max_power_w if params.deploy.max_power_w is not None else float(env["power_w"][1])
     manifest = {"material": params.bench.material, "registered_model": controller.metadata.get("registered_model"),
                 "registered_version": controller.metadata.get("registered_version"), "max_power_w": max_power,
-                "max_std_w": params.deploy.max_std_w, "envelope_margin": params.evaluate.envelope_margin}
+                "max_std_w": params.deploy.max_std_w, "on_uncertain": params.deploy.on_uncertain,
+                "envelope_margin": params.evaluate.envelope_margin}
     return Bundle(paths.model, manifest, controller.ensemble, controller.tau, env)
 
 
@@ -310,7 +311,8 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
             seq[name] = {"rmse_mm": round(float(np.sqrt(np.mean([p.rmse_mm ** 2 for p in program_runs]))), 5),
                          "final_error_rms_mm": round(float(np.sqrt(np.mean(
                              np.concatenate([p.final_errors_mm for p in program_runs]) ** 2))), 5),
-                         "refused": int(sum(p.refused for p in program_runs))}
+                         "refused": int(sum(p.refused for p in program_runs)),
+                         "fallback": int(sum(p.fallback for p in program_runs))}
     metrics = {**{k: round(v, 5) for k, v in paper["ensemble"].items()}, "stroke_mm": round(stroke, 4),
                "baseline_static_rmse_mm": round(paper["static"]["rmse_mm"], 5),
                "baseline_branch_rmse_mm": round(paper["branch"]["rmse_mm"], 5),
@@ -487,9 +489,10 @@ def main(argv: list[str] | None = None) -> int:
                   f"{name} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
                   f"{b['paired_diff_ci_mm'][1]:+.3f}] mm; wins {b['win_fraction']:.0%}")
         kept = m["accepted"]
-        if kept["refused_targets"] and "rmse_mm" in kept:
-            print(f"evaluate:   on the {kept['targets']} targets the ensemble accepts ({kept['refused_targets']} "
-                  f"refused: calibrated std above deploy.max_std_w) it scores {kept['rmse_mm']:.3f} mm; "
+        if (kept["refused_targets"] or kept["fallback_targets"]) and "rmse_mm" in kept:
+            print(f"evaluate:   on the {kept['targets']} targets the ensemble plays itself ({kept['refused_targets']} "
+                  f"refused, {kept['fallback_targets']} played by its fallback: calibrated std above "
+                  f"deploy.max_std_w) it scores {kept['rmse_mm']:.3f} mm; "
                   + ", ".join(f"{k} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
                               f"{b['paired_diff_ci_mm'][1]:+.3f}]" for k, b in kept["baselines"].items()))
         for name, s in m["sequence"].items():
