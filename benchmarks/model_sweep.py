@@ -5,7 +5,9 @@ comma-separated list of input kinds), ``--loss``, ``--l2`` (``train.l2_mean``, w
 ``--prior`` (residual learning) — on
 the split's ``fit`` rows and scores each on the ``inner`` rows, the set every model choice is made on. The score is
 the first-order displacement error on the inner set (mm: power errors times the training data's dD/dP), what the
-user feels whatever the loss; the power RMSE is reported beside it. The held-out validation set and the
+user feels whatever the loss; the power RMSE is reported beside it. With ``train.bootstrap: pair`` every fit move
+is also scored by the members that left its pair out (``selection_rmse_mm``, inner + out-of-bag moves), and every
+candidate is compared with the first on those same moves, paired (BCa 95 %). The held-out validation set and the
 evaluation's targets play no part in the choice; the validation errors are printed only to show what the choice
 would have looked like there. Needs the split stage's output (``dvc repro split@nylon``). Writes
 ``benchmarks/results/model_sweep-<material>.json``.
@@ -25,10 +27,24 @@ import numpy as np
 from _common import machine, save
 
 from pipeline.config import load_params
+from pipeline.control.statistics import paired_difference_ci
 from pipeline.model import training
 from pipeline.paths import MaterialPaths
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def out_of_bag_errors(members: np.ndarray, targets: np.ndarray, counts: np.ndarray,
+                      sens: training.Sensitivity, min_members: int = 3) -> np.ndarray:
+    """|first-order error| (mm) of every fit move from the mean of the members that left its pair out (rows left
+    out by fewer than ``min_members`` are skipped): with ``train.bootstrap: pair`` these are new moves to those
+    members, so a candidate is judged on ~200 moves, not the inner set's ~40. Not for a residual (``prior: branch``)
+    candidate: its prior curves were fitted on every fit row, the left-out ones too."""
+    out = counts == 0
+    k = out.sum(axis=1)
+    keep = k >= min_members
+    mean = (members * out).sum(axis=1)[keep] / k[keep]
+    return np.abs(sens.at(targets[keep]) * (mean - targets[keep]))
 
 
 def main() -> int:
@@ -58,7 +74,8 @@ def main() -> int:
                              args.loss or [base.loss], args.l2 or [base.l2_mean], args.prior or [base.prior],
                              schedules)
     sens = training.Sensitivity.from_dataset(fit_set)
-    rows = []
+    rows: list[dict] = []
+    errors: dict[int, np.ndarray] = {}  # row → |first-order error| (mm) on the inner moves, then the out-of-bag ones
     for inputs, loss, l2, prior, (epochs, decay) in grid:
         cfg = base.model_copy(update={"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2, "prior": prior,
                                       "epochs": epochs, "lr_decay_epochs": decay})
@@ -72,10 +89,14 @@ def main() -> int:
                               inner=inner_set)
         from pipeline.model.numpy_ensemble import NumpyEnsemble
 
-        inner_mean = NumpyEnsemble(fitted.arrays).predict_members(inner_set.matrix(cfg.inputs),
-                                                                   inner_set.context).mean(axis=1)
+        network = NumpyEnsemble(fitted.arrays)
+        inner_mean = network.predict_members(inner_set.matrix(cfg.inputs), inner_set.context).mean(axis=1)
         squared = (sens.at(inner_set.targets) * (inner_mean - inner_set.targets)) ** 2
         rmse = float(np.sqrt(squared.mean()))
+        oob = out_of_bag_errors(network.predict_members(fit_set.matrix(cfg.inputs), fit_set.context), fit_set.targets,
+                                members.counts, sens) if cfg.bootstrap == "pair" and prior == "none" else None
+        if oob is not None:  # every candidate's errors on the same moves (the same draws): compared paired
+            errors[len(rows)] = np.concatenate([np.sqrt(squared), oob])
         rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2, "prior": prior, "epochs": epochs,
                      "lr_decay_epochs": decay, "train_seconds": round(fitted.seconds, 1),
                      "features": int(fitted.arrays["x_mean"].size),
@@ -83,6 +104,9 @@ def main() -> int:
                      # the delta method: SE(√MSE) = SE(MSE) / (2√MSE)
                      "inner_rmse_se_mm": round(float(squared.std(ddof=1) / np.sqrt(len(squared)) / (2 * rmse)), 5),
                      "inner_rmse_w": round(fitted.metrics["inner_rmse_w"], 5),
+                     **({"selection_moves": int(len(errors[len(rows)])),
+                         "selection_rmse_mm": round(float(np.sqrt(np.mean(errors[len(rows)] ** 2))), 5)}
+                        if len(rows) in errors else {}),
                      "val_rmse_mm": round(fitted.metrics["val_rmse_mm_first_order"], 5),
                      "val_rmse_w": round(fitted.metrics["val_rmse_w"], 5),
                      "val_within_2sigma": round(fitted.metrics["val_within_2sigma"], 4),
@@ -95,6 +119,14 @@ def main() -> int:
                     "inner_rmse_w": round(float(np.sqrt(np.mean((alone - inner_set.targets) ** 2))), 5),
                     "val_rmse_mm": round(sens.rmse_mm(training.prior_offsets(curves, val_set), val_set.targets), 5)}
     print(f"branch baseline alone: {branch_alone}", flush=True)
+    if len(errors) > 1:  # every candidate against the first, on the same inner + out-of-bag moves (BCa 95 %)
+        first = min(errors)
+        for k, e in errors.items():
+            if k != first:
+                d = paired_difference_ci(e, errors[first], 0.95, 9999, seed=k)
+                rows[k]["selection_paired_vs_first_mm"] = {"value": round(d.value, 5), "ci": d.as_list()}
+                print(f"{rows[k]['inputs']} {rows[k]['loss']} − {rows[first]['inputs']} {rows[first]['loss']}: "
+                      f"{d.value:+.4f} [{d.low:+.4f}, {d.high:+.4f}] mm on {len(e)} inner + out-of-bag moves")
     lowest = min(rows, key=lambda r: r["inner_rmse_mm"])
     within = [r for r in rows if r["inner_rmse_mm"] <= lowest["inner_rmse_mm"] + lowest["inner_rmse_se_mm"]]
     best = min(within, key=lambda r: (r["features"], r["epochs"], r["inner_rmse_mm"]))  # the simplest, then cheapest

@@ -191,11 +191,17 @@ def test_a_refused_move_leaves_the_power_before_it_in_the_history_of_the_next(ru
     assert model.histories[2] == ((0.0, 60.0), (0.5, 30.0), (0.5, short))
 
 
-def test_a_plan_the_members_disagree_on_is_refused_unless_forced(runner, bundle) -> None:
+def test_a_move_the_members_disagree_on_goes_to_the_fallback_or_is_refused_unless_forced(runner, bundle) -> None:
     sp = [runner.Setpoint(2.0, 30.0)]
+    assert bundle.on_uncertain == "fallback" and bundle.envelope["fallback"]["kind"] == "branch"
+    step = runner.make_plan(bundle, sp, max_std_w=1e-9)[0]  # the deployed bundle's own fallback plays it
+    assert step.fallback and not step.refusals and 0.0 <= step.power_w <= bundle.max_power_w
+    assert step.power_w == pytest.approx(runner.EnsemblePower(bundle.ensemble, bundle.envelope).fallback_power(
+        step.request))
     with pytest.raises(runner.RunnerError, match="exceeds --max-std-w"):
-        runner.make_plan(bundle, sp, max_std_w=1e-9)
-    assert runner.make_plan(bundle, sp, max_std_w=1e-9, force=True)[0].power_std_w > 1e-9
+        runner.make_plan(bundle, sp, max_std_w=1e-9, on_uncertain="refuse")
+    forced = runner.make_plan(bundle, sp, max_std_w=1e-9, force=True)[0]
+    assert forced.power_std_w > 1e-9 and not forced.fallback
 
 
 def test_power_is_clamped_to_the_limit_in_the_plan_and_at_execution(runner, bundle) -> None:

@@ -149,7 +149,8 @@ def test_the_accepted_view_compares_every_controller_on_the_targets_the_ensemble
     assert view["baselines"]["branch"]["rmse_mm"] == pytest.approx(branch, abs=1e-5)  # its two hard targets left too
     assert view["baselines"]["branch"]["paired_diff_mm"] == pytest.approx(branch - view["rmse_mm"], abs=2e-5)
     assert scored["rmse_mm"] > 0.8 and view["floor_ratio"] == pytest.approx(view["rmse_mm"] / 0.04, rel=1e-3)
-    assert score(results[:1] + results[2:3] + results[7:8], cfg)["accepted"] == {"targets": 1, "refused_targets": 2}
+    assert score(results[:1] + results[2:3] + results[7:8], cfg)["accepted"] == {"targets": 1, "refused_targets": 2,
+                                                                               "fallback_targets": 0}
 
 
 def test_the_selective_curve_scores_the_surest_targets_first() -> None:

@@ -208,6 +208,23 @@ def test_the_runner_asks_again_with_the_resistance_it_reads_before_every_move(tm
     assert driver.powers[-1] == 0.0
 
 
+def test_a_reading_the_ensemble_is_unsure_of_hands_the_move_to_its_fallback(tmp_path: Path) -> None:
+    unsure = _linear_bundle(tmp_path, second_member_rise_w=30.0)
+    # the branch-aware fallback: both curves 0 → 4 W over 0 → 5 mm, so 1 mm asks 0.8 W
+    unsure.envelope["fallback"] = {"kind": "branch", "prior_heating_p": [0.0, 4.0], "prior_heating_d": [0.0, 5.0],
+                                   "prior_cooling_p": [0.0, 4.0], "prior_cooling_d": [0.0, 5.0]}
+    steps = make_plan(unsure, [Setpoint(3.0, 20.0), Setpoint(1.0, 20.0)], 0.5)  # planned at the typical 2 % rise
+    assert not any(s.fallback for s in steps)
+    driver = _ReadingDriver([10.0, 12.0])  # move 2 at a 20 % rise: the members ask 3 W and 7 W
+    log = RunLog(None, driver.now)
+    execute(steps, driver, log, 4.0, 1.0, EnsemblePower(unsure.ensemble, unsure.envelope), 0.5,
+            on_uncertain="fallback")
+    assert driver.powers[1:3] == pytest.approx([1.0, 0.8]) and driver.powers[-1] == 0.0
+    assert steps[1].fallback and steps[1].power_w == pytest.approx(0.8)
+    said = [r["detail"] for r in log.rows if r["event"] == "fallback"]
+    assert len(said) == 1 and "branch-aware fallback's 0.800 W is sent instead" in said[0]
+
+
 def test_the_dry_run_says_what_the_runner_will_measure(tmp_path: Path) -> None:
     from pipeline.runner import format_plan
 

@@ -109,6 +109,18 @@ def test_only_the_run_whose_reading_makes_the_controller_unsure_is_refused(targe
     assert "members disagree" in next(s for s in sent if s.refusals).refusals[0]
 
 
+def test_the_run_whose_reading_makes_the_controller_unsure_is_played_by_its_fallback(target_runs) -> None:
+    target, pre, _ = target_runs
+    highest = max(r[0] for r in pre.resistance_ohm)
+    model = ReadsResistance(unsure_above_ohm=highest)
+    model.fallback_power = lambda request: 0.7  # type: ignore[attr-defined]
+    bundle = Bundle(BUNDLE.folder, {**BUNDLE.manifest, "on_uncertain": "fallback"}, None, TAU, BUNDLE.envelope)
+    sent = per_run_steps(_plan(target, pre, model), model, pre, bundle)
+    assert not any(s.refusals for s in sent)
+    assert [s.fallback for s in sent] == [r[0] == highest for r in pre.resistance_ohm]
+    assert all(s.power_w == 0.7 for s in sent if s.fallback) and all(s.power_w != 0.7 for s in sent if not s.fallback)
+
+
 def test_per_run_powers_keep_the_pairing_of_the_runs_that_share_a_power(rig: VirtualRig, target_runs) -> None:
     target, pre, seeds = target_runs
     times = np.linspace(0.0, target.duration_s, 50)

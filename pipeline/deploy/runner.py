@@ -11,8 +11,9 @@ constant power that produces it (mean and spread), prints the plan, and executes
     python runner.py record --protocol fig2a --material nylon --load-g 50 --max-power-w 4 --driver visa ...
 
 ``record`` drives the paper's calibration protocols on a supply and writes each session as the data contract wants
-it (no model needed). Safety, on every path: powers are bounded; targets outside the training envelope, plans the
-ensemble's members disagree on, and plans holding power longer than ``--max-hold-s`` are refused; the output is
+it (no model needed). Safety, on every path: powers are bounded; targets outside the training envelope and plans
+holding power longer than ``--max-hold-s`` are refused, and a move the ensemble's members disagree on is played by
+the bundle's branch-aware fallback (``--on-uncertain refuse``: refused); the output is
 switched off on normal exit, on any exception, on Ctrl-C and on SIGTERM; a watchdog stops the run when the instrument
 stops answering. Every command and measurement goes to a timestamped CSV log. ``--help`` on each command says more.
 

@@ -39,3 +39,6 @@ materials:
 # candidate instead, and say so (the bundle records "forced": true)
 deploy:
   registry: {force: true}
+  max_std_w: 5.0            # a 300-epoch model's calibrated σ is wide (≈0.3–1 W): with the default 0.3 W every
+                            #   target would go to the fallback, and the end-to-end tests would never play the
+                            #   ensemble itself (the fallback and refusal paths have their own tests: test_fallback)
