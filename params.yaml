@@ -103,7 +103,11 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   (one-standard-error rule; inner first-order RMSE, mm: paper 0.1851 (power) / 0.1824
                             #   (displacement), compact 0.220/0.216, compact+history 0.259/0.255,
                             #   compact+history+resistance 0.260/0.255, paper+history+resistance 0.179/0.177;
-                            #   SE ≈ 0.02 mm: the state inputs do not resolve on 42 inner moves)
+                            #   SE ≈ 0.02 mm: the state inputs do not resolve on 42 inner moves). On the 41 inner
+                            #   + 161 out-of-bag fit moves (pair bootstrap), paired against paper (session 12's data,
+                            #   benchmarks/model_sweep.py): paper+history+resistance +0.011 [−0.003, +0.025], paper+
+                            #   resistance +0.002 [−0.009, +0.011], paper+history +0.006 [−0.005, +0.019], compact
+                            #   +0.053 [+0.032, +0.079] mm: compact is worse, the state inputs no better, paper stays
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
   prior: none               # residual learning: branch (the network predicts the correction to the branch-aware
