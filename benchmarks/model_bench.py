@@ -4,8 +4,8 @@ would (the train and evaluate stages' own functions), for the comparison table o
 ``benchmarks/model_sweep.py`` chooses on the inner set; this script shows what each choice does where it matters:
 validation RMSE (W and first-order mm), the bench RMSE with its CI, the paired differences against every
 baseline, the paired difference against the first configuration's ensemble (the evaluation draws the same targets,
-states and noise for every configuration, so the pairs are exact), the floor ratio, the refused targets and the
-sequence RMSE. It never chooses anything. Each ``--config`` is
+states and noise for every configuration, so the pairs are exact), the floor ratio, the refused targets and those
+played by the fallback, and the sequence RMSE. It never chooses anything. Each ``--config`` is
 ``inputs[/loss]``, e.g. ``paper``, ``paper/displacement``, ``compact,history,resistance/power``. Runs in a
 scratch workspace (``--root``, holding the split stage's output and a ``params.yaml``): it overwrites that
 workspace's ``models/``, metrics and MLflow store. Writes ``benchmarks/results/model_bench-<material>.json``.
@@ -32,12 +32,13 @@ def headline(ev: dict, tr: dict) -> dict:
     return {"val_rmse_w": tr["val_rmse_w"], "val_rmse_mm_first_order": tr.get("val_rmse_mm_first_order"),
             "val_within_2sigma": tr["val_within_2sigma"], "bench_rmse_mm": ev["rmse_mm"],
             "bench_rmse_ci_mm": ev["rmse_ci_mm"], "floor_ratio": ev["floor_ratio"], "gate_passed": ev["gate_passed"],
-            "refused_targets": ev["refused"],
+            "refused_targets": ev["refused"], "fallback_targets": ev.get("fallback"),
             "paired_diff_mm": {c: [b["paired_diff_mm"], b["paired_diff_ci_mm"]] for c, b in ev["baselines"].items()
                                if c != "oracle"},
             "sequence_rmse_mm": ev["sequence"].get("ensemble", {}).get("rmse_mm"),
             "sequence_final_mm": ev["sequence"].get("ensemble", {}).get("final_error_rms_mm"),
             "sequence_refused": ev["sequence"].get("ensemble", {}).get("refused"),
+            "sequence_fallback": ev["sequence"].get("ensemble", {}).get("fallback"),
             "twin_rmse_mm": (ev.get("specimen_transfer") or {}).get("rmse_mm")}
 
 
