@@ -173,11 +173,14 @@ deploy:                     # the registered model → a self-contained runner b
                             #   covers 95 % of new moves. Set when nylon's factor was 1.52 (inner set alone, which
                             #   covered 89 %); the out-of-bag calibration's 2.29 (95 %) makes it refuse 28 of 144
                             #   bench targets, the hardest (evaluate.json: accepted). Not raised to hide that
-  on_uncertain: fallback    # such a move: fallback (the bundle's branch-aware baseline, its heating and cooling curves
-                            #   of the training moves, plays it; the plan says so) or refuse (the power before it
-                            #   stays). Chosen on nylon's inner set (benchmarks/refusal.py, first-order mm, 6 of 41
-                            #   moves flagged): hold 0.618, fallback 0.302, hold − fallback +0.316 [+0.164, +0.508];
-                            #   playing the ensemble anyway scores 0.183 there, but the threshold is the user's bound
+  on_uncertain: blend       # such a move: blend (the ensemble's mean and the bundle's branch-aware fallback, its
+                            #   heating and cooling curves of the training moves, weighed by their precisions: the
+                            #   move's calibrated σ against the curves' own leave-one-pair-out error; the plan says
+                            #   so), fallback (the curves alone) or refuse (the power before it stays). Chosen on
+                            #   nylon's inner set (benchmarks/refusal.py, first-order mm, 6 of 41 moves flagged):
+                            #   hold 0.618, fallback 0.302, blend 0.220; hold − fallback +0.316 [+0.164, +0.508],
+                            #   fallback − blend +0.083 [+0.030, +0.191]; playing the ensemble anyway scores 0.183
+                            #   there (blend − act +0.037 [−0.009, +0.122]), but the threshold is the user's bound
 
 finetune:                   # adapt a trained controller to another material (runs for nitinol, from nylon)
   source_material: nylon

@@ -1,11 +1,17 @@
 """What a move the ensemble is unsure of should become, chosen on the inner set (never the held-out moves or the
 bench): hold the power before it (a plain refusal), play the branch-aware fallback (its heating and cooling curves
-fitted on the fit rows alone, so the inner moves are new to it), or play the ensemble anyway.
+fitted on the fit rows alone, so the inner moves are new to it), blend the two by their precisions, or play the
+ensemble anyway.
+
+The blend weighs the ensemble's mean by w = σ_b² / (σ_b² + σ²), σ the move's calibrated std and σ_b the fallback's
+own error, measured leaving each fit pair out of the curves in turn (``training.fallback_error_w``: on the fit rows,
+not here; the bundle carries it as ``envelope.json: fallback.error_w``):
+``blend`` on the flagged moves only, ``blend_all`` on every move.
 
 Each policy's first-order displacement error (power error × the training data's dD/dP, mm) on the inner moves of a
 trained workspace, with the moves whose calibrated std exceeds ``deploy.max_std_w`` flagged, and the paired
-difference of the policies over all inner moves (BCa 95 %). ``deploy.on_uncertain`` chooses between hold and
-fallback; the threshold itself is a user's bound and is not chosen here.
+difference of the policies over all inner moves (BCa 95 %). ``deploy.on_uncertain`` chooses between hold (refuse),
+fallback and blend; the threshold itself is a user's bound and is not chosen here.
 
 Run: ``.venv/bin/python benchmarks/refusal.py [--root WORKSPACE] [--material nylon] [--max-std-w 0.3]``.
 """
@@ -55,8 +61,12 @@ def main() -> None:
     fallback = branch_power({k: np.asarray(v) for k, v in curves.items() if k != "kind"}, ctx.di_mm, ctx.df_mm)
     truth, flagged = inner.targets, std > max_std
     slope = Sensitivity.from_dataset(train).at(truth)
+    sigma_b = curves["error_w"]  # training.fallback_error_w: leave one fit pair out at a time
+    weight = sigma_b ** 2 / (sigma_b ** 2 + std ** 2)
+    blended = weight * mean + (1 - weight) * fallback
     policies = {"act": mean, "fallback": np.where(flagged, fallback, mean),
-                "hold": np.where(flagged, ctx.p_from_w.to_numpy(float), mean)}
+                "hold": np.where(flagged, ctx.p_from_w.to_numpy(float), mean),
+                "blend": np.where(flagged, blended, mean), "blend_all": blended}
     errors = {k: np.abs(slope * (p - truth)) for k, p in policies.items()}
 
     def rms(e: np.ndarray) -> float:
@@ -65,16 +75,19 @@ def main() -> None:
     result = {"machine": machine(), "root": str(args.root), "material": args.material, "max_std_w": max_std,
               "inner_moves": len(truth), "flagged": int(flagged.sum()),
               "std_w_range": [round(float(std.min()), 4), round(float(std.max()), 4)],
+              "fallback_error_w": round(sigma_b, 4),
+              "blend_weight_flagged": [round(float(w), 3) for w in weight[flagged]],
               "policies_rmse_mm": {k: rms(e) for k, e in errors.items()},
               "flagged_rmse_mm": {"ensemble": rms(errors["act"][flagged]),
-                                  "fallback": rms(errors["fallback"][flagged]), "hold": rms(errors["hold"][flagged])},
+                                  **{k: rms(errors[k][flagged]) for k in policies if k != "act"}},
               "paired_mm": {}}
-    for a, b in (("hold", "fallback"), ("fallback", "act")):
+    for a, b in (("hold", "fallback"), ("fallback", "act"), ("fallback", "blend"), ("blend", "act"),
+                 ("blend_all", "act")):
         d = paired_difference_ci(errors[a], errors[b], 0.95, 9999, seed=0)
         result["paired_mm"][f"{a} - {b}"] = {"value": round(d.value, 4), "ci": d.as_list()}
     print(f"{args.material}: {len(truth)} inner moves, {int(flagged.sum())} with calibrated std > {max_std:g} W")
     for k, v in result["policies_rmse_mm"].items():
-        print(f"  policy {k:8s} {v:.3f} mm over all inner moves; flagged moves "
+        print(f"  policy {k:9s} {v:.3f} mm over all inner moves; flagged moves "
               f"{result['flagged_rmse_mm']['ensemble' if k == 'act' else k]:.3f} mm")
     for k, v in result["paired_mm"].items():
         print(f"  {k}: {v['value']:+.4f} [{v['ci'][0]:+.4f}, {v['ci'][1]:+.4f}] mm")

@@ -314,8 +314,9 @@ class DeploySection(_Section):
     target: str = Field("models/deployed/{material}", min_length=1)
     max_power_w: float | None = Field(None, gt=0)
     max_std_w: float = Field(0.3, gt=0)  # of the calibrated std
-    on_uncertain: Literal["fallback", "refuse"] = "fallback"  # a move above max_std_w: the bundle's branch-aware
-    #   fallback plays it, or the runner refuses it (the power before it stays)
+    on_uncertain: Literal["blend", "fallback", "refuse"] = "blend"  # a move above max_std_w: the ensemble and the
+    #   bundle's branch-aware fallback weighed by their precisions, the fallback alone, or refused (the power before
+    #   it stays)
 
 
 class LearningCurveSection(_Section):

@@ -193,11 +193,17 @@ def test_a_refused_move_leaves_the_power_before_it_in_the_history_of_the_next(ru
 
 def test_a_move_the_members_disagree_on_goes_to_the_fallback_or_is_refused_unless_forced(runner, bundle) -> None:
     sp = [runner.Setpoint(2.0, 30.0)]
-    assert bundle.on_uncertain == "fallback" and bundle.envelope["fallback"]["kind"] == "branch"
-    step = runner.make_plan(bundle, sp, max_std_w=1e-9)[0]  # the deployed bundle's own fallback plays it
+    assert bundle.on_uncertain == "blend" and bundle.envelope["fallback"]["kind"] == "branch"
+    error = bundle.envelope["fallback"]["error_w"]
+    assert error is not None and error > 0  # the curves' leave-one-pair-out error, measured at training
+    step = runner.make_plan(bundle, sp, max_std_w=1e-9)[0]  # the deployed bundle's own fallback, blended
     assert step.fallback and not step.refusals and 0.0 <= step.power_w <= bundle.max_power_w
-    assert step.power_w == pytest.approx(runner.EnsemblePower(bundle.ensemble, bundle.envelope).fallback_power(
-        step.request))
+    fallback = runner.EnsemblePower(bundle.ensemble, bundle.envelope).fallback_power(step.request)
+    weight = error ** 2 / (error ** 2 + step.power_std_w ** 2)
+    blended = weight * step.power_mean_w + (1 - weight) * fallback
+    assert step.power_w == pytest.approx(min(max(blended, 0.0), bundle.max_power_w))
+    alone = runner.make_plan(bundle, sp, max_std_w=1e-9, on_uncertain="fallback")[0]
+    assert alone.fallback and alone.power_w == pytest.approx(min(max(fallback, 0.0), bundle.max_power_w))
     with pytest.raises(runner.RunnerError, match="exceeds --max-std-w"):
         runner.make_plan(bundle, sp, max_std_w=1e-9, on_uncertain="refuse")
     forced = runner.make_plan(bundle, sp, max_std_w=1e-9, force=True)[0]

@@ -1,6 +1,8 @@
-"""A move the ensemble is unsure of (calibrated std above ``max_std_w``): the bundle's branch-aware fallback plays
-it (``deploy.on_uncertain: fallback``), or the runner refuses it; ``--force`` plays the ensemble's own power. The
-fallback is the evaluation's ``branch`` controller fitted on the same rows, and the evaluation scores what it sends."""
+"""A move the ensemble is unsure of (calibrated std above ``max_std_w``): the ensemble's power blended with the
+bundle's branch-aware fallback by their precisions (``deploy.on_uncertain: blend``), the fallback alone
+(``fallback``), or refused; ``--force`` plays the ensemble's own power. The fallback is the evaluation's ``branch``
+controller fitted on the same rows, its error measured leaving each pair out, and the evaluation scores what is
+sent."""
 
 from __future__ import annotations
 
@@ -15,7 +17,8 @@ import pytest
 from pipeline.config import EvaluateSection
 from pipeline.control.baselines import BranchInverse
 from pipeline.control.comparison import accepted_view, score
-from pipeline.model.training import fallback_curves
+from pipeline.model.numpy_ensemble import precision_blend
+from pipeline.model.training import fallback_curves, fallback_error_w
 from pipeline.runner import Bundle, EnsemblePower, MoveRequest, RunnerError, Setpoint, make_plan
 from pipeline.runner.planning import format_plan
 
@@ -63,6 +66,63 @@ def test_an_unsure_move_is_played_by_the_fallback_and_the_plan_says_so() -> None
     assert "fallback" in format_plan(bundle, steps).splitlines()[3]
 
 
+def test_blend_weighs_the_ensemble_and_the_fallback_by_their_precisions() -> None:
+    bundle = _bundle(on_uncertain="blend")
+    envelope = {**bundle.envelope, "fallback": {**CURVES, "error_w": 0.3}}
+    step = make_plan(bundle, [Setpoint(6.0, 30.0)], 0.0, power_model=Unsure(envelope))[0]
+    # the ensemble says 2.5 ± 0.5 W, the fallback 4.0 W with a 0.3 W error: w = 0.09 / (0.09 + 0.25) on the ensemble
+    weight = 0.09 / 0.34
+    assert step.fallback and step.power_w == pytest.approx(weight * 2.5 + (1 - weight) * 4.0)  # 3.603 W
+    assert any("blended with the branch-aware fallback's 4.000 W" in n and "weight 0.26" in n for n in step.notes)
+    sure = make_plan(bundle, [Setpoint(3.0, 30.0)], 0.0, power_model=Unsure(envelope))[0]
+    assert not sure.fallback and sure.power_w == 2.5  # a move within the bound is the ensemble's alone
+
+
+def test_blend_without_the_fallbacks_error_sends_the_fallback_and_says_why() -> None:
+    bundle = _bundle(on_uncertain="blend")  # CURVES carry no error_w (a bundle trained before blend existed)
+    step = make_plan(bundle, [Setpoint(6.0, 30.0)], 0.0, power_model=Unsure(bundle.envelope))[0]
+    assert step.fallback and step.power_w == pytest.approx(4.0)
+    assert any("carries no fallback error to blend with" in n for n in step.notes)
+
+
+def test_precision_blend_known_answers() -> None:
+    assert precision_blend(1.0, 0.0, 3.0, 0.2) == (1.0, 1.0)  # a certain ensemble keeps its power
+    assert precision_blend(1.0, 0.2, 3.0, 0.2) == pytest.approx((2.0, 0.5))  # equal precisions: the midpoint
+    power, weight = precision_blend(1.0, 0.4, 3.0, 0.2)
+    assert weight == pytest.approx(0.2) and power == pytest.approx(2.6)
+    assert precision_blend(1.0, 0.0, 3.0, 0.0) == (1.0, 1.0)  # both exact: no division by zero
+
+
+def _pairs_context(noise: float = 0.0) -> pd.DataFrame:
+    """Heating moves from 0 and 0.5 W to 1–4 W, cooling from 5 and 4.5 W to 0–3 W: every level reached by two
+    pairs, on lines (df = 1.8 P, + 0.6 mm on cooling) up to ``noise`` mm."""
+    rows = [("heating", p0, p) for p0 in (0.0, 0.5) for p in (1.0, 2.0, 3.0, 4.0)]
+    rows += [("cooling", p0, p) for p0 in (5.0, 4.5) for p in (0.0, 1.0, 2.0, 3.0)]
+    context = pd.DataFrame(rows * 2, columns=["direction", "p_from_w", "target_power_w"])  # two dwells of each
+    context["di_mm"] = 1.8 * context.p_from_w
+    context["df_mm"] = 1.8 * context.target_power_w + np.where(context.direction == "cooling", 0.6, 0.0) \
+        + np.random.default_rng(5).normal(0, noise, len(context))
+    return context
+
+
+def test_the_fallbacks_error_is_the_branch_baselines_on_pairs_it_never_saw() -> None:
+    assert fallback_error_w(_pairs_context()) == pytest.approx(0.0, abs=1e-12)  # every level still known
+    context = _pairs_context(noise=0.1)
+    pairs = context.p_from_w.astype(str) + ">" + context.target_power_w.astype(str)
+    errors = []
+    for pair in pairs.unique():
+        branch = BranchInverse().fit(context[pairs != pair])
+        for row in context[pairs == pair].itertuples():
+            request = MoveRequest(1, row.di_mm, row.df_mm, 30.0, 30.0, "rest", np.zeros((20, 2)))
+            errors.append(branch.power(request)[0] - row.target_power_w)
+    expected = float(np.sqrt(np.mean(np.square(errors))))
+    assert expected > 0.01 and fallback_error_w(context) == pytest.approx(expected, rel=1e-9)
+    curves = fallback_curves(SimpleNamespace(context=context))  # type: ignore[arg-type]
+    assert curves is not None and curves["error_w"] == pytest.approx(expected, rel=1e-9)
+    lone = context[(context.target_power_w == 2.0) & context.p_from_w.isin([0.0, 5.0])]
+    assert fallback_error_w(lone) is None  # one pair per direction: none can be left out
+
+
 def test_the_fallback_power_is_clamped_to_the_bundles_maximum() -> None:
     bundle = _bundle(max_power_w=3.0)
     step = make_plan(bundle, [Setpoint(6.0, 30.0)], 0.0, power_model=Unsure(bundle.envelope))[0]
@@ -101,7 +161,7 @@ def test_the_fallback_is_the_branch_baseline_fitted_on_the_same_rows() -> None:
     n = 40
     context = pd.DataFrame({"direction": np.where(np.arange(n) % 2, "heating", "cooling"),
                             "target_power_w": rng.choice([0.0, 1.0, 2.0, 3.0, 4.0], n),
-                            "di_mm": rng.uniform(0, 8, n)})
+                            "p_from_w": rng.choice([0.0, 2.0, 4.0], n), "di_mm": rng.uniform(0, 8, n)})
     context["df_mm"] = 1.8 * context.target_power_w + np.where(context.direction == "cooling", 0.6, 0.0) \
         + rng.normal(0, 0.05, n)
     curves = fallback_curves(SimpleNamespace(context=context))  # type: ignore[arg-type]

@@ -225,6 +225,23 @@ def test_a_reading_the_ensemble_is_unsure_of_hands_the_move_to_its_fallback(tmp_
     assert len(said) == 1 and "branch-aware fallback's 0.800 W is sent instead" in said[0]
 
 
+def test_a_reading_the_ensemble_is_unsure_of_is_blended_with_the_fallback(tmp_path: Path) -> None:
+    unsure = _linear_bundle(tmp_path, second_member_rise_w=30.0)
+    unsure.envelope["fallback"] = {"kind": "branch", "prior_heating_p": [0.0, 4.0], "prior_heating_d": [0.0, 5.0],
+                                   "prior_cooling_p": [0.0, 4.0], "prior_cooling_d": [0.0, 5.0], "error_w": 0.4}
+    steps = make_plan(unsure, [Setpoint(3.0, 20.0), Setpoint(1.0, 20.0)], 0.5)
+    driver = _ReadingDriver([10.0, 12.0])  # move 2 at a 20 % rise: the members ask 3 W and 7 W, the fallback 0.8 W
+    log = RunLog(None, driver.now)
+    execute(steps, driver, log, 4.0, 1.0, EnsemblePower(unsure.ensemble, unsure.envelope), 0.5, on_uncertain="blend")
+    mean, std = steps[1].power_mean_w, steps[1].power_std_w
+    assert mean == pytest.approx(5.0) and std > 0.5  # what the executor re-asked with the measured resistance
+    weight = 0.16 / (0.16 + std ** 2)
+    assert steps[1].fallback and steps[1].power_w == pytest.approx(weight * mean + (1 - weight) * 0.8)
+    assert driver.powers[2] == pytest.approx(steps[1].power_w) and driver.powers[-1] == 0.0
+    said = [r["detail"] for r in log.rows if r["event"] == "fallback"]
+    assert len(said) == 1 and "blended with the branch-aware fallback's 0.800 W by their precisions" in said[0]
+
+
 def test_the_dry_run_says_what_the_runner_will_measure(tmp_path: Path) -> None:
     from pipeline.runner import format_plan
 

@@ -215,7 +215,7 @@ def precondition(rig: VirtualRig, target: Target, runs: int, hold_s: float, seed
 def asked_again(step: Step, power_model: Any, resistance: Resistance, applied: tuple[tuple[float, float], ...],
                 bundle: Bundle) -> Step:
     """The runner's re-ask before a move (:func:`pipeline.runner.planning.asked_again`, a copy of ``step``), where a
-    move the controller is then unsure of goes to its fallback (``on_uncertain: fallback``) or is refused: the
+    move the controller is then unsure of goes to its fallback (``on_uncertain``: blended or alone) or is refused: the
     runner would stop, so the power before it stays and the refusal counts against the controller."""
     asked = reasked(step, power_model, resistance, applied, bundle.max_power_w)
     if asked.power_std_w > bundle.manifest["max_std_w"]:

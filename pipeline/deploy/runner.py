@@ -12,8 +12,9 @@ constant power that produces it (mean and spread), prints the plan, and executes
 
 ``record`` drives the paper's calibration protocols on a supply and writes each session as the data contract wants
 it (no model needed). Safety, on every path: powers are bounded; targets outside the training envelope and plans
-holding power longer than ``--max-hold-s`` are refused, and a move the ensemble's members disagree on is played by
-the bundle's branch-aware fallback (``--on-uncertain refuse``: refused); the output is
+holding power longer than ``--max-hold-s`` are refused, and a move the ensemble's members disagree on gets the
+ensemble's power blended with the bundle's branch-aware fallback by their precisions (``--on-uncertain fallback``:
+the fallback alone; ``refuse``: refused); the output is
 switched off on normal exit, on any exception, on Ctrl-C and on SIGTERM; a watchdog stops the run when the instrument
 stops answering. Every command and measurement goes to a timestamped CSV log. ``--help`` on each command says more.
 

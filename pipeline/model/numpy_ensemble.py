@@ -78,6 +78,15 @@ def branch_power(curves: dict[str, np.ndarray], di_mm: ArrayLike, df_mm: ArrayLi
     return np.where(df > di, heating, cooling)
 
 
+def precision_blend(mean_w: float, std_w: float, other_w: float, other_error_w: float) -> tuple[float, float]:
+    """Two estimates of one move's power weighed by their precisions (inverse variances): the ensemble's mean, of
+    calibrated std ``std_w``, and another controller's power, of RMS error ``other_error_w`` on new moves. Returns
+    the blend and the ensemble's weight w = e² / (e² + σ²): the less sure the ensemble, the more the other counts."""
+    total = other_error_w ** 2 + std_w ** 2
+    weight = other_error_w ** 2 / total if total > 0 else 1.0
+    return weight * mean_w + (1.0 - weight) * other_w, weight
+
+
 def per_member(values: np.ndarray) -> np.ndarray:
     """Per-row values as (rows, 1), shared by every member, or (rows, members) as given (each member its own)."""
     return values[:, None] if values.ndim == 1 else values

@@ -15,10 +15,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from tqdm import tqdm
 
 from pipeline.config import TrainSection
-from pipeline.dataset import Dataset, DatasetError, read_dataset
+from pipeline.dataset import Dataset, DatasetError, pair_key, read_dataset
 from pipeline.model import artifact
 
 
@@ -64,17 +65,40 @@ def training_envelope(train: Dataset, inputs: Sequence[str] = ("paper",)) -> dic
 
 
 def fallback_curves(train: Dataset) -> dict | None:
-    """What the runner plays where the ensemble is unsure (``deploy.on_uncertain: fallback``): the branch-aware
-    baseline's heating and cooling curves of these transitions (:func:`pipeline.model.numpy_ensemble.branch_curves`,
-    the evaluation's ``branch`` controller fitted on the same rows), as JSON lists. None when the transitions lack a
+    """What the runner plays where the ensemble is unsure (``deploy.on_uncertain``): the branch-aware baseline's
+    heating and cooling curves of these transitions (:func:`pipeline.model.numpy_ensemble.branch_curves`, the
+    evaluation's ``branch`` controller fitted on the same rows), as JSON lists, and their error on moves new to them
+    (``error_w``, :func:`fallback_error_w`: what ``blend`` weighs them by). None when the transitions lack a
     direction (no fallback: such a move is refused)."""
     from pipeline.model.numpy_ensemble import branch_curves
 
+    ctx = train.context
     try:
-        curves = branch_curves(train.context.direction, train.context.target_power_w, train.context.df_mm)
+        curves = branch_curves(ctx.direction, ctx.target_power_w, ctx.df_mm)
     except ValueError:
         return None
-    return {"kind": "branch", **{k: [float(v) for v in a] for k, a in curves.items()}}
+    return {"kind": "branch", **{k: [float(v) for v in a] for k, a in curves.items()},
+            "error_w": fallback_error_w(ctx)}
+
+
+def fallback_error_w(context: pd.DataFrame) -> float | None:
+    """The branch-aware curves' RMS power error (W) on pairs they never saw: each (P_from, P_to) pair's moves
+    inverted on the curves of every other pair (leave one pair out, as a member's bootstrap leaves pairs out and
+    the rig's moves are new). None when no pair can be left out (a direction would be left without moves)."""
+    from pipeline.model.numpy_ensemble import branch_curves, branch_power
+
+    pairs = pair_key(context).to_numpy()
+    direction, power = context.direction.to_numpy(), context.target_power_w.to_numpy(float)
+    di, df = context.di_mm.to_numpy(float), context.df_mm.to_numpy(float)
+    errors = []
+    for pair in np.unique(pairs):
+        own = pairs == pair
+        try:
+            curves = branch_curves(direction[~own], power[~own], df[~own])
+        except ValueError:  # this pair holds every move of one direction
+            continue
+        errors.append(branch_power(curves, di[own], df[own]) - power[own])
+    return float(np.sqrt(np.mean(np.concatenate(errors) ** 2))) if errors else None
 
 
 @dataclass(frozen=True)

@@ -60,8 +60,9 @@ class Bundle:
 
     @property
     def on_uncertain(self) -> str:
-        """What a move the ensemble is unsure of becomes: ``fallback`` (the envelope's branch-aware fallback plays
-        it) or ``refuse`` (a bundle deployed before fallbacks existed refuses, as it did)."""
+        """What a move the ensemble is unsure of becomes: ``blend`` (the ensemble's power and the envelope's
+        branch-aware fallback's, weighed by their precisions), ``fallback`` (the fallback alone) or ``refuse`` (a
+        bundle deployed before fallbacks existed refuses, as it did)."""
         return str(self.manifest.get("on_uncertain", "refuse"))
 
     @property

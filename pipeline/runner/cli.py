@@ -31,7 +31,15 @@ from .bundle import Bundle
 from .drivers import Driver, DryRunDriver, SimDriver, VirtualCamera, VisaDriver, load_profile
 from .errors import RunnerError, Terminated, WatchdogTripped
 from .execution import execute
-from .planning import DEFAULT_MAX_HOLD_S, EnsemblePower, format_plan, make_plan, parse_targets, read_targets_csv
+from .planning import (
+    DEFAULT_MAX_HOLD_S,
+    UNCERTAIN_POLICIES,
+    EnsemblePower,
+    format_plan,
+    make_plan,
+    parse_targets,
+    read_targets_csv,
+)
 from .record import PROTOCOLS, Camera, CameraHook, check_sessions, protocol_sessions, record_session
 
 RECORD_MAX_HOLD_S = 4 * 3600.0  # a session of Fig. 2A at the paper's 40 s dwell lasts 75 min
@@ -71,9 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{DEFAULT_MAX_HOLD_S:g} s)")
     p.add_argument("--allow-extrapolation", action="store_true", help="plan moves outside the training envelope")
     p.add_argument("--force", action="store_true", help="run moves whose ensemble std exceeds the threshold")
-    p.add_argument("--on-uncertain", choices=["fallback", "refuse"], default=None,
-                   help="a move whose ensemble std exceeds the threshold: play the bundle's branch-aware fallback, "
-                        "or refuse it (default: the bundle's deploy.on_uncertain)")
+    p.add_argument("--on-uncertain", choices=list(UNCERTAIN_POLICIES), default=None,
+                   help="a move whose ensemble std exceeds the threshold: blend the ensemble's power with the "
+                        "bundle's branch-aware fallback by their precisions, play the fallback alone, or refuse it "
+                        "(default: the bundle's deploy.on_uncertain)")
     _driver_arguments(p)
     return p
 

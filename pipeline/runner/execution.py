@@ -35,8 +35,8 @@ def execute(steps: Sequence[Step | Hold], driver: Driver, log: RunLog, max_power
 
     A ``controller`` that takes the resistance is asked again just before each move, with the resistance the driver
     reads then and the powers actually applied; a move it is then unsure of (std above ``max_std_w``) is sent its
-    fallback's power (``on_uncertain: fallback``, :func:`.planning.fall_back`) or stops the run (:class:`RunnerError`,
-    output off). ``probe_first`` reads the resistance once before the first power (the
+    fallback's power or its blend with the ensemble's (``on_uncertain``, :func:`.planning.fall_back`) or stops the
+    run (:class:`RunnerError`, output off). ``probe_first`` reads the resistance once before the first power (the
     rest value a recording's power log carries while the output is at 0 W). ``on_step`` is called with each step's
     index just before its command (a recording stops its camera there).
     """

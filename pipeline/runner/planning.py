@@ -124,7 +124,9 @@ class EnsemblePower:
         rise, change = float(typical.get("rise_median", 0.0)), float(typical.get("change_median", 0.0))
         self.typical = Resistance(1.0 + rise, 1.0 + rise - change, 1.0)
         fallback = env.get("fallback") or {}
-        self.fallback = {k: np.asarray(v, float) for k, v in fallback.items() if k != "kind"} or None
+        self.fallback = {k: np.asarray(v, float) for k, v in fallback.items() if k.startswith("prior_")} or None
+        error = fallback.get("error_w")  # the fallback's error on new moves, what ``blend`` weighs it by
+        self.fallback_error_w = float(error) if error is not None else None
 
     @property
     def needs_resistance(self) -> bool:
@@ -173,7 +175,7 @@ class Step:
     refusals: list[str] = field(default_factory=list)  # why this move would not be run (strict plans raise)
     request: MoveRequest | None = field(default=None, repr=False)  # what the controller was asked (re-asked with
     #   the measured resistance just before the move, when the controller takes it)
-    fallback: bool = False  # the controller was unsure: power_w is its fallback's (deploy.on_uncertain)
+    fallback: bool = False  # the controller was unsure: power_w is its fallback's or the blend (deploy.on_uncertain)
 
     @property
     def direction(self) -> str:
@@ -200,22 +202,37 @@ def asked_again(step: Step, controller: Any, resistance: Resistance, applied: tu
                    fallback=False, notes=list(step.notes), refusals=list(step.refusals))
 
 
+UNCERTAIN_POLICIES = ("blend", "fallback", "refuse")  # deploy.on_uncertain, --on-uncertain
+
+
 def fall_back(step: Step, controller: Any, max_power_w: float, on_uncertain: str, why: str) -> bool:
     """Hand a move the controller is unsure of (``why``: its std against the threshold) to the controller's
-    fallback when ``on_uncertain`` is ``fallback`` and it carries one: ``step`` then sends the fallback's power,
-    clamped to [0, ``max_power_w``], and a note says so. Returns whether it did (if not, the caller refuses).
+    fallback, as ``on_uncertain`` says: ``fallback`` sends the fallback's power; ``blend`` sends the ensemble's mean
+    and the fallback's power weighed by their precisions (:func:`.numpy_ensemble.precision_blend`: the move's
+    calibrated σ against the fallback's own error on new moves, ``fallback_error_w``; a bundle without that error
+    sends the fallback's power); ``refuse`` hands nothing over. The power is clamped to [0, ``max_power_w``] and a
+    note says what was sent. Returns whether the move was handed over (if not, the caller refuses it).
 
-    Holding the power before the move is the worst answer to an unsure ensemble: on nylon's inner set (the moves
-    every model choice is made on) its 6 flagged moves cost 1.56 mm first order held, 0.66 mm with the branch-aware
-    fallback (benchmarks/refusal.py)."""
+    Chosen on nylon's inner set (the moves every model choice is made on; benchmarks/refusal.py, first-order mm):
+    its 6 flagged moves cost 1.56 mm held, 0.66 mm with the fallback, 0.38 mm blended; over all 41 inner moves
+    fallback − blend +0.083 [+0.030, +0.191] mm."""
     fallback = getattr(controller, "fallback_power", None)
-    if on_uncertain != "fallback" or fallback is None or step.request is None:
+    if on_uncertain not in ("blend", "fallback") or fallback is None or step.request is None:
         return False
     power = fallback(step.request)
     if power is None or not math.isfinite(power):
         return False
+    error = getattr(controller, "fallback_error_w", None)
+    if on_uncertain == "blend" and error is not None and math.isfinite(step.power_mean_w):
+        blended, weight = _ne.precision_blend(step.power_mean_w, step.power_std_w, power, error)
+        step.power_w, step.fallback = min(max(blended, 0.0), max_power_w), True
+        step.notes.append(f"{why}: the ensemble's {step.power_mean_w:.3f} W blended with the branch-aware fallback's "
+                          f"{power:.3f} W by their precisions (the fallback's error {error:.3f} W; weight "
+                          f"{weight:.2f} on the ensemble): {step.power_w:.3f} W is sent")
+        return True
     step.power_w, step.fallback = min(max(power, 0.0), max_power_w), True
-    step.notes.append(f"{why}: the branch-aware fallback's {step.power_w:.3f} W is sent instead")
+    unblended = " (the bundle carries no fallback error to blend with)" if on_uncertain == "blend" else ""
+    step.notes.append(f"{why}: the branch-aware fallback's {step.power_w:.3f} W is sent instead{unblended}")
     return True
 
 
@@ -231,7 +248,7 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
     for controllers that replay it; ``resistance`` is what the supply read before the first move (later moves are
     planned with the controller's typical value, and re-asked at execution). A plan whose total or any one hold
     exceeds ``max_hold_s`` is refused (``--max-hold-s``: a typo such as ``3.0:1e12`` must not power a muscle for
-    ever). A move whose std exceeds ``max_std_w`` is played by the controller's fallback or refused, as
+    ever). A move whose std exceeds ``max_std_w`` goes to the controller's fallback (blended or alone) or is refused, as
     ``on_uncertain`` (default: the bundle's) says (:func:`fall_back`); ``force`` plays the ensemble's own power.
     With ``strict=False`` nothing is raised: each step lists its ``refusals``.
     """
