@@ -256,7 +256,10 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
     assert set(metrics["baselines"]) == {"static", "branch", "gp", "model", "oracle"}
     for b in metrics["baselines"].values():
         assert {"rmse_mm", "rmse_ci_mm", "paired_diff_ci_mm", "win_fraction", "refused"} <= set(b)
-    assert set(metrics["sequence"]) == {"ensemble", "static", "branch", "gp", "model"}
+    assert set(metrics["sequence"]) == {"ensemble", "static", "branch", "gp", "model", "oracle"}
+    floor = metrics["sequence"]["oracle"]  # each move's best constant power, the candidates the controllers' own
+    assert floor["rmse_mm"] > 0 and metrics["sequence"]["ensemble"]["floor_ratio"] == pytest.approx(
+        metrics["sequence"]["ensemble"]["rmse_mm"] / floor["rmse_mm"], rel=1e-3)
     assert metrics["oracle_rmse_mm"] <= min(b["rmse_mm"] for b in metrics["baselines"].values()) + 0.05
     assert metrics["camera_check"]["targets"] == 1 and metrics["camera_check"]["mean_abs_diff_mm"] < 0.05
     assert metrics["inference_ms"] < 100

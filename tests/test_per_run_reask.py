@@ -151,3 +151,39 @@ def test_a_sequence_asks_each_run_before_each_move_with_that_runs_readings(rig: 
         assert second[r].resistance.rest_ohm == start.readings[r].rest_ohm
         assert second[r].history[-1] == (pytest.approx(model.power(first[r])[0]), 20.0)
     assert second[0].resistance.start_ohm != second[1].resistance.start_ohm
+
+
+class Constant:
+    """A controller that sends one power to every move."""
+
+    name = "constant"
+    needs_resistance = False
+
+    def __init__(self, power_w: float) -> None:
+        self.power_w = power_w
+
+    def power(self, request: MoveRequest) -> tuple[float, float]:
+        return self.power_w, 0.0
+
+
+def test_the_sequence_oracle_replays_a_controllers_runs_when_its_only_choice_is_that_power(rig: VirtualRig) -> None:
+    from pipeline.control.sequences import run_program_oracle
+
+    program = Program("p", 0.5, (Setpoint(5.0, 20.0), Setpoint(2.0, 30.0)))
+    seeds = [child_seed(np.random.SeedSequence(3), r) for r in range(2)]
+    camera = CameraErrorModel(0.0, 0.0, 0.0)
+    start = start_program(rig, program, 2, 30.0, seeds, camera)
+    run = run_program(rig, BUNDLE, program, start, Constant(2.5), 30.0, seeds, camera)
+    # a range of one power: the oracle's holds are the controller's, run for run (the same noise streams)
+    same = run_program_oracle(rig, start, run, [[2.5], [2.5]], seeds, camera, (2.5, 2.5), 0.01)
+    assert same.controller == "oracle"
+    assert [s.power_w for s in same.steps] == [2.5, 2.5]
+    np.testing.assert_allclose(same.runs_mm, run.runs_mm, atol=1e-12)
+    # over the whole range, each move's best power: the first move (from the same states) is no worse than the
+    # controller's, and the program's planned trajectory is the controller's plan
+    best = run_program_oracle(rig, start, run, [[2.5], [2.5]], seeds, camera, (0.0, 6.0), 0.01)
+    assert best.controller == "oracle" and np.array_equal(best.planned_mm, run.planned_mm)
+    first = best.times_s < program.setpoints[0].hold_s
+    error = lambda r: float(np.sqrt(np.mean((r.runs_mm.mean(axis=0)[first] - r.planned_mm[first]) ** 2)))  # noqa: E731
+    assert error(best) <= error(run) + 1e-9
+    assert best.steps[0].power_w != 2.5 and all(0.0 <= s.power_w <= 6.0 for s in best.steps)

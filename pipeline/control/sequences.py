@@ -12,17 +12,19 @@ that run's own reading then (:func:`pipeline.control.evaluation.asked_again`) an
 
 from __future__ import annotations
 
-from dataclasses import astuple, dataclass
+from dataclasses import astuple, dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from pipeline.control.evaluation import CameraErrorModel, asked_again, child_seed, measured_still
+from pipeline.control.evaluation import CameraErrorModel, asked_again, child_seed, measured_still, oracle_power
 from pipeline.control.statistics import rms
 from pipeline.control.virtual_rig import VirtualRig, holds
 from pipeline.runner import Bundle, Resistance, Setpoint, Step, make_plan
 from pipeline.runner.drivers import SimSnapshot
 from pipeline.runner.execution import Hold
+
+Trace = tuple[np.ndarray, np.ndarray]  # one move of one run: times on the program's clock, displacement (mm)
 
 
 @dataclass(frozen=True)
@@ -161,13 +163,70 @@ def run_program(rig: VirtualRig, bundle: Bundle, program: Program, start: Progra
         fallback += any_fallback
         t0 += step.hold_s
     times, planned = planned_trajectory(steps, sample_s)
-    runs = np.empty((len(states), len(times)))
-    for r, seed in enumerate(seeds[:len(states)]):
+    runs, finals = _measured(traces, steps, times, seeds, error_model, sample_s)
+    return ProgramRun(getattr(power_model, "name", "controller"), steps, times, planned, runs, finals, refused,
+                      fallback)
+
+
+def _measured(traces: list[list[Trace]], steps: list[Step], times: np.ndarray, seeds: list[np.random.SeedSequence],
+              error_model: CameraErrorModel, sample_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each run's moves on the planned clock, through the camera's error model, and the runs' mean at the end of
+    each hold minus its target."""
+    runs = np.empty((len(traces), len(times)))
+    for r, seed in enumerate(seeds[:len(traces)]):
         t_run = np.concatenate([t for t, _ in traces[r]])
         d_run = np.concatenate([d for _, d in traces[r]])
         runs[r] = error_model.measure(np.interp(times, t_run, d_run), np.random.default_rng(child_seed(seed, 3)))
     ends_s = np.cumsum([s.hold_s for s in steps])
     end_idx = np.clip(np.searchsorted(times, ends_s - sample_s / 2) - 1, 0, len(times) - 1)
-    finals = runs.mean(axis=0)[end_idx] - np.array([s.df_mm for s in steps])
-    return ProgramRun(getattr(power_model, "name", "controller"), steps, times, planned, runs, finals, refused,
-                      fallback)
+    return runs, runs.mean(axis=0)[end_idx] - np.array([s.df_mm for s in steps])
+
+
+def run_program_oracle(rig: VirtualRig, start: ProgramStart, plan: ProgramRun, candidates: list[list[float]],
+                       seeds: list[np.random.SeedSequence], error_model: CameraErrorModel,
+                       power_range_w: tuple[float, float], tolerance_w: float, sample_s: float = 0.1) -> ProgramRun:
+    """The sequences' floor, not deployable: move by move, the constant power that brings the five runs' mean
+    closest (RMS over the move's hold) to ``plan``'s planned trajectory, found on the bench from each run's own
+    state (:func:`pipeline.control.evaluation.oracle_power`, ``candidates[k]``: the controllers' powers for move k,
+    so no move is worse than theirs from the same state). Greedy: each move's best, not the program's, so it
+    bounds from above what any constant-power controller could reach along the program. The same noise streams as
+    :func:`run_program`; the search reads the bench directly, the result goes through the camera as every run."""
+    states = list(start.states)
+    traces: list[list[Trace]] = [[] for _ in states]
+    powers: list[float] = []
+    t0 = 0.0
+    for k, step in enumerate(plan.steps):
+        t = np.arange(0.0, step.hold_s, sample_s)
+        desired = np.where(t <= step.move_s, np.interp(t, step.trajectory[:, 0], step.trajectory[:, 1]), step.df_mm)
+        hold = _holds_from(rig, states, step, seeds, first=k == 0)
+
+        def error(power: float, hold: Any = hold, t: np.ndarray = t, desired: np.ndarray = desired) -> float:
+            mean = np.mean([np.interp(t, run.t_s, run.displacement_mm) for run in hold(power)], axis=0)
+            return float(rms(mean - desired))
+
+        # a coarse grid: the controllers' powers, spread over the range, are candidates too, and Brent refines
+        best, _ = oracle_power(error, power_range_w, tolerance_w, grid=5,
+                               candidates=candidates[k] if k < len(candidates) else ())
+        powers.append(best)
+        for r, run in enumerate(hold(best)):
+            states[r] = run.end
+            first = 1 if k else 0
+            traces[r].append((run.t_s[first:] + t0, run.displacement_mm[first:]))
+        t0 += step.hold_s
+    runs, finals = _measured(traces, plan.steps, plan.times_s, seeds, error_model, sample_s)
+    steps = [replace(s, power_w=p, power_mean_w=p, power_std_w=0.0, fallback=False, refusals=[], notes=[])
+             for s, p in zip(plan.steps, powers)]
+    return ProgramRun("oracle", steps, plan.times_s, plan.planned_mm, runs, finals, 0)
+
+
+def _holds_from(rig: VirtualRig, states: list[SimSnapshot], step: Step, seeds: list[np.random.SeedSequence],
+                first: bool) -> Any:
+    """A function of the power: every run's constant-power hold of ``step`` from its state (the first move seeds
+    the runs' noise as :func:`run_program` does; later ones continue the snapshots' streams)."""
+    frozen = list(states)
+
+    def hold(power: float) -> list:
+        return [rig.run(state, [Hold(step.index, power, step.hold_s)],
+                        physics=child_seed(seeds[r], 2) if first else None,
+                        reads=child_seed(seeds[r], 5) if first else None) for r, state in enumerate(frozen)]
+    return hold

@@ -56,7 +56,7 @@ from pipeline.control.recorded import (
     score_recorded,
     session_runs,
 )
-from pipeline.control.sequences import ProgramRun, make_programs, run_program, start_program
+from pipeline.control.sequences import ProgramRun, make_programs, run_program, run_program_oracle, start_program
 from pipeline.control.statistics import rms
 from pipeline.control.virtual_rig import VirtualRig
 from pipeline.dataset import Dataset, read_dataset
@@ -123,6 +123,11 @@ def _program_job(job: dict, progress: Progress | None) -> list[ProgramRun]:
                           job["start_dose_j"])
     runs = [run_program(rig, job["bundle"], job["program"], start, model, cfg.precondition_s, seeds,
                         job["error_model"]) for model in job["controllers"]]
+    if job["floor"]:  # the floor along the program: each move's best constant power from the runs' own states
+        lo, hi = job["power_range"]
+        candidates = [[run.steps[k].power_w for run in runs] for k in range(len(runs[0].steps))]
+        runs.append(run_program_oracle(rig, start, runs[0], candidates, seeds, job["error_model"], (lo, hi),
+                                       cfg.oracle_tolerance * (hi - lo)))
     if progress:
         progress(1)
     return runs
@@ -141,10 +146,11 @@ class Experiment:
 
 
 def run_specimen(exp: Experiment, specimen: int, dose_j: float, targets: list, programs: list, label: str,
-                 camera_check: int, show_progress: bool,
-                 with_curve: bool = False) -> tuple[list[dict], list[list[ProgramRun]], dict]:
+                 camera_check: int, show_progress: bool, with_curve: bool = False,
+                 sequence_floor: bool = False) -> tuple[list[dict], list[list[ProgramRun]], dict]:
     """Every target and program on one specimen of the batch, as old as ``dose_j`` made it (``with_curve``: the
-    targets of ``evaluate.learning_curve_seeds`` run the learning curve's ensembles too)."""
+    targets of ``evaluate.learning_curve_seeds`` run the learning curve's ensembles too; ``sequence_floor``: the
+    programs' oracle runs after the controllers, :func:`pipeline.control.sequences.run_program_oracle`)."""
     cfg, timings = exp.params.evaluate, {}
     curve_seeds = set(cfg.learning_curve_seeds) if with_curve else set()
     curve = {e["name"]: NumpyEnsemble(e["arrays"]) for e in exp.curve} if curve_seeds else {}
@@ -159,7 +165,8 @@ def run_specimen(exp: Experiment, specimen: int, dose_j: float, targets: list, p
     models = [EnsemblePower(exp.bundle.ensemble, exp.bundle.envelope)]
     models += [exp.baselines[c] for c in DEPLOYABLE if c != "ensemble"]
     program_jobs = [{"index": i, "program": p, "bench": exp.params.bench, "specimen": specimen, "start_dose_j": dose_j,
-                     "cfg": cfg, "bundle": exp.bundle, "controllers": models, "error_model": exp.error_model}
+                     "cfg": cfg, "bundle": exp.bundle, "controllers": models, "error_model": exp.error_model,
+                     "power_range": exp.power_range, "floor": sequence_floor}
                     for i, p in enumerate(programs)]
     sequences = run_parallel(_program_job, program_jobs, len(program_jobs), f"{label} sequences", "program",
                              cfg.workers, show_progress) if program_jobs else []
@@ -244,7 +251,8 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     # the specimen the data came from, as old as the recording made it (a bench recording: the dose is known)
     dose = protocols.recording_dose_j(params.acquire) if params.acquire.source == "bench" else 0.0
     results, sequences, spent = run_specimen(exp, params.bench.specimen, dose, targets, programs, "evaluate",
-                                             cfg.camera_check_targets, show_progress, with_curve=True)
+                                             cfg.camera_check_targets, show_progress, with_curve=True,
+                                             sequence_floor=True)
     timings.update(spent)
     transfer = None
     if cfg.transfer_specimen is not None and cfg.transfer_specimen != params.bench.specimen:
@@ -313,6 +321,13 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
                              np.concatenate([p.final_errors_mm for p in program_runs]) ** 2))), 5),
                          "refused": int(sum(p.refused for p in program_runs)),
                          "fallback": int(sum(p.fallback for p in program_runs))}
+    floor = [runs[len(DEPLOYABLE)] for runs in sequences if len(runs) > len(DEPLOYABLE)]
+    if floor and "ensemble" in seq:
+        seq["oracle"] = {"rmse_mm": round(float(np.sqrt(np.mean([p.rmse_mm ** 2 for p in floor]))), 5),
+                         "final_error_rms_mm": round(float(np.sqrt(np.mean(
+                             np.concatenate([p.final_errors_mm for p in floor]) ** 2))), 5)}
+        if seq["oracle"]["rmse_mm"] > 0:
+            seq["ensemble"]["floor_ratio"] = round(seq["ensemble"]["rmse_mm"] / seq["oracle"]["rmse_mm"], 4)
     metrics = {**{k: round(v, 5) for k, v in paper["ensemble"].items()}, "stroke_mm": round(stroke, 4),
                "baseline_static_rmse_mm": round(paper["static"]["rmse_mm"], 5),
                "baseline_branch_rmse_mm": round(paper["branch"]["rmse_mm"], 5),
@@ -369,7 +384,8 @@ def _write(results: list[dict], sequences: list[list[ProgramRun]], metrics: dict
             save(figures.selective(selective, ALL, max_std_w), plots / "selective.png")
         if sequences:
             best = min((c for c in DEPLOYABLE if c != "ensemble"), key=lambda c: metrics["sequence"][c]["rmse_mm"])
-            save(figures.sequence(programs, 0, ["ensemble", best]), plots / "sequence.png")
+            drawn = ["ensemble", best] + (["oracle"] if "oracle" in metrics["sequence"] else [])
+            save(figures.sequence(programs, 0, drawn), plots / "sequence.png")
         table[["target", "kind"] + [f"{c}_error_mm" for c in ALL]].reset_index(names="i").to_csv(
             plots / "error_per_target.csv", index=False, float_format="%.6g")
         write_json(out / PLAN_FILE, evaluation_plan(results, ALL, cfg, meta))
@@ -496,7 +512,8 @@ def main(argv: list[str] | None = None) -> int:
                   + ", ".join(f"{k} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
                               f"{b['paired_diff_ci_mm'][1]:+.3f}]" for k, b in kept["baselines"].items()))
         for name, s in m["sequence"].items():
-            print(f"evaluate:   sequence {name:7s} {s['rmse_mm']:.3f} mm along, {s['final_error_rms_mm']:.3f} mm final")
+            print(f"evaluate:   sequence {name:7s} {s['rmse_mm']:.3f} mm along, {s['final_error_rms_mm']:.3f} mm final"
+                  + (" (each move's best constant power: the floor)" if name == "oracle" else ""))
         if m["specimen_transfer"]:
             t = m["specimen_transfer"]
             print(f"evaluate: specimen transfer (its twin, specimen {t['specimen']}): ensemble {t['rmse_mm']:.3f} mm "
