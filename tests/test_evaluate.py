@@ -278,7 +278,7 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
     assert set(runs.controller) == {"ensemble", "static", "branch", "gp", "model", "oracle"}
     assert set(runs.run) == set(range(5))
     assert set(pd.read_parquet(evaluated_copy / "data/processed/nylon/evaluate/sequences.parquet").controller) == \
-        {"ensemble", "static", "branch", "gp", "model"}
+        {"ensemble", "static", "branch", "gp", "model", "oracle"}  # the programs' floor is drawn from it too
     for png in ("fig5b_members.png", "fig5c_runs.png", "forest.png", "error_vs_move.png", "sequence.png"):
         assert (evaluated_copy / "plots/nylon/evaluate" / png).stat().st_size > 10_000
     client = mlflow.MlflowClient()

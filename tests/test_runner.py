@@ -235,15 +235,22 @@ def test_a_recording_that_fails_keeps_what_it_measured_and_ends_off(tmp_path: Pa
     assert driver.on is False and driver.power == 0.0
 
 
-def test_the_camera_hook_brackets_the_recording(tmp_path: Path) -> None:
+@pytest.mark.parametrize("runner_ignores_sigint", [False, True])  # True: started in the background (nohup … &)
+def test_the_camera_hook_brackets_the_recording(tmp_path: Path, runner_ignores_sigint: bool) -> None:
+    import signal
+
     from pipeline.runner.record import CameraHook
 
     marker = tmp_path / "camera.txt"
     script = f"import pathlib, time; pathlib.Path({str(marker)!r}).write_text('on'); time.sleep(60)"
     start = f'{sys.executable} -c "{script}"'
     camera = CameraHook(start, None, grace_s=5.0)
-    folder = record_session(_session([1.0], [1.0]), SimDriver("nylon"), tmp_path, META, 3.0, camera=camera,
-                            lead_s=0.5, echo=lambda s: None)
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN if runner_ignores_sigint else signal.getsignal(signal.SIGINT))
+    try:  # a camera inherits what its parent ignores; the hook gives it SIGINT back, so it still finishes its file
+        folder = record_session(_session([1.0], [1.0]), SimDriver("nylon"), tmp_path, META, 3.0, camera=camera,
+                                lead_s=0.5, echo=lambda s: None)
+    finally:
+        signal.signal(signal.SIGINT, before)
     meta = json.loads((folder / "session.json").read_text())["recording"]
     assert meta["camera"] == "sent SIGINT" and meta["camera_started_at_log_s"] == 0.0
     assert meta["camera_stopped_at_log_s"] >= 1.5 and camera.process is not None and camera.process.poll() is not None

@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import shlex
 import signal
 import subprocess
@@ -175,6 +176,13 @@ class PowerLog(RunLog):
             self._power_fh = None  # type: ignore[assignment]
 
 
+def _sigint_default() -> None:
+    """In the camera's process, before it starts: SIGINT back to its default. A runner started in the background
+    (``nohup … &``, a non-interactive shell's job) ignores SIGINT, every child inherits that, and a recorder that
+    ignores the stop signal would be killed after the grace time instead of finishing its file."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class CameraHook:
     """A user's camera command, started before the recording and stopped after it (``--camera-start/--camera-stop``).
 
@@ -197,7 +205,8 @@ class CameraHook:
     def start(self) -> None:
         if self.start_cmd:
             try:
-                self.process = subprocess.Popen(shlex.split(self.start_cmd))
+                self.process = subprocess.Popen(shlex.split(self.start_cmd), preexec_fn=_sigint_default
+                                                if os.name == "posix" else None)
             except OSError as exc:
                 raise RunnerError(f"--camera-start {self.start_cmd!r} could not be started: {exc}") from None
 
