@@ -205,8 +205,7 @@ def run_program_oracle(rig: VirtualRig, start: ProgramStart, plan: ProgramRun, c
             return float(rms(mean - desired))
 
         # a coarse grid: the controllers' powers, spread over the range, are candidates too, and Brent refines
-        best, _ = oracle_power(error, power_range_w, tolerance_w, grid=5,
-                               candidates=candidates[k] if k < len(candidates) else ())
+        best, _ = oracle_power(error, power_range_w, tolerance_w, candidates=candidates[k], grid=5)
         powers.append(best)
         for r, run in enumerate(hold(best)):
             states[r] = run.end

@@ -8,8 +8,9 @@ All share the drivers, the power bound and the output-off guarantee.
     python runner.py record --protocol fig2a --material nylon --load-g 50 --max-power-w 4 --driver visa ...
 
 Safety, on every path: powers are clamped to [0, P_max]; targets outside the training envelope are refused
-(``--allow-extrapolation`` overrides); a move whose members disagree by more than ``--max-std-w`` is played by the
-bundle's branch-aware fallback, or refused with ``--on-uncertain refuse`` (``--force`` plays the ensemble); plans
+(``--allow-extrapolation`` overrides); a move whose members disagree by more than ``--max-std-w`` is sent the
+ensemble's power blended with the bundle's branch-aware fallback by their precisions (``--on-uncertain fallback``:
+the fallback alone; ``refuse``: refused; ``--force`` plays the ensemble); plans
 that hold power longer than ``--max-hold-s`` are refused; the output is switched off on normal exit, on any
 exception, on Ctrl-C and on SIGTERM; a watchdog stops the run and switches off when the instrument stops answering.
 Setpoints are validated before anything is sent. Every command and measurement goes to a timestamped CSV log.

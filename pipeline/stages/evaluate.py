@@ -295,6 +295,13 @@ def curve_on_bench(results: list[dict], index: list[dict], cfg: Any, fraction: f
     return out
 
 
+def sequence_errors(program_runs: list[ProgramRun]) -> dict:
+    """One controller over the programs: RMS along every program, and RMS of every move's final error."""
+    return {"rmse_mm": round(float(np.sqrt(np.mean([p.rmse_mm ** 2 for p in program_runs]))), 5),
+            "final_error_rms_mm": round(float(np.sqrt(np.mean(
+                np.concatenate([p.final_errors_mm for p in program_runs]) ** 2))), 5)}
+
+
 def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, env: dict, params: Params,
              error_model: CameraErrorModel, controller: ControllerArtifact, baselines: dict,
              seeds: list[int] | None = None) -> dict:
@@ -316,16 +323,11 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
     for i, name in enumerate(DEPLOYABLE):
         program_runs = [runs[i] for runs in sequences]
         if program_runs:
-            seq[name] = {"rmse_mm": round(float(np.sqrt(np.mean([p.rmse_mm ** 2 for p in program_runs]))), 5),
-                         "final_error_rms_mm": round(float(np.sqrt(np.mean(
-                             np.concatenate([p.final_errors_mm for p in program_runs]) ** 2))), 5),
-                         "refused": int(sum(p.refused for p in program_runs)),
+            seq[name] = {**sequence_errors(program_runs), "refused": int(sum(p.refused for p in program_runs)),
                          "fallback": int(sum(p.fallback for p in program_runs))}
     floor = [runs[len(DEPLOYABLE)] for runs in sequences if len(runs) > len(DEPLOYABLE)]
     if floor and "ensemble" in seq:
-        seq["oracle"] = {"rmse_mm": round(float(np.sqrt(np.mean([p.rmse_mm ** 2 for p in floor]))), 5),
-                         "final_error_rms_mm": round(float(np.sqrt(np.mean(
-                             np.concatenate([p.final_errors_mm for p in floor]) ** 2))), 5)}
+        seq["oracle"] = sequence_errors(floor)
         if seq["oracle"]["rmse_mm"] > 0:
             seq["ensemble"]["floor_ratio"] = round(seq["ensemble"]["rmse_mm"] / seq["oracle"]["rmse_mm"], 4)
     metrics = {**{k: round(v, 5) for k, v in paper["ensemble"].items()}, "stroke_mm": round(stroke, 4),
