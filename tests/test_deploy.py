@@ -191,6 +191,31 @@ def test_a_refused_move_leaves_the_power_before_it_in_the_history_of_the_next(ru
     assert model.histories[2] == ((0.0, 60.0), (0.5, 30.0), (0.5, short))
 
 
+def test_each_move_is_planned_from_where_the_previous_trajectory_ends(runner, bundle) -> None:
+    lo, hi = bundle.envelope["displacement_mm"]
+    dwell_lo, dwell_hi = bundle.envelope["duration_s"]
+    up, down, far = lo + 0.8 * (hi - lo), lo + 0.6 * (hi - lo), lo + 0.2 * (hi - lo)
+    steps = runner.make_plan(bundle, [runner.Setpoint(up, dwell_lo), runner.Setpoint(down, 1.5 * dwell_hi),
+                                      runner.Setpoint(far, 3000.0), runner.Setpoint(up, dwell_lo)],
+                             force=True, allow_extrapolation=True)
+    first, second, third, fourth = steps
+    # a hold of a few τ ends short of the target, at the τ-model's exponential there: the next move starts from it
+    expected = up + (lo - up) * np.exp(-max(dwell_lo - first.delay_s, 0.0) / first.tau_s)
+    assert first.end_mm == pytest.approx(expected, rel=1e-12)
+    assert second.di_mm == pytest.approx(first.end_mm, rel=1e-12) and second.di_mm != up
+    assert second.request.di_mm == second.di_mm and second.trajectory[0, 1] == pytest.approx(second.di_mm)
+    # past the trajectory's span the plan follows the same exponential (the same power stays on): no jump at move_s
+    assert second.move_s == dwell_hi < second.hold_s
+    assert second.planned_mm(np.array(second.move_s)) == pytest.approx(second.trajectory[-1, 1], rel=1e-9)
+    later = second.planned_mm(np.linspace(second.move_s, second.hold_s, 50))
+    assert np.all(np.diff(later) <= 0) and later[-1] > down  # still approaching a lower target, not there yet
+    # a hold long enough to settle ends at its target, as planning from the target did
+    assert third.end_mm == pytest.approx(far, abs=1e-9) and fourth.di_mm == pytest.approx(far, abs=1e-9)
+    noted = any("the next move starts from there" in n for n in first.notes)
+    assert noted == (abs(first.end_mm - up) > 0.02 * (hi - lo))
+    assert not any("reaches" in n for n in third.notes)
+
+
 def test_a_move_the_members_disagree_on_goes_to_the_fallback_or_is_refused_unless_forced(runner, bundle) -> None:
     sp = [runner.Setpoint(2.0, 30.0)]
     assert bundle.on_uncertain == "blend" and bundle.envelope["fallback"]["kind"] == "branch"

@@ -187,3 +187,19 @@ def test_the_sequence_oracle_replays_a_controllers_runs_when_its_only_choice_is_
     error = lambda r: float(np.sqrt(np.mean((r.runs_mm.mean(axis=0)[first] - r.planned_mm[first]) ** 2)))  # noqa: E731
     assert error(best) <= error(run) + 1e-9
     assert best.steps[0].power_w != 2.5 and all(0.0 <= s.power_w <= 6.0 for s in best.steps)
+
+
+def test_a_programs_planned_trajectory_is_continuous_and_follows_each_moves_exponential() -> None:
+    from pipeline.control.sequences import planned_trajectory
+
+    setpoints = [Setpoint(5.0, 20.0), Setpoint(4.0, 45.0), Setpoint(1.0, 30.0)]
+    steps = make_plan(BUNDLE, setpoints, 0.5, power_model=Constant(2.5), strict=False)
+    times, planned = planned_trajectory(steps, 0.1)
+    starts = np.cumsum([0.0] + [s.hold_s for s in steps[:-1]])
+    for s, t0 in zip(steps, starts):
+        inside = (times >= t0 - 1e-9) & (times < t0 + s.hold_s - 1e-9)
+        np.testing.assert_allclose(planned[inside], s.planned_mm(times[inside] - t0), rtol=0, atol=1e-12)
+    # no jump at a move's end or at a trajectory's span: one sample's step at most (the fastest slope × 0.1 s)
+    slope = max(abs(s.df_mm - s.di_mm) / s.tau_s for s in steps)
+    assert np.max(np.abs(np.diff(planned))) <= slope * 0.1 + 1e-9
+    assert steps[1].di_mm == pytest.approx(steps[0].end_mm) and steps[1].di_mm != 5.0

@@ -5,7 +5,9 @@ A program mixes directions, small and large moves and holds of different lengths
 Each run starts from rest, is held at the lowest trained power for ``precondition_s``, and then follows the
 plan's powers on the virtual rig (the runner's executor on its sim driver, :mod:`pipeline.control.virtual_rig`;
 a refused move holds the previous power: the runner would not have sent it). The planned trajectory is each
-move's τ-model trajectory over its span, then the target for the rest of its hold. The runs go move by move, as
+move's τ-model trajectory over its whole hold, and each move starts where the previous one's ends
+(:meth:`pipeline.runner.Step.planned_mm`, continuous: a constant power's exponential does not jump to its target
+when the trajectory's span ends). The final errors are still against the targets. The runs go move by move, as
 the runner executes: a controller that takes the resistance is asked again before each move of each run with
 that run's own reading then (:func:`pipeline.control.evaluation.asked_again`) and the powers that run has applied.
 """
@@ -66,9 +68,8 @@ def planned_trajectory(steps: list[Step], dt: float) -> tuple[np.ndarray, np.nda
     t_all, d_all, t0 = [], [], 0.0
     for s in steps:
         t = np.arange(0.0, s.hold_s, dt)
-        d = np.where(t <= s.move_s, np.interp(t, s.trajectory[:, 0], s.trajectory[:, 1]), s.df_mm)
         t_all.append(t + t0)
-        d_all.append(d)
+        d_all.append(s.planned_mm(t))
         t0 += s.hold_s
     return np.concatenate(t_all), np.concatenate(d_all)
 
@@ -197,7 +198,7 @@ def run_program_oracle(rig: VirtualRig, start: ProgramStart, plan: ProgramRun, c
     t0 = 0.0
     for k, step in enumerate(plan.steps):
         t = np.arange(0.0, step.hold_s, sample_s)
-        desired = np.where(t <= step.move_s, np.interp(t, step.trajectory[:, 0], step.trajectory[:, 1]), step.df_mm)
+        desired = step.planned_mm(t)
         hold = _holds_from(rig, states, step, seeds, first=k == 0)
 
         def error(power: float, hold: Any = hold, t: np.ndarray = t, desired: np.ndarray = desired) -> float:

@@ -208,8 +208,14 @@ def tau_predict(spec: dict, di: ArrayLike, df: ArrayLike,
 def plan(di: float, df: float, duration_s: float, points: int, tau: float, delay: float) -> np.ndarray:
     """The (points, 2) trajectory the network takes: uniform times and the delayed exponential at them."""
     t = np.linspace(0.0, duration_s, points)
-    d = df + (di - df) * np.exp(-np.maximum(t - delay, 0.0) / tau)
-    return np.stack([t, d], axis=-1)
+    return np.stack([t, planned_at(t, di, df, tau, delay)], axis=-1)
+
+
+def planned_at(t: np.ndarray | float, di: float, df: float, tau: float, delay: float) -> np.ndarray:
+    """The τ-model's delayed exponential from ``di`` toward ``df`` at times ``t`` after the command: what a constant
+    power does for as long as it is held (the same model as :func:`pipeline.fit.exponential`, which this deployed
+    module cannot import)."""
+    return df + (di - df) * np.exp(-np.maximum(np.asarray(t, dtype=float) - delay, 0.0) / tau)
 
 
 def is_finite_number(value: Any) -> bool:

@@ -19,6 +19,7 @@ from .bundle import numpy_ensemble as _ne
 from .errors import RunnerError
 
 DEFAULT_MAX_HOLD_S = 3600.0  # a plan whose total (or any one hold) is longer is refused unless raised explicitly
+PLAN_SHORTFALL_NOTE = 0.02  # a move whose planned end is this far (× the trained range) from its target gets a note
 
 
 @dataclass(frozen=True)
@@ -185,6 +186,16 @@ class Step:
     def clamped(self) -> bool:
         return not self.fallback and self.power_w != self.power_mean_w
 
+    def planned_mm(self, t: np.ndarray) -> np.ndarray:
+        """The planned displacement ``t`` seconds after the command, over the whole hold: the τ-model's trajectory,
+        continued past its span (``move_s``) by the same exponential, since the same constant power stays on."""
+        return _ne.planned_at(t, self.di_mm, self.df_mm, self.tau_s, self.delay_s)
+
+    @property
+    def end_mm(self) -> float:
+        """Where the plan has the actuator when the hold ends (where the next move starts from)."""
+        return float(self.planned_mm(np.array(self.hold_s)))
+
     @property
     def label(self) -> str:
         return f"move {self.index}: {self.di_mm:.3f} → {self.df_mm:.3f} mm"
@@ -303,7 +314,14 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
         held = applied[-1][0] if applied else 0.0
         applied.append((held if refusals else power, sp.hold_s))
         previous = "heating" if sp.displacement_mm > current else "cooling"
-        current = sp.displacement_mm
+        # the next move starts where this one's trajectory ends, not at its target: a constant power approaches its
+        # steady state exponentially, and a hold of a few τ ends short of it (planning from the target asked the
+        # controller for a move from where the actuator was not, and the plan jumped at every move's end)
+        current = step.end_mm
+        if abs(current - sp.displacement_mm) > PLAN_SHORTFALL_NOTE * (hi - lo):
+            notes.append(f"move {k}: the plan reaches {current:.3f} mm by the end of the {sp.hold_s:g} s hold (τ "
+                         f"{tau:.1f} s, target {sp.displacement_mm:.3f} mm)"
+                         + ("; the next move starts from there" if k < len(setpoints) else ""))
     if problems and strict:
         raise RunnerError("plan refused, nothing was sent:\n  " + "\n  ".join(problems))
     return steps
