@@ -71,6 +71,23 @@ def test_bootstrap_ci_covers_a_known_paired_difference_and_excludes_zero_under_a
     assert score.low < score.value < score.high
 
 
+def test_a_weighted_paired_difference_is_the_difference_of_the_pooled_rms() -> None:
+    rng = np.random.default_rng(5)
+    samples = rng.integers(100, 400, 30)  # moves of different lengths: each error is the RMS over its samples
+    base = rng.gamma(4.0, 0.05, 30)
+    other = base + rng.normal(0.02, 0.01, 30)
+    ci = paired_difference_ci(other, base, resamples=999, weights=samples)
+    pooled = lambda e: np.sqrt(np.sum(samples * e**2) / samples.sum())  # noqa: E731  (RMS over every sample)
+    assert ci.value == pytest.approx(pooled(other) - pooled(base), rel=1e-12)
+    assert ci.low <= ci.value <= ci.high and ci.above_zero
+    # equal weights are the unweighted difference, interval included (the same resampled indices)
+    same, plain = paired_difference_ci(other, base, resamples=999, weights=np.full(30, 7.0)), \
+        paired_difference_ci(other, base, resamples=999)
+    assert (same.value, same.low, same.high) == pytest.approx((plain.value, plain.low, plain.high), rel=1e-9)
+    with pytest.raises(ValueError, match="weights"):
+        paired_difference_ci(other, base, weights=samples[:-1])
+
+
 def _gate(paired: dict[str, Interval], floor: float) -> list[str]:
     settings = GateSettings(1.5, ("static", "branch", "model"), ("gp",))
     return gate_failures(paired, floor, settings, 0.95)
@@ -260,6 +277,11 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
     floor = metrics["sequence"]["oracle"]  # each move's best constant power, the candidates the controllers' own
     assert floor["rmse_mm"] > 0 and metrics["sequence"]["ensemble"]["floor_ratio"] == pytest.approx(
         metrics["sequence"]["ensemble"]["rmse_mm"] / floor["rmse_mm"], rel=1e-3)
+    for name, s in metrics["sequence"].items():  # every other controller paired with the ensemble over the moves
+        if name != "ensemble":
+            low, high = s["paired_diff_ci_mm"]
+            assert s["paired_diff_mm"] == pytest.approx(s["rmse_mm"] - metrics["sequence"]["ensemble"]["rmse_mm"],
+                                                        abs=2e-5) and low <= s["paired_diff_mm"] <= high, name
     assert metrics["oracle_rmse_mm"] <= min(b["rmse_mm"] for b in metrics["baselines"].values()) + 0.05
     assert metrics["camera_check"]["targets"] == 1 and metrics["camera_check"]["mean_abs_diff_mm"] < 0.05
     assert metrics["inference_ms"] < 100

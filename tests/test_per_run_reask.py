@@ -187,6 +187,11 @@ def test_the_sequence_oracle_replays_a_controllers_runs_when_its_only_choice_is_
     error = lambda r: float(np.sqrt(np.mean((r.runs_mm.mean(axis=0)[first] - r.planned_mm[first]) ** 2)))  # noqa: E731
     assert error(best) <= error(run) + 1e-9
     assert best.steps[0].power_w != 2.5 and all(0.0 <= s.power_w <= 6.0 for s in best.steps)
+    # the paired comparison's units: each move's RMS along its hold and its samples, pooled back to the program's
+    errors, samples = run.move_errors()
+    assert samples.tolist() == [200, 300] and samples.sum() == len(run.times_s)
+    assert np.sqrt(np.sum(samples * errors**2) / samples.sum()) == pytest.approx(run.rmse_mm, rel=1e-12)
+    assert errors[0] == pytest.approx(error(run), rel=1e-12)
 
 
 def test_a_programs_planned_trajectory_is_continuous_and_follows_each_moves_exponential() -> None:

@@ -91,6 +91,15 @@ class ProgramRun:
     def rmse_mm(self) -> float:
         return float(rms(self.runs_mm.mean(axis=0) - self.planned_mm))
 
+    def move_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each move's RMS error along its hold (the runs' mean against the plan) and its samples: the units a
+        paired comparison of two controllers' programs resamples (every controller's plan has the same moves)."""
+        ends = np.cumsum([s.hold_s for s in self.steps])[:-1]
+        move = np.searchsorted(ends, self.times_s, side="right")  # the move each sample belongs to
+        squared = np.square(self.runs_mm.mean(axis=0) - self.planned_mm)
+        samples = np.bincount(move, minlength=len(self.steps))
+        return np.sqrt(np.bincount(move, squared, minlength=len(self.steps)) / np.maximum(samples, 1)), samples
+
     @property
     def final_error_rms_mm(self) -> float:
         return float(rms(self.final_errors_mm))

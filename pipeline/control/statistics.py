@@ -69,22 +69,27 @@ def score_ci(errors: np.ndarray, confidence: float = 0.95, resamples: int = 9999
 
 
 def paired_difference_ci(errors: np.ndarray, reference: np.ndarray, confidence: float = 0.95,
-                         resamples: int = 9999, seed: int = 0) -> Interval:
+                         resamples: int = 9999, seed: int = 0, weights: np.ndarray | None = None) -> Interval:
     """score(errors) − score(reference) over the same targets, targets resampled together (paired).
 
-    Positive: the reference (the ensemble) is better.
+    Positive: the reference (the ensemble) is better. ``weights``: each target's share of the score, e.g. a move's
+    samples when each error is the RMS over that move and the score is the RMS over every sample, sqrt(Σ w·e² / Σ w)
+    (resampled with its target).
     """
     errors, reference = np.asarray(errors, dtype=float), np.asarray(reference, dtype=float)
-    if errors.shape != reference.shape:
-        raise ValueError("paired errors must be of the same targets")
-    value = float(rms(errors) - rms(reference))
+    w = np.ones_like(errors) if weights is None else np.asarray(weights, dtype=float)
+    if errors.shape != reference.shape or w.shape != errors.shape:
+        raise ValueError("paired errors (and their weights) must be of the same targets")
+
+    def statistic(e: np.ndarray, r: np.ndarray, w: np.ndarray, axis: int = -1) -> np.ndarray:
+        total = np.sum(w, axis=axis)
+        return (np.sqrt(np.sum(w * np.square(e), axis=axis) / total)
+                - np.sqrt(np.sum(w * np.square(r), axis=axis) / total))
+
+    value = float(statistic(errors, reference, w))
     if len(errors) < 3 or np.ptp(errors - reference) == 0:
         return _degenerate(value)
-
-    def statistic(e: np.ndarray, r: np.ndarray, axis: int = -1) -> np.ndarray:
-        return rms(e, axis=axis) - rms(r, axis=axis)
-
-    res = bootstrap((errors, reference), statistic, paired=True, confidence_level=confidence,
+    res = bootstrap((errors, reference, w), statistic, paired=True, confidence_level=confidence,
                     **_resample_kwargs(resamples, seed))
     return Interval(value, float(res.confidence_interval.low), float(res.confidence_interval.high))
 

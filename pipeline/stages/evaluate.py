@@ -57,7 +57,7 @@ from pipeline.control.recorded import (
     session_runs,
 )
 from pipeline.control.sequences import ProgramRun, make_programs, run_program, run_program_oracle, start_program
-from pipeline.control.statistics import rms
+from pipeline.control.statistics import paired_difference_ci, rms
 from pipeline.control.virtual_rig import VirtualRig
 from pipeline.dataset import Dataset, read_dataset
 from pipeline.errors import StageError
@@ -296,10 +296,33 @@ def curve_on_bench(results: list[dict], index: list[dict], cfg: Any, fraction: f
 
 
 def sequence_errors(program_runs: list[ProgramRun]) -> dict:
-    """One controller over the programs: RMS along every program, and RMS of every move's final error."""
-    return {"rmse_mm": round(float(np.sqrt(np.mean([p.rmse_mm ** 2 for p in program_runs]))), 5),
+    """One controller over the programs: RMS along the programs (over every sample of every program), and RMS of
+    every move's final error."""
+    errors, samples = _move_errors(program_runs)
+    return {"rmse_mm": round(float(np.sqrt(np.sum(samples * errors ** 2) / np.sum(samples))), 5),
             "final_error_rms_mm": round(float(np.sqrt(np.mean(
                 np.concatenate([p.final_errors_mm for p in program_runs]) ** 2))), 5)}
+
+
+def _move_errors(program_runs: list[ProgramRun]) -> tuple[np.ndarray, np.ndarray]:
+    """Every program's moves in turn: each one's RMS error along its hold, and its samples."""
+    per = [p.move_errors() for p in program_runs]
+    return np.concatenate([e for e, _ in per]), np.concatenate([n for _, n in per])
+
+
+def sequence_paired(program_runs: list[ProgramRun], reference: list[ProgramRun], cfg: Any, seed: int) -> dict:
+    """score(program_runs) − score(reference) along the programs, paired over their moves (the same plan's moves,
+    start states and noise; each move weighted by its samples, so the value is the difference of ``rmse_mm``).
+
+    Moves of one program are not independent (each starts from the state the previous one left), and three
+    programs are too few to resample whole: the interval resamples moves, so it is narrower than one over
+    programs would be."""
+    errors, samples = _move_errors(program_runs)
+    ref, ref_samples = _move_errors(reference)
+    if not np.array_equal(samples, ref_samples):
+        raise ValueError("sequence comparisons need the same programs' moves")
+    diff = paired_difference_ci(errors, ref, cfg.gate.confidence, cfg.gate.resamples, seed=seed, weights=samples)
+    return {"paired_diff_mm": round(diff.value, 5), "paired_diff_ci_mm": diff.as_list()}
 
 
 def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, env: dict, params: Params,
@@ -330,6 +353,11 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
         seq["oracle"] = sequence_errors(floor)
         if seq["oracle"]["rmse_mm"] > 0:
             seq["ensemble"]["floor_ratio"] = round(seq["ensemble"]["rmse_mm"] / seq["oracle"]["rmse_mm"], 4)
+    if "ensemble" in seq:  # every other controller (and the floor) against the ensemble, paired over the moves
+        ensemble_runs = [runs[0] for runs in sequences]
+        for i, name in enumerate([*DEPLOYABLE[1:], "oracle"], 1):
+            if name in seq:
+                seq[name].update(sequence_paired([runs[i] for runs in sequences], ensemble_runs, cfg, 70 + i))
     metrics = {**{k: round(v, 5) for k, v in paper["ensemble"].items()}, "stroke_mm": round(stroke, 4),
                "baseline_static_rmse_mm": round(paper["static"]["rmse_mm"], 5),
                "baseline_branch_rmse_mm": round(paper["branch"]["rmse_mm"], 5),
@@ -514,8 +542,10 @@ def main(argv: list[str] | None = None) -> int:
                   + ", ".join(f"{k} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
                               f"{b['paired_diff_ci_mm'][1]:+.3f}]" for k, b in kept["baselines"].items()))
         for name, s in m["sequence"].items():
+            paired = (f"; {name} − ensemble {s['paired_diff_mm']:+.3f} [{s['paired_diff_ci_mm'][0]:+.3f}, "
+                      f"{s['paired_diff_ci_mm'][1]:+.3f}] mm" if "paired_diff_mm" in s else "")
             print(f"evaluate:   sequence {name:7s} {s['rmse_mm']:.3f} mm along, {s['final_error_rms_mm']:.3f} mm final"
-                  + (" (each move's best constant power: the floor)" if name == "oracle" else ""))
+                  + paired + (" (each move's best constant power: the floor)" if name == "oracle" else ""))
         if m["specimen_transfer"]:
             t = m["specimen_transfer"]
             print(f"evaluate: specimen transfer (its twin, specimen {t['specimen']}): ensemble {t['rmse_mm']:.3f} mm "
