@@ -1,0 +1,48 @@
+"""The stages' process pool: results in order, progress counted per call, a failing job re-raised, the pool kept."""
+
+from __future__ import annotations
+
+import pytest
+
+from pipeline import parallel
+
+
+def square(value: int, progress) -> int:
+    if value < 0:
+        raise ValueError(f"job {value} failed")
+    if progress:
+        progress(2)
+    return value * value
+
+
+def test_results_come_back_in_order_and_the_workers_are_kept_between_calls() -> None:
+    first = parallel.run_parallel(square, list(range(6)), 12, "test", "job", 2, False)
+    assert first == [v * v for v in range(6)]
+    pool = parallel._POOLS[2][0]
+    assert parallel.run_parallel(square, [7, 8], 4, "test", "job", 2, False) == [49, 64]
+    assert parallel._POOLS[2][0] is pool  # the same workers: no second start-up
+    # a job that fails is re-raised here, and the pool still serves the next call
+    with pytest.raises(ValueError, match="job -1 failed"):
+        parallel.run_parallel(square, [1, -1, 2], 3, "test", "job", 2, False)
+    assert parallel.run_parallel(square, [3, 4], 4, "test", "job", 2, False) == [9, 16]
+    parallel.shutdown_pools()
+    assert not parallel._POOLS
+    assert parallel.run_parallel(square, [5, 6], 4, "test", "job", 2, False) == [25, 36]
+
+
+def test_each_call_counts_its_own_progress(monkeypatch) -> None:
+    counted: list[int] = []
+    real = parallel.tqdm
+
+    def recording(*args, **kwargs):
+        bar = real(*args, **kwargs)
+        update = bar.update
+        bar.update = lambda n=1: (counted.append(n), update(n))[1]
+        return bar
+
+    monkeypatch.setattr(parallel, "tqdm", recording)
+    parallel.run_parallel(square, list(range(5)), 10, "test", "job", 2, False)
+    assert sum(counted) == 10  # 2 per job, from the workers' queue
+    counted.clear()
+    parallel.run_parallel(square, list(range(3)), 6, "test", "job", 2, False)
+    assert sum(counted) == 6
