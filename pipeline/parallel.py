@@ -7,6 +7,7 @@ import itertools
 import multiprocessing as mp
 import os
 import queue as queue_module
+import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -22,8 +23,10 @@ Progress = Callable[[int], None]
 # first job (2–3 s: scikit-learn, SciPy, pandas), and a stage calls run_parallel several times (the evaluation: its
 # targets, programs and the twin's targets), so a pool per call cost ≈ 5.7 s each on the 2-core machine
 # (benchmarks/parallel.py). The progress queue is handed to the workers when they start, not through a manager
-# process (another spawned interpreter per call).
-_POOLS: dict[int, tuple[ProcessPoolExecutor, Any]] = {}
+# process (another spawned interpreter per call). A spawned worker keeps the import path, working directory and
+# environment it started with, so a pool serves only calls made under the same ones (a test that adds a plugin's
+# folder to sys.path gets workers that can import it, as a new pool per call gave).
+_POOLS: dict[tuple, tuple[ProcessPoolExecutor, Any]] = {}
 _CALLS = itertools.count()
 _QUEUE: Any = None  # in a worker: the queue its jobs report progress to
 
@@ -41,14 +44,16 @@ def _call(fn: Callable[[Any, Progress | None], R], job: Any, call: int) -> R:
 
 
 def _pool(workers: int) -> tuple[ProcessPoolExecutor, Any]:
-    if workers not in _POOLS:
+    key = (workers, tuple(sys.path), os.getcwd(), frozenset(os.environ.items()))  # what a spawned worker inherits
+    if key not in _POOLS:
+        shutdown_pools()  # workers started under another path, folder or environment
         # spawn, not fork: a forked child of a process that has loaded TensorFlow (as the test suite's workers have)
         # can abort when it collects TensorFlow's objects
         spawn = mp.get_context("spawn")
         progress_queue = spawn.Queue()
         pool = ProcessPoolExecutor(workers, mp_context=spawn, initializer=_set_queue, initargs=(progress_queue,))
-        _POOLS[workers] = (pool, progress_queue)
-    return _POOLS[workers]
+        _POOLS[key] = (pool, progress_queue)
+    return _POOLS[key]
 
 
 def shutdown_pools() -> None:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
 
 from pipeline import parallel
@@ -18,9 +21,9 @@ def square(value: int, progress) -> int:
 def test_results_come_back_in_order_and_the_workers_are_kept_between_calls() -> None:
     first = parallel.run_parallel(square, list(range(6)), 12, "test", "job", 2, False)
     assert first == [v * v for v in range(6)]
-    pool = parallel._POOLS[2][0]
+    (pool, _), = parallel._POOLS.values()
     assert parallel.run_parallel(square, [7, 8], 4, "test", "job", 2, False) == [49, 64]
-    assert parallel._POOLS[2][0] is pool  # the same workers: no second start-up
+    assert [p for p, _ in parallel._POOLS.values()] == [pool]  # the same workers: no second start-up
     # a job that fails is re-raised here, and the pool still serves the next call
     with pytest.raises(ValueError, match="job -1 failed"):
         parallel.run_parallel(square, [1, -1, 2], 3, "test", "job", 2, False)
@@ -46,3 +49,20 @@ def test_each_call_counts_its_own_progress(monkeypatch) -> None:
     counted.clear()
     parallel.run_parallel(square, list(range(3)), 6, "test", "job", 2, False)
     assert sum(counted) == 6
+
+
+def test_workers_see_the_import_path_and_environment_of_the_call(tmp_path: Path, monkeypatch) -> None:
+    assert parallel.run_parallel(square, [1, 2], 2, "test", "job", 2, False) == [1, 4]
+    # a module on a folder added after the pool started: the next call's workers import it (a new pool)
+    (tmp_path / "late_plugin.py").write_text("def cube(value, progress):\n    return value ** 3\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from late_plugin import cube
+
+    assert parallel.run_parallel(cube, [2, 3], 2, "test", "job", 2, False) == [8, 27]
+    monkeypatch.setenv("PARALLEL_TEST_VALUE", "7")
+    assert parallel.run_parallel(environment, ["PARALLEL_TEST_VALUE"] * 2, 2, "test", "job", 2, False) == ["7", "7"]
+    assert len(parallel._POOLS) == 1  # the earlier pools were stopped
+
+
+def environment(name: str, progress) -> str | None:
+    return os.environ.get(name)
