@@ -107,7 +107,10 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   + 161 out-of-bag fit moves (pair bootstrap), paired against paper (session 12's data,
                             #   benchmarks/model_sweep.py): paper+history+resistance +0.011 [−0.003, +0.025], paper+
                             #   resistance +0.002 [−0.009, +0.011], paper+history +0.006 [−0.005, +0.019], compact
-                            #   +0.053 [+0.032, +0.079] mm: compact is worse, the state inputs no better, paper stays
+                            #   +0.053 [+0.032, +0.079] mm: compact is worse, the state inputs no better, paper stays.
+                            #   Nitinol from scratch (prior branch, benchmarks/model_sweep.py --material nitinol, all its
+                            #   data; 28 inner moves): paper 0.145 (SE 0.031), paper+resistance 0.143, paper+history+
+                            #   resistance 0.185 mm: its resistance (the phase fraction) adds nothing Di does not carry
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
   prior: none               # residual learning: branch (the network predicts the correction to the branch-aware
@@ -180,7 +183,9 @@ deploy:                     # the registered model → a self-contained runner b
                             #   nylon's inner set (benchmarks/refusal.py, first-order mm, 6 of 41 moves flagged):
                             #   hold 0.618, fallback 0.302, blend 0.220; hold − fallback +0.316 [+0.164, +0.508],
                             #   fallback − blend +0.083 [+0.030, +0.191]; playing the ensemble anyway scores 0.183
-                            #   there (blend − act +0.037 [−0.009, +0.122]), but the threshold is the user's bound
+                            #   there (blend − act +0.037 [−0.009, +0.122]), but the threshold is the user's bound.
+                            #   Blending every move, not only the flagged ones: 0.205 (− blend −0.014 [−0.046,
+                            #   +0.005]); on nitinol's 3 inner moves +0.016 [+0.013, +0.028] worse: not taken
 
 finetune:                   # adapt a trained controller to another material (runs for nitinol, from nylon)
   source_material: nylon

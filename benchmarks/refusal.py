@@ -82,7 +82,8 @@ def main() -> None:
                                   **{k: rms(errors[k][flagged]) for k in policies if k != "act"}},
               "paired_mm": {}}
     for a, b in (("hold", "fallback"), ("fallback", "act"), ("fallback", "blend"), ("blend", "act"),
-                 ("blend_all", "act")):
+                 ("blend_all", "act"),
+                 ("blend_all", "blend")):
         d = paired_difference_ci(errors[a], errors[b], 0.95, 9999, seed=0)
         result["paired_mm"][f"{a} - {b}"] = {"value": round(d.value, 4), "ci": d.as_list()}
     print(f"{args.material}: {len(truth)} inner moves, {int(flagged.sum())} with calibrated std > {max_std:g} W")

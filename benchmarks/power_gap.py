@@ -1,0 +1,103 @@
+"""What limits the floor ratio, in power: how far each controller's power is from the floor's, and how far a learner
+could get from the same move description if its labels were clean.
+
+Per evaluation target the floor (``oracle``) found the constant power that best tracks the planned trajectory on the
+true states. Every controller's power error to it (W) is reported, with its bias and the share a linear function of
+(Di, Df) explains. The reference is a learner (scikit-learn's ``ExtraTreesRegressor``) given what the runner knows of
+a move (measured Di, Df, direction, duration; optionally the preconditioning's two powers, the power history) and
+trained on the *floor's own powers* of the other targets, cross-fitted by move (every draw of the same validation
+move in one fold, so no move is predicted from itself). It is not deployable: its labels come from the floor's
+search on the bench, which no rig can run. What it shows is whether the move description carries the information:
+where it reaches a lower power error than the ensemble from fewer moves, the ensemble is limited by its labels, not
+by its inputs. Its labels differ from the ensemble's in two ways, and this cannot tell them apart: they are clean
+(the best power over five runs, where a training label is one recording) and current (the evaluated specimen at its
+age, where the training labels were recorded over the acquisition, as the specimen aged). The run-to-run spread
+divided by the mean |dD/dP| (stroke over power range) is printed beside it: the label noise one recording carries.
+
+Reads only the evaluation's per-target output; it chooses nothing (the held-out targets never choose a model).
+Run: ``.venv/bin/python benchmarks/power_gap.py [--root .] [--material nylon]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from _common import machine, save
+from sklearn.ensemble import ExtraTreesRegressor
+from sklearn.model_selection import GroupKFold, cross_val_predict
+
+from pipeline.control.comparison import DEPLOYABLE
+
+REPO = Path(__file__).resolve().parents[1]
+DESCRIPTIONS = {"move": ["di_mm", "df_mm", "heating", "duration_s"],
+                "move+history": ["di_mm", "df_mm", "heating", "duration_s", "p_before_w", "p_from_w"]}
+
+
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def move_groups(targets: pd.DataFrame) -> np.ndarray:
+    """One group per distinct move (its documented start state, target and duration): a validation move drawn by
+    several seeds is one group."""
+    key = targets[["p_before_w", "p_from_w", "duration_s", "df_mm"]].round(4).astype(str).agg("|".join, axis=1)
+    return pd.factorize(key)[0]
+
+
+def clean_label_errors(targets: pd.DataFrame, columns: list[str], folds: int, seed: int = 0) -> np.ndarray:
+    """The cross-fitted learner's power error (W) per target, trained on the floor's powers of the other moves."""
+    x, y = targets[columns].to_numpy(float), targets["oracle_power_w"].to_numpy(float)
+    learner = ExtraTreesRegressor(n_estimators=400, min_samples_leaf=2, random_state=seed)
+    predicted = cross_val_predict(learner, x, y, cv=GroupKFold(folds), groups=move_groups(targets))
+    return predicted - y
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--root", type=Path, default=REPO, help="an evaluated workspace")
+    ap.add_argument("--material", default="nylon")
+    ap.add_argument("--folds", type=int, nargs="+", default=[3, 10])
+    args = ap.parse_args()
+    path = args.root / "data/processed" / args.material / "evaluate/targets.parquet"
+    targets = pd.read_parquet(path)
+    targets["heating"] = (targets["direction"] == "heating").astype(float)
+    floor = targets["oracle_power_w"].to_numpy(float)
+    design = np.column_stack([np.ones(len(targets)), targets["di_mm"], targets["df_mm"]])
+    result: dict = {"benchmark": "power_gap", "machine": machine(), "root": str(args.root),
+                    "material": args.material, "targets": len(targets),
+                    "moves": int(move_groups(targets).max() + 1),
+                    "command": f".venv/bin/python benchmarks/power_gap.py --material {args.material}",
+                    "controllers": {}, "clean_label_learner_w": {}}
+    for name in DEPLOYABLE:
+        error = targets[f"{name}_power_w"].to_numpy(float) - floor
+        fitted = design @ np.linalg.lstsq(design, error, rcond=None)[0]
+        result["controllers"][name] = {
+            "power_error_rms_w": round(rms(error), 5), "bias_w": round(float(error.mean()), 5),
+            "linear_in_di_df_r2": round(float(1 - np.sum((error - fitted) ** 2) / np.sum((error - error.mean()) ** 2)),
+                                        4)}
+    for label, columns in DESCRIPTIONS.items():
+        for folds in args.folds:
+            result["clean_label_learner_w"][f"{label}, {folds} folds"] = round(
+                rms(clean_label_errors(targets, columns, folds)), 5)
+    # one recording's label noise: the run-to-run spread over the mean sensitivity (stroke / power range)
+    spread = rms(targets["oracle_spread_mm"].to_numpy(float))
+    result["run_spread_mm"] = round(spread, 4)
+    result["stroke_per_power_mm_per_w"] = round(float(np.ptp(targets["df_mm"]) / np.ptp(floor)), 3)
+    result["label_noise_w"] = round(spread / result["stroke_per_power_mm_per_w"], 5)
+    print(f"{args.material}: {len(targets)} targets ({result['moves']} distinct moves), power error to the floor")
+    for name, row in result["controllers"].items():
+        print(f"  {name:9s} {row['power_error_rms_w']:.4f} W (bias {row['bias_w']:+.4f}, linear in Di/Df "
+              f"R² {row['linear_in_di_df_r2']:.2f})")
+    for label, value in result["clean_label_learner_w"].items():
+        print(f"  learner on the floor's own powers ({label}, cross-fitted by move): {value:.4f} W")
+    print(f"  one recording's label noise ≈ run spread {spread:.3f} mm / {result['stroke_per_power_mm_per_w']:.2f} "
+          f"mm/W (stroke over power range) = {result['label_noise_w']:.4f} W")
+    print(f"saved {save(f'power_gap_{args.material}', result)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
