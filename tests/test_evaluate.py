@@ -27,7 +27,14 @@ from pipeline.control.evaluation import (
     run_power,
     trajectory_metrics,
 )
-from pipeline.control.statistics import GateSettings, Interval, gate_failures, paired_difference_ci, score_ci
+from pipeline.control.statistics import (
+    GateSettings,
+    Interval,
+    gate_failures,
+    paired_difference_ci,
+    ratio_ci,
+    score_ci,
+)
 from pipeline.control.virtual_rig import VirtualRig
 from pipeline.runner import MoveRequest
 
@@ -86,6 +93,28 @@ def test_a_weighted_paired_difference_is_the_difference_of_the_pooled_rms() -> N
     assert (same.value, same.low, same.high) == pytest.approx((plain.value, plain.low, plain.high), rel=1e-9)
     with pytest.raises(ValueError, match="weights"):
         paired_difference_ci(other, base, weights=samples[:-1])
+
+
+def test_the_floor_ratio_interval_is_paired_and_covers_a_known_ratio() -> None:
+    rng = np.random.default_rng(7)
+    floor = rng.gamma(4.0, 0.02, 80)  # the floor's per-target errors (mm)
+    exact = ratio_ci(1.4 * floor, floor, resamples=999)  # the same ratio on every target: every resample's
+    assert (exact.value, exact.low, exact.high) == pytest.approx((1.4, 1.4, 1.4), rel=1e-12)
+    covered = 0
+    for trial in range(40):
+        ensemble = floor * rng.normal(1.4, 0.15, 80)  # 1.4× the floor on average, target by target
+        ci = ratio_ci(ensemble, floor, resamples=999, seed=trial)
+        assert ci.value == pytest.approx(np.sqrt(np.mean(ensemble**2)) / np.sqrt(np.mean(floor**2)), rel=1e-12)
+        assert ci.low <= ci.value <= ci.high and ci.low > 1.0
+        covered += ci.low <= np.hypot(1.4, 0.15) <= ci.high  # the population's: sqrt(E[f²m²] / E[f²]) = sqrt(E m²)
+    assert covered >= 34
+    # pairing: a per-target difficulty both share cancels; resampled apart, the interval would be far wider
+    hard = floor * rng.lognormal(0, 1.0, 80)
+    paired = ratio_ci(1.3 * hard * rng.normal(1, 0.05, 80), hard, resamples=999)
+    assert paired.high - paired.low < 0.1
+    assert ratio_ci(floor, np.zeros(80)).value == np.inf
+    with pytest.raises(ValueError, match="same targets"):
+        ratio_ci(floor, floor[:-1])
 
 
 def _gate(paired: dict[str, Interval], floor: float) -> list[str]:
@@ -166,6 +195,9 @@ def test_the_accepted_view_compares_every_controller_on_the_targets_the_ensemble
     assert view["baselines"]["branch"]["rmse_mm"] == pytest.approx(branch, abs=1e-5)  # its two hard targets left too
     assert view["baselines"]["branch"]["paired_diff_mm"] == pytest.approx(branch - view["rmse_mm"], abs=2e-5)
     assert scored["rmse_mm"] > 0.8 and view["floor_ratio"] == pytest.approx(view["rmse_mm"] / 0.04, rel=1e-3)
+    low, high = scored["floor_ratio_ci"]  # the headline ratio with its paired interval (the floor's errors constant)
+    assert scored["floor_ratio"] == pytest.approx(scored["rmse_mm"] / 0.04, rel=1e-3)
+    assert low < scored["floor_ratio"] < high
     assert score(results[:1] + results[2:3] + results[7:8], cfg)["accepted"] == {"targets": 1, "refused_targets": 2,
                                                                                "fallback_targets": 0}
 
@@ -270,6 +302,7 @@ def test_stage_writes_metrics_tables_plots_and_logs_to_the_model_run(evaluated_c
         assert np.isfinite(metrics[key]), key
     assert metrics["targets"] == metrics["evaluated_targets"] == 6 and metrics["seeds"] == [11]
     assert metrics["split_group"] == "pair" and len(metrics["rmse_ci_mm"]) == 2
+    assert metrics["floor_ratio_ci"][0] <= metrics["floor_ratio"] <= metrics["floor_ratio_ci"][1]
     assert set(metrics["baselines"]) == {"static", "branch", "gp", "model", "oracle"}
     for b in metrics["baselines"].values():
         assert {"rmse_mm", "rmse_ci_mm", "paired_diff_ci_mm", "win_fraction", "refused"} <= set(b)

@@ -33,6 +33,7 @@ from pipeline.control.statistics import (
     best_fraction,
     gate_failures,
     paired_difference_ci,
+    ratio_ci,
     rms,
     score_ci,
     target_error,
@@ -219,7 +220,8 @@ def score(results: list[dict], cfg: EvaluateSection) -> dict:
     paired = {c: paired_difference_ci(errors[c], errors["ensemble"], conf, res, seed=10 + i)
               for i, c in enumerate(ALL) if c != "ensemble"}
     oracle = scores["oracle"].value
-    floor_ratio = scores["ensemble"].value / oracle if oracle > 0 else float("inf")
+    floor = ratio_ci(errors["ensemble"], errors["oracle"], conf, res, seed=20)
+    floor_ratio = floor.value
     gate = GateSettings(cfg.gate.max_floor_ratio, tuple(cfg.gate.must_beat), tuple(cfg.gate.not_worse_than))
     failures = gate_failures(paired, floor_ratio, gate, conf)
     best = best_fraction(errors, DEPLOYABLE)
@@ -232,6 +234,7 @@ def score(results: list[dict], cfg: EvaluateSection) -> dict:
                  for c in ALL if c != "ensemble"}
     return {"rmse_mm": round(scores["ensemble"].value, 5), "rmse_ci_mm": scores["ensemble"].as_list(),
             "oracle_rmse_mm": round(oracle, 5), "floor_ratio": round(floor_ratio, 4),
+            "floor_ratio_ci": floor.as_list(4),
             "win_fraction": round(best["ensemble"], 4),
             "refused": int(sum(r["ensemble_refused"] for r in results)),
             "fallback": int(sum(played_by_fallback(r) for r in results)),

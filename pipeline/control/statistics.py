@@ -94,6 +94,30 @@ def paired_difference_ci(errors: np.ndarray, reference: np.ndarray, confidence: 
     return Interval(value, float(res.confidence_interval.low), float(res.confidence_interval.high))
 
 
+def ratio_ci(errors: np.ndarray, reference: np.ndarray, confidence: float = 0.95, resamples: int = 9999,
+             seed: int = 0) -> Interval:
+    """score(errors) / score(reference) over the same targets, targets resampled together (paired): the floor
+    ratio (the ensemble's RMSE over the floor's) is a ratio of two scores of the same targets, as uncertain as
+    either, so it is reported with its BCa interval, not as a point alone."""
+    errors, reference = np.asarray(errors, dtype=float), np.asarray(reference, dtype=float)
+    if errors.shape != reference.shape:
+        raise ValueError("a paired ratio needs the errors of the same targets")
+
+    def statistic(e: np.ndarray, r: np.ndarray, axis: int = -1) -> np.ndarray:
+        return rms(e, axis=axis) / rms(r, axis=axis)
+
+    scale = float(rms(reference)) if len(reference) else 0.0
+    if scale == 0:
+        return _degenerate(float("inf"))
+    value = float(statistic(errors, reference))
+    # a constant ratio on every target is the ratio of every resample (the bootstrap would have no spread to use)
+    if len(errors) < 3 or np.allclose(errors, value * reference, rtol=1e-12, atol=0):
+        return _degenerate(value)
+    res = bootstrap((errors, reference), statistic, paired=True, confidence_level=confidence,
+                    **_resample_kwargs(resamples, seed))
+    return Interval(value, float(res.confidence_interval.low), float(res.confidence_interval.high))
+
+
 def win_fraction(errors: np.ndarray, reference: np.ndarray) -> float:
     """The share of targets on which ``errors`` is strictly lower than ``reference`` (ties count half)."""
     errors, reference = np.asarray(errors, dtype=float), np.asarray(reference, dtype=float)

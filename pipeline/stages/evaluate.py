@@ -337,7 +337,8 @@ def _metrics(results: list[dict], sequences: list[list[ProgramRun]], cfg: Any, e
         part = [r for r in results if r["seed"] == seed]
         s = score(part, cfg)
         by_seed[str(seed)] = {"targets": len(part), "rmse_mm": s["rmse_mm"], "rmse_ci_mm": s["rmse_ci_mm"],
-                              "floor_ratio": s["floor_ratio"], "gate_passed": s["gate_passed"],
+                              "floor_ratio": s["floor_ratio"], "floor_ratio_ci": s["floor_ratio_ci"],
+                              "gate_passed": s["gate_passed"],
                               "gate_failures": s["gate_failures"]}
     by_kind = {kind: {c: round(float(np.sqrt(np.mean([r[f"{c}_error_mm"] ** 2 for r in results
                                                       if r["kind"] == kind]))), 5) for c in ALL}
@@ -529,7 +530,8 @@ def main(argv: list[str] | None = None) -> int:
             return
         print(f"evaluate: {m['targets']} targets × {m['runs']} runs ({m['measure']}, seeds {m['seeds']}): ensemble "
               f"{m['rmse_mm']:.3f} mm [{m['rmse_ci_mm'][0]:.3f}, {m['rmse_ci_mm'][1]:.3f}], oracle "
-              f"{m['oracle_rmse_mm']:.3f} mm, floor ratio {m['floor_ratio']:.2f}, paper ratio {m['ratio']:.2f}")
+              f"{m['oracle_rmse_mm']:.3f} mm, floor ratio {m['floor_ratio']:.2f} [{m['floor_ratio_ci'][0]:.2f}, "
+              f"{m['floor_ratio_ci'][1]:.2f}], paper ratio {m['ratio']:.2f}")
         for name, b in m["baselines"].items():
             print(f"evaluate:   {name:7s} {b['rmse_mm']:.3f} mm [{b['rmse_ci_mm'][0]:.3f}, {b['rmse_ci_mm'][1]:.3f}]; "
                   f"{name} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
