@@ -1,26 +1,31 @@
-"""What limits the floor ratio, in power: how far each controller's power is from the floor's, and how far a learner
-could get from the same move description if its labels were clean.
+"""What limits the floor ratio, in power: how far each controller's power is from the floor's, and what the same
+learner reaches from the same move description with clean labels, with the recorded ones, and with more data.
 
 Per evaluation target the floor (``oracle``) found the constant power that best tracks the planned trajectory on the
 true states. Every controller's power error to it (W) is reported, with its bias and the share a linear function of
-(Di, Df) explains. The reference is a learner (scikit-learn's ``ExtraTreesRegressor``) given what the runner knows of
-a move (measured Di, Df, direction, duration; optionally the preconditioning's two powers, the power history) and
-trained on the *floor's own powers* of the other targets, cross-fitted by move (every draw of the same validation
-move in one fold, so no move is predicted from itself). It is not deployable: its labels come from the floor's
-search on the bench, which no rig can run. What it shows is whether the move description carries the information:
-where it reaches a lower power error than the ensemble from fewer moves, the ensemble is limited by its labels, not
-by its inputs. Its labels differ from the ensemble's in two ways, and this cannot tell them apart: they are clean
-(the best power over five runs, where a training label is one recording) and current (the evaluated specimen at its
-age, where the training labels were recorded over the acquisition, as the specimen aged). The run-to-run spread
-divided by the mean |dD/dP| (stroke over power range) is printed beside it: the label noise one recording carries.
+(Di, Df) explains. The references are one learner (scikit-learn's ``ExtraTreesRegressor``) given what the runner
+knows of a move (measured Di, Df, direction, duration; optionally the preconditioning's two powers, the power
+history), trained three ways:
 
-Reads only the evaluation's per-target output; it chooses nothing (the held-out targets never choose a model).
-Run: ``.venv/bin/python benchmarks/power_gap.py [--root .] [--material nylon]``.
+- on the *floor's own powers* of the other targets, cross-fitted by move (every draw of the same validation move in
+  one fold, so no move is predicted from itself). Not deployable: its labels come from the floor's search, which no
+  rig can run. Its labels are clean (the best power over five runs) and current (the evaluated specimen at its age);
+- on the recorded training labels of the rows the evaluated model had (its ``data_ids``: a fine-tuned model's
+  fraction), and on every training row. These are deployable learners on the data contract's labels.
+
+Read together they separate the limits: a clean-label learner far ahead of the recorded-label one on as many moves
+points at the labels; a recorded-label learner that gains with every training row points at the amount of data;
+all of them level with the ensemble says the move description is what limits it. The run-to-run spread divided by
+the mean |dD/dP| (stroke over power range) is printed beside them: the label noise one recording carries.
+
+Reads only the evaluation's per-target output and the training set; it chooses nothing (the held-out targets never
+choose a model). Run: ``.venv/bin/python benchmarks/power_gap.py [--root .] [--material nylon]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +35,7 @@ from sklearn.ensemble import ExtraTreesRegressor
 from sklearn.model_selection import GroupKFold, cross_val_predict
 
 from pipeline.control.comparison import DEPLOYABLE
+from pipeline.dataset import read_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 DESCRIPTIONS = {"move": ["di_mm", "df_mm", "heating", "duration_s"],
@@ -53,6 +59,13 @@ def clean_label_errors(targets: pd.DataFrame, columns: list[str], folds: int, se
     learner = ExtraTreesRegressor(n_estimators=400, min_samples_leaf=2, random_state=seed)
     predicted = cross_val_predict(learner, x, y, cv=GroupKFold(folds), groups=move_groups(targets))
     return predicted - y
+
+
+def recorded_label_errors(train: pd.DataFrame, targets: pd.DataFrame, columns: list[str], seed: int = 0) -> np.ndarray:
+    """The learner trained on the recorded labels (the applied power) of ``train``: its power error (W) per target."""
+    learner = ExtraTreesRegressor(n_estimators=400, min_samples_leaf=2, random_state=seed)
+    learner.fit(train[columns].to_numpy(float), train["target_power_w"].to_numpy(float))
+    return learner.predict(targets[columns].to_numpy(float)) - targets["oracle_power_w"].to_numpy(float)
 
 
 def main() -> int:
@@ -82,6 +95,14 @@ def main() -> int:
         for folds in args.folds:
             result["clean_label_learner_w"][f"{label}, {folds} folds"] = round(
                 rms(clean_label_errors(targets, columns, folds)), 5)
+    train = read_dataset(args.root / "data/processed" / args.material / "dataset/train.parquet").context.copy()
+    train["heating"] = (train["direction"] == "heating").astype(float)
+    ids = json.loads((args.root / "models" / args.material / "metadata.json").read_text()).get("data_ids")
+    own = train[train["sample_id"].isin(set(ids))] if ids else train
+    result["recorded_label_learner_w"] = {
+        f"the model's rows ({len(own)})": round(rms(recorded_label_errors(own, targets, DESCRIPTIONS["move"])), 5),
+        f"every training row ({len(train)})": round(rms(recorded_label_errors(train, targets, DESCRIPTIONS["move"])),
+                                                    5)}
     # one recording's label noise: the run-to-run spread over the mean sensitivity (stroke / power range)
     spread = rms(targets["oracle_spread_mm"].to_numpy(float))
     result["run_spread_mm"] = round(spread, 4)
@@ -92,7 +113,10 @@ def main() -> int:
         print(f"  {name:9s} {row['power_error_rms_w']:.4f} W (bias {row['bias_w']:+.4f}, linear in Di/Df "
               f"R² {row['linear_in_di_df_r2']:.2f})")
     for label, value in result["clean_label_learner_w"].items():
-        print(f"  learner on the floor's own powers ({label}, cross-fitted by move): {value:.4f} W")
+        print(f"  learner on the floor's own powers ({label}, cross-fitted by move: {result['moves']} moves in all): "
+              f"{value:.4f} W")
+    for label, value in result["recorded_label_learner_w"].items():
+        print(f"  learner on the recorded labels of {label}: {value:.4f} W")
     print(f"  one recording's label noise ≈ run spread {spread:.3f} mm / {result['stroke_per_power_mm_per_w']:.2f} "
           f"mm/W (stroke over power range) = {result['label_noise_w']:.4f} W")
     print(f"saved {save(f'power_gap_{args.material}', result)}")
