@@ -35,6 +35,7 @@ from sklearn.ensemble import ExtraTreesRegressor
 from sklearn.model_selection import GroupKFold, cross_val_predict
 
 from pipeline.control.comparison import DEPLOYABLE
+from pipeline.control.statistics import rms
 from pipeline.dataset import read_dataset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,8 +43,9 @@ DESCRIPTIONS = {"move": ["di_mm", "df_mm", "heating", "duration_s"],
                 "move+history": ["di_mm", "df_mm", "heating", "duration_s", "p_before_w", "p_from_w"]}
 
 
-def rms(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.square(x))))
+def learner(seed: int = 0) -> ExtraTreesRegressor:
+    """The one learner every reference is: the same trees, whatever its labels."""
+    return ExtraTreesRegressor(n_estimators=400, min_samples_leaf=2, random_state=seed)
 
 
 def move_groups(targets: pd.DataFrame) -> np.ndarray:
@@ -56,16 +58,14 @@ def move_groups(targets: pd.DataFrame) -> np.ndarray:
 def clean_label_errors(targets: pd.DataFrame, columns: list[str], folds: int, seed: int = 0) -> np.ndarray:
     """The cross-fitted learner's power error (W) per target, trained on the floor's powers of the other moves."""
     x, y = targets[columns].to_numpy(float), targets["oracle_power_w"].to_numpy(float)
-    learner = ExtraTreesRegressor(n_estimators=400, min_samples_leaf=2, random_state=seed)
-    predicted = cross_val_predict(learner, x, y, cv=GroupKFold(folds), groups=move_groups(targets))
+    predicted = cross_val_predict(learner(seed), x, y, cv=GroupKFold(folds), groups=move_groups(targets))
     return predicted - y
 
 
 def recorded_label_errors(train: pd.DataFrame, targets: pd.DataFrame, columns: list[str], seed: int = 0) -> np.ndarray:
     """The learner trained on the recorded labels (the applied power) of ``train``: its power error (W) per target."""
-    learner = ExtraTreesRegressor(n_estimators=400, min_samples_leaf=2, random_state=seed)
-    learner.fit(train[columns].to_numpy(float), train["target_power_w"].to_numpy(float))
-    return learner.predict(targets[columns].to_numpy(float)) - targets["oracle_power_w"].to_numpy(float)
+    fitted = learner(seed).fit(train[columns].to_numpy(float), train["target_power_w"].to_numpy(float))
+    return fitted.predict(targets[columns].to_numpy(float)) - targets["oracle_power_w"].to_numpy(float)
 
 
 def main() -> int:
@@ -88,23 +88,22 @@ def main() -> int:
         error = targets[f"{name}_power_w"].to_numpy(float) - floor
         fitted = design @ np.linalg.lstsq(design, error, rcond=None)[0]
         result["controllers"][name] = {
-            "power_error_rms_w": round(rms(error), 5), "bias_w": round(float(error.mean()), 5),
+            "power_error_rms_w": round(float(rms(error)), 5), "bias_w": round(float(error.mean()), 5),
             "linear_in_di_df_r2": round(float(1 - np.sum((error - fitted) ** 2) / np.sum((error - error.mean()) ** 2)),
                                         4)}
     for label, columns in DESCRIPTIONS.items():
         for folds in args.folds:
             result["clean_label_learner_w"][f"{label}, {folds} folds"] = round(
-                rms(clean_label_errors(targets, columns, folds)), 5)
+                float(rms(clean_label_errors(targets, columns, folds))), 5)
     train = read_dataset(args.root / "data/processed" / args.material / "dataset/train.parquet").context.copy()
     train["heating"] = (train["direction"] == "heating").astype(float)
     ids = json.loads((args.root / "models" / args.material / "metadata.json").read_text()).get("data_ids")
     own = train[train["sample_id"].isin(set(ids))] if ids else train
     result["recorded_label_learner_w"] = {
-        f"the model's rows ({len(own)})": round(rms(recorded_label_errors(own, targets, DESCRIPTIONS["move"])), 5),
-        f"every training row ({len(train)})": round(rms(recorded_label_errors(train, targets, DESCRIPTIONS["move"])),
-                                                    5)}
+        f"{label} ({len(rows)})": round(float(rms(recorded_label_errors(rows, targets, DESCRIPTIONS["move"]))), 5)
+        for label, rows in (("the model's rows", own), ("every training row", train))}
     # one recording's label noise: the run-to-run spread over the mean sensitivity (stroke / power range)
-    spread = rms(targets["oracle_spread_mm"].to_numpy(float))
+    spread = float(rms(targets["oracle_spread_mm"].to_numpy(float)))
     result["run_spread_mm"] = round(spread, 4)
     result["stroke_per_power_mm_per_w"] = round(float(np.ptp(targets["df_mm"]) / np.ptp(floor)), 3)
     result["label_noise_w"] = round(spread / result["stroke_per_power_mm_per_w"], 5)
