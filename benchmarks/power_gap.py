@@ -18,8 +18,10 @@ points at the labels; a recorded-label learner that gains with every training ro
 all of them level with the ensemble says the move description is what limits it. The run-to-run spread divided by
 the mean |dD/dP| (stroke over power range) is printed beside them: the label noise one recording carries.
 
-Reads only the evaluation's per-target output and the training set; it chooses nothing (the held-out targets never
-choose a model). Run: ``.venv/bin/python benchmarks/power_gap.py [--root .] [--material nylon]``.
+Every reference and controller is paired with the ensemble over the targets (difference of RMS power errors, BCa
+95 %, targets resampled together). Reads only the evaluation's per-target output and the training set; it chooses
+nothing (the held-out targets never choose a model).
+Run: ``.venv/bin/python benchmarks/power_gap.py [--root .] [--material nylon]``.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from sklearn.ensemble import ExtraTreesRegressor
 from sklearn.model_selection import GroupKFold, cross_val_predict
 
 from pipeline.control.comparison import DEPLOYABLE
-from pipeline.control.statistics import rms
+from pipeline.control.statistics import paired_difference_ci, rms
 from pipeline.dataset import read_dataset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -84,8 +86,9 @@ def main() -> int:
                     "moves": int(move_groups(targets).max() + 1),
                     "command": f".venv/bin/python benchmarks/power_gap.py --material {args.material}",
                     "controllers": {}, "clean_label_learner_w": {}}
+    errors: dict[str, np.ndarray] = {}  # every controller's and reference's power error per target (W)
     for name in DEPLOYABLE:
-        error = targets[f"{name}_power_w"].to_numpy(float) - floor
+        error = errors[name] = targets[f"{name}_power_w"].to_numpy(float) - floor
         fitted = design @ np.linalg.lstsq(design, error, rcond=None)[0]
         result["controllers"][name] = {
             "power_error_rms_w": round(float(rms(error)), 5), "bias_w": round(float(error.mean()), 5),
@@ -93,15 +96,24 @@ def main() -> int:
                                         4)}
     for label, columns in DESCRIPTIONS.items():
         for folds in args.folds:
-            result["clean_label_learner_w"][f"{label}, {folds} folds"] = round(
-                float(rms(clean_label_errors(targets, columns, folds))), 5)
+            key = f"learner on the floor's labels ({label}, {folds} folds)"
+            errors[key] = clean_label_errors(targets, columns, folds)
+            result["clean_label_learner_w"][f"{label}, {folds} folds"] = round(float(rms(errors[key])), 5)
     train = read_dataset(args.root / "data/processed" / args.material / "dataset/train.parquet").context.copy()
     train["heating"] = (train["direction"] == "heating").astype(float)
     ids = json.loads((args.root / "models" / args.material / "metadata.json").read_text()).get("data_ids")
     own = train[train["sample_id"].isin(set(ids))] if ids else train
-    result["recorded_label_learner_w"] = {
-        f"{label} ({len(rows)})": round(float(rms(recorded_label_errors(rows, targets, DESCRIPTIONS["move"]))), 5)
-        for label, rows in (("the model's rows", own), ("every training row", train))}
+    result["recorded_label_learner_w"] = {}
+    for label, rows in (("the model's rows", own), ("every training row", train)):
+        key = f"learner on the recorded labels of {label} ({len(rows)})"
+        errors[key] = recorded_label_errors(rows, targets, DESCRIPTIONS["move"])
+        result["recorded_label_learner_w"][f"{label} ({len(rows)})"] = round(float(rms(errors[key])), 5)
+    # each against the ensemble on the same targets: RMS power error difference, targets resampled together (BCa)
+    result["paired_vs_ensemble_w"] = {}
+    for key, error in errors.items():
+        if key != "ensemble":
+            d = paired_difference_ci(np.abs(error), np.abs(errors["ensemble"]), 0.95, 9999, seed=0)
+            result["paired_vs_ensemble_w"][key] = {"value": round(d.value, 5), "ci": d.as_list()}
     # one recording's label noise: the run-to-run spread over the mean sensitivity (stroke / power range)
     spread = float(rms(targets["oracle_spread_mm"].to_numpy(float)))
     result["run_spread_mm"] = round(spread, 4)
@@ -118,6 +130,8 @@ def main() -> int:
         print(f"  learner on the recorded labels of {label}: {value:.4f} W")
     print(f"  one recording's label noise ≈ run spread {spread:.3f} mm / {result['stroke_per_power_mm_per_w']:.2f} "
           f"mm/W (stroke over power range) = {result['label_noise_w']:.4f} W")
+    for key, d in result["paired_vs_ensemble_w"].items():
+        print(f"  {key} − ensemble: {d['value']:+.4f} [{d['ci'][0]:+.4f}, {d['ci'][1]:+.4f}] W")
     print(f"saved {save(f'power_gap_{args.material}', result)}")
     return 0
 
