@@ -51,13 +51,17 @@ from sklearn.model_selection import GroupKFold, cross_val_predict
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
+from pipeline.control.baselines import planned_end_mm
 from pipeline.control.comparison import DEPLOYABLE
 from pipeline.control.statistics import paired_difference_ci, rms
 from pipeline.dataset import pair_key, read_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 DESCRIPTIONS = {"move": ["di_mm", "df_mm", "heating", "duration_s"],
-                "move+history": ["di_mm", "df_mm", "heating", "duration_s", "p_before_w", "p_from_w"]}
+                "move+history": ["di_mm", "df_mm", "heating", "duration_s", "p_before_w", "p_from_w"],
+                # the planned displacement when the move's time is up (the gp baseline's feature): a recorded Df is
+                # the fitted asymptote, an extrapolation for a move short against its τ
+                "move+end": ["di_mm", "df_mm", "heating", "duration_s", "end_mm"]}
 
 
 def trees(seed: int = 0) -> ExtraTreesRegressor:
@@ -112,7 +116,7 @@ def recorded_label_errors(train: pd.DataFrame, targets: pd.DataFrame, columns: l
 
 def recorded_label_curve(train: pd.DataFrame, targets: pd.DataFrame, fractions: tuple[float, ...] = (0.25, 0.5, 0.75),
                          subsets: int = 5) -> dict[str, dict[str, float]]:
-    """The GP on the recorded labels of a share of the training pairs (whole (P_from, P_to) pairs, ``subsets``
+    """The GP on the recorded labels (move+end) of a share of the training pairs (whole (P_from, P_to) pairs, ``subsets``
     draws each): its power error (W) to the floor, mean and std over the draws. Flat in the share means that more of
     the same recording would not help: the labels' error is systematic, not noise that more rows average out."""
     pairs = pair_key(train).to_numpy()
@@ -124,7 +128,7 @@ def recorded_label_curve(train: pd.DataFrame, targets: pd.DataFrame, fractions: 
             chosen = np.random.default_rng(seed).choice(unique, max(1, round(fraction * len(unique))), replace=False)
             keep = np.isin(pairs, chosen)
             rows.append(int(keep.sum()))
-            scores.append(rms(recorded_label_errors(train[keep], targets, DESCRIPTIONS["move"], "gp")))
+            scores.append(rms(recorded_label_errors(train[keep], targets, DESCRIPTIONS["move+end"], "gp")))
         curve[f"{fraction:g}"] = {"rows": round(float(np.mean(rows))), "mean_w": round(float(np.mean(scores)), 5),
                                   "std_w": round(float(np.std(scores)), 5)}
     return curve
@@ -172,6 +176,7 @@ def main() -> int:
     path = args.root / "data/processed" / args.material / "evaluate/targets.parquet"
     targets = pd.read_parquet(path)
     targets["heating"] = (targets["direction"] == "heating").astype(float)
+    targets["end_mm"] = planned_end_mm(targets)  # the plan's τ and delay: the end of the trajectory asked for
     floor = targets["oracle_power_w"].to_numpy(float)
     design = np.column_stack([np.ones(len(targets)), targets["di_mm"], targets["df_mm"]])
     result: dict = {"benchmark": "power_gap", "machine": machine(), "root": str(args.root),
@@ -195,17 +200,20 @@ def main() -> int:
                 result["clean_label_learner_w"][f"{kind}, {label}, {folds} folds"] = round(float(rms(errors[key])), 5)
     train = read_dataset(args.root / "data/processed" / args.material / "dataset/train.parquet").context.copy()
     train["heating"] = (train["direction"] == "heating").astype(float)
+    train["end_mm"] = planned_end_mm(train)
     ids = json.loads((args.root / "models" / args.material / "metadata.json").read_text()).get("data_ids")
     own = train[train["sample_id"].isin(set(ids))] if ids else train
     result["recorded_label_learner_w"] = {}
     for kind in LEARNERS:
-        for label, rows in (("the model's rows", own), ("every training row", train)):
-            key = f"{kind} on the recorded labels of {label} ({len(rows)})"
-            errors[key] = recorded_label_errors(rows, targets, DESCRIPTIONS["move"], kind)
-            result["recorded_label_learner_w"][f"{kind}, {label} ({len(rows)})"] = round(float(rms(errors[key])), 5)
+        for description in ("move", "move+end"):
+            for label, rows in (("the model's rows", own), ("every training row", train)):
+                key = f"{kind} on the recorded labels of {label} ({description}, {len(rows)})"
+                errors[key] = recorded_label_errors(rows, targets, DESCRIPTIONS[description], kind)
+                result["recorded_label_learner_w"][f"{kind}, {label} ({description}, {len(rows)})"] = \
+                    round(float(rms(errors[key])), 5)
     result["recorded_label_curve_gp_w"] = {**recorded_label_curve(train, targets),
                                            "1": {"rows": len(train), "mean_w": result["recorded_label_learner_w"][
-                                               f"gp, every training row ({len(train)})"], "std_w": 0.0}}
+                                               f"gp, every training row (move+end, {len(train)})"], "std_w": 0.0}}
     val = read_dataset(args.root / "data/processed" / args.material / "dataset/val.parquet").context
     result["label_error"] = label_error(targets, val)
     # each against the ensemble on the same targets: RMS power error difference, targets resampled together (BCa)
@@ -230,7 +238,7 @@ def main() -> int:
     for label, value in result["recorded_label_learner_w"].items():
         kind, rows = label.split(", ", 1)
         print(f"  {kind} on the recorded labels of {rows}: {value:.4f} W")
-    print("  gp on the recorded labels of a share of the training pairs (5 draws): " + ", ".join(
+    print("  gp on the recorded labels (move+end) of a share of the training pairs (5 draws): " + ", ".join(
         f"{share} ({row['rows']} rows) {row['mean_w']:.4f} ± {row['std_w']:.4f} W"
         for share, row in result["recorded_label_curve_gp_w"].items()))
     le = result["label_error"]

@@ -15,7 +15,7 @@ from conftest import ws
 
 from pipeline.bench import build_bench
 from pipeline.config import EvaluateSection, TrackSection, parse_params
-from pipeline.control.baselines import BranchInverse, GPInverse, StaticInverse
+from pipeline.control.baselines import BranchInverse, GPInverse, StaticInverse, planned_end_mm
 from pipeline.control.comparison import score
 from pipeline.control.evaluation import (
     CameraErrorModel,
@@ -36,11 +36,13 @@ from pipeline.control.statistics import (
     score_ci,
 )
 from pipeline.control.virtual_rig import VirtualRig
+from pipeline.fit import exponential
 from pipeline.runner import MoveRequest
 
 
-def _request(di: float, df: float, previous: str = "rest", move_s: float = 20.0) -> MoveRequest:
-    return MoveRequest(1, di, df, move_s, move_s, previous, np.zeros((100, 2)))
+def _request(di: float, df: float, previous: str = "rest", move_s: float = 20.0,
+             trajectory: np.ndarray | None = None) -> MoveRequest:
+    return MoveRequest(1, di, df, move_s, move_s, previous, np.zeros((100, 2)) if trajectory is None else trajectory)
 
 
 def test_paper_metrics_on_synthetic_runs_with_known_offset_and_spread() -> None:
@@ -228,11 +230,33 @@ def test_baselines_invert_their_curves_and_the_gp_learns_a_known_map() -> None:
     n = 80
     di, df = rng.uniform(0, 6, n), rng.uniform(0, 6, n)
     train = pd.DataFrame({"di_mm": di, "df_mm": df, "prev_direction": rng.choice(["heating", "cooling"], n),
-                          "duration_s": rng.choice([20.0, 30.0], n), "target_power_w": 0.5 * df + 0.1 * (df > di)})
+                          "duration_s": rng.choice([20.0, 30.0], n), "tau_s": 10.0, "delay_s": 0.0,
+                          "target_power_w": 0.5 * df + 0.1 * (df > di)})
     gp = GPInverse(restarts=0).fit(train)
-    assert gp.power(_request(1.0, 4.0))[0] == pytest.approx(2.1, abs=0.05)
-    _, std = gp.predict(_request(1.0, 4.0))
-    assert std < 0.1 and gp.power(_request(1.0, 4.0))[1] == 0.0  # its std is reported, not handed to the planner
+    request = _request(1.0, 4.0, trajectory=np.column_stack([np.linspace(0, 20, 100),
+                                                             exponential(np.linspace(0, 20, 100), 1.0, 4.0, 10.0)]))
+    assert gp.power(request)[0] == pytest.approx(2.1, abs=0.05)
+    _, std = gp.predict(request)
+    assert std < 0.1 and gp.power(request)[1] == 0.0  # its std is reported, not handed to the planner
+
+
+def test_gp_baseline_reads_the_moves_end_where_the_labels_follow_it() -> None:
+    """Labels that follow the displacement reached when the move's time is up (not the fitted asymptote, which a
+    short move only extrapolates): the GP's planned-end feature recovers them, from the request's trajectory."""
+    assert planned_end_mm(pd.DataFrame({"di_mm": [0.0], "df_mm": [4.0], "tau_s": [10.0], "delay_s": [2.0],
+                                        "duration_s": [12.0]}))[0] == pytest.approx(4.0 * (1 - np.exp(-1.0)))
+    rng = np.random.default_rng(1)
+    n = 120
+    di, df, tau = rng.uniform(0, 6, n), rng.uniform(0, 6, n), rng.uniform(5.0, 40.0, n)
+    train = pd.DataFrame({"di_mm": di, "df_mm": df, "tau_s": tau, "delay_s": 0.0, "duration_s": 20.0,
+                          "prev_direction": "rest"})
+    train["target_power_w"] = 0.5 * planned_end_mm(train)
+    gp = GPInverse(restarts=0).fit(train)
+    t = np.linspace(0, 20, 100)
+    for tau_s in (8.0, 30.0):  # one target, two shapes: the slower move ends short of it and needs less power
+        request = _request(1.0, 5.0, trajectory=np.column_stack([t, exponential(t, 1.0, 5.0, tau_s)]))
+        assert gp.power(request)[0] == pytest.approx(0.5 * exponential(np.array([20.0]), 1.0, 5.0, tau_s)[0],
+                                                     abs=0.08)
 
 
 def test_camera_path_agrees_with_the_bench_and_its_error_model_is_small(tiny_params) -> None:

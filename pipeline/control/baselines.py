@@ -5,9 +5,9 @@ ensemble had (its ``data_ids``), each answering the runner's move request (:clas
   power that produced it, averaged per power level), inverted by interpolation. What a beginner would use.
 - :class:`BranchInverse`: separate heating and cooling curves, chosen by the direction of the requested move;
   this captures hysteresis that a single curve averages away.
-- :class:`GPInverse`: a Gaussian-process regression from the scalar state a user knows (start, target, direction,
-  previous move, duration) to the power (scikit-learn's ``GaussianProcessRegressor``, anisotropic RBF plus noise,
-  hyperparameters by marginal likelihood on the training data alone).
+- :class:`GPInverse`: a Gaussian-process regression from the scalar state a user knows (start, target, the planned
+  trajectory's end, direction, previous move, duration) to the power (scikit-learn's ``GaussianProcessRegressor``,
+  anisotropic RBF plus noise, hyperparameters by marginal likelihood on the training data alone).
 - :class:`ModelInverse`: the identified heat balance + Prandtl–Ishlinskii model (:mod:`pipeline.control.identified`),
   inverted for each move by replaying the power history the runner knows.
 
@@ -28,6 +28,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
 from pipeline.control.identified import HeatHysteresisModel, SessionSeries
+from pipeline.fit import exponential
 from pipeline.model.numpy_ensemble import branch_curves, branch_power, invert_curve, steady_curve
 from pipeline.runner import MoveRequest
 
@@ -59,12 +60,28 @@ class BranchInverse:
         return float(branch_power(self.curves_, request.di_mm, request.df_mm)[0]), 0.0
 
 
-def state_features(di: np.ndarray, df: np.ndarray, previous: np.ndarray, duration: np.ndarray) -> np.ndarray:
-    """(start, target, heating, previous heating, previous cooling, duration): the state a user knows."""
+def state_features(di: np.ndarray, df: np.ndarray, end: np.ndarray, previous: np.ndarray,
+                   duration: np.ndarray) -> np.ndarray:
+    """(start, target, the trajectory's end, heating, previous heating, previous cooling, duration): the state a user
+    knows.
+
+    The end (the planned displacement when the move's time is up) is there because the target ``df`` is the fitted
+    exponential's asymptote: for a recorded move whose dwell is short against its τ that is an extrapolation, and
+    its error is the largest part of a label's (nylon's recorded labels around a GP on the other four numbers, cross-
+    validated by power pair: 0.40 / 0.26 / 0.13 W on the 20 / 30 / 40 s sessions; with the end, 0.11 W overall). The
+    end is what was observed; the ensemble sees it in its trajectory input, and the baseline should too."""
     di, df = np.asarray(di, float), np.asarray(df, float)
     prev = np.asarray(previous, dtype=object)
-    return np.column_stack([di, df, (df > di).astype(float), (prev == "heating").astype(float),
-                            (prev == "cooling").astype(float), np.asarray(duration, float)])
+    return np.column_stack([di, df, np.asarray(end, float), (df > di).astype(float),
+                            (prev == "heating").astype(float), (prev == "cooling").astype(float),
+                            np.asarray(duration, float)])
+
+
+def planned_end_mm(context: pd.DataFrame) -> np.ndarray:
+    """The trajectory's displacement at the end of each move of ``context`` (its fitted exponential at the move's
+    duration: the dataset's last trajectory point)."""
+    return np.array([float(exponential(np.array([row.duration_s]), row.di_mm, row.df_mm, row.tau_s, row.delay_s)[0])
+                     for row in context.itertuples(index=False)])
 
 
 class GPInverse:
@@ -77,7 +94,8 @@ class GPInverse:
         self.seed = seed
 
     def fit(self, context: pd.DataFrame) -> GPInverse:
-        x = state_features(context.di_mm, context.df_mm, context.prev_direction, context.duration_s)
+        x = state_features(context.di_mm, context.df_mm, planned_end_mm(context), context.prev_direction,
+                           context.duration_s)
         kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(x.shape[1]), (1e-2, 1e3)) \
             + WhiteKernel(1e-2, (1e-6, 1.0))
         self.model_: Any = Pipeline([("scale", StandardScaler()), ("gp", GaussianProcessRegressor(
@@ -87,8 +105,9 @@ class GPInverse:
 
     def predict(self, request: MoveRequest) -> tuple[float, float]:
         """The posterior mean power and its standard deviation."""
-        x = state_features(np.array([request.di_mm]), np.array([request.df_mm]), np.array([request.previous]),
-                           np.array([request.move_s]))
+        end = float(request.trajectory[-1, 1]) if len(request.trajectory) else request.df_mm
+        x = state_features(np.array([request.di_mm]), np.array([request.df_mm]), np.array([end]),
+                           np.array([request.previous]), np.array([request.move_s]))
         mean, std = self.model_.predict(x, return_std=True)
         return float(mean[0]), float(std[0])
 
