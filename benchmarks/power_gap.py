@@ -116,9 +116,10 @@ def recorded_label_errors(train: pd.DataFrame, targets: pd.DataFrame, columns: l
 
 def recorded_label_curve(train: pd.DataFrame, targets: pd.DataFrame, fractions: tuple[float, ...] = (0.25, 0.5, 0.75),
                          subsets: int = 5) -> dict[str, dict[str, float]]:
-    """The GP on the recorded labels (move+end) of a share of the training pairs (whole (P_from, P_to) pairs, ``subsets``
-    draws each): its power error (W) to the floor, mean and std over the draws. Flat in the share means that more of
-    the same recording would not help: the labels' error is systematic, not noise that more rows average out."""
+    """The GP on the recorded labels (move+end) of a share of the training pairs (whole (P_from, P_to) pairs,
+    ``subsets`` draws each): its power error (W) to the floor, mean and std over the draws. Flat in the share means
+    that more of the same recording would not help: what is left of the labels' error is systematic, not noise that
+    more rows average out."""
     pairs = pair_key(train).to_numpy()
     unique = np.unique(pairs)
     curve = {}
