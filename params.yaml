@@ -199,7 +199,9 @@ finetune:                   # adapt a trained controller to another material (ru
                             #   a copy of the default workspace): the fine-tuned ensemble (l2sp+branch) 0.347 mm on
                             #   the bench, the GP baseline 0.223 (gp − ensemble −0.124 [−0.164, −0.092]), model
                             #   0.296, branch 0.387, static 0.514: with all of nitinol's data the GP is the best
-                            #   nitinol controller, and the ensemble does not gain from the data the GP gains from
+                            #   nitinol controller, and the ensemble does not gain from the data the GP gains from.
+                            #   Session 16, the GP reading the move's planned end: GP 0.265 (gp − ensemble −0.083
+                            #   [−0.125, −0.047]), every other row identical: still the best at 100 %
   min_samples: 4            # a fraction with fewer transitions is refused
   epochs: 3000              # fine-tuning epochs (Adam at learning_rate, its own decay schedule below)
   learning_rate: 5.0e-4
