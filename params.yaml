@@ -119,7 +119,11 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   none / branch (benchmarks/model_sweep.py --prior none branch): nylon paper 0.182 /
                             #   0.261, paper+compact 0.184 / 0.199 (SE ≈ 0.026; the branch curves alone 0.321);
                             #   nitinol from scratch, paper 0.353 / 0.141 (SE 0.13 / 0.03; the curves alone 0.225).
-                            #   One-SE rule on nylon: none. Nitinol is fine-tuned: finetune.priors
+                            #   One-SE rule on nylon: none. Nitinol is fine-tuned: finetune.priors. A residual on the
+                            #   gp baseline (session 16, model_sweep.py --prior none gp; not a choice here: no bundle
+                            #   carries a GP): inner 0.175 against none's 0.190 (SE 0.027), but on the 202 inner +
+                            #   out-of-bag moves +0.045 [+0.016, +0.084] mm worse (0.261 against 0.217); the GP alone
+                            #   scores 0.212 there (cross-fitted by pair): the network adds error to the GP's power
   bootstrap: pair           # what each member resamples: pair (whole (P_from, P_to) pairs, every dwell of a pair
                             #   together: a member that left a move out saw none of its pair, so its out-of-bag moves
                             #   are new moves to it, as the validation's and the rig's are) or row (single moves)

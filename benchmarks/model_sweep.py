@@ -2,7 +2,9 @@
 
 Trains the full ensemble (``params.yaml: train``) once per candidate — every combination of ``--inputs`` (each a
 comma-separated list of input kinds), ``--loss``, ``--l2`` (``train.l2_mean``, with ``l2_std`` equal to it) and
-``--prior`` (residual learning) — on
+``--prior`` (residual learning; ``gp``, the correction to the ``gp`` baseline's power, is measured here before a
+bundle can carry it: the fit rows' GP powers cross-fitted by power pair, so the network learns out-of-sample
+residuals, and the GP fitted on every fit row for the inner and validation rows) — on
 the split's ``fit`` rows and scores each on the ``inner`` rows, the set every model choice is made on. The score is
 the first-order displacement error on the inner set (mm: power errors times the training data's dD/dP), what the
 user feels whatever the loss; the power RMSE is reported beside it. With ``train.bootstrap: pair`` every fit move
@@ -13,7 +15,7 @@ would have looked like there. Needs the split stage's output (``dvc repro split@
 ``benchmarks/results/model_sweep-<material>.json``.
 
 Run: .venv/bin/python benchmarks/model_sweep.py [--root .] [--material nylon] [--inputs paper compact,history]
-     [--loss power displacement] [--l2 1.2e-3] [--prior none branch] [--epochs N | --schedule 10000:2000 8000:1600]
+     [--loss power displacement] [--l2 1.2e-3] [--prior none branch gp] [--epochs N | --schedule 10000:2000 8000:1600]
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import argparse
 import itertools
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from _common import machine, save
@@ -38,13 +41,33 @@ def out_of_bag_errors(members: np.ndarray, targets: np.ndarray, counts: np.ndarr
                       sens: training.Sensitivity, min_members: int = 3) -> np.ndarray:
     """|first-order error| (mm) of every fit move from the mean of the members that left its pair out (rows left
     out by fewer than ``min_members`` are skipped): with ``train.bootstrap: pair`` these are new moves to those
-    members, so a candidate is judged on ~200 moves, not the inner set's ~40. Not for a residual (``prior: branch``)
-    candidate: its prior curves were fitted on every fit row, the left-out ones too."""
+    members, so a candidate is judged on ~200 moves, not the inner set's ~40. Not for a branch residual: its prior
+    curves were fitted on every fit row, the left-out ones too (a gp residual's fit-row priors are cross-fitted)."""
     out = counts == 0
     k = out.sum(axis=1)
     keep = k >= min_members
     mean = (members * out).sum(axis=1)[keep] / k[keep]
     return np.abs(sens.at(targets[keep]) * (mean - targets[keep]))
+
+
+def gp_offsets(fit_set: Any, others: list[Any], folds: int = 10) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The ``gp`` baseline's power for every fit row, cross-fitted by power pair (each from a GP that never saw its
+    pair), and for every row of ``others`` from the GP fitted on all the fit rows."""
+    from sklearn.model_selection import GroupKFold
+
+    from pipeline.control.baselines import GPInverse, planned_end_mm, state_features
+    from pipeline.dataset import pair_key
+
+    def features(ctx: Any) -> np.ndarray:
+        return state_features(ctx.di_mm, ctx.df_mm, planned_end_mm(ctx), ctx.prev_direction, ctx.duration_s)
+
+    ctx = fit_set.context
+    fit_power = np.zeros(len(fit_set))
+    for train_idx, test_idx in GroupKFold(folds).split(ctx, groups=pair_key(ctx).to_numpy()):
+        gp = GPInverse(restarts=0).fit(ctx.iloc[train_idx])
+        fit_power[test_idx] = gp.model_.predict(features(ctx.iloc[test_idx]))
+    full = GPInverse(restarts=0).fit(ctx)
+    return fit_power, [full.model_.predict(features(o.context)) if len(o) else np.zeros(0) for o in others]
 
 
 def main() -> int:
@@ -54,7 +77,7 @@ def main() -> int:
     ap.add_argument("--inputs", nargs="+", default=None, help="candidates, e.g. paper compact,history")
     ap.add_argument("--loss", nargs="+", default=None, choices=("power", "displacement"))
     ap.add_argument("--l2", type=float, nargs="+", default=None)
-    ap.add_argument("--prior", nargs="+", default=None, choices=("none", "branch"),
+    ap.add_argument("--prior", nargs="+", default=None, choices=("none", "branch", "gp"),
                     help="residual learning: the network predicts the correction to this prior's power")
     ap.add_argument("--epochs", type=int, default=None, help="override train.epochs (a quicker, rougher sweep)")
     ap.add_argument("--schedule", nargs="+", default=None, metavar="EPOCHS:DECAY_EPOCHS",
@@ -74,27 +97,38 @@ def main() -> int:
                              args.loss or [base.loss], args.l2 or [base.l2_mean], args.prior or [base.prior],
                              schedules)
     sens = training.Sensitivity.from_dataset(fit_set)
+    gp_fit, (gp_val, gp_inner) = gp_offsets(fit_set, [val_set, inner_set]) if "gp" in (args.prior or []) else \
+        (None, (None, None))
     rows: list[dict] = []
     errors: dict[int, np.ndarray] = {}  # row → |first-order error| (mm) on the inner moves, then the out-of-bag ones
     for inputs, loss, l2, prior, (epochs, decay) in grid:
-        cfg = base.model_copy(update={"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2, "prior": prior,
+        # a gp prior is not a train.prior the config or a bundle knows: the network is built and trained on the
+        # offsets, and its predictions get the GP's power back
+        offsets = (gp_fit, gp_val, gp_inner) if prior == "gp" else None
+        cfg = base.model_copy(update={"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2,
+                                      "prior": "none" if prior == "gp" else prior,
                                       "epochs": epochs, "lr_decay_epochs": decay})
         training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
         training.setup_tensorflow(cfg.seed, cfg.deterministic)
         members = training.draw_members(cfg, fit_set, cfg.seed)
-        model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
+        model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed, offsets[0] if offsets else None)
         started = time.perf_counter()
         fitted = training.fit(model, fit_set, val_set, members.counts, cfg, cfg.epochs, cfg.learning_rate,
                               f"{'+'.join(inputs)} {loss} l2 {l2:g} prior {prior} {epochs}:{decay}", True,
-                              inner=inner_set)
+                              inner=inner_set, offsets=offsets)
         from pipeline.model.numpy_ensemble import NumpyEnsemble
 
         network = NumpyEnsemble(fitted.arrays)
-        inner_mean = network.predict_members(inner_set.matrix(cfg.inputs), inner_set.context).mean(axis=1)
+        inner_mean = network.predict_members(inner_set.matrix(cfg.inputs), inner_set.context).mean(axis=1) + \
+            (gp_inner if offsets else 0.0)
         squared = (sens.at(inner_set.targets) * (inner_mean - inner_set.targets)) ** 2
         rmse = float(np.sqrt(squared.mean()))
-        oob = out_of_bag_errors(network.predict_members(fit_set.matrix(cfg.inputs), fit_set.context), fit_set.targets,
-                                members.counts, sens) if cfg.bootstrap == "pair" and prior == "none" else None
+        # a gp residual's fit rows carry cross-fitted GP powers (no GP saw their pair), so its out-of-bag members
+        # are out of sample too; a branch residual's curves saw every fit row
+        fit_members = network.predict_members(fit_set.matrix(cfg.inputs), fit_set.context) + \
+            (gp_fit[:, None] if offsets else 0.0)
+        oob = out_of_bag_errors(fit_members, fit_set.targets, members.counts, sens) \
+            if cfg.bootstrap == "pair" and prior in ("none", "gp") else None
         if oob is not None:  # every candidate's errors on the same moves (the same draws): compared paired
             errors[len(rows)] = np.concatenate([np.sqrt(squared), oob])
         rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2, "prior": prior, "epochs": epochs,
@@ -119,6 +153,11 @@ def main() -> int:
                     "inner_rmse_w": round(float(np.sqrt(np.mean((alone - inner_set.targets) ** 2))), 5),
                     "val_rmse_mm": round(sens.rmse_mm(training.prior_offsets(curves, val_set), val_set.targets), 5)}
     print(f"branch baseline alone: {branch_alone}", flush=True)
+    gp_alone = {"inner_rmse_mm": round(sens.rmse_mm(gp_inner, inner_set.targets), 5),
+                "inner_rmse_w": round(float(np.sqrt(np.mean((gp_inner - inner_set.targets) ** 2))), 5),
+                "val_rmse_mm": round(sens.rmse_mm(gp_val, val_set.targets), 5)} if gp_inner is not None else None
+    if gp_alone:
+        print(f"gp baseline alone (fitted on the fit rows): {gp_alone}", flush=True)
     if len(errors) > 1:  # every candidate against the first, on the same inner + out-of-bag moves (BCa 95 %)
         first = min(errors)
         for k, e in errors.items():
@@ -136,7 +175,7 @@ def main() -> int:
                   if v is not None and k != "root"),
               "machine": machine(), "material": args.material, "fit_samples": len(fit_set),
               "inner_samples": len(inner_set), "members": base.members,
-              "rows": rows, "branch_alone": branch_alone, "rule": "one standard error",
+              "rows": rows, "branch_alone": branch_alone, "gp_alone": gp_alone, "rule": "one standard error",
               "lowest_on_inner": {k: lowest[k] for k in keys}, "chosen_on_inner": {k: best[k] for k in keys},
               "configured": {"inputs": base.inputs, "loss": base.loss, "l2_mean": base.l2_mean, "prior": base.prior,
                              "epochs": base.epochs, "lr_decay_epochs": base.lr_decay_epochs}}
