@@ -121,9 +121,10 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   nitinol from scratch, paper 0.353 / 0.141 (SE 0.13 / 0.03; the curves alone 0.225).
                             #   One-SE rule on nylon: none. Nitinol is fine-tuned: finetune.priors. A residual on the
                             #   gp baseline (session 16, model_sweep.py --prior none gp; not a choice here: no bundle
-                            #   carries a GP): inner 0.175 against none's 0.190 (SE 0.027), but on the 202 inner +
-                            #   out-of-bag moves +0.045 [+0.016, +0.084] mm worse (0.261 against 0.217); the GP alone
-                            #   scores 0.212 there (cross-fitted by pair): the network adds error to the GP's power
+                            #   carries a GP): inner 0.178 against none's 0.190 (SE 0.029), but on the 202 inner +
+                            #   out-of-bag moves +0.036 [+0.008, +0.070] mm worse (0.253 against 0.217; that score can
+                            #   be biased against it: a move's neighbours carry GP offsets fitted with its label); the
+                            #   GP alone scores 0.212 there (cross-fitted by pair). Unresolved: not taken
   bootstrap: pair           # what each member resamples: pair (whole (P_from, P_to) pairs, every dwell of a pair
                             #   together: a member that left a move out saw none of its pair, so its out-of-bag moves
                             #   are new moves to it, as the validation's and the rig's are) or row (single moves)

@@ -42,7 +42,8 @@ def out_of_bag_errors(members: np.ndarray, targets: np.ndarray, counts: np.ndarr
     """|first-order error| (mm) of every fit move from the mean of the members that left its pair out (rows left
     out by fewer than ``min_members`` are skipped): with ``train.bootstrap: pair`` these are new moves to those
     members, so a candidate is judged on ~200 moves, not the inner set's ~40. Not for a branch residual: its prior
-    curves were fitted on every fit row, the left-out ones too (a gp residual's fit-row priors are cross-fitted)."""
+    curves were fitted on every fit row, the left-out ones too (a gp residual's fit-row priors are cross-fitted, but
+    its neighbours' were fitted with it: read its score beside the inner set's)."""
     out = counts == 0
     k = out.sum(axis=1)
     keep = k >= min_members
@@ -50,7 +51,7 @@ def out_of_bag_errors(members: np.ndarray, targets: np.ndarray, counts: np.ndarr
     return np.abs(sens.at(targets[keep]) * (mean - targets[keep]))
 
 
-def gp_offsets(fit_set: Any, others: list[Any], folds: int = 10) -> tuple[np.ndarray, list[np.ndarray]]:
+def gp_offsets(fit_set: Any, others: list[Any], restarts: int, folds: int = 10) -> tuple[np.ndarray, list[np.ndarray]]:
     """The ``gp`` baseline's power for every fit row, cross-fitted by power pair (each from a GP that never saw its
     pair), and for every row of ``others`` from the GP fitted on all the fit rows."""
     from sklearn.model_selection import GroupKFold
@@ -64,9 +65,9 @@ def gp_offsets(fit_set: Any, others: list[Any], folds: int = 10) -> tuple[np.nda
     ctx = fit_set.context
     fit_power = np.zeros(len(fit_set))
     for train_idx, test_idx in GroupKFold(folds).split(ctx, groups=pair_key(ctx).to_numpy()):
-        gp = GPInverse(restarts=0).fit(ctx.iloc[train_idx])
+        gp = GPInverse(restarts).fit(ctx.iloc[train_idx])
         fit_power[test_idx] = gp.model_.predict(features(ctx.iloc[test_idx]))
-    full = GPInverse(restarts=0).fit(ctx)
+    full = GPInverse(restarts).fit(ctx)  # the evaluation's GP (evaluate.gp_restarts)
     return fit_power, [full.model_.predict(features(o.context)) if len(o) else np.zeros(0) for o in others]
 
 
@@ -97,8 +98,9 @@ def main() -> int:
                              args.loss or [base.loss], args.l2 or [base.l2_mean], args.prior or [base.prior],
                              schedules)
     sens = training.Sensitivity.from_dataset(fit_set)
-    gp_fit, (gp_val, gp_inner) = gp_offsets(fit_set, [val_set, inner_set]) if "gp" in (args.prior or []) else \
-        (None, (None, None))
+    gp_fit, (gp_val, gp_inner) = (None, (None, None))
+    if "gp" in (args.prior or []):
+        gp_fit, (gp_val, gp_inner) = gp_offsets(fit_set, [val_set, inner_set], params.evaluate.gp_restarts)
     rows: list[dict] = []
     errors: dict[int, np.ndarray] = {}  # row → |first-order error| (mm) on the inner moves, then the out-of-bag ones
     for inputs, loss, l2, prior, (epochs, decay) in grid:
@@ -123,8 +125,9 @@ def main() -> int:
             (gp_inner if offsets else 0.0)
         squared = (sens.at(inner_set.targets) * (inner_mean - inner_set.targets)) ** 2
         rmse = float(np.sqrt(squared.mean()))
-        # a gp residual's fit rows carry cross-fitted GP powers (no GP saw their pair), so its out-of-bag members
-        # are out of sample too; a branch residual's curves saw every fit row
+        # a gp residual's fit rows carry cross-fitted GP powers (no GP saw their own pair), but a row's neighbours'
+        # offsets came from GPs that saw it, and the members learned those residuals: its out-of-bag score can be
+        # biased against it (read it beside the inner set's); a branch residual's curves saw every fit row
         fit_members = network.predict_members(fit_set.matrix(cfg.inputs), fit_set.context) + \
             (gp_fit[:, None] if offsets else 0.0)
         oob = out_of_bag_errors(fit_members, fit_set.targets, members.counts, sens) \

@@ -154,11 +154,15 @@ def mean_ci(values: np.ndarray) -> list[float]:
 
 def label_error(targets: pd.DataFrame, val: pd.DataFrame) -> dict:
     """One recording's label against the floor, per documented validation move: recorded power − the floor's, and
-    the recording's start (Di) against the evaluation's true start, overall and per recording session."""
-    moves = recorded_moves(targets, val)
+    the recording's start (Di) against the evaluation's true start, overall and per recording session. A move drawn
+    by several seeds counts once (its targets' floor powers and starts averaged), so the intervals resample moves."""
+    joined = recorded_moves(targets, val)
+    moves = joined.groupby("sample_id", as_index=False).agg(
+        target_power_w=("target_power_w", "first"), oracle_power_w=("oracle_power_w", "mean"),
+        di_mm_rec=("di_mm_rec", "first"), true_di_mm=("true_di_mm", "mean"), session=("session", "first"))
     error = (moves["target_power_w"] - moves["oracle_power_w"]).to_numpy(float)
     shift = (moves["di_mm_rec"] - moves["true_di_mm"]).to_numpy(float)
-    return {"moves": len(moves), "label_minus_floor_rms_w": round(float(rms(error)), 5),
+    return {"moves": len(moves), "targets": len(joined), "label_minus_floor_rms_w": round(float(rms(error)), 5),
             "label_minus_floor_mean_w": round(float(error.mean()), 5), "label_minus_floor_mean_ci_w": mean_ci(error),
             "start_shift_rms_mm": round(float(rms(shift)), 4), "start_shift_mean_mm": round(float(shift.mean()), 4),
             "start_shift_mean_ci_mm": mean_ci(shift),
@@ -243,7 +247,8 @@ def main() -> int:
         f"{share} ({row['rows']} rows) {row['mean_w']:.4f} ± {row['std_w']:.4f} W"
         for share, row in result["recorded_label_curve_gp_w"].items()))
     le = result["label_error"]
-    print(f"  one recording's label against the floor, {le['moves']} validation moves: recorded − floor RMS "
+    print(f"  one recording's label against the floor, {le['moves']} distinct validation moves ({le['targets']} "
+          f"targets): recorded − floor RMS "
           f"{le['label_minus_floor_rms_w']:.4f} W, mean {le['label_minus_floor_mean_w']:+.4f} "
           f"[{le['label_minus_floor_mean_ci_w'][0]:+.4f}, {le['label_minus_floor_mean_ci_w'][1]:+.4f}] W; the "
           f"recording's start − the evaluation's: RMS {le['start_shift_rms_mm']:.3f} mm, mean "

@@ -68,8 +68,9 @@ def state_features(di: np.ndarray, df: np.ndarray, end: np.ndarray, previous: np
     The end (the planned displacement when the move's time is up) is there because the target ``df`` is the fitted
     exponential's asymptote: for a recorded move whose dwell is short against its τ that is an extrapolation, and
     its error is the largest part of a label's (nylon's recorded labels around a GP on the other four numbers, cross-
-    validated by power pair: 0.40 / 0.26 / 0.13 W on the 20 / 30 / 40 s sessions; with the end, 0.11 W overall). The
-    end is what was observed; the ensemble sees it in its trajectory input, and the baseline should too."""
+    validated by power pair: 0.40 / 0.26 / 0.13 W on the 20 / 30 / 40 s sessions; with the end, 0.11 W overall, each
+    row's end from its own fitted τ, so optimistic against a plan's τ-model). The end is what was observed; the
+    ensemble sees it in its trajectory input, and the baseline should too."""
     di, df = np.asarray(di, float), np.asarray(df, float)
     prev = np.asarray(previous, dtype=object)
     return np.column_stack([di, df, np.asarray(end, float), (df > di).astype(float),
@@ -82,6 +83,19 @@ def planned_end_mm(context: pd.DataFrame) -> np.ndarray:
     duration: the dataset's last trajectory point)."""
     return np.array([float(exponential(np.array([row.duration_s]), row.di_mm, row.df_mm, row.tau_s, row.delay_s)[0])
                      for row in context.itertuples(index=False)])
+
+
+def planned_end_of(request: MoveRequest) -> float:
+    """The request's planned displacement at ``move_s``: from the plan's shape (``tau_s``, ``delay_s``) when it has
+    one, else the last point of a trajectory that spans ``move_s``; anything else is refused rather than guessed."""
+    if np.isfinite(request.tau_s):
+        delay = request.delay_s if np.isfinite(request.delay_s) else 0.0
+        return float(exponential(np.array([request.move_s]), request.di_mm, request.df_mm, request.tau_s, delay)[0])
+    trajectory = np.asarray(request.trajectory, float)
+    if len(trajectory) and abs(trajectory[-1, 0] - request.move_s) < 1e-6:
+        return float(trajectory[-1, 1])
+    raise ValueError(f"move {request.index}: the gp baseline needs the planned trajectory's shape (tau_s, delay_s) "
+                     f"or a trajectory that spans the move's {request.move_s:g} s")
 
 
 class GPInverse:
@@ -105,8 +119,7 @@ class GPInverse:
 
     def predict(self, request: MoveRequest) -> tuple[float, float]:
         """The posterior mean power and its standard deviation."""
-        end = float(request.trajectory[-1, 1]) if len(request.trajectory) else request.df_mm
-        x = state_features(np.array([request.di_mm]), np.array([request.df_mm]), np.array([end]),
+        x = state_features(np.array([request.di_mm]), np.array([request.df_mm]), np.array([planned_end_of(request)]),
                            np.array([request.previous]), np.array([request.move_s]))
         mean, std = self.model_.predict(x, return_std=True)
         return float(mean[0]), float(std[0])
