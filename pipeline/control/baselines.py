@@ -81,8 +81,8 @@ def state_features(di: np.ndarray, df: np.ndarray, end: np.ndarray, previous: np
 def planned_end_mm(context: pd.DataFrame) -> np.ndarray:
     """The trajectory's displacement at the end of each move of ``context`` (its fitted exponential at the move's
     duration: the dataset's last trajectory point)."""
-    return np.array([float(exponential(np.array([row.duration_s]), row.di_mm, row.df_mm, row.tau_s, row.delay_s)[0])
-                     for row in context.itertuples(index=False)])
+    return exponential(context.duration_s.to_numpy(float), context.di_mm.to_numpy(float),
+                       context.df_mm.to_numpy(float), context.tau_s.to_numpy(float), context.delay_s.to_numpy(float))
 
 
 def planned_end_of(request: MoveRequest) -> float:
