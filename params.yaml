@@ -125,6 +125,12 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   out-of-bag moves +0.036 [+0.008, +0.070] mm worse (0.253 against 0.217; that score can
                             #   be biased against it: a move's neighbours carry GP offsets fitted with its label); the
                             #   GP alone scores 0.212 there (cross-fitted by pair). Unresolved: not taken
+  stack: gp                 # gp: each member's power is shrunk toward the gp baseline's Gaussian process (fitted on the
+                            #   fit rows; the bundle carries it as arrays), w·member + (1 − w)·GP, w of stack_weights
+                            #   chosen on the inner + out-of-bag moves by the loss's metric (pipeline/model/stack.py);
+                            #   none: the networks alone, the paper's way. Fine-tuning does not stack (not measured)
+  stack_weights: [0.25, 0.5, 0.75, 1.0]   # the networks' share; 1.0 is no stack, 0 (the GP alone) is not offered
+  stack_restarts: 2         # the GP's kernel fit restarts
   bootstrap: pair           # what each member resamples: pair (whole (P_from, P_to) pairs, every dwell of a pair
                             #   together: a member that left a move out saw none of its pair, so its out-of-bag moves
                             #   are new moves to it, as the validation's and the rig's are) or row (single moves)

@@ -54,21 +54,12 @@ def out_of_bag_errors(members: np.ndarray, targets: np.ndarray, counts: np.ndarr
 def gp_offsets(fit_set: Any, others: list[Any], restarts: int, folds: int = 10) -> tuple[np.ndarray, list[np.ndarray]]:
     """The ``gp`` baseline's power for every fit row, cross-fitted by power pair (each from a GP that never saw its
     pair), and for every row of ``others`` from the GP fitted on all the fit rows."""
-    from sklearn.model_selection import GroupKFold
-
-    from pipeline.control.baselines import GPInverse, planned_end_mm, state_features
     from pipeline.dataset import pair_key
+    from pipeline.model.stack import cross_fitted, fit_gp, move_state
 
-    def features(ctx: Any) -> np.ndarray:
-        return state_features(ctx.di_mm, ctx.df_mm, planned_end_mm(ctx), ctx.prev_direction, ctx.duration_s)
-
-    ctx = fit_set.context
-    fit_power = np.zeros(len(fit_set))
-    for train_idx, test_idx in GroupKFold(folds).split(ctx, groups=pair_key(ctx).to_numpy()):
-        gp = GPInverse(restarts).fit(ctx.iloc[train_idx])
-        fit_power[test_idx] = gp.model_.predict(features(ctx.iloc[test_idx]))
-    full = GPInverse(restarts).fit(ctx)  # the evaluation's GP (evaluate.gp_restarts)
-    return fit_power, [full.model_.predict(features(o.context)) if len(o) else np.zeros(0) for o in others]
+    fit_power = cross_fitted(fit_set.context, pair_key(fit_set.context).to_numpy(), restarts, folds)
+    full = fit_gp(fit_set.context, restarts)  # the evaluation's GP (evaluate.gp_restarts)
+    return fit_power, [full.predict(move_state(o.context, len(o))) if len(o) else np.zeros(0) for o in others]
 
 
 def main() -> int:
@@ -109,6 +100,7 @@ def main() -> int:
         offsets = (gp_fit, gp_val, gp_inner) if prior == "gp" else None
         cfg = base.model_copy(update={"inputs": inputs, "loss": loss, "l2_mean": l2, "l2_std": l2,
                                       "prior": "none" if prior == "gp" else prior,
+                                      "stack": "none" if prior == "gp" else base.stack,
                                       "epochs": epochs, "lr_decay_epochs": decay})
         training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
         training.setup_tensorflow(cfg.seed, cfg.deterministic)

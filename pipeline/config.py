@@ -225,6 +225,11 @@ class TrainSection(_Section):
     inputs: list[str] = Field(default_factory=lambda: ["paper"], min_length=1)  # what the network is given
     loss: Literal["power", "displacement"] = "displacement"  # displacement: power errors weighted by (dD/dP)²
     prior: Literal["none", "branch"] = "none"  # branch: the network predicts the correction to the branch baseline
+    # gp: each member's power is shrunk toward the gp baseline's GP, w·member + (1 − w)·GP, w of stack_weights chosen
+    # on the inner and out-of-bag moves (pipeline/model/stack.py); none: the networks alone
+    stack: Literal["none", "gp"] = "none"
+    stack_weights: list[float] = Field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0], min_length=1)
+    stack_restarts: int = Field(2, ge=0)  # the GP's kernel fit restarts (evaluate.gp_restarts for the baseline)
     bootstrap: Literal["pair", "row"] = "pair"  # what a member resamples: whole (P_from, P_to) pairs, or rows
     calibration_coverage: float = Field(0.95, ge=0, lt=1)  # ±2σ covers this share of new moves (0: raw spread)
     early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set
@@ -241,6 +246,10 @@ class TrainSection(_Section):
                 raise ValueError(f"widths[{i}] = {w}: every hidden layer needs at least one unit")
         if self.log_every > self.epochs:
             raise ValueError(f"log_every ({self.log_every}) must not exceed epochs ({self.epochs})")
+        outside = [w for w in self.stack_weights if not 0.0 < w <= 1.0]
+        if outside:
+            raise ValueError(f"stack_weights {outside}: each is the networks' share of the power, in (0, 1] (at 0 the "
+                             "controller would be the GP alone, with no spread)")
         return self
 
 

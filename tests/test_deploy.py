@@ -99,7 +99,7 @@ def test_runner_forward_pass_matches_the_registered_pyfunc_model(runner, bundle,
     version = bundle.manifest["registered_version"]
     rows = pd.read_parquet(tiny_trained / "data" / "processed" / "nylon" / "dataset" / "val.parquet")
     registered = mlflow.pyfunc.load_model(f"models:/controller-nylon/{version}").predict(rows)
-    mean, std = bundle.ensemble.predict(val.inputs)
+    mean, std = bundle.ensemble.predict(val.inputs, val.context)
     np.testing.assert_allclose(mean, registered["power_w_mean"], atol=1e-5)
     np.testing.assert_allclose(std, registered["power_w_std"], atol=1e-5)
 

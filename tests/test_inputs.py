@@ -55,6 +55,18 @@ def test_the_runner_builds_the_inputs_the_training_saw(tiny_pipeline: Path, inpu
         np.testing.assert_allclose(power.features(_request_from_row(row, data.inputs[k])), x[k:k + 1], rtol=1e-12)
 
 
+def test_the_runner_gives_a_stacked_ensembles_gp_the_state_the_training_saw(tiny_pipeline: Path) -> None:
+    from pipeline.model.numpy_ensemble import move_state
+
+    data = read_dataset(ws(tiny_pipeline).dataset / "train.parquet")
+    for k in range(0, len(data), max(1, len(data) // 7)):
+        row = data.context.iloc[k]
+        asked = EnsemblePower.move(_request_from_row(row, data.inputs[k]))
+        np.testing.assert_allclose(move_state(asked, 1), move_state(data.context.iloc[[k]], 1), rtol=1e-12)
+        # the planned end is the dataset's last trajectory point
+        assert move_state(asked, 1)[0, 2] == pytest.approx(float(data.inputs[k, -1, 1]), abs=1e-9)
+
+
 def test_each_kind_of_input_is_what_it_says() -> None:
     t = np.linspace(0, 20, 5)
     moves = {"di_mm": [1.0], "df_mm": [3.0], "tau_s": [4.0], "delay_s": [0.5], "duration_s": [20.0],
@@ -321,7 +333,7 @@ def test_a_state_aware_model_records_its_inputs_and_serves_both_forms(state_awar
     model = mlflow.pyfunc.load_model(f"models:/state-aware-nylon/{controller.metadata['registered_version']}")
     served = model.predict(rows)  # the dataset's rows as they are
     val = read_dataset(ws(state_aware).dataset / "val.parquet")
-    mean, std = controller.ensemble.predict(val.matrix(env["inputs"]))
+    mean, std = controller.ensemble.predict(val.matrix(env["inputs"]), val.context)
     np.testing.assert_allclose(served.power_w_mean, mean, atol=1e-9)
     np.testing.assert_allclose(served.power_w_std, std, atol=1e-9)
     # a plain move description: the model plans the trajectory as the runner's planner does

@@ -221,7 +221,11 @@ def test_the_warm_start_is_the_nylon_ensemble_in_nitinol_units(tiny_trained: Pat
     dst = MaterialScale((0.0, 4.0), 10.0, (0.06, 0.26))
     units = feature_units(nylon_env["features"])
     assert units[:4] == ["s", "mm", "s", "mm"]
-    warm = NumpyEnsemble(transfer_scaling(arrays, src, dst, units), dtype=np.float64)  # the algebra, to 1e-10
+    scaled = transfer_scaling(arrays, src, dst, units)
+    assert any(k.startswith("stack_") for k in arrays)  # the tiny profile stacks nylon's networks with a GP …
+    assert not any(k.startswith("stack_") for k in scaled)  # … which lives in nylon's units: the networks transfer
+    arrays = {k: v for k, v in arrays.items() if not k.startswith("stack_")}
+    warm = NumpyEnsemble(scaled, dtype=np.float64)  # the algebra, to 1e-10
     rng = np.random.default_rng(0)
     x_nit = np.stack([np.tile(np.linspace(0, 8, 100), (5, 1)), rng.uniform(0, 4, (5, 100))], -1).reshape(5, -1)
     a, b = input_map(src, dst, units)
@@ -239,7 +243,7 @@ def test_the_keras_warm_start_holds_the_same_arrays(tiny_trained: Path) -> None:
     back = export_arrays(ensemble_from_arrays(arrays, [1e-4] * arrays["kernel_0"].shape[0], 0))
     assert "std_scale" in arrays and "std_scale" not in back  # the calibration is no Keras weight: recalibrated
     for key, value in arrays.items():
-        if key != "std_scale":
+        if key != "std_scale" and not key.startswith("stack_"):  # nor is a stacked GP (not transferred either)
             np.testing.assert_allclose(back[key], value, rtol=1e-6, atol=1e-7, err_msg=key)
 
 

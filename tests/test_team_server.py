@@ -54,6 +54,6 @@ def test_train_logs_and_registers_on_a_postgres_backed_server(tiny_pipeline: Pat
         served = model.predict(pd.read_parquet(work / "data/processed/nylon/dataset/val.parquet"))
         from pipeline.model.numpy_ensemble import NumpyEnsemble
 
-        mean, _ = NumpyEnsemble.load(work / "models/nylon/ensemble.npz").predict(val.inputs)
+        mean, _ = NumpyEnsemble.load(work / "models/nylon/ensemble.npz").predict(val.inputs, val.context)
         np.testing.assert_allclose(served.power_w_mean, mean, atol=1e-9)
     assert any((tmp_path / "artifacts").rglob("ensemble.npz"))  # the server stored the artifacts itself

@@ -35,7 +35,7 @@ def test_model_folder_metrics_and_plots(tiny_trained: Path) -> None:
                 "tau_model_tau_mae_s"):
         assert np.isfinite(metrics[key])
     val = read_dataset(tiny_trained / DATASET / "val.parquet")
-    mean, _ = ensemble.predict(val.inputs)
+    mean, _ = ensemble.predict(val.inputs, val.context)
     assert metrics["val_rmse_w"] == pytest.approx(float(np.sqrt(np.mean((mean - val.targets) ** 2))), abs=1e-6)
     assert metrics["val_rmse_w"] < 0.8  # 300 epochs on 28 samples already learn most of the 0–4 W map
     curves = pd.read_csv(tiny_trained / "plots/nylon/train/loss.csv")
@@ -67,7 +67,7 @@ def test_mlflow_parent_with_twenty_children_and_registered_candidate(tiny_traine
     model = mlflow.pyfunc.load_model("models:/controller-nylon@candidate")
     val = read_dataset(tiny_trained / DATASET / "val.parquet")
     served = model.predict(pd.read_parquet(tiny_trained / DATASET / "val.parquet"))  # its rows, as they are
-    mean, std = NumpyEnsemble.load(tiny_trained / "models/nylon/ensemble.npz").predict(val.inputs)
+    mean, std = NumpyEnsemble.load(tiny_trained / "models/nylon/ensemble.npz").predict(val.inputs, val.context)
     np.testing.assert_allclose(served.power_w_mean, mean, atol=1e-9)
     np.testing.assert_allclose(served.power_w_std, std, atol=1e-9)
     assert model.metadata.get_input_schema() is not None

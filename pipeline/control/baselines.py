@@ -22,14 +22,11 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
-from sklearn.pipeline import Pipeline
-from sklearn.preprocessing import StandardScaler
 
 from pipeline.control.identified import HeatHysteresisModel, SessionSeries
 from pipeline.fit import exponential
-from pipeline.model.numpy_ensemble import branch_curves, branch_power, invert_curve, steady_curve
+from pipeline.model.numpy_ensemble import branch_curves, branch_power, gp_state, invert_curve, steady_curve
+from pipeline.model.stack import fit_gp
 from pipeline.runner import MoveRequest
 
 
@@ -63,7 +60,7 @@ class BranchInverse:
 def state_features(di: np.ndarray, df: np.ndarray, end: np.ndarray, previous: np.ndarray,
                    duration: np.ndarray) -> np.ndarray:
     """(start, target, the trajectory's end, heating, previous heating, previous cooling, duration): the state a user
-    knows.
+    knows (:func:`pipeline.model.numpy_ensemble.gp_state`, which a stacked ensemble's GP reads too).
 
     The end (the planned displacement when the move's time is up) is there because the target ``df`` is the fitted
     exponential's asymptote: for a recorded move whose dwell is short against its τ that is an extrapolation, and
@@ -71,11 +68,7 @@ def state_features(di: np.ndarray, df: np.ndarray, end: np.ndarray, previous: np
     validated by power pair: 0.40 / 0.26 / 0.13 W on the 20 / 30 / 40 s sessions; with the end, 0.11 W overall, each
     row's end from its own fitted τ, so optimistic against a plan's τ-model). The end is what was observed; the
     ensemble sees it in its trajectory input, and the baseline should too."""
-    di, df = np.asarray(di, float), np.asarray(df, float)
-    prev = np.asarray(previous, dtype=object)
-    return np.column_stack([di, df, np.asarray(end, float), (df > di).astype(float),
-                            (prev == "heating").astype(float), (prev == "cooling").astype(float),
-                            np.asarray(duration, float)])
+    return gp_state(di, df, end, previous, duration)
 
 
 def planned_end_mm(context: pd.DataFrame) -> np.ndarray:
@@ -108,13 +101,7 @@ class GPInverse:
         self.seed = seed
 
     def fit(self, context: pd.DataFrame) -> GPInverse:
-        x = state_features(context.di_mm, context.df_mm, planned_end_mm(context), context.prev_direction,
-                           context.duration_s)
-        kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(x.shape[1]), (1e-2, 1e3)) \
-            + WhiteKernel(1e-2, (1e-6, 1.0))
-        self.model_: Any = Pipeline([("scale", StandardScaler()), ("gp", GaussianProcessRegressor(
-            kernel, normalize_y=True, n_restarts_optimizer=self.restarts, random_state=self.seed))])
-        self.model_.fit(x, context.target_power_w.to_numpy(float))
+        self.model_: Any = fit_gp(context, self.restarts, self.seed)  # the same GP a stacked ensemble carries
         return self
 
     def predict(self, request: MoveRequest) -> tuple[float, float]:

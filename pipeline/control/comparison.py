@@ -164,8 +164,9 @@ def evaluate_target(job: TargetJob) -> dict:
         out.update({f"{name}_{k}": v for k, v in trajectory_metrics(desired[:, 1], runs).items()})
         if name == "ensemble":
             asked = list({id(s): s for s in sent}.values())  # one plan, or one per run
+            # a list, so that targets.parquet keeps what the members asked (a stacked ensemble's depend on the move)
             out["member_powers_w"] = np.mean([job.bundle.ensemble.predict_members(
-                ensemble.features(s.request), ensemble.move(s.request))[0] for s in asked], axis=0)
+                ensemble.features(s.request), ensemble.move(s.request))[0] for s in asked], axis=0).tolist()
             out["ensemble_std_w"] = float(np.mean([s.power_std_w for s in sent]))
     assert desired is not None
     out["times_s"], out["desired_mm"] = desired[:, 0], desired[:, 1]

@@ -8,7 +8,8 @@ Bundle arrays (``ensemble.npz``): ``x_mean``, ``x_std`` (features = the flattene
 ``kernel_<l>`` (members, in, out), ``bias_<l>`` (members, out), ``y_scale``, ``y_offset`` and, optionally,
 ``std_scale`` (the members' spread times it is the calibrated standard deviation; 1 when absent) and the branch
 prior's curves ``prior_<heating|cooling>_<p|d>`` (the network then predicts the correction to the branch-aware
-baseline's power: residual learning, :func:`branch_curves`).
+baseline's power: residual learning, :func:`branch_curves`) and, optionally, a Gaussian process the members are
+shrunk toward, ``stack_*`` (``train.stack``: each member's power becomes w·member + (1 − w)·GP, :class:`StackedGP`).
 """
 
 from __future__ import annotations
@@ -124,6 +125,7 @@ class NumpyEnsemble:
         self.std_scale = float(arrays["std_scale"]) if "std_scale" in arrays else 1.0
         self.prior = prior_of(arrays)
         self.curves = {k: np.asarray(v, float) for k, v in arrays.items() if k.startswith("prior_")}
+        self.stack = StackedGP(arrays) if "stack_alpha" in arrays else None
 
     @classmethod
     def load(cls, path: str | Path) -> NumpyEnsemble:
@@ -151,7 +153,8 @@ class NumpyEnsemble:
 
     def predict_members(self, trajectories: np.ndarray, moves: Any = None) -> np.ndarray:
         """(n, features) inputs (:func:`move_inputs`; for the paper's input also (n, points, 2) trajectories) →
-        (n, members) powers in W. An ensemble with a prior needs ``moves`` (:meth:`prior_power`)."""
+        (n, members) powers in W. An ensemble with a prior or a stack needs ``moves`` (:meth:`prior_power`,
+        :meth:`StackedGP.shrink`)."""
         x = np.asarray(trajectories, dtype=np.float64).reshape(len(trajectories), -1)
         if x.shape[1] != self.features:
             raise ValueError(f"the ensemble takes {self.features} features per move, got {x.shape[1]} (the paper's "
@@ -167,6 +170,8 @@ class NumpyEnsemble:
         out = h[..., 0].T.astype(np.float64) * self.y_scale + self.y_offset
         if self.prior != "none":
             out += self.prior_power(moves, len(x))[:, None]
+        if self.stack is not None:
+            out = self.stack.shrink(out, moves)
         return out
 
     def predict(self, trajectories: np.ndarray, moves: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -176,6 +181,77 @@ class NumpyEnsemble:
 
 
 PREVIOUS_MOVES = ("heating", "cooling", "rest")
+
+
+# ----------------------------------------------------------------------------------------------------- stack
+
+def gp_state(di: ArrayLike, df: ArrayLike, end: ArrayLike, previous: ArrayLike, duration: ArrayLike) -> np.ndarray:
+    """(n, 7): (start, target, the planned trajectory's end, heating, previous heating, previous cooling, duration),
+    the scalar state a user knows, as the ``gp`` baseline and a stacked ensemble's GP read it (one definition)."""
+    di, df = np.atleast_1d(np.asarray(di, float)), np.atleast_1d(np.asarray(df, float))
+    prev = np.broadcast_to(np.asarray(previous, dtype=object), di.shape)
+    return np.column_stack([di, df, np.broadcast_to(np.asarray(end, float), di.shape), (df > di).astype(float),
+                            (prev == "heating").astype(float), (prev == "cooling").astype(float),
+                            np.broadcast_to(np.asarray(duration, float), di.shape)])
+
+
+def move_state(moves: Any, n: int) -> np.ndarray:
+    """:func:`gp_state` of ``n`` move descriptions (a dataset's context, the pyfunc's fields or the runner's move):
+    ``di_mm``, ``df_mm``, ``duration_s``, ``tau_s`` and ``delay_s`` (the planned end is the τ-model's exponential
+    at the move's duration; or ``end_mm`` itself) and ``prev_direction`` (``rest`` where absent)."""
+    if moves is None:
+        raise ValueError("this ensemble is stacked with a Gaussian process: it needs each move's di_mm, df_mm, "
+                         "duration_s, tau_s, delay_s and prev_direction")
+    di, df, duration = (_column(moves, k, n) for k in ("di_mm", "df_mm", "duration_s"))
+    try:
+        end = _column(moves, "end_mm", n)
+    except ValueError:
+        end = planned_at(duration, di, df, _column(moves, "tau_s", n), _column(moves, "delay_s", n))
+    try:
+        previous = np.asarray(moves["prev_direction"], dtype=object)
+    except KeyError:
+        previous = np.asarray("rest", dtype=object)
+    previous = np.where(_missing(previous), "rest", previous)
+    return gp_state(di, df, end, previous, duration)
+
+
+def _missing(values: np.ndarray) -> np.ndarray:
+    """Missing entries of an object array (None or NaN), without pandas."""
+    flat = np.atleast_1d(values)
+    return np.array([v is None or (isinstance(v, float) and math.isnan(v)) for v in flat.ravel()],
+                    dtype=bool).reshape(np.shape(values))
+
+
+class StackedGP:
+    """A Gaussian process the members are shrunk toward (``train.stack: gp``): member_k ← w·member_k + (1 − w)·GP.
+
+    The GP is the ``gp`` baseline's (scikit-learn's ``GaussianProcessRegressor``, a constant times an anisotropic
+    RBF plus noise, on standardized :func:`gp_state`, ``normalize_y``), fitted on the rows the networks learned from
+    and exported as arrays so that numpy alone evaluates its posterior mean: ``stack_x`` (the standardized training
+    states), ``stack_x_mean``, ``stack_x_scale``, ``stack_length``, ``stack_amplitude``, ``stack_alpha`` (the
+    normalized labels solved against the kernel matrix), ``stack_y_mean``, ``stack_y_std`` and ``stack_weight`` (w,
+    chosen in training on the inner and out-of-bag moves). A shared term moves every member alike: the spread shrinks
+    by w, and the calibration (``std_scale``) is fitted on the stacked members."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        self.x = np.asarray(arrays["stack_x"], float)
+        self.x_mean = np.asarray(arrays["stack_x_mean"], float)
+        self.x_scale = np.asarray(arrays["stack_x_scale"], float)
+        self.length = np.asarray(arrays["stack_length"], float)
+        self.amplitude = float(arrays["stack_amplitude"])
+        self.alpha = np.asarray(arrays["stack_alpha"], float)
+        self.y_mean, self.y_std = float(arrays["stack_y_mean"]), float(arrays["stack_y_std"])
+        self.weight = float(arrays["stack_weight"])
+
+    def mean(self, state: np.ndarray) -> np.ndarray:
+        """(n,) the GP's posterior mean power (W) at (n, 7) states."""
+        z = (np.asarray(state, float) - self.x_mean) / self.x_scale
+        d2 = (((z[:, None, :] - self.x[None, :, :]) / self.length) ** 2).sum(axis=2)
+        return self.y_mean + self.y_std * (self.amplitude * np.exp(-0.5 * d2)) @ self.alpha
+
+    def shrink(self, members: np.ndarray, moves: Any) -> np.ndarray:
+        """(n, members) powers shrunk toward the GP's power for each move."""
+        return self.weight * members + (1.0 - self.weight) * self.mean(move_state(moves, len(members)))[:, None]
 
 
 def tau_features(di: ArrayLike, df: ArrayLike, previous: ArrayLike, spec: dict) -> np.ndarray:
@@ -211,10 +287,11 @@ def plan(di: float, df: float, duration_s: float, points: int, tau: float, delay
     return np.stack([t, planned_at(t, di, df, tau, delay)], axis=-1)
 
 
-def planned_at(t: np.ndarray | float, di: float, df: float, tau: float, delay: float) -> np.ndarray:
+def planned_at(t: ArrayLike, di: ArrayLike, df: ArrayLike, tau: ArrayLike, delay: ArrayLike) -> np.ndarray:
     """The τ-model's delayed exponential from ``di`` toward ``df`` at times ``t`` after the command: what a constant
     power does for as long as it is held (the same model as :func:`pipeline.fit.exponential`, which this deployed
-    module cannot import)."""
+    module cannot import). The arguments broadcast: one call plans many moves."""
+    di, df, tau, delay = (np.asarray(v, dtype=float) for v in (di, df, tau, delay))
     return df + (di - df) * np.exp(-np.maximum(np.asarray(t, dtype=float) - delay, 0.0) / tau)
 
 

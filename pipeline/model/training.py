@@ -308,20 +308,74 @@ def fresh_model(cfg: TrainSection, train: Dataset, l2: np.ndarray, seed: int,
                           *output_scaling(network_targets(train, offsets)), seed)
 
 
-def calibration_scores(cfg: TrainSection, network: Any, train: Dataset, inner_set: Dataset,
-                       members_inner: np.ndarray | None, counts: np.ndarray, off_train: np.ndarray) -> np.ndarray:
+def calibration_scores(cfg: TrainSection, inner_set: Dataset, members_inner: np.ndarray | None, train: Dataset,
+                       members_fit: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """The z-scores σ is calibrated on: the inner set's, and with ``train.bootstrap: pair`` every fit row's from its
-    out-of-bag members (a member that left a move out has seen none of its pair). A row bootstrap leaves a move's
-    pair in the bag at another dwell, so its out-of-bag rows are not new moves: the inner set alone is used."""
-    from pipeline.model.numpy_ensemble import per_member
-
+    out-of-bag members (``members_fit``: every member's power for every fit row; a member that left a move out has
+    seen none of its pair). A row bootstrap leaves a move's pair in the bag at another dwell, so its out-of-bag rows
+    are not new moves: the inner set alone is used."""
     if cfg.calibration_coverage <= 0:
         return np.zeros(0)
     scores = [z_scores(members_inner, inner_set.targets)] if members_inner is not None else []
     if cfg.bootstrap == "pair" and len(train):
-        members_fit = network.predict_members(train.matrix(cfg.inputs)) + per_member(off_train)
         scores.append(out_of_bag_z_scores(members_fit, train.targets, counts))
     return np.concatenate(scores) if scores else np.zeros(0)
+
+
+def out_of_bag_means(members: np.ndarray, counts: np.ndarray, min_members: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """The rows left out by at least ``min_members`` members, and each one's mean power over those members: what
+    the ensemble predicts for a move it never saw (with a pair bootstrap)."""
+    out = counts == 0
+    rows = np.flatnonzero(out.sum(axis=1) >= min_members)
+    return rows, np.array([members[r, out[r]].mean() for r in rows])
+
+
+@dataclass
+class Stacked:
+    """The GP a stacked ensemble is shrunk toward, its powers on the rows the fit sees, and the choice of w."""
+
+    arrays: dict[str, np.ndarray]
+    fit_w: np.ndarray  # every fit row's GP power, cross-fitted by pair (for its out-of-bag members)
+    inner_w: np.ndarray  # the inner rows', from the GP on every fit row
+    val_w: np.ndarray
+    weight: float
+    metrics: dict[str, float]
+
+
+def stack_with_gp(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Dataset, members_fit: np.ndarray,
+                  members_inner: np.ndarray | None, counts: np.ndarray, sens: Sensitivity) -> Stacked:
+    """``train.stack: gp``: fit the gp baseline's GP on the fit rows and choose the networks' weight w on the inner
+    moves and (pair bootstrap) the fit moves' out-of-bag ones, each against a GP that never saw its pair, by the
+    training loss's metric (first-order mm for ``loss: displacement``, W for ``power``)."""
+    from pipeline.dataset import pair_key
+    from pipeline.model import stack
+
+    gp = stack.fit_gp(train.context, cfg.stack_restarts, cfg.seed)
+    fit_w = stack.cross_fitted(train.context, pair_key(train.context).to_numpy(), cfg.stack_restarts)
+    inner_w = gp.predict(stack.move_state(inner_set.context, len(inner_set))) if len(inner_set) else np.zeros(0)
+    val_w = gp.predict(stack.move_state(val.context, len(val))) if len(val) else np.zeros(0)
+    networks: list[np.ndarray] = []
+    gps: list[np.ndarray] = []
+    targets: list[np.ndarray] = []
+    if members_inner is not None:
+        networks, gps, targets = [members_inner.mean(axis=1)], [inner_w], [inner_set.targets]
+    if cfg.bootstrap == "pair" and np.isfinite(fit_w).all():
+        rows, means = out_of_bag_means(members_fit, counts)
+        networks.append(means)
+        gps.append(fit_w[rows])
+        targets.append(train.targets[rows])
+    net, gp_sel, y = (np.concatenate(v) if v else np.zeros(0) for v in (networks, gps, targets))
+
+    def score(predicted: np.ndarray, target: np.ndarray) -> float:
+        return sens.rmse_mm(predicted, target) if cfg.loss == "displacement" else \
+            float(np.sqrt(np.mean((predicted - target) ** 2)))
+
+    weight, table = stack.choose_weight(net, gp_sel, y, cfg.stack_weights, score)
+    metrics = {"stack_weight": weight, "stack_selection_moves": float(len(y)),
+               **{f"stack_selection_w{w}": v for w, v in table.items()}}
+    if not np.isfinite(fit_w).all():  # one pair: nothing to cross-fit, the fit rows' own GP stands in
+        fit_w = gp.predict(stack.move_state(train.context, len(train)))
+    return Stacked(stack.export(gp, weight), fit_w, inner_w, val_w, weight, metrics)
 
 
 @dataclass
@@ -363,6 +417,7 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     sens = Sensitivity.from_dataset(train)
     inner_set = inner if inner is not None else train.rows(np.zeros(len(train), dtype=bool))
     curves: dict[str, np.ndarray] = {}
+    given_offsets = offsets is not None
     if offsets is None:
         curves = prior_curves(cfg.prior, train)
         offsets = (prior_offsets(curves, train), prior_offsets(curves, val), prior_offsets(curves, inner_set))
@@ -383,13 +438,26 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     bar.close()
     arrays = export_arrays(model)
     from pipeline.model.numpy_ensemble import NumpyEnsemble, per_member
+    from pipeline.model.stack import members_shrunk as shrink
 
     network = NumpyEnsemble(arrays)  # the network's own output: the power, or its correction to the prior
     members_val = network.predict_members(val.matrix(cfg.inputs)) + per_member(off_val)
     members_inner = network.predict_members(inner_set.matrix(cfg.inputs)) + per_member(off_inner) \
         if len(inner_set) else None
+    members_fit = network.predict_members(train.matrix(cfg.inputs)) + per_member(off_train)
     arrays.update(curves)
-    z = calibration_scores(cfg, network, train, inner_set, members_inner, counts, off_train)
+    stacked = None
+    if cfg.stack == "gp":
+        if given_offsets:
+            raise ValueError("train.stack: gp stacks one ensemble with one GP; a stack of ensembles (per-member "
+                             "offsets) takes stack: none")
+        stacked = stack_with_gp(cfg, train, inner_set, val, members_fit, members_inner, counts, sens)
+        arrays.update(stacked.arrays)
+        members_val = shrink(members_val, stacked.val_w, stacked.weight)
+        members_fit = shrink(members_fit, stacked.fit_w, stacked.weight)
+        if members_inner is not None:
+            members_inner = shrink(members_inner, stacked.inner_w, stacked.weight)
+    z = calibration_scores(cfg, inner_set, members_inner, train, members_fit, counts)
     if cfg.calibration_coverage > 0:
         arrays["std_scale"] = np.asarray(conformal_scale(z, cfg.calibration_coverage))
     metrics = ensemble_metrics(members_val, val.targets, float(arrays.get("std_scale", 1.0)))
@@ -401,4 +469,6 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
         metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner_set.targets) ** 2)))
     if history.best_epoch is not None:
         metrics["best_epoch_median"] = float(np.median(history.best_epoch))
+    if stacked is not None:
+        metrics.update(stacked.metrics)
     return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs))

@@ -56,13 +56,14 @@ def transfer_scaling(arrays: dict[str, np.ndarray], source: MaterialScale, targe
     Input: (x_src − μ)/σ with x_src = a·x + b  →  (x − (μ − b)/a) / (σ/a).
     Output: P_tgt = p_lo' + (P_src − p_lo)·r with r the ratio of power ranges. A residual ensemble's output is a
     correction to its prior's power, a difference of powers: it scales by r alone, and the source's prior (its own
-    material's curves) is dropped, since the fine-tuned ensemble corrects a prior fitted on the target's data.
+    material's curves) is dropped, since the fine-tuned ensemble corrects a prior fitted on the target's data. So is
+    a stacked source's GP (``stack_*``: a regression on the source's own moves, applied after the networks).
     """
     if len(units) != np.asarray(arrays["x_mean"]).size:
         raise ValueError(f"{len(units)} feature units for an ensemble of {np.asarray(arrays['x_mean']).size} inputs")
     a, b = input_map(source, target, units)
     ratio = (target.power_w[1] - target.power_w[0]) / (source.power_w[1] - source.power_w[0])
-    out: dict[str, np.ndarray] = dict(arrays)
+    out: dict[str, np.ndarray] = {k: v for k, v in arrays.items() if not k.startswith("stack_")}
     out["x_mean"] = (np.asarray(arrays["x_mean"]) - b) / a
     out["x_std"] = np.asarray(arrays["x_std"]) / a
     out["y_scale"] = np.asarray(float(arrays["y_scale"]) * ratio)

@@ -219,7 +219,9 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     source_inputs = list(source.envelope.get("inputs", ["paper"]))
     # … and its prior: a residual source is fine-tuned (and compared from scratch) as a residual model, whose prior
     # is fitted on this material's own rows
-    tcfg = tcfg.model_copy(update={"inputs": source_inputs, "prior": prior_of(source.arrays)})
+    # A stack (train.stack) is not carried over: it is a GP on the source's moves, and stacking a fine-tuned
+    # ensemble (and its learning curve's stacked ensembles) has not been measured
+    tcfg = tcfg.model_copy(update={"inputs": source_inputs, "prior": prior_of(source.arrays), "stack": "none"})
     training.check_datasets(train_set, val_set, 1, source_inputs)
     features = source.envelope.get("features") or input_names(source_inputs, train_set.inputs.shape[1], 0)
     target_env = training.training_envelope(train_set, source_inputs)
