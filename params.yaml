@@ -128,7 +128,10 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   stack: gp                 # gp: each member's power is shrunk toward the gp baseline's Gaussian process (fitted on the
                             #   fit rows; the bundle carries it as arrays), w·member + (1 − w)·GP, w of stack_weights
                             #   chosen on the inner + out-of-bag moves by the loss's metric (pipeline/model/stack.py);
-                            #   none: the networks alone, the paper's way. Fine-tuning does not stack (not measured)
+                            #   none: the networks alone, the paper's way. Fine-tuning does not stack (not measured).
+                            #   Session 18, nylon: w = 0.5 chosen (first-order mm on 202 moves: 0.200 / 0.197 / 0.202 /
+                            #   0.217 for w 0.25 / 0.5 / 0.75 / 1); bench 0.153 mm, 1.45× the floor (unstacked 0.167,
+                            #   1.58×), gp − ensemble +0.004 [−0.002, +0.011]: the gate promotes it
   stack_weights: [0.25, 0.5, 0.75, 1.0]   # the networks' share; 1.0 is no stack, 0 (the GP alone) is not offered
   stack_restarts: 2         # the GP's kernel fit restarts
   bootstrap: pair           # what each member resamples: pair (whole (P_from, P_to) pairs, every dwell of a pair

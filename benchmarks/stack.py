@@ -1,0 +1,83 @@
+"""Cost of stacking the ensemble with the gp baseline's Gaussian process (``train.stack: gp``).
+
+Training: the GP on the fit rows and the ten GPs cross-fitted by pair that the weight is chosen with, timed here
+beside the networks' own fit time that ``metrics/<m>/train.json`` records for the same workspace (``train_seconds``:
+the networks alone). Inference: the deployed path's ``NumpyEnsemble.predict`` on one move described as the runner
+describes it (a dict of scalars), with the bundle's GP and with its ``stack_*`` arrays removed, in this process on
+the same move, as a ratio (the runner's budget is 1 ms per move); and the stacked one given a DataFrame row, as the
+registered model is.
+
+Run: ``PYTHONPATH=<ws> .venv/bin/python benchmarks/stack.py --root <workspace> [--material nylon] [--repeats 200]``
+on a workspace whose train stage ran with ``train.stack: gp``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import machine, save
+
+from pipeline.config import load_params
+from pipeline.dataset import pair_key, read_dataset
+from pipeline.model import stack
+from pipeline.model.numpy_ensemble import NumpyEnsemble
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--root", type=Path, required=True, help="an evaluated workspace (a clone after dvc repro)")
+    ap.add_argument("--material", default="nylon")
+    ap.add_argument("--repeats", type=int, default=200, help="single-move predictions timed per variant")
+    args = ap.parse_args()
+    cfg = load_params(args.root / "params.yaml").train
+    data = args.root / "data/processed" / args.material / "dataset"
+    fit_rows = read_dataset(data / "train.parquet").fold("fit")
+    val = read_dataset(data / "val.parquet")
+
+    started = time.perf_counter()
+    stack.fit_gp(fit_rows.context, cfg.stack_restarts, cfg.seed)
+    gp_s = time.perf_counter() - started
+    started = time.perf_counter()
+    stack.cross_fitted(fit_rows.context, pair_key(fit_rows.context).to_numpy(), cfg.stack_restarts)
+    cross_s = time.perf_counter() - started
+
+    with np.load(args.root / "models" / args.material / "ensemble.npz") as bundle:
+        arrays = {k: bundle[k] for k in bundle.files}
+    if "stack_alpha" not in arrays:
+        raise SystemExit(f"{args.material}'s ensemble is not stacked (train.stack: none): nothing to time")
+    stacked = NumpyEnsemble(arrays)
+    plain = NumpyEnsemble({k: v for k, v in arrays.items() if not k.startswith("stack_")})
+    x, row = val.matrix(cfg.inputs)[:1], val.context.iloc[:1]
+    # the runner's form: a dict of the move's scalars (EnsemblePower.move); the registered model's: a DataFrame row
+    move = {k: row[k].iloc[0] for k in ("di_mm", "df_mm", "duration_s", "tau_s", "delay_s", "prev_direction")}
+
+    def per_move_ms(model: NumpyEnsemble, description: object) -> float:
+        model.predict(x, description)  # warm
+        started = time.perf_counter()
+        for _ in range(args.repeats):
+            model.predict(x, description)
+        return (time.perf_counter() - started) / args.repeats * 1e3
+
+    plain_ms, stacked_ms, frame_ms = per_move_ms(plain, move), per_move_ms(stacked, move), per_move_ms(stacked, row)
+    train_json = args.root / "metrics" / args.material / "train.json"
+    recorded = json.loads(train_json.read_text()) if train_json.exists() else {}
+    result = {"benchmark": "stack", "machine": machine(),
+              "command": f"benchmarks/stack.py --root {args.root} --material {args.material}",
+              "material": args.material, "fit_rows": len(fit_rows), "gp_fit_s": round(gp_s, 2),
+              "cross_fitted_s": round(cross_s, 2), "stack_training_s": round(gp_s + cross_s, 2),
+              "train_seconds_recorded": recorded.get("train_seconds"),
+              "predict_ms_plain": round(plain_ms, 4), "predict_ms_stacked": round(stacked_ms, 4),
+              "predict_ratio": round(stacked_ms / plain_ms, 2), "predict_ms_stacked_dataframe_row": round(frame_ms, 4)}
+    for key, value in result.items():
+        if key != "machine":
+            print(f"{key}: {value}")
+    print(f"saved {save('stack', result)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
