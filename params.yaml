@@ -188,8 +188,10 @@ deploy:                     # the registered model → a self-contained runner b
   max_std_w: 0.3            # the runner refuses moves whose ensemble std exceeds this (W). The std is the calibrated
                             #   one (train.calibration_coverage), so the threshold means what it says: ±2σ = ±0.6 W
                             #   covers 95 % of new moves. Set when nylon's factor was 1.52 (inner set alone, which
-                            #   covered 89 %); the out-of-bag calibration's 2.29 (95 %) makes it refuse 28 of 144
-                            #   bench targets, the hardest (evaluate.json: accepted). Not raised to hide that
+                            #   covered 89 %); the out-of-bag calibration's 2.29 (95 %) made it refuse 28 of 144
+                            #   bench targets, the hardest (evaluate.json: accepted); the stacked ensemble's 4.29 on
+                            #   a spread halved by w = 0.5 (2.14 on the networks' own) flags 22 (session 18; this
+                            #   bound and deploy.on_uncertain were chosen on the unstacked model). Not raised to hide that
   on_uncertain: blend       # such a move: blend (the ensemble's mean and the bundle's branch-aware fallback, its
                             #   heating and cooling curves of the training moves, weighed by their precisions: the
                             #   move's calibrated σ against the curves' own leave-one-pair-out error; the plan says

@@ -149,6 +149,30 @@ def test_the_runners_option_overrides_the_bundle_and_force_plays_the_ensemble() 
     assert not forced.fallback and forced.power_w == 2.5 and any("members disagree" in n for n in forced.notes)
 
 
+class Broken(EnsemblePower):
+    """A controller whose power or std is not a number (NaN passes every comparison as False)."""
+
+    def __init__(self, envelope: dict, answer: tuple[float, float]) -> None:
+        super().__init__(None, envelope)
+        self.answer = answer
+
+    def power(self, request: MoveRequest) -> tuple[float, float]:
+        return self.answer
+
+
+@pytest.mark.parametrize("answer", [(math.nan, 0.05), (2.5, math.nan), (math.inf, 0.05)])
+def test_a_non_finite_power_is_refused_and_nothing_is_sent(answer: tuple[float, float]) -> None:
+    bundle = _bundle()
+    setpoints = [Setpoint(3.0, 30.0), Setpoint(6.0, 30.0)]
+    with pytest.raises(RunnerError, match="move 1: .*non-finite power"):
+        make_plan(bundle, setpoints, 0.0, power_model=Broken(bundle.envelope, answer))
+    for force in (False, True):  # not even a forced plan sends it
+        steps = make_plan(bundle, setpoints, 0.0, power_model=Broken(bundle.envelope, answer), strict=False,
+                          force=force)
+        assert all(s.refusals and s.power_w == 0.0 and not s.fallback for s in steps)
+        assert steps[1].request is not None and steps[1].request.history[-1][0] == 0.0  # the output stayed at 0
+
+
 def test_a_controller_without_a_fallback_is_refused() -> None:
     bundle = _bundle()
     envelope = {k: v for k, v in bundle.envelope.items() if k != "fallback"}

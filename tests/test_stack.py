@@ -79,15 +79,35 @@ def test_the_weight_is_the_one_the_selection_moves_score_best() -> None:
 
 
 def test_cross_fitting_never_predicts_a_pair_from_itself() -> None:
-    moves = _moves(40, 6)
-    groups = (moves.p_from_w.round(1).astype(str) + ">" + moves.target_power_w.round(1).astype(str)).to_numpy()
+    """A row's cross-fitted power does not move when its own pair's labels do: no GP that predicts it saw them."""
+    from pipeline.dataset import pair_key
+
+    moves = _moves(60, 6)
+    moves["target_power_w"] = (moves.df_mm / 1.8).round(1)  # the pair's power, as a recording labels its rows
+    groups = pair_key(moves).to_numpy()
+    assert len(np.unique(groups)) < len(moves)  # pairs of several rows, as the bootstrap resamples them
     crossed = stack.cross_fitted(moves, groups, restarts=0, folds=5)
-    own = stack.fit_gp(moves, restarts=0).predict(move_state(moves, len(moves)))
     assert np.isfinite(crossed).all()
-    # a GP that saw a row fits it closer than one that never saw its pair
-    truth = moves.target_power_w.to_numpy()
-    assert np.sqrt(np.mean((own - truth) ** 2)) < np.sqrt(np.mean((crossed - truth) ** 2))
+    pair = groups == pd.Series(groups).value_counts().index[0]  # the pair with most rows
+    shifted = moves.assign(target_power_w=moves.target_power_w + np.where(pair, 3.0, 0.0))
+    again = stack.cross_fitted(shifted, groups, restarts=0, folds=5)
+    np.testing.assert_allclose(again[pair], crossed[pair], atol=1e-9)  # its own labels never reached it …
+    assert np.abs(again[~pair] - crossed[~pair]).max() > 1e-3  # … while the other rows' GPs learned them
     assert np.isnan(stack.cross_fitted(moves, np.zeros(len(moves)), restarts=0)).all()  # one group: nothing to cross
+
+
+def test_a_stacked_gp_refuses_a_move_it_cannot_place() -> None:
+    """A NaN in the state would pass every comparison downstream; the GP says which field is missing instead."""
+    fit = _moves(30, 7)
+    model = StackedGP(stack.export(stack.fit_gp(fit, restarts=0), 0.5))
+    row = fit.iloc[[0]].assign(delay_s=np.nan)
+    np.testing.assert_allclose(model.mean(move_state(row, 1)),  # no dead time reads as none, as the baseline's
+                               model.mean(move_state(row.assign(delay_s=0.0), 1)))
+    assert move_state(row.assign(prev_direction=pd.array([pd.NA], dtype="string")), 1)[0, 4:6].tolist() == [0, 0]
+    with pytest.raises(ValueError, match="planned end"):
+        move_state(row.assign(tau_s=np.nan), 1)
+    with pytest.raises(ValueError, match="duration_s"):
+        move_state(fit.iloc[[0]].assign(duration_s=np.inf), 1)
 
 
 def test_the_weights_keep_the_networks_in_the_controller() -> None:

@@ -205,21 +205,27 @@ def move_state(moves: Any, n: int) -> np.ndarray:
     di, df, duration = (_column(moves, k, n) for k in ("di_mm", "df_mm", "duration_s"))
     try:
         end = _column(moves, "end_mm", n)
-    except ValueError:
-        end = planned_at(duration, di, df, _column(moves, "tau_s", n), _column(moves, "delay_s", n))
+    except ValueError:  # a missing dead time is none, as the gp baseline reads it
+        delay = np.nan_to_num(_column(moves, "delay_s", n), nan=0.0)
+        end = planned_at(duration, di, df, _column(moves, "tau_s", n), delay)
     try:
         previous = np.asarray(moves["prev_direction"], dtype=object)
     except KeyError:
         previous = np.asarray("rest", dtype=object)
     previous = np.where(_missing(previous), "rest", previous)
-    return gp_state(di, df, end, previous, duration)
+    state = gp_state(di, df, end, previous, duration)
+    if not np.isfinite(state).all():
+        bad = sorted({name for name, ok in zip(("di_mm", "df_mm", "the planned end (tau_s or end_mm)", "", "", "",
+                                                 "duration_s"), np.isfinite(state).all(axis=0)) if not ok})
+        raise ValueError(f"the stacked GP needs finite move descriptions: {', '.join(bad)} not finite")
+    return state
 
 
 def _missing(values: np.ndarray) -> np.ndarray:
     """Missing entries of an object array (None or NaN), without pandas."""
     flat = np.atleast_1d(values)
-    return np.array([v is None or (isinstance(v, float) and math.isnan(v)) for v in flat.ravel()],
-                    dtype=bool).reshape(np.shape(values))
+    return np.array([v is None or type(v).__name__ == "NAType" or (isinstance(v, float) and math.isnan(v))
+                     for v in flat.ravel()], dtype=bool).reshape(np.shape(values))  # NAType: pandas' NA
 
 
 class StackedGP:

@@ -5,7 +5,8 @@ their power errors correlate only ~0.6, so their average is better than either: 
 Each member's power becomes w·member + (1 − w)·GP, w chosen on moves no model was fitted on: the inner validation
 moves (the GP fitted on the fit rows) and, with ``train.bootstrap: pair``, every fit move from the members that left
 its pair out and a GP cross-fitted by pair (so no selection move is predicted by a model that saw it). The GP is
-the baseline's own (:func:`fit_gp`), so the evaluation's ``gp`` row is exactly what the stack adds the networks to.
+the baseline's method (:func:`fit_gp`) on the fit rows; the evaluation's ``gp`` row is the same method on the fit and
+inner rows (every baseline gets the model's data), so it has a quarter more data than the GP in the stack.
 The weights never reach 0: the controller stays an ensemble of networks (w = 0 would have no spread).
 """
 

@@ -351,7 +351,9 @@ def stack_with_gp(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
     from pipeline.model import stack
 
     gp = stack.fit_gp(train.context, cfg.stack_restarts, cfg.seed)
-    fit_w = stack.cross_fitted(train.context, pair_key(train.context).to_numpy(), cfg.stack_restarts)
+    # the fit rows' cross-fitted GP pairs with their out-of-bag members, which only a pair bootstrap has
+    fit_w = stack.cross_fitted(train.context, pair_key(train.context).to_numpy(), cfg.stack_restarts) \
+        if cfg.bootstrap == "pair" else np.full(len(train), np.nan)
     inner_w = gp.predict(stack.move_state(inner_set.context, len(inner_set))) if len(inner_set) else np.zeros(0)
     val_w = gp.predict(stack.move_state(val.context, len(val))) if len(val) else np.zeros(0)
     networks: list[np.ndarray] = []
@@ -373,7 +375,7 @@ def stack_with_gp(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
     weight, table = stack.choose_weight(net, gp_sel, y, cfg.stack_weights, score)
     metrics = {"stack_weight": weight, "stack_selection_moves": float(len(y)),
                **{f"stack_selection_w{w}": v for w, v in table.items()}}
-    if not np.isfinite(fit_w).all():  # one pair: nothing to cross-fit, the fit rows' own GP stands in
+    if not np.isfinite(fit_w).all():  # one pair or a row bootstrap: none cross-fitted, the fit rows' own GP stands in
         fit_w = gp.predict(stack.move_state(train.context, len(train)))
     return Stacked(stack.export(gp, weight), fit_w, inner_w, val_w, weight, metrics)
 

@@ -301,13 +301,18 @@ def make_plan(bundle: Bundle, setpoints: list[Setpoint], start_mm: float | None 
         request = MoveRequest(k, current, sp.displacement_mm, move_s, sp.hold_s, previous, trajectory, tuple(applied),
                               tau, delay, resistance if k == 1 else None)
         mean, std = model.power(request)
-        power = min(max(mean, 0.0), bundle.max_power_w)
-        if power != mean:
+        # a NaN passes every comparison as False: clamping and the std bound would let it through, so refuse it
+        finite = math.isfinite(mean) and math.isfinite(std)
+        power = min(max(mean, 0.0), bundle.max_power_w) if finite else 0.0
+        if not finite:
+            refusals.append(f"move {k}: {getattr(model, 'name', 'the controller')} returned a non-finite power "
+                            f"({mean} W ± {std} W)")
+        elif power != mean:
             notes.append(f"move {k}: {getattr(model, 'name', 'the controller')} asks {mean:.3f} W, clamped to "
                          f"{power:.3f} W")
         step = Step(k, current, sp.displacement_mm, sp.hold_s, move_s, previous, tau, delay, mean, std, power,
                     trajectory, notes, refusals, request)
-        if std > max_std:
+        if finite and std > max_std:
             msg = f"move {k}: ensemble std {std:.3f} W exceeds --max-std-w {max_std:.3f} W (members disagree)"
             if force:
                 notes.append(msg)
