@@ -6,7 +6,9 @@ validation RMSE (W and first-order mm), the bench RMSE with its CI, the paired d
 baseline, the paired difference against the first configuration's ensemble (the evaluation draws the same targets,
 states and noise for every configuration, so the pairs are exact), the floor ratio, the refused targets and those
 played by the fallback, and the sequence RMSE. It never chooses anything. Each ``--config`` is
-``inputs[/loss]``, e.g. ``paper``, ``paper/displacement``, ``compact,history,resistance/power``. Runs in a
+``inputs[/loss[/stack]]``, e.g. ``paper``, ``paper/displacement``, ``compact,history,resistance/power``,
+``paper/displacement/none`` (``train.stack``; the same seed trains the same networks, so ``paper//gp`` against
+``paper//none`` isolates the stack). Runs in a
 scratch workspace (``--root``, holding the split stage's output and a ``params.yaml``): it overwrites that
 workspace's ``models/``, metrics and MLflow store. Writes ``benchmarks/results/model_bench-<material>.json``.
 
@@ -48,7 +50,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--root", type=Path, required=True)
     ap.add_argument("--material", default="nylon")
-    ap.add_argument("--config", nargs="+", required=True, help="inputs[/loss], e.g. paper compact,history/displacement")
+    ap.add_argument("--config", nargs="+", required=True,
+                    help="inputs[/loss[/stack]], e.g. paper compact,history/displacement paper//none")
     args = ap.parse_args()
     from pipeline.stages.evaluate import evaluate
     from pipeline.stages.train import train
@@ -58,16 +61,18 @@ def main() -> int:
     rows = []
     first: pd.Series | None = None  # the first configuration's per-target ensemble errors, the pairs' reference
     for config in args.config:
-        inputs, _, loss = config.partition("/")
+        inputs, loss, stack = (config.split("/") + ["", ""])[:3]
         chosen = base.train.model_validate({**base.train.model_dump(), "inputs": inputs.split(","),
-                                            "loss": loss or base.train.loss})  # validated: a bad kind is refused
+                                            "loss": loss or base.train.loss,
+                                            "stack": stack or base.train.stack})  # validated: a bad kind is refused
         params = base.model_copy(update={"train": chosen})
         started = time.perf_counter()
         train(params, paths, show_progress=False)
         tr = json.loads(paths.metrics("train").read_text())
         ev = evaluate(params, paths, show_progress=False)
         errors = pd.read_parquet(paths.evaluate / "targets.parquet").set_index("target").ensemble_error_mm
-        row = {"config": config, "inputs": params.train.inputs, "loss": params.train.loss, **headline(ev, tr)}
+        row = {"config": config, "inputs": params.train.inputs, "loss": params.train.loss,
+               "stack": params.train.stack, "stack_weight": tr.get("stack_weight"), **headline(ev, tr)}
         if first is None:
             first = errors
         else:  # positive: this configuration is worse than the first
