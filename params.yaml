@@ -131,7 +131,8 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   none: the networks alone, the paper's way. Fine-tuning does not stack (not measured).
                             #   Session 18, nylon: w = 0.5 chosen (first-order mm on 202 moves: 0.200 / 0.197 / 0.202 /
                             #   0.217 for w 0.25 / 0.5 / 0.75 / 1); bench 0.153 mm, 1.45× the floor (unstacked 0.167,
-                            #   1.58×), gp − ensemble +0.004 [−0.002, +0.011]: the gate promotes it
+                            #   1.58×), gp − ensemble +0.004 [−0.002, +0.011]: the gate promotes it. Fresh seeds
+                            #   14–16: 0.160 vs 0.179 mm unstacked (+0.019 [+0.010, +0.035]), floor 1.504 (fails)
   stack_weights: [0.25, 0.5, 0.75, 1.0]   # the networks' share; 1.0 is no stack, 0 (the GP alone) is not offered
   stack_restarts: 2         # the GP's kernel fit restarts
   bootstrap: pair           # what each member resamples: pair (whole (P_from, P_to) pairs, every dwell of a pair
