@@ -233,6 +233,15 @@ finetune:                   # adapt a trained controller to another material (ru
                             #   branch (the correction to the branch-aware baseline fitted on the fraction's fit
                             #   rows; a source that predicts the power gets its output re-normalized and its head
                             #   learns the correction). Residual learning paid on nitinol from scratch (train.prior)
+  stack: branch             # every candidate's members shrunk toward the branch-aware curves of the fraction's fit rows
+                            #   (train.stack's kinds: none, gp, branch; w of train.stack_weights chosen on the inner
+                            #   and out-of-bag moves against curves that never saw the move's pair); for a branch
+                            #   residual this scales the correction by w. The candidate (strategy × prior) is chosen on
+                            #   the same moves (3 inner + 38 out-of-bag of 42 at 25 %, not the 3 inner alone). Session
+                            #   19: frozen (the power) at w = 0.25 chosen (selection 0.180 mm; frozen+branch, the former
+                            #   choice, 0.185 stacked, 0.187 alone); bench 0.291 mm against 0.337, branch − ensemble
+                            #   +0.019 [+0.004, +0.037] (was −0.027); fresh seeds 14–16 +0.024 [+0.009, +0.042]. The
+                            #   learning curve is not stacked (its 2-member points have no out-of-bag moves)
   learning_curve:           # fine-tuned (the chosen strategy) against from scratch at every fraction × seed, each arm
     fractions: [0.1, 0.25, 0.5, 1.0]   # one stacked model (members of all points trained together); [] disables
     seeds: [7, 8, 9]
@@ -264,8 +273,9 @@ materials:                  # what differs per material; merged onto the section
                                    #   inside the band, 11 not monotone, 10 poor fit, 8 τ not identified, 4 τ at a bound)
     evaluate:
       precondition_s: 20
-    # the fine-tuned nitinol controller does not pass its evaluation gate on the default bench (the branch-aware
-    # baseline is better: see metrics/finetune.json); its bundle is still written, marked "forced" with the
-    # gate's reasons, so the runner can be tried on the simulated wire, and the runner warns before it plans
+    # the fine-tuned nitinol controller does not pass its evaluation gate on the default bench: it is significantly
+    # better than every baseline (session 19, stacked with its branch curves), but 2.56× the oracle floor (gate 1.5);
+    # its bundle is still written, marked "forced" with the gate's reasons, so the runner can be tried on the
+    # simulated wire, and the runner warns before it plans
     deploy:
       registry: {force: true}

@@ -1,14 +1,15 @@
-"""Cost of stacking the ensemble with the gp baseline's Gaussian process (``train.stack: gp``).
+"""Cost of stacking the ensemble with a baseline: the gp baseline's Gaussian process (``train.stack: gp``, nylon's
+default) or the branch baseline's curves (``finetune.stack: branch``, nitinol's).
 
-Training: the GP on the fit rows and the ten GPs cross-fitted by pair that the weight is chosen with, timed here
-beside the networks' own fit time that ``metrics/<m>/train.json`` records for the same workspace (``train_seconds``:
-the networks alone). Inference: the deployed path's ``NumpyEnsemble.predict`` on one move described as the runner
-describes it (a dict of scalars), with the bundle's GP and with its ``stack_*`` arrays removed, in this process on
-the same move, as a ratio (the runner's budget is 1 ms per move); and the stacked one given a DataFrame row, as the
-registered model is.
+Training: the target on the model's fit rows and its cross-fitted twin the weight is chosen with (ten GPs by pair,
+or one set of curves per pair left out), timed here beside the networks' own fit time that ``metrics/<m>/train.json``
+records for the same workspace (``train_seconds``: the networks alone; nylon). Inference: the deployed path's
+``NumpyEnsemble.predict`` on one move described as the runner describes it (a dict of scalars), with the bundle's
+stack and with its ``stack_*`` arrays removed, in this process on the same move, as a ratio (the runner's budget is
+1 ms per move); and the stacked one given a DataFrame row, as the registered model is.
 
 Run: ``PYTHONPATH=<ws> .venv/bin/python benchmarks/stack.py --root <workspace> [--material nylon] [--repeats 200]``
-on a workspace whose train stage ran with ``train.stack: gp``.
+on a workspace whose model for that material is stacked.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from _common import machine, save
 from pipeline.config import load_params
 from pipeline.dataset import pair_key, read_dataset
 from pipeline.model import stack
-from pipeline.model.numpy_ensemble import NumpyEnsemble
+from pipeline.model.numpy_ensemble import NumpyEnsemble, stack_kind
 
 
 def main() -> int:
@@ -33,22 +34,35 @@ def main() -> int:
     ap.add_argument("--material", default="nylon")
     ap.add_argument("--repeats", type=int, default=200, help="single-move predictions timed per variant")
     args = ap.parse_args()
-    cfg = load_params(args.root / "params.yaml").train
+    cfg = load_params(args.root / "params.yaml", material=args.material).train
     data = args.root / "data/processed" / args.material / "dataset"
-    fit_rows = read_dataset(data / "train.parquet").fold("fit")
+    model_dir = args.root / "models" / args.material
+    with np.load(model_dir / "ensemble.npz") as bundle:
+        arrays = {k: bundle[k] for k in bundle.files}
+    kind = stack_kind(arrays)
+    if kind == "none":
+        raise SystemExit(f"{args.material}'s ensemble is not stacked (stack: none): nothing to time")
+    train = read_dataset(data / "train.parquet")
+    ids = json.loads((model_dir / "metadata.json").read_text()).get("data_ids")
+    if ids:  # a fine-tuned model saw its fraction only
+        train = train.rows(train.context.sample_id.isin(set(ids)))
+    fit_rows = train.fold("fit")
     val = read_dataset(data / "val.parquet")
+    groups = pair_key(fit_rows.context).to_numpy()
 
     started = time.perf_counter()
-    stack.fit_gp(fit_rows.context, cfg.stack_restarts, cfg.seed)
-    gp_s = time.perf_counter() - started
+    if kind == "gp":
+        stack.fit_gp(fit_rows.context, cfg.stack_restarts, cfg.seed)
+    else:
+        stack.branch_target(fit_rows, None)
+    target_s = time.perf_counter() - started
     started = time.perf_counter()
-    stack.cross_fitted(fit_rows.context, pair_key(fit_rows.context).to_numpy(), cfg.stack_restarts)
+    if kind == "gp":
+        stack.cross_fitted(fit_rows.context, groups, cfg.stack_restarts)
+    else:
+        stack.branch_target(fit_rows, groups)
     cross_s = time.perf_counter() - started
 
-    with np.load(args.root / "models" / args.material / "ensemble.npz") as bundle:
-        arrays = {k: bundle[k] for k in bundle.files}
-    if "stack_alpha" not in arrays:
-        raise SystemExit(f"{args.material}'s ensemble is not stacked (train.stack: none): nothing to time")
     stacked = NumpyEnsemble(arrays)
     plain = NumpyEnsemble({k: v for k, v in arrays.items() if not k.startswith("stack_")})
     x, row = val.matrix(cfg.inputs)[:1], val.context.iloc[:1]
@@ -67,15 +81,15 @@ def main() -> int:
     recorded = json.loads(train_json.read_text()) if train_json.exists() else {}
     result = {"benchmark": "stack", "machine": machine(),
               "command": f"benchmarks/stack.py --root {args.root} --material {args.material}",
-              "material": args.material, "fit_rows": len(fit_rows), "gp_fit_s": round(gp_s, 2),
-              "cross_fitted_s": round(cross_s, 2), "stack_training_s": round(gp_s + cross_s, 2),
+              "material": args.material, "stack": kind, "fit_rows": len(fit_rows), "target_fit_s": round(target_s, 3),
+              "cross_fitted_s": round(cross_s, 3), "stack_training_s": round(target_s + cross_s, 3),
               "train_seconds_recorded": recorded.get("train_seconds"),
               "predict_ms_plain": round(plain_ms, 4), "predict_ms_stacked": round(stacked_ms, 4),
               "predict_ratio": round(stacked_ms / plain_ms, 2), "predict_ms_stacked_dataframe_row": round(frame_ms, 4)}
     for key, value in result.items():
         if key != "machine":
             print(f"{key}: {value}")
-    print(f"saved {save('stack', result)}")
+    print(f"saved {save(f'stack-{args.material}', result)}")
     return 0
 
 

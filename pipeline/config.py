@@ -226,8 +226,9 @@ class TrainSection(_Section):
     loss: Literal["power", "displacement"] = "displacement"  # displacement: power errors weighted by (dD/dP)²
     prior: Literal["none", "branch"] = "none"  # branch: the network predicts the correction to the branch baseline
     # gp: each member's power is shrunk toward the gp baseline's GP, w·member + (1 − w)·GP, w of stack_weights chosen
-    # on the inner and out-of-bag moves (pipeline/model/stack.py); none: the networks alone
-    stack: Literal["none", "gp"] = "none"
+    # on the inner and out-of-bag moves (pipeline/model/stack.py); branch: toward the branch baseline's curves; none:
+    # the networks alone
+    stack: Literal["none", "gp", "branch"] = "none"
     stack_weights: list[float] = Field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0], min_length=1)
     stack_restarts: int = Field(2, ge=0)  # the GP's kernel fit restarts (evaluate.gp_restarts for the baseline)
     bootstrap: Literal["pair", "row"] = "pair"  # what a member resamples: whole (P_from, P_to) pairs, or rows
@@ -249,7 +250,7 @@ class TrainSection(_Section):
         outside = [w for w in self.stack_weights if not 0.0 < w <= 1.0]
         if outside:
             raise ValueError(f"stack_weights {outside}: each is the networks' share of the power, in (0, 1] (at 0 the "
-                             "controller would be the GP alone, with no spread)")
+                             "controller would be the baseline alone, with no spread)")
         return self
 
 
@@ -361,6 +362,9 @@ class FinetuneSection(_Section):
     # (the power), branch (the correction to the branch-aware baseline fitted on this material's fraction)
     priors: list[Literal["source", "none", "branch"]] = Field(default_factory=lambda: ["source"],  # type: ignore[arg-type]
                                                               min_length=1)
+    # what every candidate's members are shrunk toward (train.stack's kinds, w of train.stack_weights); the candidate
+    # is then chosen on the inner and out-of-bag moves. The source's own stack is never carried over
+    stack: Literal["none", "gp", "branch"] = "none"
     learning_curve: LearningCurveSection = LearningCurveSection()
 
 

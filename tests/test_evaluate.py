@@ -15,7 +15,7 @@ from conftest import ws
 
 from pipeline.bench import build_bench
 from pipeline.config import EvaluateSection, TrackSection, parse_params
-from pipeline.control.baselines import BranchInverse, GPInverse, StaticInverse, planned_end_mm, planned_end_of
+from pipeline.control.baselines import BranchInverse, GPInverse, StaticInverse, planned_end_mm
 from pipeline.control.comparison import score
 from pipeline.control.evaluation import (
     CameraErrorModel,
@@ -241,12 +241,21 @@ def test_baselines_invert_their_curves_and_the_gp_learns_a_known_map() -> None:
 
 
 def test_planned_end_comes_from_the_plans_shape_and_a_request_without_one_is_refused() -> None:
+    from pipeline.model.numpy_ensemble import move_state, request_move
+
+    def planned_end_of(request: MoveRequest) -> float:  # the state's third number, as the GP and a stack read it
+        return float(move_state(request_move(request), 1)[0, 2])
+
     shaped = MoveRequest(1, 1.0, 5.0, 20.0, 20.0, "rest", np.zeros((100, 2)), tau_s=8.0, delay_s=2.0)
     assert planned_end_of(shaped) == pytest.approx(5.0 - 4.0 * np.exp(-18.0 / 8.0))  # the shape wins over the points
     t = np.linspace(0, 20, 100)
     assert planned_end_of(_request(1.0, 5.0, trajectory=np.column_stack([t, t / 4]))) == pytest.approx(5.0)
-    with pytest.raises(ValueError, match="needs the planned trajectory's shape"):
+    with pytest.raises(ValueError, match="planned end"):
         planned_end_of(_request(1.0, 5.0))  # zeros: a trajectory that does not span the move is not read as 0 mm
+    gp = GPInverse(restarts=0).fit(pd.DataFrame({"di_mm": t[:20], "df_mm": t[:20] + 1, "tau_s": 8.0, "delay_s": 0.0,
+                                                 "duration_s": 20.0, "target_power_w": t[:20] / 4}))
+    with pytest.raises(ValueError, match="needs the planned trajectory's shape"):
+        gp.predict(_request(1.0, 5.0))
 
 
 def test_gp_baseline_reads_the_moves_end_where_the_labels_follow_it() -> None:

@@ -18,7 +18,7 @@ from pipeline.bench.materials.nitinol import NitinolActuator, TransformationPara
 from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import simulate
 from pipeline.config import parse_params
-from pipeline.model.numpy_ensemble import prior_of
+from pipeline.model.numpy_ensemble import prior_of, stack_kind
 
 SHARED_FLEXINOL = SHARED / "reference-data" / "flexinol-isobaric"
 DT = 1 / 30
@@ -173,12 +173,15 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
     # every strategy with every prior (the source's, nylon's power, and the branch correction fitted on nitinol)
     assert metrics["source_prior"] == "none"
     assert set(metrics["strategies"]) == {"l2sp", "frozen", "l2sp+branch", "frozen+branch"}
-    # the one kept has the lowest inner error of the candidates (the first listed when the fraction has no inner rows)
-    inner = {k: v["inner_rmse_mm_first_order"] for k, v in metrics["strategies"].items()}
-    if None in inner.values():
+    # the one kept has the lowest error on the inner and out-of-bag moves of the candidates (the first listed when
+    # there are none)
+    scores = {k: v["selection_rmse_mm_first_order"] for k, v in metrics["strategies"].items()}
+    if None in scores.values():
         assert key == "l2sp" and metrics["strategy_chosen_by"].startswith("first listed")
     else:
-        assert inner[key] == min(inner.values()) and metrics["strategy_chosen_by"].startswith("lowest inner")
+        assert scores[key] == min(scores.values())
+        assert metrics["strategy_chosen_by"] == "lowest displacement error on the inner and out-of-bag moves"
+        assert all(v["selection_moves"] > 0 for v in metrics["strategies"].values())
     assert key == (chosen if metrics["prior"] == "none" else f"{chosen}+{metrics['prior']}")
     for frozen in ("frozen", "frozen+branch"):  # its body is the source's, whatever the head learns
         assert metrics["strategies"][frozen]["weights_moved_from_source"] == 0.0
@@ -186,6 +189,9 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
     with np.load(nitinol_trained / "models/nitinol/ensemble.npz") as kept:
         arrays = {k: kept[k] for k in kept.files}
     assert prior_of(arrays) == metrics["prior"]
+    # finetune.stack's curves, nitinol's own, with the chosen weight; never the nylon source's GP
+    assert stack_kind(arrays) == metrics["stack"] == "branch" and "stack_alpha" not in arrays
+    assert float(arrays["stack_weight"]) == metrics["stack_weight"] and arrays["stack_heating_p"].max() <= 0.3
     if metrics["prior"] == "branch":  # nitinol's own curves, fitted on its fraction: its powers, not nylon's watts
         assert arrays["prior_heating_p"].max() <= 0.3
     with np.load(nitinol_trained / "models/nylon/ensemble.npz") as nylon, \

@@ -1,5 +1,6 @@
-"""The ensemble stacked with the gp baseline's Gaussian process (train.stack: gp): the bundle's numpy GP is the
-baseline's, every member is shrunk toward it, and the weight is the one the selection moves score best."""
+"""The ensemble stacked with a baseline (stack: gp, the gp baseline's Gaussian process; stack: branch, the branch
+baseline's curves): the bundle's numpy GP is the baseline's, every member is shrunk toward the target, the selection
+moves are new to the models that judge them, and the weight is the one they score best."""
 
 from __future__ import annotations
 
@@ -7,8 +8,17 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pipeline.dataset import Dataset, pair_key
 from pipeline.model import stack
-from pipeline.model.numpy_ensemble import NumpyEnsemble, StackedGP, move_state
+from pipeline.model.numpy_ensemble import (
+    NumpyEnsemble,
+    StackedCurves,
+    StackedGP,
+    branch_curves,
+    branch_power,
+    move_state,
+    stack_kind,
+)
 
 
 def _moves(n: int = 40, seed: int = 0) -> pd.DataFrame:
@@ -18,7 +28,8 @@ def _moves(n: int = 40, seed: int = 0) -> pd.DataFrame:
     return pd.DataFrame({"di_mm": di, "df_mm": df, "duration_s": rng.choice([20.0, 30.0, 40.0], n),
                          "tau_s": rng.uniform(8, 14, n), "delay_s": rng.uniform(0.5, 2.5, n),
                          "prev_direction": rng.choice(["heating", "cooling", "rest"], n),
-                         "p_from_w": p_from, "target_power_w": p_to + 0.05 * (df - di)})
+                         "p_from_w": p_from, "target_power_w": p_to + 0.05 * (df - di),
+                         "direction": np.where(df > di, "heating", "cooling")})
 
 
 def test_the_bundles_gp_is_the_gp_baseline() -> None:
@@ -115,3 +126,82 @@ def test_the_weights_keep_the_networks_in_the_controller() -> None:
 
     with pytest.raises(ConfigError, match="stack_weights"):
         parse_params({**profile("tiny"), "train": {**profile("tiny")["train"], "stack_weights": [0.0, 0.5]}})
+
+
+def test_a_branch_stack_shrinks_toward_the_curves_and_scales_a_residuals_correction() -> None:
+    fit, new = _moves(30, 8), _moves(6, 9)
+    curves = branch_curves(fit.direction, fit.target_power_w, fit.df_mm)
+    x = np.random.default_rng(10).normal(size=(len(new), 5))
+    plain = NumpyEnsemble(_linear_arrays(5)).predict_members(x)
+    target = branch_power(curves, new.di_mm, new.df_mm)
+    arrays = {**_linear_arrays(5), **stack.export_curves(curves, 0.25)}
+    stacked = NumpyEnsemble(arrays)
+    assert stack_kind(arrays) == "branch" and isinstance(stacked.stack, StackedCurves)
+    np.testing.assert_allclose(stacked.predict_members(x, new), 0.25 * plain + 0.75 * target[:, None])
+    # a residual on the same curves: prior + w·correction, the correction (the networks' output) scaled down
+    residual = NumpyEnsemble({**_linear_arrays(5), **curves, **stack.export_curves(curves, 0.5)})
+    np.testing.assert_allclose(residual.predict_members(x, new), target[:, None] + 0.5 * plain)
+    with pytest.raises(ValueError, match="stacked with the branch-aware curves"):
+        stacked.predict(x)
+
+
+def _dataset(moves: pd.DataFrame) -> Dataset:
+    return Dataset(np.zeros((len(moves), 2, 2)), moves.target_power_w.to_numpy(float), moves.reset_index(drop=True))
+
+
+def test_the_branch_targets_cross_fitting_leaves_each_pair_out() -> None:
+    moves = _moves(60, 11)
+    moves["target_power_w"] = (moves.df_mm / 1.8).round(1)
+    groups = pair_key(moves).to_numpy()
+    target = stack.branch_target(_dataset(moves), groups)
+    assert np.isfinite(target.cross_fitted).all()
+    np.testing.assert_allclose(target.on(moves), branch_power(branch_curves(moves.direction, moves.target_power_w,
+                                                                            moves.df_mm), moves.di_mm, moves.df_mm))
+    pair = groups == pd.Series(groups).value_counts().index[0]
+    shifted = moves.assign(target_power_w=moves.target_power_w - np.where(pair, 0.3, 0.0))
+    again = stack.branch_target(_dataset(shifted), groups).cross_fitted
+    np.testing.assert_allclose(again[pair], target.cross_fitted[pair])  # its own labels never reached it …
+    assert np.abs(again[~pair] - target.cross_fitted[~pair]).max() > 1e-3  # … the other rows' curves hold them
+    assert np.isnan(stack.branch_target(_dataset(moves), None).cross_fitted).all()  # no groups: nothing crossed
+
+
+def test_the_selection_moves_are_the_inner_ones_and_those_three_members_left_out() -> None:
+    from pipeline.config import TrainSection
+    from pipeline.model.training import selection_moves
+
+    fit, inner = _dataset(_moves(5, 12)), _dataset(_moves(2, 13))
+    members_fit = np.arange(20.0).reshape(5, 4)
+    counts = np.array([[0, 0, 0, 1], [1, 1, 1, 1], [0, 0, 0, 0], [0, 0, 1, 2], [0, 1, 0, 0]])
+    members_inner = np.array([[1.0, 3.0, 1.0, 3.0], [0.0, 0.0, 0.0, 4.0]])
+    rows, mean, truth = selection_moves(TrainSection(bootstrap="pair"), members_inner, inner, members_fit, fit, counts)
+    assert rows.tolist() == [-1, -1, 0, 2, 4]
+    np.testing.assert_allclose(mean, [2.0, 1.0, 1.0, 9.5, (16 + 18 + 19) / 3])  # row 3: only two left it out
+    np.testing.assert_allclose(truth, np.concatenate([inner.targets, fit.targets[[0, 2, 4]]]))
+    rows, _, _ = selection_moves(TrainSection(bootstrap="row"), members_inner, inner, members_fit, fit, counts)
+    assert rows.tolist() == [-1, -1]  # a row bootstrap's out-of-bag moves share pairs with the bag: not new
+
+
+def test_a_pair_that_holds_a_directions_every_move_is_not_judged_by_the_other_directions_curve() -> None:
+    moves = _moves(40, 14)
+    moves["target_power_w"] = (moves.df_mm / 1.8).round(1)
+    cooling = np.flatnonzero(moves.direction == "cooling")
+    moves.loc[cooling, ["p_from_w", "target_power_w"]] = [4.0, 0.4]  # one cooling pair holds every cooling move
+    moves.loc[cooling, "df_mm"] = 0.72
+    groups = pair_key(moves).to_numpy()
+    crossed = stack.branch_target(_dataset(moves), groups).cross_fitted
+    assert np.isnan(crossed[cooling]).all() and np.isfinite(np.delete(crossed, cooling)).all()
+
+
+def test_a_residuals_fit_rows_are_judged_with_a_prior_that_never_saw_their_pair() -> None:
+    from pipeline.config import TrainSection
+    from pipeline.model.training import judged_offsets, prior_curves, prior_offsets
+
+    moves = _moves(60, 15)
+    moves["target_power_w"] = (moves.df_mm / 1.8).round(1)
+    data = _dataset(moves)
+    own = prior_offsets(prior_curves("branch", data), data)
+    judged = judged_offsets(TrainSection(prior="branch", bootstrap="pair"), data, own)
+    np.testing.assert_allclose(judged, stack.branch_target(data, pair_key(moves).to_numpy()).cross_fitted)
+    assert np.abs(judged - own).max() > 1e-3  # the in-sample curves, which saw each row's label, differ
+    for cfg in (TrainSection(prior="none"), TrainSection(prior="branch", bootstrap="row")):
+        np.testing.assert_array_equal(judged_offsets(cfg, data, own), own)

@@ -25,7 +25,14 @@ import pandas as pd
 
 from pipeline.control.identified import HeatHysteresisModel, SessionSeries
 from pipeline.fit import exponential
-from pipeline.model.numpy_ensemble import branch_curves, branch_power, gp_state, invert_curve, steady_curve
+from pipeline.model.numpy_ensemble import (
+    branch_curves,
+    branch_power,
+    invert_curve,
+    move_state,
+    request_move,
+    steady_curve,
+)
 from pipeline.model.stack import fit_gp
 from pipeline.runner import MoveRequest
 
@@ -57,38 +64,11 @@ class BranchInverse:
         return float(branch_power(self.curves_, request.di_mm, request.df_mm)[0]), 0.0
 
 
-def state_features(di: np.ndarray, df: np.ndarray, end: np.ndarray, previous: np.ndarray,
-                   duration: np.ndarray) -> np.ndarray:
-    """(start, target, the trajectory's end, heating, previous heating, previous cooling, duration): the state a user
-    knows (:func:`pipeline.model.numpy_ensemble.gp_state`, which a stacked ensemble's GP reads too).
-
-    The end (the planned displacement when the move's time is up) is there because the target ``df`` is the fitted
-    exponential's asymptote: for a recorded move whose dwell is short against its τ that is an extrapolation, and
-    its error is the largest part of a label's (nylon's recorded labels around a GP on the other four numbers, cross-
-    validated by power pair: 0.40 / 0.26 / 0.13 W on the 20 / 30 / 40 s sessions; with the end, 0.11 W overall, each
-    row's end from its own fitted τ, so optimistic against a plan's τ-model). The end is what was observed; the
-    ensemble sees it in its trajectory input, and the baseline should too."""
-    return gp_state(di, df, end, previous, duration)
-
-
 def planned_end_mm(context: pd.DataFrame) -> np.ndarray:
     """The trajectory's displacement at the end of each move of ``context`` (its fitted exponential at the move's
     duration: the dataset's last trajectory point)."""
     return exponential(context.duration_s.to_numpy(float), context.di_mm.to_numpy(float),
                        context.df_mm.to_numpy(float), context.tau_s.to_numpy(float), context.delay_s.to_numpy(float))
-
-
-def planned_end_of(request: MoveRequest) -> float:
-    """The request's planned displacement at ``move_s``: from the plan's shape (``tau_s``, ``delay_s``) when it has
-    one, else the last point of a trajectory that spans ``move_s``; anything else is refused rather than guessed."""
-    if np.isfinite(request.tau_s):
-        delay = request.delay_s if np.isfinite(request.delay_s) else 0.0
-        return float(exponential(np.array([request.move_s]), request.di_mm, request.df_mm, request.tau_s, delay)[0])
-    trajectory = np.asarray(request.trajectory, float)
-    if len(trajectory) and abs(trajectory[-1, 0] - request.move_s) < 1e-6:
-        return float(trajectory[-1, 1])
-    raise ValueError(f"move {request.index}: the gp baseline needs the planned trajectory's shape (tau_s, delay_s) "
-                     f"or a trajectory that spans the move's {request.move_s:g} s")
 
 
 class GPInverse:
@@ -106,8 +86,11 @@ class GPInverse:
 
     def predict(self, request: MoveRequest) -> tuple[float, float]:
         """The posterior mean power and its standard deviation."""
-        x = state_features(np.array([request.di_mm]), np.array([request.df_mm]), np.array([planned_end_of(request)]),
-                           np.array([request.previous]), np.array([request.move_s]))
+        try:  # the state a stacked ensemble's GP reads of the same request (one rule)
+            x = move_state(request_move(request), 1)
+        except ValueError as e:
+            raise ValueError(f"move {request.index}: the gp baseline needs the planned trajectory's shape (tau_s, "
+                             f"delay_s) or a trajectory that spans the move's {request.move_s:g} s ({e})") from None
         mean, std = self.model_.predict(x, return_std=True)
         return float(mean[0]), float(std[0])
 

@@ -8,8 +8,9 @@ Bundle arrays (``ensemble.npz``): ``x_mean``, ``x_std`` (features = the flattene
 ``kernel_<l>`` (members, in, out), ``bias_<l>`` (members, out), ``y_scale``, ``y_offset`` and, optionally,
 ``std_scale`` (the members' spread times it is the calibrated standard deviation; 1 when absent) and the branch
 prior's curves ``prior_<heating|cooling>_<p|d>`` (the network then predicts the correction to the branch-aware
-baseline's power: residual learning, :func:`branch_curves`) and, optionally, a Gaussian process the members are
-shrunk toward, ``stack_*`` (``train.stack``: each member's power becomes w·member + (1 − w)·GP, :class:`StackedGP`).
+baseline's power: residual learning, :func:`branch_curves`) and, optionally, what the members are shrunk toward,
+``stack_*`` (``train.stack``, ``finetune.stack``: each member's power becomes w·member + (1 − w)·target, the target a
+Gaussian process, :class:`StackedGP`, or the branch-aware curves, :class:`StackedCurves`).
 """
 
 from __future__ import annotations
@@ -125,7 +126,7 @@ class NumpyEnsemble:
         self.std_scale = float(arrays["std_scale"]) if "std_scale" in arrays else 1.0
         self.prior = prior_of(arrays)
         self.curves = {k: np.asarray(v, float) for k, v in arrays.items() if k.startswith("prior_")}
-        self.stack = StackedGP(arrays) if "stack_alpha" in arrays else None
+        self.stack = stack_of(arrays)
 
     @classmethod
     def load(cls, path: str | Path) -> NumpyEnsemble:
@@ -154,7 +155,7 @@ class NumpyEnsemble:
     def predict_members(self, trajectories: np.ndarray, moves: Any = None) -> np.ndarray:
         """(n, features) inputs (:func:`move_inputs`; for the paper's input also (n, points, 2) trajectories) →
         (n, members) powers in W. An ensemble with a prior or a stack needs ``moves`` (:meth:`prior_power`,
-        :meth:`StackedGP.shrink`)."""
+        :meth:`StackedGP.shrink`, :meth:`StackedCurves.shrink`)."""
         x = np.asarray(trajectories, dtype=np.float64).reshape(len(trajectories), -1)
         if x.shape[1] != self.features:
             raise ValueError(f"the ensemble takes {self.features} features per move, got {x.shape[1]} (the paper's "
@@ -187,7 +188,14 @@ PREVIOUS_MOVES = ("heating", "cooling", "rest")
 
 def gp_state(di: ArrayLike, df: ArrayLike, end: ArrayLike, previous: ArrayLike, duration: ArrayLike) -> np.ndarray:
     """(n, 7): (start, target, the planned trajectory's end, heating, previous heating, previous cooling, duration),
-    the scalar state a user knows, as the ``gp`` baseline and a stacked ensemble's GP read it (one definition)."""
+    the scalar state a user knows, as the ``gp`` baseline and a stacked ensemble's GP read it (one definition).
+
+    The end (the planned displacement when the move's time is up) is there because the target ``df`` is the fitted
+    exponential's asymptote: for a recorded move whose dwell is short against its τ that is an extrapolation, and
+    its error is the largest part of a label's (nylon's recorded labels around a GP on the other four numbers, cross-
+    validated by power pair: 0.40 / 0.26 / 0.13 W on the 20 / 30 / 40 s sessions; with the end, 0.11 W overall, each
+    row's end from its own fitted τ, so optimistic against a plan's τ-model). The end is what was observed; the
+    ensemble sees it in its trajectory input, and the GP should too."""
     di, df = np.atleast_1d(np.asarray(di, float)), np.atleast_1d(np.asarray(df, float))
     prev = np.broadcast_to(np.asarray(previous, dtype=object), di.shape)
     return np.column_stack([di, df, np.broadcast_to(np.asarray(end, float), di.shape), (df > di).astype(float),
@@ -219,6 +227,20 @@ def move_state(moves: Any, n: int) -> np.ndarray:
                                                  "duration_s"), np.isfinite(state).all(axis=0)) if not ok})
         raise ValueError(f"the stacked GP needs finite move descriptions: {', '.join(bad)} not finite")
     return state
+
+
+def request_move(request: Any) -> dict:
+    """What a residual ensemble's prior (the start and target), a stack's target and :func:`move_state` (also the
+    planned trajectory's shape, the duration and the previous move) read of a runner's move request (a
+    ``MoveRequest``: ``di_mm``, ``df_mm``, ``tau_s``, ``delay_s``, ``move_s``, ``previous``, ``trajectory``), under
+    the dataset's names. Without a plan shape (τ not finite) the end is the last point of a trajectory that spans the
+    move; with neither, :func:`move_state` refuses the move rather than guess its end."""
+    move = {"di_mm": request.di_mm, "df_mm": request.df_mm, "tau_s": request.tau_s, "delay_s": request.delay_s,
+            "duration_s": request.move_s, "prev_direction": request.previous}
+    trajectory = np.asarray(request.trajectory, float)
+    if not math.isfinite(request.tau_s) and len(trajectory) and abs(trajectory[-1, 0] - request.move_s) < 1e-6:
+        move["end_mm"] = float(trajectory[-1, 1])
+    return move
 
 
 def _missing(values: np.ndarray) -> np.ndarray:
@@ -258,6 +280,44 @@ class StackedGP:
     def shrink(self, members: np.ndarray, moves: Any) -> np.ndarray:
         """(n, members) powers shrunk toward the GP's power for each move."""
         return self.weight * members + (1.0 - self.weight) * self.mean(move_state(moves, len(members)))[:, None]
+
+
+class StackedCurves:
+    """The branch-aware curves the members are shrunk toward (``stack: branch``): member_k ← w·member_k + (1 − w)·the
+    ``branch`` baseline's power (its heating and cooling steady-state curves of the rows the networks learned from,
+    inverted at the move's target: :func:`branch_power`). Arrays ``stack_<heating|cooling>_<p|d>`` and
+    ``stack_weight``. For a residual ensemble on the same curves (``prior: branch``) this scales the networks'
+    correction by w: prior + w·correction."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        self.curves = {f"prior_{d}_{c}": np.asarray(arrays[f"stack_{d}_{c}"], float) for d in DIRECTIONS
+                       for c in ("p", "d")}
+        self.weight = float(arrays["stack_weight"])
+
+    def shrink(self, members: np.ndarray, moves: Any) -> np.ndarray:
+        """(n, members) powers shrunk toward the curves' power for each move (its start ``di_mm`` and target
+        ``df_mm``)."""
+        if moves is None:
+            raise ValueError("this ensemble is stacked with the branch-aware curves: it needs each move's di_mm and "
+                             "df_mm")
+        n = len(members)
+        target = branch_power(self.curves, _column(moves, "di_mm", n), _column(moves, "df_mm", n))
+        return self.weight * members + (1.0 - self.weight) * np.broadcast_to(target, (n,))[:, None]
+
+
+#: what a stacked ensemble's members are shrunk toward (``train.stack``, ``finetune.stack``)
+STACKS = ("none", "gp", "branch")
+
+
+def stack_kind(arrays: dict[str, np.ndarray]) -> str:
+    """Which stack an ensemble's arrays carry (``none`` for the networks alone)."""
+    return "gp" if "stack_alpha" in arrays else "branch" if "stack_heating_p" in arrays else "none"
+
+
+def stack_of(arrays: dict[str, np.ndarray]) -> StackedGP | StackedCurves | None:
+    """The stack an ensemble's arrays carry, ready to shrink its members (None without one)."""
+    kind = stack_kind(arrays)
+    return StackedGP(arrays) if kind == "gp" else StackedCurves(arrays) if kind == "branch" else None
 
 
 def tau_features(di: ArrayLike, df: ArrayLike, previous: ArrayLike, spec: dict) -> np.ndarray:

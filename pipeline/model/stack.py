@@ -1,4 +1,5 @@
-"""Stacking the network ensemble with the ``gp`` baseline's Gaussian process (``train.stack: gp``).
+"""Stacking the network ensemble with a baseline: the ``gp`` baseline's Gaussian process (``stack: gp``) or the
+``branch`` baseline's curves (``stack: branch``).
 
 On nylon the twenty networks and a GP on the seven numbers of a move (:func:`gp_state`) are level on the bench, and
 their power errors correlate only ~0.6, so their average is better than either: the textbook case for stacking.
@@ -8,11 +9,19 @@ its pair out and a GP cross-fitted by pair (so no selection move is predicted by
 the baseline's method (:func:`fit_gp`) on the fit rows; the evaluation's ``gp`` row is the same method on the fit and
 inner rows (every baseline gets the model's data), so it has a quarter more data than the GP in the stack.
 The weights never reach 0: the controller stays an ensemble of networks (w = 0 would have no spread).
+
+The branch-aware curves (``stack: branch``) are the same construction with the ``branch`` baseline in the GP's place:
+the curves of the fit rows in the bundle, and for the selection each fit move's power from the curves of every other
+pair (leave one pair out: cheap, as the curves are averages). Fine-tuning on a quarter of nitinol's moves leaves a
+handful of inner moves, so a residual ensemble's correction to the curves (``prior: branch``) can hurt where it cannot
+be checked; with the curves as the target, w scales that correction down on the evidence of the out-of-bag moves.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -21,7 +30,10 @@ from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import StandardScaler
 
-from pipeline.model.numpy_ensemble import move_state
+from pipeline.model.numpy_ensemble import branch_power, move_state
+
+if TYPE_CHECKING:
+    from pipeline.dataset import Dataset
 
 
 def fit_gp(context: pd.DataFrame, restarts: int = 2, seed: int = 0) -> Pipeline:
@@ -62,6 +74,61 @@ def cross_fitted(context: pd.DataFrame, groups: np.ndarray, restarts: int = 2, f
         gp = fit_gp(context.iloc[fit_idx], restarts)
         out[test_idx] = gp.predict(move_state(context.iloc[test_idx], len(test_idx)))
     return out
+
+
+def export_curves(curves: dict[str, np.ndarray], weight: float) -> dict[str, np.ndarray]:
+    """Branch-aware curves (``prior_<direction>_<p|d>``, :func:`~pipeline.model.numpy_ensemble.branch_curves`) as the
+    ``stack_*`` arrays :class:`~pipeline.model.numpy_ensemble.StackedCurves` reads."""
+    return {**{k.replace("prior_", "stack_", 1): np.asarray(v, float) for k, v in curves.items()},
+            "stack_weight": np.asarray(float(weight))}
+
+
+@dataclass
+class Target:
+    """What the members are shrunk toward, fitted on the fit rows: its ``stack_*`` arrays for a weight w
+    (``export(w)``), its power on any rows, and every fit row's power from a fit without that row's pair (NaN where
+    none could be made: a row bootstrap, one pair, a pair that holds every move of a direction the fit rows have)."""
+
+    export: Callable[[float], dict[str, np.ndarray]]
+    power: Callable[[pd.DataFrame], np.ndarray]
+    cross_fitted: np.ndarray
+
+    def on(self, context: pd.DataFrame) -> np.ndarray:
+        """(rows,) the target's power for ``context``'s moves (empty for no rows)."""
+        return self.power(context) if len(context) else np.zeros(0)
+
+
+def gp_target(context: pd.DataFrame, groups: np.ndarray | None, restarts: int, seed: int) -> Target:
+    """``stack: gp``: the gp baseline's GP on ``context`` (the fit rows), cross-fitted by ``groups`` when given."""
+    gp = fit_gp(context, restarts, seed)
+    cross = cross_fitted(context, groups, restarts) if groups is not None else np.full(len(context), np.nan)
+    return Target(lambda w: export(gp, w), lambda ctx: gp.predict(move_state(ctx, len(ctx))), cross)
+
+
+def branch_target(fit: Dataset, groups: np.ndarray | None) -> Target:
+    """``stack: branch``: the branch-aware curves of ``fit`` (a subset with one direction gets its curve for both,
+    as a residual prior does), cross-fitted by leaving each of ``groups`` out when given. A pair whose leaving out
+    would take a direction's last move gets NaN, not the other direction's curve in its place: the bundle's curves
+    have that direction, so the stand-in would misjudge them (it is left out of the selection)."""
+    from pipeline.model.training import prior_curves
+
+    curves = prior_curves("branch", fit)
+    cross = np.full(len(fit), np.nan)
+    direction = fit.context.direction.to_numpy(dtype=object)
+    present = set(direction)
+    if groups is not None and len(np.unique(groups)) > 1:
+        for group in np.unique(groups):
+            own = groups == group
+            if set(direction[~own]) != present:
+                continue
+            others = prior_curves("branch", fit.rows(~own))
+            rows = fit.context[own]
+            cross[own] = branch_power(others, rows.di_mm.to_numpy(float), rows.df_mm.to_numpy(float))
+
+    def power(ctx: pd.DataFrame) -> np.ndarray:
+        return branch_power(curves, ctx.di_mm.to_numpy(float), ctx.df_mm.to_numpy(float))
+
+    return Target(lambda w: export_curves(curves, w), power, cross)
 
 
 def choose_weight(networks: np.ndarray, gp: np.ndarray, targets: np.ndarray, weights: Sequence[float],

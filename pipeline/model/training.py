@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -332,52 +332,86 @@ def out_of_bag_means(members: np.ndarray, counts: np.ndarray, min_members: int =
 
 @dataclass
 class Stacked:
-    """The GP a stacked ensemble is shrunk toward, its powers on the rows the fit sees, and the choice of w."""
+    """What a stacked ensemble is shrunk toward (a GP or the branch-aware curves), its powers on the rows the fit
+    sees, and the choice of w."""
 
     arrays: dict[str, np.ndarray]
-    fit_w: np.ndarray  # every fit row's GP power, cross-fitted by pair (for its out-of-bag members)
-    inner_w: np.ndarray  # the inner rows', from the GP on every fit row
+    fit_w: np.ndarray  # every fit row's target power, cross-fitted by pair (for its out-of-bag members)
+    inner_w: np.ndarray  # the inner rows', from the target fitted on every fit row
     val_w: np.ndarray
     weight: float
     metrics: dict[str, float]
 
 
-def stack_with_gp(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Dataset, members_fit: np.ndarray,
-                  members_inner: np.ndarray | None, counts: np.ndarray, sens: Sensitivity) -> Stacked:
-    """``train.stack: gp``: fit the gp baseline's GP on the fit rows and choose the networks' weight w on the inner
-    moves and (pair bootstrap) the fit moves' out-of-bag ones, each against a GP that never saw its pair, by the
-    training loss's metric (first-order mm for ``loss: displacement``, W for ``power``)."""
-    from pipeline.dataset import pair_key
-    from pipeline.model import stack
-
-    gp = stack.fit_gp(train.context, cfg.stack_restarts, cfg.seed)
-    # the fit rows' cross-fitted GP pairs with their out-of-bag members, which only a pair bootstrap has
-    fit_w = stack.cross_fitted(train.context, pair_key(train.context).to_numpy(), cfg.stack_restarts) \
-        if cfg.bootstrap == "pair" else np.full(len(train), np.nan)
-    inner_w = gp.predict(stack.move_state(inner_set.context, len(inner_set))) if len(inner_set) else np.zeros(0)
-    val_w = gp.predict(stack.move_state(val.context, len(val))) if len(val) else np.zeros(0)
-    networks: list[np.ndarray] = []
-    gps: list[np.ndarray] = []
-    targets: list[np.ndarray] = []
-    if members_inner is not None:
-        networks, gps, targets = [members_inner.mean(axis=1)], [inner_w], [inner_set.targets]
-    if cfg.bootstrap == "pair" and np.isfinite(fit_w).all():
-        rows, means = out_of_bag_means(members_fit, counts)
-        networks.append(means)
-        gps.append(fit_w[rows])
+def selection_moves(cfg: TrainSection, members_inner: np.ndarray | None, inner_set: Dataset, members_fit: np.ndarray,
+                    train: Dataset, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The moves no member judged on them saw, every choice after training is made on: the inner moves (the
+    ensemble's mean) and, with ``train.bootstrap: pair``, the fit moves left out by at least three members (their
+    mean: a member that left a move out saw none of its pair). Returns (rows of ``train`` used, or −1 for an inner
+    row; the ensemble's power; the target power)."""
+    index, means, targets = [], [], []
+    if members_inner is not None and len(inner_set):
+        index.append(np.full(len(inner_set), -1))
+        means.append(members_inner.mean(axis=1))
+        targets.append(inner_set.targets)
+    if cfg.bootstrap == "pair" and len(train):
+        rows, oob = out_of_bag_means(members_fit, counts)
+        index.append(rows)
+        means.append(oob)
         targets.append(train.targets[rows])
-    net, gp_sel, y = (np.concatenate(v) if v else np.zeros(0) for v in (networks, gps, targets))
+    if not index:
+        return np.zeros(0, dtype=int), np.zeros(0), np.zeros(0)
+    return np.concatenate(index), np.concatenate(means), np.concatenate(targets)
 
+
+def judged_offsets(cfg: TrainSection, train: Dataset, offsets: np.ndarray) -> np.ndarray:
+    """The prior's power for the fit rows as the members that left a row's pair out should see it: from the curves
+    fitted without that pair (:func:`pipeline.model.stack.branch_target`), since every fit row is judged by those
+    members (the calibration, a stack's weight, the selection score); the curves of every fit row, ``offsets``, saw
+    the row's label. Unchanged without a prior or a pair bootstrap, and where no such curves exist."""
+    if cfg.prior == "none" or cfg.bootstrap != "pair" or not len(train):
+        return offsets
+    from pipeline.model.stack import branch_target
+
+    crossed = branch_target(train, pair_key(train.context).to_numpy()).cross_fitted
+    return np.where(np.isfinite(crossed), crossed, offsets)
+
+
+def loss_metric(cfg: TrainSection, sens: Sensitivity) -> Callable[[np.ndarray, np.ndarray], float]:
+    """The training loss's metric on (predicted, target) powers: first-order mm for ``loss: displacement``, W for
+    ``power``."""
     def score(predicted: np.ndarray, target: np.ndarray) -> float:
         return sens.rmse_mm(predicted, target) if cfg.loss == "displacement" else \
             float(np.sqrt(np.mean((predicted - target) ** 2)))
 
-    weight, table = stack.choose_weight(net, gp_sel, y, cfg.stack_weights, score)
-    metrics = {"stack_weight": weight, "stack_selection_moves": float(len(y)),
+    return score
+
+
+def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Dataset, members_fit: np.ndarray,
+                  members_inner: np.ndarray | None, counts: np.ndarray, sens: Sensitivity) -> Stacked:
+    """``stack: gp`` or ``branch``: fit the target (the gp baseline's GP, or the branch-aware curves) on the fit rows
+    and choose the networks' weight w on the :func:`selection_moves`, each against a target that never saw its pair,
+    by the training loss's metric."""
+    from pipeline.dataset import pair_key
+    from pipeline.model import stack
+
+    # the fit rows' cross-fitted target pairs with their out-of-bag members, which only a pair bootstrap has
+    groups = pair_key(train.context).to_numpy() if cfg.bootstrap == "pair" else None
+    target = stack.gp_target(train.context, groups, cfg.stack_restarts, cfg.seed) if cfg.stack == "gp" else \
+        stack.branch_target(train, groups)
+    inner_w, val_w = target.on(inner_set.context), target.on(val.context)
+    rows, net, y = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
+    inner = rows < 0  # every inner row, first and in order
+    other = np.empty(len(rows))
+    other[inner] = inner_w
+    other[~inner] = target.cross_fitted[rows[~inner]]
+    keep = np.isfinite(other)  # a fit move no target fitted without its pair could place does not choose
+    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, loss_metric(cfg, sens))
+    metrics = {"stack_weight": weight, "stack_selection_moves": float(keep.sum()),
                **{f"stack_selection_w{w}": v for w, v in table.items()}}
-    if not np.isfinite(fit_w).all():  # one pair or a row bootstrap: none cross-fitted, the fit rows' own GP stands in
-        fit_w = gp.predict(stack.move_state(train.context, len(train)))
-    return Stacked(stack.export(gp, weight), fit_w, inner_w, val_w, weight, metrics)
+    crossed = np.isfinite(target.cross_fitted)
+    fit_w = target.cross_fitted if crossed.all() else np.where(crossed, target.cross_fitted, target.on(train.context))
+    return Stacked(target.export(weight), fit_w, inner_w, val_w, weight, metrics)
 
 
 @dataclass
@@ -446,14 +480,15 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     members_val = network.predict_members(val.matrix(cfg.inputs)) + per_member(off_val)
     members_inner = network.predict_members(inner_set.matrix(cfg.inputs)) + per_member(off_inner) \
         if len(inner_set) else None
-    members_fit = network.predict_members(train.matrix(cfg.inputs)) + per_member(off_train)
+    members_fit = network.predict_members(train.matrix(cfg.inputs)) + per_member(judged_offsets(cfg, train, off_train)
+                                                                                   if not given_offsets else off_train)
     arrays.update(curves)
     stacked = None
-    if cfg.stack == "gp":
+    if cfg.stack != "none":
         if given_offsets:
-            raise ValueError("train.stack: gp stacks one ensemble with one GP; a stack of ensembles (per-member "
-                             "offsets) takes stack: none")
-        stacked = stack_with_gp(cfg, train, inner_set, val, members_fit, members_inner, counts, sens)
+            raise ValueError(f"stack: {cfg.stack} stacks one ensemble with one target; a stack of ensembles "
+                             "(per-member offsets) takes stack: none")
+        stacked = stack_members(cfg, train, inner_set, val, members_fit, members_inner, counts, sens)
         arrays.update(stacked.arrays)
         members_val = shrink(members_val, stacked.val_w, stacked.weight)
         members_fit = shrink(members_fit, stacked.fit_w, stacked.weight)
@@ -473,4 +508,9 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
         metrics["best_epoch_median"] = float(np.median(history.best_epoch))
     if stacked is not None:
         metrics.update(stacked.metrics)
+    _, chosen, truth = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
+    # the (stacked) members' first-order error there, the fit rows shrunk toward the cross-fitted target: what
+    # fine-tuning chooses its candidate on
+    metrics["selection_rmse_mm_first_order"] = sens.rmse_mm(chosen, truth) if len(truth) else float("nan")
+    metrics["selection_moves"] = float(len(truth))
     return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs))

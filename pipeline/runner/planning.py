@@ -135,14 +135,9 @@ class EnsemblePower:
 
     @staticmethod
     def move(request: MoveRequest) -> dict:
-        """What a residual ensemble's prior (its start and target) and a stacked one's GP (also the planned
-        trajectory's shape, the duration and the previous move) read of the move, under the dataset's names."""
-        move = {"di_mm": request.di_mm, "df_mm": request.df_mm, "tau_s": request.tau_s, "delay_s": request.delay_s,
-                "duration_s": request.move_s, "prev_direction": request.previous}
-        if not math.isfinite(request.tau_s) and len(request.trajectory) \
-                and abs(request.trajectory[-1, 0] - request.move_s) < 1e-6:
-            move["end_mm"] = float(request.trajectory[-1, 1])  # no plan shape: the trajectory's own end
-        return move
+        """What a residual ensemble's prior and a stacked one's target read of the move
+        (:func:`numpy_ensemble.request_move`)."""
+        return _ne.request_move(request)
 
     def features(self, request: MoveRequest) -> np.ndarray:
         powers, seconds = _ne.recent_holds(request.history, self.depth)

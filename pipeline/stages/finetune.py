@@ -3,7 +3,8 @@
 The source ensemble's registered weights are re-expressed in this material's units by per-material normalization
 (:mod:`pipeline.model.transfer`: every input feature by its unit, and the power range) and trained further on
 ``finetune.data_fraction`` of this material's training transitions, once per ``finetune.strategies`` (L2-SP toward
-the source's weights, a frozen body with a refitted head), keeping the one with the lower inner error. The
+the source's weights, a frozen body with a refitted head; each shrunk toward ``finetune.stack``'s baseline), keeping
+the one with the lower displacement error on the inner and out-of-bag moves. The
 learning curve (``finetune.learning_curve``) then trains fine-tuned against from-scratch ensembles at every fraction
 and seed, each arm in one stacked model; its points at the data fraction and at 100 % are the from-scratch
 comparisons (a fraction the curve lacks gets a full ensemble from scratch). Every candidate is a parent run in this
@@ -219,9 +220,9 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     source_inputs = list(source.envelope.get("inputs", ["paper"]))
     # … and its prior: a residual source is fine-tuned (and compared from scratch) as a residual model, whose prior
     # is fitted on this material's own rows
-    # A stack (train.stack) is not carried over: it is a GP on the source's moves, and stacking a fine-tuned
-    # ensemble (and its learning curve's stacked ensembles) has not been measured
-    tcfg = tcfg.model_copy(update={"inputs": source_inputs, "prior": prior_of(source.arrays), "stack": "none"})
+    # The source's stack (train.stack) is not carried over (transfer_scaling drops it: a GP on the source's moves);
+    # every candidate gets finetune.stack's, fitted on this material's fraction
+    tcfg = tcfg.model_copy(update={"inputs": source_inputs, "prior": prior_of(source.arrays), "stack": cfg.stack})
     training.check_datasets(train_set, val_set, 1, source_inputs)
     features = source.envelope.get("features") or input_names(source_inputs, train_set.inputs.shape[1], 0)
     target_env = training.training_envelope(train_set, source_inputs)
@@ -275,19 +276,23 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                 if len(few_inner) else None
             fitted.metrics["inner_rmse_mm_first_order"] = sens.rmse_mm(inner, few_inner.targets) \
                 if inner is not None else float("nan")
+            # chosen on the inner and the out-of-bag moves (training.selection_moves): a fraction's inner set is a
+            # handful of moves (3 of nitinol's 42 at 25 %), too few to tell four candidates apart
+            score = fitted.metrics["selection_rmse_mm_first_order"]
             fitted.metrics["weights_moved_from_source"] = float(np.abs(
                 np.asarray(fitted.model.get_layer("hidden_0").get_weights()[0]) - start_kernels[0]).max())
             mlflow.log_metrics(fitted.metrics)
-            candidates[key] = (run.info.run_id, fitted, fitted.metrics["inner_rmse_mm_first_order"])
+            candidates[key] = (run.info.run_id, fitted, score)
     scored = {k: v[2] for k, v in candidates.items() if np.isfinite(v[2])}
-    # without inner rows in the fraction nothing can be chosen on: the first candidate listed is kept, and said so
+    # without inner or out-of-bag moves nothing can be chosen on: the first candidate listed is kept, and said so
     best = min(scored, key=scored.__getitem__) if scored else next(iter(candidates))
     chosen, chosen_prior = kinds[best]
     tcfg = tcfg.model_copy(update={"prior": chosen_prior})  # the curve and the from-scratch comparisons follow it
-    chosen_by = "lowest inner displacement error" if scored else "first listed (the fraction has no inner rows)"
+    chosen_by = "lowest displacement error on the inner and out-of-bag moves" if scored else \
+        "first listed (the fraction has no inner or out-of-bag moves)"
     run_id, fitted, _ = candidates[best]
     with mlflow.start_run(run_id=run_id):
-        mlflow.set_tag("chosen_on_inner", "true")
+        mlflow.set_tag("chosen_on", "inner and out-of-bag moves")
         tau_model = TauModel().fit(few.context, params.denoise.max_delay_s)
         fitted.metrics.update({f"tau_model_{k}": v for k, v in tau_model.evaluate(val_set.context).items()})
         version, _ = experiment.publish(fitted, members, few, val_set, tau_model, paths, "finetune", cfg.registry,
@@ -300,16 +305,20 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                                                    f"@{src.alias}" + (" (forced: not promoted)" if src.forced else ""),
                                          "data_ids": few.sample_ids})
     results["finetune"] = {**fitted.metrics, "seconds": fitted.seconds, "samples": len(few)}
-    strategies = {k: {"inner_rmse_mm_first_order": round(score, 6) if np.isfinite(score) else None,
-                      **{m: round(float(f.metrics[m]), 6) for m in ("inner_rmse_w", "val_rmse_w",
-                                                                    "val_rmse_mm_first_order",
-                                                                    "weights_moved_from_source") if m in f.metrics},
+    strategies = {k: {"selection_rmse_mm_first_order": round(score, 6) if np.isfinite(score) else None,
+                      **{m: round(float(f.metrics[m]), 6) for m in ("selection_moves", "inner_rmse_mm_first_order",
+                                                                    "inner_rmse_w", "val_rmse_w",
+                                                                    "val_rmse_mm_first_order", "stack_weight",
+                                                                    "weights_moved_from_source")
+                         if m in f.metrics and np.isfinite(f.metrics[m])},
                       "seconds": round(f.seconds, 1)} for k, (_, f, score) in candidates.items()}
     moved = fitted.metrics["weights_moved_from_source"]
 
     # 2. the learning curve: every (fraction, seed) fine-tuned and from scratch, each arm one stacked model
-    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress, tcfg,
-                           source_prior)
+    # its ensembles are not stacked: each point's members share one model with every other point's, and a stack
+    # is fitted per ensemble
+    curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress,
+                           tcfg.model_copy(update={"stack": "none"}), source_prior)
 
     # 3. from scratch, the train section's full schedule, on the same fraction and on all the data: the curve's
     # points there when it has them (the mean over its seeds), else one full ensemble each
@@ -344,7 +353,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
            "scratch_same_data_val_rmse_w": round(results["scratch_same_data"]["val_rmse_w"], 6),
            "scratch_all_data_val_rmse_w": round(results["scratch_all_data"]["val_rmse_w"], 6),
            "weights_moved_from_source": round(moved, 6), "candidate": best, "strategy": chosen,
-           "prior": chosen_prior, "source_prior": source_prior, "strategy_chosen_by": chosen_by,
+           "prior": chosen_prior, "source_prior": source_prior, "stack": tcfg.stack,
+           "stack_weight": fitted.metrics.get("stack_weight"), "strategy_chosen_by": chosen_by,
            "strategies": strategies,
            "variants": {k: {m: round(float(v), 6) if isinstance(v, (int, float)) else v for m, v in r.items()}
                         for k, r in results.items()},

@@ -32,6 +32,13 @@ def report(params: Params, paths: MaterialPaths) -> dict:
                 f"{material}_baseline_static_rmse_mm": ev["baseline_static_rmse_mm"],
                 f"{material}_baseline_branch_rmse_mm": ev["baseline_branch_rmse_mm"], f"{material}_ratio": ev["ratio"],
                 f"{material}_gate_passed": ev["gate_passed"]})
+    # what the first two goals compare: the deployed model (stacked with finetune.stack, its full ensemble) against
+    # from-scratch ensembles that may be the learning curve's small unstacked points; the curve's goals compare like
+    # with like
+    variants, stack = fine.get("variants", {}), fine.get("stack", "none")
+    out["compared"] = {"finetune": f"the deployed ensemble (stack: {stack})",
+                       **{k: variants.get(k, {}).get("from", f"a full ensemble (stack: {stack})")
+                          for k in ("scratch_same_data", "scratch_all_data")}}
     goals = {"no_worse_than_scratch_all_data": fine["finetune_val_rmse_w"] <= fine["scratch_all_data_val_rmse_w"],
              "beats_scratch_same_data": fine["finetune_val_rmse_w"] < fine["scratch_same_data_val_rmse_w"],
              f"beats_static_baseline_{factor:g}x": ev["baseline_static_rmse_mm"] >= factor * ev["rmse_mm"]}
