@@ -6,9 +6,11 @@ validation RMSE (W and first-order mm), the bench RMSE with its CI, the paired d
 baseline, the paired difference against the first configuration's ensemble (the evaluation draws the same targets,
 states and noise for every configuration, so the pairs are exact), the floor ratio, the refused targets and those
 played by the fallback, and the sequence RMSE. It never chooses anything. Each ``--config`` is
-``inputs[/loss[/stack]]``, e.g. ``paper``, ``paper/displacement``, ``compact,history,resistance/power``,
+``inputs[/loss[/stack[/prior]]]``, e.g. ``paper``, ``paper/displacement``, ``compact,history,resistance/power``,
 ``paper/displacement/none`` (``train.stack``; the same seed trains the same networks, so ``paper//gp`` against
-``paper//none`` isolates the stack). Runs in a
+``paper//none`` isolates the stack), ``paper//branch/branch`` (``train.prior``: a residual on the branch curves,
+stacked with them). With ``--material nitinol`` the train stage's own code trains from scratch on all the
+material's data (the pipeline fine-tunes nitinol instead). Runs in a
 scratch workspace (``--root``, holding the split stage's output and a ``params.yaml``): it overwrites that
 workspace's ``models/``, metrics and MLflow store. Writes ``benchmarks/results/model_bench-<material>.json``.
 
@@ -50,8 +52,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--root", type=Path, required=True)
     ap.add_argument("--material", default="nylon")
+    ap.add_argument("--reference", type=Path, help="a targets.parquet of another evaluation on the same targets (e.g. "
+                                                   "the pipeline's own, fine-tuned model): every configuration is "
+                                                   "also paired against its ensemble")
     ap.add_argument("--config", nargs="+", required=True,
-                    help="inputs[/loss[/stack]], e.g. paper compact,history/displacement paper//none")
+                    help="inputs[/loss[/stack[/prior]]], e.g. paper compact,history/displacement paper//none")
     args = ap.parse_args()
     from pipeline.stages.evaluate import evaluate
     from pipeline.stages.train import train
@@ -60,11 +65,12 @@ def main() -> int:
     paths = MaterialPaths(args.material, args.root)
     rows = []
     first: pd.Series | None = None  # the first configuration's per-target ensemble errors, the pairs' reference
+    reference = pd.read_parquet(args.reference).set_index("target").ensemble_error_mm if args.reference else None
     for config in args.config:
-        inputs, loss, stack = (config.split("/") + ["", ""])[:3]
+        inputs, loss, stack, prior = (config.split("/") + ["", "", ""])[:4]
         chosen = base.train.model_validate({**base.train.model_dump(), "inputs": inputs.split(","),
-                                            "loss": loss or base.train.loss,
-                                            "stack": stack or base.train.stack})  # validated: a bad kind is refused
+                                            "loss": loss or base.train.loss, "stack": stack or base.train.stack,
+                                            "prior": prior or base.train.prior})  # validated: a bad kind is refused
         params = base.model_copy(update={"train": chosen})
         started = time.perf_counter()
         train(params, paths, show_progress=False)
@@ -72,17 +78,22 @@ def main() -> int:
         ev = evaluate(params, paths, show_progress=False)
         errors = pd.read_parquet(paths.evaluate / "targets.parquet").set_index("target").ensemble_error_mm
         row = {"config": config, "inputs": params.train.inputs, "loss": params.train.loss,
-               "stack": params.train.stack, "stack_weight": tr.get("stack_weight"), **headline(ev, tr)}
+               "stack": params.train.stack, "prior": params.train.prior, "stack_weight": tr.get("stack_weight"),
+               **headline(ev, tr)}
         if first is None:
             first = errors
         else:  # positive: this configuration is worse than the first
             diff = paired_difference_ci(errors.loc[first.index].to_numpy(), first.to_numpy())
             row["minus_first_mm"] = [round(diff.value, 5), [round(diff.low, 5), round(diff.high, 5)]]
+        if reference is not None:  # positive: this configuration is worse than the reference's ensemble
+            diff = paired_difference_ci(errors.loc[reference.index].to_numpy(), reference.to_numpy())
+            row["minus_reference_mm"] = [round(diff.value, 5), [round(diff.low, 5), round(diff.high, 5)]]
         rows.append({**row, "seconds": round(time.perf_counter() - started, 1)})
         print(json.dumps(rows[-1]), flush=True)
     path = save(f"model_bench-{args.material}", {
         "benchmark": "model_bench", "command": f"python benchmarks/model_bench.py --material {args.material} "
-                                              f"--config {' '.join(args.config)}",
+                                              f"--config {' '.join(args.config)}"
+                                              + (f" --reference {args.reference}" if args.reference else ""),
         "machine": machine(), "material": args.material, "rows": rows})
     print(f"saved {path}")
     return 0
