@@ -239,9 +239,10 @@ finetune:                   # adapt a trained controller to another material (ru
                             #   residual this scales the correction by w. The candidate (strategy × prior) is chosen on
                             #   the same moves (3 inner + 38 out-of-bag of 42 at 25 %, not the 3 inner alone). Session
                             #   19: frozen (the power) at w = 0.25 chosen (selection 0.180 mm; frozen+branch, the former
-                            #   choice, 0.185 stacked, 0.187 alone); bench 0.291 mm against 0.337, branch − ensemble
-                            #   +0.019 [+0.004, +0.037] (was −0.027); fresh seeds 14–16 +0.024 [+0.009, +0.042]. The
-                            #   learning curve is not stacked (its 2-member points have no out-of-bag moves)
+                            #   choice, 0.188 stacked, its prior judged leave-one-pair-out); bench 0.291 mm against
+                            #   0.337, branch − ensemble +0.019 [+0.004, +0.037] pooled (was −0.027; seeds 11 and 13
+                            #   alone level); fresh seeds 14–16 +0.024 [+0.009, +0.042]. The learning curve is not
+                            #   stacked (its 2-member points have no out-of-bag moves)
   learning_curve:           # fine-tuned (the chosen strategy) against from scratch at every fraction × seed, each arm
     fractions: [0.1, 0.25, 0.5, 1.0]   # one stacked model (members of all points trained together); [] disables
     seeds: [7, 8, 9]
