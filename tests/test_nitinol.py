@@ -294,6 +294,39 @@ def test_material_sections_override_the_shared_ones(tiny_params_dict: dict) -> N
         parse_params(tiny_params_dict, material="steel")
 
 
+def test_the_stacked_nitinol_model_answers_alike_registered_and_in_the_runners_form(nitinol_trained: Path) -> None:
+    """The fine-tuned model shrunk toward its branch curves: the registered MLflow model on the dataset's own rows and
+    the runner's power model on a move it describes (start, target, the planned trajectory) give the same power."""
+    import mlflow.pyfunc
+    import pandas as pd
+
+    from pipeline.dataset import read_dataset
+    from pipeline.model.numpy_ensemble import NumpyEnsemble, StackedCurves
+    from pipeline.runner import MoveRequest
+    from pipeline.runner.planning import EnsemblePower
+
+    meta = json.loads((nitinol_trained / "models/nitinol/metadata.json").read_text())
+    folder = nitinol_trained / "data/processed/nitinol/dataset"
+    rows, val = pd.read_parquet(folder / "val.parquet"), read_dataset(folder / "val.parquet")
+    registered = mlflow.pyfunc.load_model(f"models:/controller-nitinol/{meta['registered_version']}").predict(rows)
+    ensemble = NumpyEnsemble.load(nitinol_trained / "models/nitinol/ensemble.npz")
+    assert isinstance(ensemble.stack, StackedCurves)
+    mean, _ = ensemble.predict(val.matrix(["paper"]), val.context)
+    np.testing.assert_allclose(registered["power_w_mean"], mean, atol=1e-6)
+    envelope = json.loads((nitinol_trained / "models/nitinol/envelope.json").read_text())
+    model = EnsemblePower(ensemble, envelope)
+    for i in range(min(3, len(val))):
+        row = val.context.iloc[i]
+        request = MoveRequest(i, float(row.di_mm), float(row.df_mm), float(row.duration_s), float(row.duration_s),
+                              str(row.prev_direction), val.inputs[i], tau_s=float(row.tau_s),
+                              delay_s=float(row.delay_s))
+        assert model.power(request)[0] == pytest.approx(float(registered["power_w_mean"][i]), abs=1e-6)
+    unstacked = NumpyEnsemble({**dict(np.load(nitinol_trained / "models/nitinol/ensemble.npz")),
+                               "stack_weight": np.asarray(1.0)})
+    if ensemble.stack.weight < 1:  # the shrinkage is there: the networks alone answer otherwise
+        assert np.abs(unstacked.predict(val.matrix(["paper"]), val.context)[0] - mean).max() > 1e-6
+
+
 def test_the_runner_sim_driver_drives_the_wire() -> None:
     from pipeline import runner
 
