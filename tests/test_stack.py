@@ -126,6 +126,9 @@ def test_the_weights_keep_the_networks_in_the_controller() -> None:
 
     with pytest.raises(ConfigError, match="stack_weights"):
         parse_params({**profile("tiny"), "train": {**profile("tiny")["train"], "stack_weights": [0.0, 0.5]}})
+    for section in ("train", "finetune"):  # a kind that does not exist is named, not read as none
+        with pytest.raises(ConfigError, match="stack"):
+            parse_params({**profile("tiny"), section: {**profile("tiny")[section], "stack": "ridge"}})
 
 
 def test_a_branch_stack_shrinks_toward_the_curves_and_scales_a_residuals_correction() -> None:

@@ -302,11 +302,7 @@ class StackedCurves:
                              "df_mm")
         n = len(members)
         target = branch_power(self.curves, _column(moves, "di_mm", n), _column(moves, "df_mm", n))
-        return self.weight * members + (1.0 - self.weight) * np.broadcast_to(target, (n,))[:, None]
-
-
-#: what a stacked ensemble's members are shrunk toward (``train.stack``, ``finetune.stack``)
-STACKS = ("none", "gp", "branch")
+        return self.weight * members + (1.0 - self.weight) * target[:, None]
 
 
 def stack_kind(arrays: dict[str, np.ndarray]) -> str:

@@ -105,25 +105,36 @@ def gp_target(context: pd.DataFrame, groups: np.ndarray | None, restarts: int, s
     return Target(lambda w: export(gp, w), lambda ctx: gp.predict(move_state(ctx, len(ctx))), cross)
 
 
-def branch_target(fit: Dataset, groups: np.ndarray | None) -> Target:
-    """``stack: branch``: the branch-aware curves of ``fit`` (a subset with one direction gets its curve for both,
-    as a residual prior does), cross-fitted by leaving each of ``groups`` out when given. A pair whose leaving out
-    would take a direction's last move gets NaN, not the other direction's curve in its place: the bundle's curves
-    have that direction, so the stand-in would misjudge them (it is left out of the selection)."""
+def branch_left_out(fit: Dataset, groups: np.ndarray) -> np.ndarray:
+    """(rows,) every row's branch-aware power from the curves of the other groups (its power pair left out; a subset
+    with one direction gets its curve for both, as a residual prior does). A pair whose leaving out would take a
+    direction's last move gets NaN, not the other direction's curve in its place: the curves fitted on every row have
+    that direction, so the stand-in would misjudge them. NaN everywhere with fewer than two groups."""
     from pipeline.model.training import prior_curves
 
-    curves = prior_curves("branch", fit)
     cross = np.full(len(fit), np.nan)
     direction = fit.context.direction.to_numpy(dtype=object)
     present = set(direction)
-    if groups is not None and len(np.unique(groups)) > 1:
-        for group in np.unique(groups):
-            own = groups == group
-            if set(direction[~own]) != present:
-                continue
-            others = prior_curves("branch", fit.rows(~own))
-            rows = fit.context[own]
-            cross[own] = branch_power(others, rows.di_mm.to_numpy(float), rows.df_mm.to_numpy(float))
+    if len(np.unique(groups)) < 2:
+        return cross
+    for group in np.unique(groups):
+        own = groups == group
+        if set(direction[~own]) != present:
+            continue
+        rows = fit.context[own]
+        cross[own] = branch_power(prior_curves("branch", fit.rows(~own)), rows.di_mm.to_numpy(float),
+                                  rows.df_mm.to_numpy(float))
+    return cross
+
+
+def branch_target(fit: Dataset, groups: np.ndarray | None) -> Target:
+    """``stack: branch``: the branch-aware curves of ``fit`` (a subset with one direction gets its curve for both,
+    as a residual prior does), cross-fitted by leaving each of ``groups`` out when given (:func:`branch_left_out`;
+    its NaN rows are left out of the selection)."""
+    from pipeline.model.training import prior_curves
+
+    curves = prior_curves("branch", fit)
+    cross = branch_left_out(fit, groups) if groups is not None else np.full(len(fit), np.nan)
 
     def power(ctx: pd.DataFrame) -> np.ndarray:
         return branch_power(curves, ctx.di_mm.to_numpy(float), ctx.df_mm.to_numpy(float))

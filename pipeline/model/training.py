@@ -371,9 +371,9 @@ def judged_offsets(cfg: TrainSection, train: Dataset, offsets: np.ndarray) -> np
     the row's label. Unchanged without a prior or a pair bootstrap, and where no such curves exist."""
     if cfg.prior == "none" or cfg.bootstrap != "pair" or not len(train):
         return offsets
-    from pipeline.model.stack import branch_target
+    from pipeline.model.stack import branch_left_out
 
-    crossed = branch_target(train, pair_key(train.context).to_numpy()).cross_fitted
+    crossed = branch_left_out(train, pair_key(train.context).to_numpy())
     return np.where(np.isfinite(crossed), crossed, offsets)
 
 
@@ -480,8 +480,10 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     members_val = network.predict_members(val.matrix(cfg.inputs)) + per_member(off_val)
     members_inner = network.predict_members(inner_set.matrix(cfg.inputs)) + per_member(off_inner) \
         if len(inner_set) else None
-    members_fit = network.predict_members(train.matrix(cfg.inputs)) + per_member(judged_offsets(cfg, train, off_train)
-                                                                                   if not given_offsets else off_train)
+    # the fit rows are judged by the members that left their pair out: a prior that never saw the pair (a stack of
+    # ensembles on different subsets brings its own offsets)
+    off_judged = off_train if given_offsets else judged_offsets(cfg, train, off_train)
+    members_fit = network.predict_members(train.matrix(cfg.inputs)) + per_member(off_judged)
     arrays.update(curves)
     stacked = None
     if cfg.stack != "none":

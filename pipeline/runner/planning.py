@@ -142,8 +142,7 @@ class EnsemblePower:
     def features(self, request: MoveRequest) -> np.ndarray:
         powers, seconds = _ne.recent_holds(request.history, self.depth)
         r = request.resistance or self.typical
-        move = {"di_mm": request.di_mm, "df_mm": request.df_mm, "tau_s": request.tau_s, "delay_s": request.delay_s,
-                "duration_s": request.move_s, "history_w": [powers], "history_s": [seconds],
+        move = {**self.move(request), "history_w": [powers], "history_s": [seconds],
                 "r_start_ohm": r.start_ohm, "r_prev_start_ohm": r.previous_ohm, "r_rest_ohm": r.rest_ohm}
         return _ne.move_inputs(self.inputs, move, request.trajectory[None])
 
