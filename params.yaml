@@ -81,20 +81,20 @@ split:                      # the network's dataset: 100 points of each denoised
 
 train:                      # the ensemble neural controller (paper Fig. 4)
   members: 20               # networks, each on its own bootstrap resample
-  epochs: 3000              # with the schedule below, chosen on nylon's inner set by the one-standard-error rule
+  epochs: 6000              # with the schedule below, chosen on nylon's inner set by the one-standard-error rule
                             #   (the shortest within one SE of the best; benchmarks/model_sweep.py --schedule, inner
-                            #   first-order RMSE, mm): 10000:2000 0.187 (SE 0.029), 8000:1600 0.200, 6000:1200 0.200
-                            #   (session 12); session 20, stacked as the default is (--schedule 6000:1200 4000:800
-                            #   3000:600): inner 0.145 / 0.148 / 0.146 (SE 0.021–0.024), and on the 202 inner +
-                            #   out-of-bag moves 0.171 / 0.174 / 0.163, paired against 6000: 4000 +0.003 [+0.001,
-                            #   +0.005], 3000 −0.008 [−0.017, −0.002] (validation, only reported: 0.209 / 0.214 / 0.208
-                            #   mm). The networks took 130 / 84 / 85 s there (the host's speed varied); 3000 is the
-                            #   shortest within one SE on the inner set and the lowest on those moves
+                            #   first-order RMSE, mm): 10000:2000 0.187 (SE 0.029), 8000:1600 0.200, 6000:1200 0.200;
+                            #   10000 epochs took 144–158 s on the 2-core machine, over train's 120 s budget. Session
+                            #   20 tried 3000:600 for the pipeline's budget (the networks 144 → 63 s): inner 0.146
+                            #   (SE 0.024) against 0.145, so the one-SE rule on 41 moves would take it, but on the 202
+                            #   inner + out-of-bag moves the stack is chosen on it is +0.005 [−0.001, +0.011] mm worse
+                            #   (0.202 against 0.197) and on the bench significantly worse (+0.010 [+0.002, +0.035] mm,
+                            #   paired; 31 moves to the fallback against 22; floor 1.54: the gate fails): not taken
   widths: [100, 50, 50, 20, 20, 20]   # ReLU hidden layers; 200 inputs, 1 linear output
   batch_size: 0             # 0 = full batch
   learning_rate: 0.002      # Adam, with an exponential schedule:
   lr_decay_rate: 0.5        #   × 0.5 …
-  lr_decay_epochs: 600      #   … every 600 epochs (the same five halvings as 2000 over 10000)
+  lr_decay_epochs: 1200     #   … every 1200 epochs (the same five halvings as 2000 over 10000)
   l2_mean: 1.2e-3           # each member's L2 weight ~ N(mean, std²), redrawn while negative; the loss is in units
   l2_std: 1.2e-3            #   of the targets' std. Chosen on nylon's inner validation set (never the held-out one):
                             #   inner RMSE 0.1361/0.1211/0.1197/0.1266 W at mean = std = 2/6/12/24 × 1e-4

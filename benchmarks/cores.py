@@ -7,9 +7,10 @@ of work the pipeline spends its time on.
 
 Each kind runs once alone, then twice at the same time (spawned processes, started together); the speedup is
 2 × (time alone) / (time of the slower concurrent one): 2.0 when the machine has two cores' worth for that work,
-1.0 when the two processes only share one. Session 20 (2-core AMD EPYC) measured this before trying to train
-fine-tuning's independent candidates and the learning curve's two arms in worker processes: the stage took 253 s
-against 237 s in one process, bit-identical results, and the change was not kept.
+1.0 when the two processes only share one. Session 20 (2-core AMD EPYC) trained fine-tuning's independent
+candidates and the learning curve's two arms in worker processes: bit-identical results, but the stage took 253 s
+against 237 s in one process, and the change was not kept. This script says why: python 1.91× and 2.22×, the
+ensemble 1.10× and 1.33× (two runs; the host's speed varied 1.6× between them).
 
 Run: ``.venv/bin/python benchmarks/cores.py [--epochs 600] [--loops 20000000]``.
 """

@@ -8,7 +8,8 @@ residuals, and the GP fitted on every fit row for the inner and validation rows)
 the split's ``fit`` rows and scores each on the ``inner`` rows, the set every model choice is made on. The score is
 the first-order displacement error on the inner set (mm: power errors times the training data's dD/dP), what the
 user feels whatever the loss; the power RMSE is reported beside it. With ``train.bootstrap: pair`` every fit move
-is also scored by the members that left its pair out (``selection_rmse_mm``, inner + out-of-bag moves), and every
+is also scored by the members that left its pair out (``selection_rmse_mm``, inner + out-of-bag moves: the moves the
+train stage chooses its stack weight on, stacked toward a target that never saw the move's pair), and every
 candidate is compared with the first on those same moves, paired (BCa 95 %). The held-out validation set and the
 evaluation's targets play no part in the choice; the validation errors are printed only to show what the choice
 would have looked like there. Needs the split stage's output (``dvc repro split@nylon``). Writes
@@ -35,20 +36,6 @@ from pipeline.model import training
 from pipeline.paths import MaterialPaths
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def out_of_bag_errors(members: np.ndarray, targets: np.ndarray, counts: np.ndarray,
-                      sens: training.Sensitivity, min_members: int = 3) -> np.ndarray:
-    """|first-order error| (mm) of every fit move from the mean of the members that left its pair out (rows left
-    out by fewer than ``min_members`` are skipped): with ``train.bootstrap: pair`` these are new moves to those
-    members, so a candidate is judged on ~200 moves, not the inner set's ~40. Not for a branch residual: its prior
-    curves were fitted on every fit row, the left-out ones too (a gp residual's fit-row priors are cross-fitted, but
-    its neighbours' were fitted with it: read its score beside the inner set's)."""
-    out = counts == 0
-    k = out.sum(axis=1)
-    keep = k >= min_members
-    mean = (members * out).sum(axis=1)[keep] / k[keep]
-    return np.abs(sens.at(targets[keep]) * (mean - targets[keep]))
 
 
 def gp_offsets(fit_set: Any, others: list[Any], restarts: int, folds: int = 10) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -117,15 +104,13 @@ def main() -> int:
             (gp_inner if offsets else 0.0)
         squared = (sens.at(inner_set.targets) * (inner_mean - inner_set.targets)) ** 2
         rmse = float(np.sqrt(squared.mean()))
-        # a gp residual's fit rows carry cross-fitted GP powers (no GP saw their own pair), but a row's neighbours'
-        # offsets came from GPs that saw it, and the members learned those residuals: its out-of-bag score can be
-        # biased against it (read it beside the inner set's); a branch residual's curves saw every fit row
-        fit_members = network.predict_members(fit_set.matrix(cfg.inputs), fit_set.context) + \
-            (gp_fit[:, None] if offsets else 0.0)
-        oob = out_of_bag_errors(fit_members, fit_set.targets, members.counts, sens) \
-            if cfg.bootstrap == "pair" and prior in ("none", "gp") else None
-        if oob is not None:  # every candidate's errors on the same moves (the same draws): compared paired
-            errors[len(rows)] = np.concatenate([np.sqrt(squared), oob])
+        # the moves train and finetune choose on (training.selection_moves): the inner ones, and every fit move
+        # judged by the members that left its pair out, against a stack target and a prior that never saw the pair
+        # (until session 20 this script stacked the fit rows toward a GP fitted on every fit row, their own labels
+        # included, which favoured a low stack weight). A gp residual's fit-row priors are cross-fitted, but its
+        # neighbours' were fitted with it: read its score beside the inner set's
+        if cfg.bootstrap == "pair" and len(fitted.selection_errors_mm):
+            errors[len(rows)] = fitted.selection_errors_mm
         rows.append({"inputs": inputs, "loss": loss, "l2_mean": l2, "prior": prior, "epochs": epochs,
                      "lr_decay_epochs": decay, "train_seconds": round(fitted.seconds, 1),
                      "features": int(fitted.arrays["x_mean"].size),

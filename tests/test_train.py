@@ -172,3 +172,20 @@ def test_the_run_names_the_data_it_saw(tiny_trained: Path) -> None:
     assert {t.key: t.value for t in train_input.tags}["mlflow.data.context"] == "training"
     assert json.loads(train_input.dataset.profile)["num_rows"] == len(
         read_dataset(tiny_trained / DATASET / "train.parquet"))
+
+
+def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: Path, tiny_params_dict: dict) -> None:
+    """Each selection move's first-order error travels with the fit, so that configurations are compared move by
+    move (paired) on exactly what train chooses its stack weight on and finetune its candidate."""
+    from pipeline.model import training
+
+    cfg = parse_params(tiny_params_dict).train.model_copy(update={"members": 4, "widths": [8, 4], "stack": "none"})
+    train_set, val_set = training.load_datasets(ws(tiny_pipeline).dataset)
+    fit, inner = train_set.fold("fit"), train_set.fold("inner")
+    training.setup_tensorflow(cfg.seed, cfg.deterministic)
+    members = training.draw_members(cfg, fit, cfg.seed)
+    fitted = training.fit(training.fresh_model(cfg, fit, members.l2, cfg.seed), fit, val_set, members.counts, cfg, 30,
+                          0.01, "test", False, inner=inner)
+    errors = fitted.selection_errors_mm
+    assert len(errors) == fitted.metrics["selection_moves"] >= len(inner) > 0 and (errors >= 0).all()
+    np.testing.assert_allclose(np.sqrt(np.mean(errors**2)), fitted.metrics["selection_rmse_mm_first_order"])

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -423,6 +423,9 @@ class Fitted:
     members_val: np.ndarray
     metrics: dict
     inputs: list[str]
+    # the selection moves' first-order errors (mm; the inner moves, then the out-of-bag ones, as
+    # :func:`selection_moves` orders them), what the stack's weight and fine-tuning's candidate are chosen on
+    selection_errors_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
 
 
 def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: TrainSection, epochs: int,
@@ -515,4 +518,5 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     # fine-tuning chooses its candidate on
     metrics["selection_rmse_mm_first_order"] = sens.rmse_mm(chosen, truth) if len(truth) else float("nan")
     metrics["selection_moves"] = float(len(truth))
-    return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs))
+    return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs),
+                  np.abs(sens.at(truth) * (chosen - truth)))
