@@ -516,7 +516,8 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     _, chosen, truth = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
     # the (stacked) members' first-order error there, the fit rows shrunk toward the cross-fitted target: what
     # fine-tuning chooses its candidate on
-    metrics["selection_rmse_mm_first_order"] = sens.rmse_mm(chosen, truth) if len(truth) else float("nan")
+    selection_errors = np.abs(sens.at(truth) * (chosen - truth))
+    metrics["selection_rmse_mm_first_order"] = float(np.sqrt(np.mean(selection_errors**2))) if len(truth) else \
+        float("nan")
     metrics["selection_moves"] = float(len(truth))
-    return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs),
-                  np.abs(sens.at(truth) * (chosen - truth)))
+    return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs), selection_errors)
