@@ -1,96 +1,108 @@
 """Speed of the bench's time step (``pipeline.bench.simulate``), the cost of most of the recording and the evaluation.
 
-The baseline is the loop as it was before it ran over Python floats (numpy scalars per element, and the nitinol
-wire's branch functions through numpy's array calls on scalars): its source is read from git at ``--baseline``
-(default ``98389fd``) and run in this process on the same runs, so the ratio is like for like, and every output is
-compared for bit-identity.
+The baseline is the whole ``pipeline`` package at ``--baseline`` (default ``77a74a0``: the step before its laws
+were precomputed per run, its drifts filtered with ``lfilter`` and its clamps written as comparisons), unpacked
+from git. The step's code spans several modules (the loop, the heat balance, each material's laws, the play
+operator, the source), so the two versions cannot share one interpreter; they run in child processes instead,
+alternately, ``--rounds`` times each, on the same runs, and each keeps its best time (the host's speed drifts over
+minutes; alternating gives both the same spells). Every output of the current code is compared with the
+baseline's for bit-identity.
 
-Run: ``.venv/bin/python benchmarks/simulate.py [--baseline 98389fd] [--repeats 5]``.
+Run: ``.venv/bin/python benchmarks/simulate.py [--baseline 77a74a0] [--rounds 3] [--repeats 3]``.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import io
+import json
+import os
 import subprocess
 import sys
+import tarfile
 import tempfile
-import time
-from contextlib import contextmanager
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 from _common import machine, save
 
-from pipeline.bench import build_bench, sma
-from pipeline.bench import simulate as current
-from pipeline.bench.protocols import Schedule
-
 REPO = Path(__file__).resolve().parents[1]
 LEVELS = {"nylon": [1.0, 3.0, 0.0, 2.0], "nitinol": [0.1, 0.25, 0.06, 0.2]}
 
+#: what a child process runs: ten 80 s runs per material from an aged specimen, the best of ``repeats`` per-frame
+#: times (µs), and every output saved for the comparison
+CHILD = """
+import json, sys, time
+import numpy as np
+from pipeline.bench import build_bench
+from pipeline.bench.protocols import Schedule
+from pipeline.bench.simulate import simulate
 
-def module_at(commit: str, path: str, name: str) -> ModuleType:
-    """The module ``path`` as it was at ``commit``, imported under ``name``."""
-    source = subprocess.run(["git", "-C", str(REPO), "show", f"{commit}:{path}"], check=True, capture_output=True,
-                            text=True).stdout
-    folder = Path(tempfile.mkdtemp())
-    (folder / f"{name}.py").write_text(source)
-    spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-@contextmanager
-def baseline_branches(old_sma: ModuleType):
-    """The wire's transformation step as it was (numpy's array functions on scalars)."""
-    kept = sma.Transformation.update
-    sma.Transformation.update = old_sma.Transformation.update  # type: ignore[method-assign]
-    try:
-        yield
-    finally:
-        sma.Transformation.update = kept  # type: ignore[method-assign]
-
-
-def runs(simulate, material: str, repeats: int) -> tuple[float, list[np.ndarray]]:
-    """Best per-frame time (µs) over ``repeats`` of ten 80 s runs, and the runs' outputs."""
+levels, repeats, out = json.loads(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+times, arrays = {}, {}
+for material, powers in levels.items():
     actuator, _ = build_bench(material)
-    schedule = Schedule(np.array(LEVELS[material]), np.full(4, 20.0))
-    outputs: list[np.ndarray] = []
+    schedule = Schedule(np.array(powers), np.full(len(powers), 20.0))
     best = float("inf")
     for _ in range(repeats):
-        outputs = []
-        started = time.perf_counter()
+        started, frames = time.perf_counter(), 0
         for seed in range(10):
             run = simulate(actuator, schedule, 1 / 30, np.random.default_rng(seed), start_dose_j=1000.0)
-            outputs += [run.displacement_mm, run.voltage_v, run.current_a, run.resistance_ohm, run.temperature_c]
-        frames = 10 * len(run.t_s)
+            frames += len(run.t_s)
+            for name in ("displacement_mm", "voltage_v", "current_a", "resistance_ohm", "temperature_c"):
+                arrays[f"{material}/{seed}/{name}"] = getattr(run, name)
         best = min(best, (time.perf_counter() - started) / frames * 1e6)
-    return best, outputs
+    times[material] = best
+np.savez(out, **arrays)
+print(json.dumps(times))
+"""
+
+
+def unpack(commit: str) -> Path:
+    """The ``pipeline`` package as it was at ``commit``, in a new temporary folder (returned: its parent)."""
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", commit, "pipeline"], check=True,
+                             capture_output=True).stdout
+    folder = Path(tempfile.mkdtemp(prefix="simulate-baseline-"))
+    with tarfile.open(fileobj=io.BytesIO(archive)) as tar:
+        tar.extractall(folder, filter="data")
+    return folder
+
+
+def child(package_root: Path, repeats: int, out: Path) -> dict[str, float]:
+    """One child process's best per-frame times, importing ``pipeline`` from ``package_root``."""
+    env = {**os.environ, "PYTHONPATH": str(package_root), "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([sys.executable, "-c", CHILD, json.dumps(LEVELS), str(repeats), str(out)], check=True,
+                          capture_output=True, text=True, env=env, cwd=package_root)
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--baseline", default="98389fd", help="the commit whose loop is the baseline")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--baseline", default="77a74a0", help="the commit whose pipeline package is the baseline")
+    ap.add_argument("--rounds", type=int, default=3, help="alternations of baseline and current child processes")
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats inside each child")
     args = ap.parse_args()
-    old_simulate = module_at(args.baseline, "pipeline/bench/simulate.py", "baseline_simulate")
-    old_sma = module_at(args.baseline, "pipeline/bench/sma.py", "baseline_sma")
+    baseline_root, scratch = unpack(args.baseline), Path(tempfile.mkdtemp(prefix="simulate-out-"))
+    best = {"current": dict.fromkeys(LEVELS, float("inf")), "baseline": dict.fromkeys(LEVELS, float("inf"))}
+    for round_ in range(args.rounds):
+        for version, root in (("baseline", baseline_root), ("current", REPO)):
+            times = child(root, args.repeats, scratch / f"{version}.npz")
+            best[version] = {m: min(best[version][m], t) for m, t in times.items()}
+            print(f"round {round_ + 1} {version}: " + ", ".join(f"{m} {t:.2f} µs" for m, t in times.items()),
+                  flush=True)
+    now, then = np.load(scratch / "current.npz"), np.load(scratch / "baseline.npz")
     rows = {}
     for material in LEVELS:
-        now_us, now_out = runs(current.simulate, material, args.repeats)
-        with baseline_branches(old_sma):
-            then_us, then_out = runs(old_simulate.simulate, material, args.repeats)
-        identical = all(np.array_equal(a, b) for a, b in zip(now_out, then_out))
-        rows[material] = {"us_per_frame": round(now_us, 2), "baseline_us_per_frame": round(then_us, 2),
-                          "speedup": round(then_us / now_us, 2), "bit_identical": identical}
+        keys = [k for k in then.files if k.startswith(f"{material}/")]
+        identical = set(keys) == {k for k in now.files if k.startswith(f"{material}/")} and all(
+            np.array_equal(now[k], then[k]) for k in keys)
+        rows[material] = {"us_per_frame": round(best["current"][material], 2),
+                          "baseline_us_per_frame": round(best["baseline"][material], 2),
+                          "speedup": round(best["baseline"][material] / best["current"][material], 2),
+                          "bit_identical": identical}
         print(material, rows[material], flush=True)
     result = {"benchmark": "simulate", "command": f"python benchmarks/simulate.py --baseline {args.baseline} "
-              f"--repeats {args.repeats}", "machine": machine(), "rows": rows}
+              f"--rounds {args.rounds} --repeats {args.repeats}", "machine": machine(), "rows": rows}
     print(f"saved {save('simulate', result)}")
     return 0 if all(r["bit_identical"] for r in rows.values()) else 1
 

@@ -10,10 +10,13 @@ from collections.abc import Sequence
 def play_step(states: list[float], radii: Sequence[float], value: float) -> None:
     """Advance play operators of ``radii`` in place to the input ``value``: each output stays put until the input
     is more than its radius away, then follows it at that distance."""
-    for j, r in enumerate(radii):
-        z = states[j]
-        if z < value - r:
-            z = value - r
-        elif z > value + r:
-            z = value + r
-        states[j] = z
+    # the bench calls this every time step: an output is written only when it moves, and the upper bound is formed
+    # only when the lower one does not bind (the same values as clamping to [value − r, value + r])
+    for j, (z, r) in enumerate(zip(states, radii)):
+        lower = value - r
+        if z < lower:
+            states[j] = lower
+        else:
+            upper = value + r
+            if z > upper:
+                states[j] = upper

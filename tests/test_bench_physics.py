@@ -182,3 +182,27 @@ def test_a_trained_coil_at_rest_is_where_any_use_and_a_rest_leave_it(levels_w: t
     assert used.play == pytest.approx([used.core_c + r for r in radii])  # … on the descending branch, as at rest
     fresh = dataclasses.replace(actuator, trained=False).rest_state(22.0)
     assert fresh.play == pytest.approx([22.0] * len(rest.play))  # never heated: the middle of its loops
+
+
+def test_the_drifts_are_the_ornstein_uhlenbeck_recurrence() -> None:
+    """ou_process (a first-order filter) is x_k = a·x_{k−1} + shock_k from the stationary or the given start, bit
+    for bit: the loop it replaced, written out here."""
+    import math
+
+    from pipeline.bench.simulate import ou_process
+
+    dt, sigma, tau = DT, 0.3, 4.0
+    for start in (None, 0.7):
+        a = math.exp(-dt / tau)
+        rng = np.random.default_rng(5)
+        shocks = rng.standard_normal(500) * sigma * math.sqrt(1.0 - a * a)
+        drawn = rng.standard_normal() * sigma  # drawn with or without a start
+        x = drawn if start is None else start
+        expected = []
+        for shock in shocks.tolist():
+            x = a * x + shock
+            expected.append(x)
+        path = ou_process(np.random.default_rng(5), 500, dt, sigma, tau, start)
+        assert np.array_equal(path, np.array(expected))
+    assert not ou_process(np.random.default_rng(5), 10, dt, 0.0, tau).any()
+    assert len(ou_process(np.random.default_rng(5), 0, dt, sigma, tau)) == 0

@@ -4,8 +4,8 @@ The heat balance is integrated with forward Euler at the camera's frame interval
 magnitude below the thermal time constants (~1.5 s for the nitinol wire, ~8 s for the nylon coil), so the step
 error is far below the model's own uncertainty. The material supplies its rest state and its strain and resistance
 laws (:mod:`pipeline.bench.material`); the loop owns the heat balance, the source, the slow drifts and the
-bookkeeping. It is plain Python over floats: one session of ~130k steps takes about a second, and sessions run in
-parallel processes.
+bookkeeping. It is plain Python over floats (a step costs ~5.5 µs for the nylon coil, ~3.5 µs for the wire:
+``benchmarks/simulate.py``), and sessions run in parallel processes.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.signal import lfilter
 
 from pipeline.bench import thermal
 from pipeline.bench.material import Material
@@ -53,18 +54,14 @@ def ou_process(rng: np.random.Generator, n: int, dt: float, sigma: float, tau: f
     if sigma <= 0 or n == 0:
         return np.zeros(n)
     a = math.exp(-dt / tau)
-    shocks = (rng.standard_normal(n) * sigma * math.sqrt(1.0 - a * a)).tolist()
-    out: list[float] = []
+    shocks = rng.standard_normal(n) * sigma * math.sqrt(1.0 - a * a)
     x = rng.standard_normal() * sigma  # drawn either way: a seed gives the same shocks with or without ``start``
     if start is not None:
         x = start
-    # scipy.signal.lfilter would do, but this keeps the stationary start explicit; over Python floats (the same
-    # IEEE arithmetic as numpy's scalars, several times faster per step)
-    append = out.append
-    for shock in shocks:
-        x = a * x + shock
-        append(x)
-    return np.asarray(out, dtype=float)
+    # x_k = a·x_{k−1} + shock_k as a first-order filter whose state starts at a·x (lfilter's y = shock + a·y_prev is
+    # the same IEEE arithmetic as the loop it replaced: the paths are bit-identical, tested)
+    path, _ = lfilter([1.0], [1.0, -a], shocks, zi=[a * x])
+    return np.asarray(path, dtype=float)
 
 
 @dataclass
@@ -127,7 +124,8 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
     core = s.core_c if s.core_c is not None else surface
     dose = s.dose_j
     age = actuator.ageing
-    age_gain, age_offset = thermal.ageing(age, dose)
+    aged = thermal.ageing_law(age)
+    age_gain, age_offset = aged(dose)
     strain = dynamics.start(s, d.initial_gain() * age_gain) + age_offset
     # the loop runs over Python floats and appends to lists: the same IEEE arithmetic as numpy's scalars, without
     # their per-element overhead (the bench's runs are most of the evaluation's and the recording's time)
@@ -139,25 +137,29 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
     strains: list[float] = []
     overheated = False
     damage, ageing = th.damage_c, age.dose_scale_j > 0
+    # the step's calls looked up once (attribute lookups are a measurable share of a ~5 µs step)
+    resistance, drive, heat_step, strain_step = dynamics.resistance, supply.drive, heat.step, dynamics.step
+    keep_v, keep_i, keep_r, keep_t, keep_core, keep_strain = (vs.append, currents.append, rs.append, temps.append,
+                                                              cores.append, strains.append)
     for sp, rp, amb, cv, g in zip(setpoint.tolist(), ripple.tolist(), ambient.tolist(), conv.tolist(),
                                   gain.tolist()):
-        r = dynamics.resistance(s, surface, strain)
-        v, i = supply.drive(sp, r, rp)
-        vs.append(v)
-        currents.append(i)
-        rs.append(r)
-        temps.append(surface)
-        cores.append(core)
-        strains.append(strain)
+        r = resistance(s, surface, strain)
+        v, i = drive(sp, r, rp)
+        keep_v(v)
+        keep_i(i)
+        keep_r(r)
+        keep_t(surface)
+        keep_core(core)
+        keep_strain(strain)
         prev = core
         power = v * i
-        surface, core = heat.step(surface, core, power, amb, cv, dt_s)
+        surface, core = heat_step(surface, core, power, amb, cv, dt_s)
         if surface > damage or core > damage:
             overheated = True
         if ageing:
             dose += power * dt_s
-            age_gain, age_offset = thermal.ageing(age, dose)
-        strain = dynamics.step(s, core, prev, g * age_gain) + age_offset
+            age_gain, age_offset = aged(dose)
+        strain = strain_step(s, core, prev, g * age_gain) + age_offset
     s.temperature_c, s.core_c, s.dose_j = surface, core, dose
     s.drift = d.final_drift(state.drift if state is not None else None)
     strain_array = np.asarray(strains, dtype=float)

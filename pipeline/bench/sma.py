@@ -90,12 +90,19 @@ class Transformation:
         if heating:
             ref = _half_cosine((self.t_reversal_c - a_s) / (a_f - a_s))
             new = self.xi_reversal * _half_cosine((temperature_c - a_s) / (a_f - a_s)) / ref if ref > 1e-12 else 0.0
-            self.xi = min(self.xi, max(new, 0.0))
+            if new < 0.0:  # min(ξ, max(new, 0)) as comparisons (a step's cost): ξ only falls on heating
+                new = 0.0
+            if new < self.xi:
+                self.xi = new
         else:
             ref = 1.0 - _half_cosine((self.t_reversal_c - m_f) / (m_s - m_f))
             rest = (1.0 - self.xi_reversal) * (1.0 - _half_cosine((temperature_c - m_f) / (m_s - m_f))) / ref \
                 if ref > 1e-12 else 0.0
-            self.xi = max(self.xi, min(1.0 - rest, 1.0))
+            new = 1.0 - rest
+            if new > 1.0:  # max(ξ, min(1 − rest, 1)) as comparisons: ξ only rises on cooling
+                new = 1.0
+            if new > self.xi:
+                self.xi = new
         return self.xi
 
 

@@ -41,9 +41,18 @@ class ConstantPowerSource:
     unit: str = "W"
 
     def drive(self, setpoint: float, resistance_ohm: float, noise: float) -> tuple[float, float]:
-        power = max(0.0, setpoint) * (1.0 + self.ripple * noise)
-        voltage = min(math.sqrt(power * resistance_ohm), self.v_max, self.i_max * resistance_ohm)
-        voltage = max(voltage, self.sense_current_a * resistance_ohm)
+        # min/max written as comparisons: the bench calls this every time step, and the builtins' calls are most of
+        # its cost (the same values: the compliance limits bind in the same cases)
+        power = (setpoint if setpoint > 0.0 else 0.0) * (1.0 + self.ripple * noise)
+        voltage = math.sqrt(power * resistance_ohm)
+        if voltage > self.v_max:
+            voltage = self.v_max
+        limit = self.i_max * resistance_ohm
+        if voltage > limit:
+            voltage = limit
+        floor = self.sense_current_a * resistance_ohm
+        if voltage < floor:
+            voltage = floor
         return voltage, voltage / resistance_ohm
 
 

@@ -16,6 +16,7 @@ The records name their fields and units once; each material module documents its
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pipeline.bench.params import quantity
@@ -69,10 +70,21 @@ class AgeingParams:
 
 def ageing(p: AgeingParams, dose_j: float) -> tuple[float, float]:
     """(stroke gain factor, strain offset) after ``dose_j`` of dissipated energy."""
-    if p.dose_scale_j <= 0:
-        return 1.0, 0.0
-    used = 1.0 - math.exp(-max(dose_j, 0.0) / p.dose_scale_j)
-    return 1.0 - p.stroke_loss * used, -p.zero_creep * used
+    return ageing_law(p)(dose_j)
+
+
+def ageing_law(p: AgeingParams) -> Callable[[float], tuple[float, float]]:
+    """:func:`ageing` of one parameter record as a function of the dose (the bench evaluates it every time step)."""
+    scale, stroke_loss, zero_creep = p.dose_scale_j, p.stroke_loss, p.zero_creep
+    exp = math.exp
+
+    def law(dose_j: float) -> tuple[float, float]:
+        if scale <= 0:
+            return 1.0, 0.0
+        used = 1.0 - exp(-max(dose_j, 0.0) / scale)
+        return 1.0 - stroke_loss * used, -zero_creep * used
+
+    return law
 
 
 def convection_coefficient(p: ThermalParams, delta_t_k: float) -> float:
@@ -83,11 +95,23 @@ def convection_coefficient(p: ThermalParams, delta_t_k: float) -> float:
 
 def heat_loss_w(p: ThermalParams, temperature_c: float, ambient_c: float, convection_scale: float = 1.0) -> float:
     """Convective plus radiative loss to the surroundings in W."""
-    dt = temperature_c - ambient_c
-    convective = convection_scale * convection_coefficient(p, dt) * p.area_m2 * dt
-    radiative = p.emissivity * STEFAN_BOLTZMANN * p.area_m2 * (
-        (temperature_c + KELVIN) ** 4 - (ambient_c + KELVIN) ** 4)
-    return convective + radiative
+    return heat_loss_law(p)(temperature_c, ambient_c, convection_scale)
+
+
+def heat_loss_law(p: ThermalParams) -> Callable[[float, float, float], float]:
+    """:func:`heat_loss_w` of one parameter record, its constants looked up once: the bench evaluates it at every
+    time step. ``convection_coefficient``'s h(ΔT) is written out in it, the same expression, to save a call."""
+    h_base, h_natural, reference_dt, exponent = (p.h_base_w_per_m2_k, p.h_natural_w_per_m2_k, p.h_reference_dt_k,
+                                                 p.h_exponent)
+    area = p.area_m2
+    radiation = p.emissivity * STEFAN_BOLTZMANN * p.area_m2
+
+    def loss(temperature_c: float, ambient_c: float, convection_scale: float = 1.0) -> float:
+        dt = temperature_c - ambient_c
+        convective = convection_scale * (h_base + h_natural * (abs(dt) / reference_dt) ** exponent) * area * dt
+        return convective + radiation * ((temperature_c + KELVIN) ** 4 - (ambient_c + KELVIN) ** 4)
+
+    return loss
 
 
 def heat_capacity_j_per_k(p: ThermalParams) -> float:
@@ -101,27 +125,26 @@ class TwoNode:
     p: ThermalParams
     surface_capacity: float
     core_capacity: float
+    loss: Callable[[float, float, float], float]
 
     @classmethod
     def of(cls, p: ThermalParams) -> TwoNode:
         mcp = heat_capacity_j_per_k(p)
-        return cls(p, mcp * (1.0 - p.core_fraction), mcp * p.core_fraction)
-
-    @property
-    def two_nodes(self) -> bool:
-        return self.core_capacity > 0
+        return cls(p, mcp * (1.0 - p.core_fraction), mcp * p.core_fraction, heat_loss_law(p))
 
     def step(self, surface_c: float, core_c: float, power_w: float, ambient_c: float, convection: float,
              dt_s: float) -> tuple[float, float]:
         """Forward Euler over ``dt_s`` (the core's exchange time C_s/G is several steps: stable)."""
-        loss = heat_loss_w(self.p, surface_c, ambient_c, convection)
-        if not self.two_nodes:
+        loss = self.loss(surface_c, ambient_c, convection)
+        core_capacity = self.core_capacity
+        if not core_capacity > 0:
             surface_c += dt_s * (power_w - loss) / self.surface_capacity
             return surface_c, surface_c
-        flow = self.p.core_conductance_w_per_k * (surface_c - core_c)
-        into_core = self.p.core_heating * power_w
+        p = self.p
+        flow = p.core_conductance_w_per_k * (surface_c - core_c)
+        into_core = p.core_heating * power_w
         surface_c += dt_s * (power_w - into_core - flow - loss) / self.surface_capacity
-        core_c += dt_s * (into_core + flow) / self.core_capacity
+        core_c += dt_s * (into_core + flow) / core_capacity
         return surface_c, core_c
 
 

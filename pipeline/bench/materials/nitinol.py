@@ -111,13 +111,14 @@ class WireDynamics:
         self.eps_l = sma.recoverable_strain(actuator.transformation, stress)
         self.r_geom = actuator.wire.length_mm * 1e-3 / (np.pi * (actuator.wire.diameter_um * 0.5e-6) ** 2) * 1e-8
         self.rho_m, self.rho_a = self.el.resistivity_martensite_uohm_cm, self.el.resistivity_austenite_uohm_cm
+        self.alpha, self.reference_c = self.el.alpha_per_k, self.el.reference_c  # looked up once: used every step
 
     def start(self, s: WireState, gain: float) -> float:
         return gain * self.eps_l * (1.0 - s.transformation.xi)
 
     def resistance(self, s: WireState, temperature_c: float, strain: float) -> float:
         rho = self.rho_a + s.transformation.xi * (self.rho_m - self.rho_a)
-        return float(self.r_geom * rho * (1.0 + self.el.alpha_per_k * (temperature_c - self.el.reference_c))
+        return float(self.r_geom * rho * (1.0 + self.alpha * (temperature_c - self.reference_c))
                      * (1.0 - strain) ** 2)
 
     def step(self, s: WireState, temperature_c: float, previous_c: float, gain: float) -> float:

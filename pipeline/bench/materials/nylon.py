@@ -21,6 +21,7 @@ currents, no ageing) that unit tests use for known answers.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
@@ -122,11 +123,23 @@ def equilibrium_strain(p: StrainParams, temperature_c: float) -> float:
     Glassy slope everywhere plus a rubbery slope that switches on smoothly (softplus) above Tg, scaled by
     the load factor (load/reference)^exponent: nonlinear, accelerating above Tg, strictly increasing in T.
     """
-    w = p.transition_width_k
-    rubbery = w * softplus((temperature_c - p.glass_transition_c) / w) - w * softplus(
-        (p.reference_c - p.glass_transition_c) / w)
-    base = p.glassy_slope_per_k * (temperature_c - p.reference_c) + p.rubbery_slope_per_k * rubbery
-    return base * load_factor(p)
+    return equilibrium_law(p)(temperature_c)
+
+
+def equilibrium_law(p: StrainParams) -> Callable[[float], float]:
+    """:func:`equilibrium_strain` of one parameter record as a function of temperature, with the parts that do not
+    depend on it (the rubbery term's value at the reference, the load factor) computed once: the bench evaluates it
+    at every time step."""
+    w, tg, reference = p.transition_width_k, p.glass_transition_c, p.reference_c
+    glassy, rubbery_slope = p.glassy_slope_per_k, p.rubbery_slope_per_k
+    at_reference = w * softplus((reference - tg) / w)
+    load = load_factor(p)
+
+    def law(temperature_c: float) -> float:
+        rubbery = w * softplus((temperature_c - tg) / w) - at_reference
+        return (glassy * (temperature_c - reference) + rubbery_slope * rubbery) * load
+
+    return law
 
 
 def play_radii(p: StrainParams) -> np.ndarray:
@@ -148,8 +161,20 @@ def play_update(states: list[float], radii: list[float], value: float) -> float:
 
 def resistance_ohm(p: ElectricalParams, temperature_c: float, contraction: float) -> float:
     """R0(1+αΔT) times (1 − drop·logistic) for coil contact at high contraction (rise, then fall)."""
-    contact = 1.0 / (1.0 + math.exp(-(contraction - p.contact_strain) / p.contact_width))
-    return p.r0_ohm * (1.0 + p.alpha_per_k * (temperature_c - p.reference_c)) * (1.0 - p.contact_drop * contact)
+    return resistance_law(p)(temperature_c, contraction)
+
+
+def resistance_law(p: ElectricalParams) -> Callable[[float, float], float]:
+    """:func:`resistance_ohm` of one parameter record, its constants looked up once (evaluated every time step)."""
+    r0, alpha, reference = p.r0_ohm, p.alpha_per_k, p.reference_c
+    contact_strain, contact_width, drop = p.contact_strain, p.contact_width, p.contact_drop
+    exp = math.exp
+
+    def law(temperature_c: float, contraction: float) -> float:
+        contact = 1.0 / (1.0 + exp(-(contraction - contact_strain) / contact_width))
+        return r0 * (1.0 + alpha * (temperature_c - reference)) * (1.0 - drop * contact)
+
+    return law
 
 
 def creep_spectrum(p: StrainParams) -> list[tuple[float, float]]:
@@ -180,7 +205,8 @@ class BenchState:
 
 
 class NylonDynamics:
-    """The coil's step laws with the constants of one simulation precomputed."""
+    """The coil's step laws with the constants of one simulation precomputed (the bench's loop calls ``step`` and
+    ``resistance`` every time step: what does not change along a run is looked up once here)."""
 
     def __init__(self, actuator: NylonActuator, dt_s: float) -> None:
         self.st, self.el = actuator.strain, actuator.electrical
@@ -189,30 +215,46 @@ class NylonDynamics:
         self.creep_shares = [f for f, _ in spectrum]
         self.creep_rates = [dt_s / t for _, t in spectrum]
         self.creep_total = sum(self.creep_shares)
+        self.creep_laws = list(zip(self.creep_rates, self.creep_shares))
+        self.instant_share = 1 - self.creep_total  # the share of the strain that follows the temperature at once
+        self.equilibrium = equilibrium_law(self.st)
+        self.resistance_of = resistance_law(self.el)
+        self.training_set_per_k = self.st.training_set_per_k
 
     def _strain(self, s: BenchState, eq: float) -> float:
         creep = 0.0
         for share, c in zip(self.creep_shares, s.creep_strain):
             creep += share * c
-        return (1 - self.creep_total) * eq + creep + s.set_strain
+        return self.instant_share * eq + creep + s.set_strain
 
     def start(self, s: BenchState, gain: float) -> float:
-        eq0 = equilibrium_strain(self.st, play_update(s.play, self.radii, s.core_c if s.core_c is not None
-                                                      else s.temperature_c))
+        eq0 = self.equilibrium(play_update(s.play, self.radii, s.core_c if s.core_c is not None
+                                           else s.temperature_c))
         return self._strain(s, gain * eq0)
 
     def resistance(self, s: BenchState, temperature_c: float, strain: float) -> float:
-        return resistance_ohm(self.el, temperature_c, strain)
+        return self.resistance_of(temperature_c, strain)
 
     def step(self, s: BenchState, temperature_c: float, previous_c: float, gain: float) -> float:
         if temperature_c > s.hottest_c:  # a fresh sample contracts for good the first time it gets this hot
-            s.set_strain += self.st.training_set_per_k * (temperature_c - s.hottest_c)
+            s.set_strain += self.training_set_per_k * (temperature_c - s.hottest_c)
             s.hottest_c = temperature_c
-        eq = gain * equilibrium_strain(self.st, play_update(s.play, self.radii, temperature_c))
+        radii = self.radii
+        if radii:  # play_update, written out: the hysteretic temperature is the plays' mean
+            play = s.play
+            play_step(play, radii, temperature_c)
+            temperature_c = sum(play) / len(radii)
+        eq = gain * self.equilibrium(temperature_c)
+        # each creep component relaxes toward the equilibrium; the strain is their weighted sum (``_strain``, the
+        # same sum in the same order, folded into this one loop)
         creep = s.creep_strain
-        for j, rate in enumerate(self.creep_rates):
-            creep[j] += rate * (eq - creep[j])
-        return self._strain(s, eq)
+        crept = 0.0
+        for j, (rate, share) in enumerate(self.creep_laws):
+            c = creep[j]
+            c += rate * (eq - c)
+            creep[j] = c
+            crept += share * c
+        return self.instant_share * eq + crept + s.set_strain
 
 
 #: a specimen's parameters within its production batch: dotted name → (relative or absolute, std, source)
