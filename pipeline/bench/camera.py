@@ -153,6 +153,17 @@ class SceneRenderer:
         self.columns = np.arange(self.x_lo, self.x_hi)[None, :]
         self.xs = (self.columns - x0).astype(float)
         self.maps = self._distortion_maps() if cam.distortion_k1 != 0 else None
+        self.lens_box: tuple[slice, slice] | None = None
+        if self.maps is not None:
+            # only the load's window changes from frame to frame: the lens's image of the backdrop is taken once,
+            # and each frame remaps only the output pixels that sample the window (cv2.remap is per pixel, so those
+            # pixels come out as a whole-frame remap gives them: tested)
+            self.lens_background = self._lens(bg, self.maps)
+            self.lens_box = self._box_sampling(self.thread_end, h, self.x_lo, self.x_hi)
+            box_rows, box_cols = self.lens_box
+            self._lens_box_maps = (np.ascontiguousarray(self.maps[0][box_rows, box_cols]),
+                                   np.ascontiguousarray(self.maps[1][box_rows, box_cols]))
+            self._pinhole_scratch = np.empty_like(self.background)
 
     def _distortion_maps(self) -> tuple[np.ndarray, np.ndarray]:
         """For every pixel of the distorted image, where to sample the pinhole image (cv2.remap's maps)."""
@@ -160,6 +171,21 @@ class SceneRenderer:
         yy, xx = np.mgrid[0: cam.height_px, 0: cam.width_px].astype(np.float64)
         ux, uy = cam.undistort(xx, yy)
         return ux.astype(np.float32), uy.astype(np.float32)
+
+    @staticmethod
+    def _lens(frame: np.ndarray, maps: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return np.asarray(cv2.remap(frame, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))
+
+    def _box_sampling(self, y_lo: int, y_hi: int, x_lo: int, x_hi: int) -> tuple[slice, slice]:
+        """The bounding box of the output pixels whose bilinear samples (with a pixel's margin for the maps' fixed
+        point rounding) fall in the pinhole rows [y_lo, y_hi) and columns [x_lo, x_hi)."""
+        assert self.maps is not None
+        map_x, map_y = self.maps
+        hit = (map_x >= x_lo - 2) & (map_x <= x_hi + 1) & (map_y >= y_lo - 2) & (map_y <= y_hi + 1)
+        rows, cols = np.flatnonzero(hit.any(axis=1)), np.flatnonzero(hit.any(axis=0))
+        if not len(rows):
+            return slice(0, 0), slice(0, 0)
+        return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
 
     def _draw_ruler(self, bg: np.ndarray) -> None:
         cam = self.cam
@@ -177,12 +203,31 @@ class SceneRenderer:
             dot = _ramp(3.0 - np.hypot(xx - fx, yy - fy), cam.optical_blur_px)
             bg[:, x - 10: x + 10] = bg[:, x - 10: x + 10] * (1 - dot) + 20.0 * dot
 
-    def render(self, y_px: float, speed_px_s: float, dx_px: float = 0.0) -> np.ndarray:
+    def render(self, y_px: float, speed_px_s: float, dx_px: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
         """One noiseless float frame with the marker centre at (marker_x_px + ``dx_px``, ``y_px``) in the pinhole
-        image, seen through the lens."""
+        image, seen through the lens; into ``out`` (a float32 frame, overwritten) when given: a video reuses one
+        buffer (a fresh 300 kB frame each time costs more than the compositing, in page faults)."""
+        if self.maps is None or self.lens_box is None:
+            return self.pinhole(y_px, speed_px_s, dx_px, out)
+        frame = self.pinhole(y_px, speed_px_s, dx_px, self._pinhole_scratch)
+        rows, cols = self.lens_box
+        if out is None:
+            out = self.lens_background.copy()
+        else:
+            np.copyto(out, self.lens_background)
+        if rows.stop > rows.start and cols.stop > cols.start:  # the window is seen at all
+            out[rows, cols] = self._lens(frame, self._lens_box_maps)
+        return out
+
+    def pinhole(self, y_px: float, speed_px_s: float, dx_px: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
+        """The frame of :meth:`render` before the lens: the pinhole image (into ``out`` when given)."""
         cam = self.cam
         blur = math.hypot(cam.optical_blur_px, speed_px_s * cam.exposure_s)
-        frame = self.background.copy()
+        if out is None:
+            frame = self.background.copy()
+        else:
+            frame = out
+            np.copyto(frame, self.background)
         y_lo = self.thread_end
         y_hi = min(cam.height_px, int(math.ceil(y_px + cam.load_half_height_px + 3)))
         win = frame[y_lo:y_hi, self.x_lo:self.x_hi]
@@ -195,10 +240,7 @@ class SceneRenderer:
         radius = np.sqrt(xs * xs + ys * ys)
         win += (self.MARKER - win) * _ramp(cam.marker_radius_px - radius, blur)
         win += (self.DOT - win) * _ramp(cam.dot_radius_px - radius, blur)
-        if self.maps is None:
-            return frame
-        return np.asarray(cv2.remap(frame, self.maps[0], self.maps[1], cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_REPLICATE))
+        return frame
 
 
 @dataclass
@@ -253,8 +295,9 @@ def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.
     if not writer.isOpened():
         raise RuntimeError(f"OpenCV cannot open a '{cam.codec}' video writer for {path}")
     try:
+        frame = np.empty((cam.height_px, cam.width_px), np.float32)
         for k in range(n):
-            frame = renderer.render(float(marker_y_px[k]), float(speed[k]), float(dx[k]))
+            renderer.render(float(marker_y_px[k]), float(speed[k]), float(dx[k]), frame)
             img = cv2.convertScaleAbs(frame, alpha=float(gain[k]))
             cv2.add(img, noise_pos[pick[k]], dst=img)
             cv2.subtract(img, noise_neg[pick[k]], dst=img)
