@@ -147,7 +147,7 @@ def test_the_ruler_out_of_plane_gives_its_known_scale_error_and_the_lens_is_inve
 
 def test_a_frame_through_the_lens_is_the_whole_pinhole_image_remapped() -> None:
     """The renderer remaps only the pixels that see the load's window (the backdrop's lens image is taken once): every
-    pixel must come out as cv2.remap of the whole pinhole frame gives it, into a reused buffer or a fresh frame."""
+    pixel must come out as cv2.remap of the whole pinhole frame gives it."""
     import cv2
 
     from pipeline.bench.camera import SceneRenderer
@@ -156,13 +156,11 @@ def test_a_frame_through_the_lens_is_the_whole_pinhole_image_remapped() -> None:
     assert cam.distortion_k1 != 0  # the realistic camera has a lens to remap through
     rng = np.random.default_rng(3)
     renderer = SceneRenderer(cam, np.random.default_rng(0), cam.rest_y_px - 60.0, 2.5)
-    buffer = np.empty((cam.height_px, cam.width_px), np.float32)
     assert renderer.maps is not None
     for y, speed, dx in zip(cam.rest_y_px - rng.uniform(0, 60, 40), rng.uniform(0, 40, 40), rng.normal(0, 1, 40)):
         whole = cv2.remap(renderer.pinhole(y, speed, dx), renderer.maps[0], renderer.maps[1], cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_REPLICATE)
         assert np.array_equal(renderer.render(y, speed, dx), whole)
-        assert np.array_equal(renderer.render(y, speed, dx, buffer), whole)
 
 
 def test_the_camera_reads_a_move_with_the_ruler_s_scale_error() -> None:

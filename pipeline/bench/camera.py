@@ -163,7 +163,6 @@ class SceneRenderer:
             box_rows, box_cols = self.lens_box
             self._lens_box_maps = (np.ascontiguousarray(self.maps[0][box_rows, box_cols]),
                                    np.ascontiguousarray(self.maps[1][box_rows, box_cols]))
-            self._pinhole_scratch = np.empty_like(self.background)
 
     def _distortion_maps(self) -> tuple[np.ndarray, np.ndarray]:
         """For every pixel of the distorted image, where to sample the pinhole image (cv2.remap's maps)."""
@@ -203,31 +202,23 @@ class SceneRenderer:
             dot = _ramp(3.0 - np.hypot(xx - fx, yy - fy), cam.optical_blur_px)
             bg[:, x - 10: x + 10] = bg[:, x - 10: x + 10] * (1 - dot) + 20.0 * dot
 
-    def render(self, y_px: float, speed_px_s: float, dx_px: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
+    def render(self, y_px: float, speed_px_s: float, dx_px: float = 0.0) -> np.ndarray:
         """One noiseless float frame with the marker centre at (marker_x_px + ``dx_px``, ``y_px``) in the pinhole
-        image, seen through the lens; into ``out`` (a float32 frame, overwritten) when given: a video reuses one
-        buffer (a fresh 300 kB frame each time costs more than the compositing, in page faults)."""
+        image, seen through the lens."""
+        frame = self.pinhole(y_px, speed_px_s, dx_px)
         if self.maps is None or self.lens_box is None:
-            return self.pinhole(y_px, speed_px_s, dx_px, out)
-        frame = self.pinhole(y_px, speed_px_s, dx_px, self._pinhole_scratch)
+            return frame
         rows, cols = self.lens_box
-        if out is None:
-            out = self.lens_background.copy()
-        else:
-            np.copyto(out, self.lens_background)
+        out = self.lens_background.copy()
         if rows.stop > rows.start and cols.stop > cols.start:  # the window is seen at all
             out[rows, cols] = self._lens(frame, self._lens_box_maps)
         return out
 
-    def pinhole(self, y_px: float, speed_px_s: float, dx_px: float = 0.0, out: np.ndarray | None = None) -> np.ndarray:
-        """The frame of :meth:`render` before the lens: the pinhole image (into ``out`` when given)."""
+    def pinhole(self, y_px: float, speed_px_s: float, dx_px: float = 0.0) -> np.ndarray:
+        """The frame of :meth:`render` before the lens: the pinhole image."""
         cam = self.cam
         blur = math.hypot(cam.optical_blur_px, speed_px_s * cam.exposure_s)
-        if out is None:
-            frame = self.background.copy()
-        else:
-            frame = out
-            np.copyto(frame, self.background)
+        frame = self.background.copy()
         y_lo = self.thread_end
         y_hi = min(cam.height_px, int(math.ceil(y_px + cam.load_half_height_px + 3)))
         win = frame[y_lo:y_hi, self.x_lo:self.x_hi]
@@ -295,9 +286,8 @@ def write_video(path: Path, cam: CameraParams, marker_y_px: np.ndarray, rng: np.
     if not writer.isOpened():
         raise RuntimeError(f"OpenCV cannot open a '{cam.codec}' video writer for {path}")
     try:
-        frame = np.empty((cam.height_px, cam.width_px), np.float32)
         for k in range(n):
-            renderer.render(float(marker_y_px[k]), float(speed[k]), float(dx[k]), frame)
+            frame = renderer.render(float(marker_y_px[k]), float(speed[k]), float(dx[k]))
             img = cv2.convertScaleAbs(frame, alpha=float(gain[k]))
             cv2.add(img, noise_pos[pick[k]], dst=img)
             cv2.subtract(img, noise_neg[pick[k]], dst=img)
