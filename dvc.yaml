@@ -14,6 +14,7 @@ stages:
       deps:
         - pipeline/stages/acquire.py
         - pipeline/bench
+        - pipeline/hysteresis.py   # the coil's play operator
         - pipeline/runner/protocols.py
         - pipeline/contract.py
       params:
@@ -33,6 +34,7 @@ stages:
     deps:
       - pipeline/stages/characterize.py
       - pipeline/bench
+      - pipeline/hysteresis.py
       - pipeline/runner/protocols.py
       - pipeline/plots/characterize.py
     params:
@@ -174,6 +176,7 @@ stages:
         - pipeline/stages/evaluate.py
         - pipeline/control
         - pipeline/bench
+        - pipeline/hysteresis.py   # the bench's coil and the identified baseline's play operators
         - pipeline/vision
         - pipeline/runner
         - pipeline/plots/evaluate.py

@@ -1,12 +1,13 @@
-"""Speed of the bench's time step (``pipeline.bench.simulate``), the cost of most of the recording and the evaluation.
+"""Speed of the bench's time step (``pipeline.bench.simulate``), most of the evaluation's cost (a recording's is its
+video: ``benchmarks/render.py``).
 
 The baseline is the whole ``pipeline`` package at ``--baseline`` (default ``77a74a0``: the step before its laws
 were precomputed per run, its drifts filtered with ``lfilter`` and its clamps written as comparisons), unpacked
 from git. The step's code spans several modules (the loop, the heat balance, each material's laws, the play
 operator, the source), so the two versions cannot share one interpreter; they run in child processes instead,
 alternately, ``--rounds`` times each, on the same runs, and each keeps its best time (the host's speed drifts over
-minutes; alternating gives both the same spells). Every output of the current code is compared with the
-baseline's for bit-identity.
+minutes; alternating gives both the same spells), and the median of the rounds' back-to-back ratios is reported
+beside the ratio of the bests. Every output of the current code is compared with the baseline's for bit-identity.
 
 Run: ``.venv/bin/python benchmarks/simulate.py [--baseline 77a74a0] [--rounds 3] [--repeats 3]``.
 """
@@ -84,12 +85,16 @@ def main() -> int:
     args = ap.parse_args()
     baseline_root, scratch = unpack(args.baseline), Path(tempfile.mkdtemp(prefix="simulate-out-"))
     best = {"current": dict.fromkeys(LEVELS, float("inf")), "baseline": dict.fromkeys(LEVELS, float("inf"))}
+    ratios: dict[str, list[float]] = {m: [] for m in LEVELS}  # each round's baseline / current, measured back to back
     for round_ in range(args.rounds):
+        measured = {}
         for version, root in (("baseline", baseline_root), ("current", REPO)):
-            times = child(root, args.repeats, scratch / f"{version}.npz")
+            times = measured[version] = child(root, args.repeats, scratch / f"{version}.npz")
             best[version] = {m: min(best[version][m], t) for m, t in times.items()}
             print(f"round {round_ + 1} {version}: " + ", ".join(f"{m} {t:.2f} µs" for m, t in times.items()),
                   flush=True)
+        for m in LEVELS:
+            ratios[m].append(measured["baseline"][m] / measured["current"][m])
     now, then = np.load(scratch / "current.npz"), np.load(scratch / "baseline.npz")
     rows = {}
     for material in LEVELS:
@@ -99,6 +104,9 @@ def main() -> int:
         rows[material] = {"us_per_frame": round(best["current"][material], 2),
                           "baseline_us_per_frame": round(best["baseline"][material], 2),
                           "speedup": round(best["baseline"][material] / best["current"][material], 2),
+                          # robust to the host's drift within a round: the median of the back-to-back ratios
+                          "median_round_speedup": round(float(np.median(ratios[material])), 2),
+                          "round_speedups": [round(r, 2) for r in ratios[material]],
                           "bit_identical": identical}
         print(material, rows[material], flush=True)
     result = {"benchmark": "simulate", "command": f"python benchmarks/simulate.py --baseline {args.baseline} "
