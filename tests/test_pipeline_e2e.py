@@ -43,6 +43,9 @@ def _dvc(root: Path, *args: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}",
                DVC_NO_ANALYTICS="1")
     env.pop("DVC_ROOT", None)
+    # the stages write their bytecode into the clone's code folders, as on a user's machine (this one sets
+    # PYTHONDONTWRITEBYTECODE): the second `dvc repro` below must still be a no-op (.dvcignore)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     env.pop("MLFLOW_TRACKING_URI", None)  # the default store: <clone>/mlflow.db
     return subprocess.run([sys.executable, "-m", "dvc", *args], cwd=root, env=env, capture_output=True, text=True,
                           timeout=900)
@@ -115,6 +118,7 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(reproduced: Path) -> No
         bundle = json.loads((clone / f"models/deployed/{material}/bundle.json").read_text())
         assert bundle["material"] == material and bundle["registered_model"] == f"controller-{material}"
 
+    assert list((clone / "pipeline/bench").glob("__pycache__/*.pyc"))  # the stages did write bytecode
     again = _dvc(clone, "repro")
     assert again.returncode == 0, again.stderr
     assert "Data and pipelines are up to date" in again.stdout
