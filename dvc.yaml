@@ -4,7 +4,8 @@
 # once per material, for every key of params.yaml's `materials` (the one list of materials); nylon's controller is
 # trained, nitinol's fine-tuned from it. Outputs persist: stages replace them atomically only when they succeed, so
 # a failed stage leaves the previous good output. The paths below are the ones pipeline/paths.py derives (a test
-# holds them in step). Only metrics/<m>.json is declared as metrics (the headline numbers); every stage's
+# holds them in step). A stage depends on every module of `pipeline` it imports, directly or not (a test follows
+# the imports and holds the deps in step, naming the few modules that cannot change an output). Only metrics/<m>.json is declared as metrics (the headline numbers); every stage's
 # full report is metrics/<m>/<stage>.json, cached like any output, so a DVC remote carries it with the data.
 stages:
   acquire:
@@ -15,8 +16,13 @@ stages:
         - pipeline/stages/acquire.py
         - pipeline/bench
         - pipeline/hysteresis.py   # the coil's play operator
-        - pipeline/runner/protocols.py
+        - pipeline/runner   # the protocols (importing pipeline.runner runs the whole package's __init__)
+        - pipeline/model/numpy_ensemble.py   # imported by the runner's bundle module
         - pipeline/contract.py
+        - pipeline/parallel.py
+        - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+        - pipeline/config.py
+        - pipeline/io.py
       params:
         - bench
         - acquire
@@ -35,8 +41,20 @@ stages:
       - pipeline/stages/characterize.py
       - pipeline/bench
       - pipeline/hysteresis.py
-      - pipeline/runner/protocols.py
+      - pipeline/runner
+      - pipeline/control/__init__.py
+      - pipeline/control/evaluation.py   # the variability runs go through the virtual rig
+      - pipeline/control/statistics.py
+      - pipeline/control/virtual_rig.py
+      - pipeline/vision
+      - pipeline/model/numpy_ensemble.py
+      - pipeline/contract.py
+      - pipeline/fit.py
+      - pipeline/plots/__init__.py
       - pipeline/plots/characterize.py
+      - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+      - pipeline/config.py
+      - pipeline/io.py
     params:
       - bench
       - characterize
@@ -54,6 +72,10 @@ stages:
         - pipeline/stages/track.py
         - pipeline/vision
         - pipeline/contract.py
+        - pipeline/parallel.py
+        - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+        - pipeline/config.py
+        - pipeline/io.py
         - data/raw/${key}
       params:
         - track
@@ -71,8 +93,13 @@ stages:
       deps:
         - pipeline/stages/resample.py
         - pipeline/resampling.py
-        - pipeline/vision/sync.py   # reads the track stage's estimated offsets ("auto" sessions)
+        - pipeline/vision   # reads the track stage's estimated offsets ("auto" sessions)
+        - pipeline/contract.py
+        - pipeline/plots/__init__.py
         - pipeline/plots/resample.py
+        - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+        - pipeline/config.py
+        - pipeline/io.py
         - data/raw/${key}
         - data/interim/${key}/track
       params:
@@ -93,7 +120,13 @@ stages:
       deps:
         - pipeline/stages/denoise.py
         - pipeline/fit.py
+        - pipeline/resampling.py
+        - pipeline/contract.py
+        - pipeline/plots/__init__.py
         - pipeline/plots/denoise.py
+        - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+        - pipeline/config.py
+        - pipeline/io.py
         - data/interim/${key}/timeseries
       params:
         - denoise
@@ -113,6 +146,11 @@ stages:
       deps:
         - pipeline/stages/split.py
         - pipeline/dataset.py
+        - pipeline/fit.py
+        - pipeline/model/numpy_ensemble.py   # the inputs' features, computed as the runner computes them
+        - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+        - pipeline/config.py
+        - pipeline/io.py
         - data/processed/${key}/denoise
       params:
         - split
@@ -129,7 +167,13 @@ stages:
       - pipeline/stages/train.py
       - pipeline/model
       - pipeline/experiment.py
+      - pipeline/dataset.py
+      - pipeline/fit.py
+      - pipeline/plots/__init__.py
       - pipeline/plots/training.py
+      - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+      - pipeline/config.py
+      - pipeline/io.py
       - data/processed/nylon/dataset
     params:
       - denoise.max_delay_s
@@ -149,7 +193,15 @@ stages:
       - pipeline/stages/finetune.py
       - pipeline/model
       - pipeline/experiment.py
+      - pipeline/dataset.py
+      - pipeline/fit.py
+      - pipeline/control/__init__.py
+      - pipeline/control/statistics.py   # the learning curve's intervals
+      - pipeline/plots/__init__.py
       - pipeline/plots/training.py
+      - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+      - pipeline/config.py
+      - pipeline/io.py
       - data/processed/nitinol/dataset
       - models/nylon
       - data/processed/nylon/evaluate/verdict.json   # which nylon version is the champion changes with it
@@ -179,7 +231,19 @@ stages:
         - pipeline/hysteresis.py   # the bench's coil and the identified baseline's play operators
         - pipeline/vision
         - pipeline/runner
+        - pipeline/model   # the registered controller: its inputs, its MLflow wrapper
+        - pipeline/experiment.py
+        - pipeline/dataset.py
+        - pipeline/fit.py
+        - pipeline/resampling.py
+        - pipeline/contract.py
+        - pipeline/parallel.py
+        - pipeline/plots/__init__.py
         - pipeline/plots/evaluate.py
+        - pipeline/plots/training.py
+        - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+        - pipeline/config.py
+        - pipeline/io.py
         - models/${key}
         - data/processed/${key}/dataset
         - data/processed/${key}/denoise
@@ -204,6 +268,9 @@ stages:
     cmd: bin/stage transfer_report --material nitinol
     deps:
       - pipeline/stages/transfer_report.py
+      - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+      - pipeline/config.py
+      - pipeline/io.py
       - metrics/nitinol/finetune.json
       - metrics/nitinol/evaluate.json
     params:
@@ -219,8 +286,17 @@ stages:
         - pipeline/stages/deploy.py
         - pipeline/deploy
         - pipeline/runner
-        - pipeline/model/numpy_ensemble.py
-        - pipeline/model/artifact.py
+        - pipeline/bench   # imported by the runner's sim driver
+        - pipeline/model
+        - pipeline/experiment.py
+        - pipeline/dataset.py
+        - pipeline/fit.py
+        - pipeline/contract.py
+        - pipeline/plots/__init__.py
+        - pipeline/plots/training.py
+        - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+        - pipeline/config.py
+        - pipeline/io.py
         - models/${key}
         - data/processed/${key}/evaluate/verdict.json   # which version holds the alias changes with it
         - data/processed/${key}/evaluate/evaluation_plan.json   # shipped in the bundle for the rig
@@ -238,6 +314,9 @@ stages:
       cmd: bin/stage summary --material ${key}
       deps:
         - pipeline/stages/summary.py
+        - pipeline/stages/_cli.py   # every stage's command line: params loaded by config.py, outputs written by io.py
+        - pipeline/config.py
+        - pipeline/io.py
         - metrics/${key}
       metrics:
         - metrics/${key}.json:

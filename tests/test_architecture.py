@@ -178,3 +178,84 @@ def test_the_evaluation_runs_the_bench_only_through_the_virtual_rig() -> None:
         assert "simulate" not in names, path.name
     rig = (REPO / "pipeline" / "control" / "virtual_rig.py").read_text()
     assert "from pipeline.runner.execution import Hold, execute" in rig
+
+
+# Modules a stage imports that cannot change what it writes, so that dvc.yaml need not list them (a change to
+# them re-running the stage would re-run the pipeline for nothing). Each says why; so do packages' __init__ files
+# that hold only a docstring (found by _runs_nothing).
+_RESULT_FREE_MODULES = {
+    "pipeline/__init__.py": "the package's docstring and version string",
+    "pipeline/errors.py": "the base exception type",
+    "pipeline/paths.py": "where outputs go, held in step with dvc.yaml by "
+                         "test_dvc_yaml_declares_the_paths_the_stages_derive",
+}
+# Imports of constant names only: (importer, module) -> the names it may take without the module becoming a dep.
+_NAMES_ONLY_IMPORTS = {
+    ("pipeline/config.py", "pipeline.model.numpy_ensemble"): {"INPUT_KINDS"},  # validates model.inputs' names
+}
+
+
+def _module_file(module: str) -> Path | None:
+    path = REPO / Path(*module.split("."))
+    if (path / "__init__.py").exists():
+        return path / "__init__.py"
+    return path.with_suffix(".py") if path.with_suffix(".py").exists() else None
+
+
+def _imported_files(path: Path) -> set[Path]:
+    """The project's files that importing ``path`` executes: its absolute and relative imports of ``pipeline``
+    modules (lazy ones in functions too), each with the packages above it, whose ``__init__`` runs first."""
+    import ast
+
+    rel = path.relative_to(REPO).as_posix()
+    package = path.relative_to(REPO).parent.parts
+    modules: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            modules |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = ".".join(package[: len(package) - node.level + 1]) if node.level else ""
+            module = ".".join(p for p in (base, node.module or "") if p)
+            names = {a.name for a in node.names}
+            if names <= _NAMES_ONLY_IMPORTS.get((rel, module), set()):
+                continue
+            modules.add(module)
+            modules |= {f"{module}.{name}" for name in names}  # `from pkg import submodule`
+    files = set()
+    for module in modules:
+        parts = module.split(".")
+        if parts[0] != "pipeline":
+            continue
+        files |= {f for i in range(1, len(parts) + 1) if (f := _module_file(".".join(parts[:i])))}
+    return files
+
+
+def _runs_nothing(path: Path) -> bool:
+    import ast
+
+    body = ast.parse(path.read_text()).body
+    return all(isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) for node in body)
+
+
+def _code_closure(entry: Path) -> set[str]:
+    seen: set[Path] = set()
+    todo = [entry]
+    while todo:
+        path = todo.pop()
+        if path not in seen:
+            seen.add(path)
+            todo += _imported_files(path) - seen
+    return {p.relative_to(REPO).as_posix() for p in seen if not _runs_nothing(p)}
+
+
+def test_every_stage_depends_on_the_code_it_runs() -> None:
+    """A stage re-runs when any module it imports changes: its dvc.yaml deps (files, or folders above them) cover
+    the transitive closure of its ``pipeline`` imports, but for modules that cannot change its outputs."""
+    for name, stage in _dvc_stages().items():
+        entry = REPO / "pipeline" / "stages" / f"{name.partition('@')[0]}.py"
+        deps = [d.rstrip("/") for d in stage.get("deps", []) if d.startswith("pipeline")]
+        missing = sorted(f for f in _code_closure(entry) - set(_RESULT_FREE_MODULES)
+                         if not any(f == d or f.startswith(d + "/") for d in deps))
+        assert not missing, f"dvc.yaml: stage {name} runs {missing} but does not depend on them"
+    for (importer, module), names in _NAMES_ONLY_IMPORTS.items():  # each exemption still names a real import
+        assert f"from {module} import {', '.join(sorted(names))}" in (REPO / importer).read_text(), importer
