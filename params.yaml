@@ -13,7 +13,7 @@ acquire:                    # protocol (c) of the paper: the training-data recor
   dwells_s: [20, 30, 40]    # one session per excitation/relaxation time
   precondition_s: 60        # hold at the lowest level before the first transition
   log_rate_hz: 10           # power platform log rate
-  workers: 0                # parallel sessions; 0 = one per core
+  workers: 0                # parallel sessions; 0 = $PIPELINE_WORKERS, else one per core
 
 characterize:               # protocols (a) and (b): Fig. 1A and 1B
   seed: 7
@@ -28,7 +28,7 @@ track:                      # marker tracking in every session's video (or Track
   template_inset_px: 0      # shrink the template inside marker_roi_px
   max_lost_fraction: 0.02   # the stage fails if more frames than this are lost in a session
   prefer: video             # video or tracker, for sessions that carry both
-  workers: 0                # parallel sessions; 0 = one per core
+  workers: 0                # parallel sessions; 0 = $PIPELINE_WORKERS, else one per core
   sync:                     # session.json's video_start_in_log_s: "auto": the video's start on the log clock, found
                             #   by matching the motion's rate with the log (pipeline/vision/sync.py); the track
                             #   stage writes it to data/interim/<m>/track/<session>.sync.json, resample uses it

@@ -16,6 +16,8 @@ from typing import Any, TypeVar
 
 from tqdm import tqdm
 
+from pipeline.errors import PipelineError
+
 R = TypeVar("R")
 Progress = Callable[[int], None]
 
@@ -67,16 +69,31 @@ def shutdown_pools() -> None:
 atexit.register(shutdown_pools)
 
 
+WORKERS_ENV = "PIPELINE_WORKERS"
+
+
+def default_workers() -> int:
+    """The processes a stage uses when its ``workers`` knob is 0: ``$PIPELINE_WORKERS`` where set (a machine shared
+    with other work, or a test suite that already runs one process per core, where a pool per test process would only
+    add its start-up), else one per core."""
+    value = os.environ.get(WORKERS_ENV, "").strip()
+    if not value:
+        return os.cpu_count() or 1
+    if not value.isdigit() or int(value) < 1:
+        raise PipelineError(f"{WORKERS_ENV}={value!r}: must be a whole number of processes, at least 1")
+    return int(value)
+
+
 def run_parallel(fn: Callable[[Any, Progress | None], R], jobs: Sequence[Any], total: int, desc: str,
                  unit: str, workers: int = 0, show_progress: bool = True) -> list[R]:
-    """``[fn(job, progress) for job in jobs]`` in up to ``workers`` processes (0: one per core).
+    """``[fn(job, progress) for job in jobs]`` in up to ``workers`` processes (0: :func:`default_workers`).
 
     ``fn`` must be importable (a module-level function); it reports work done by calling ``progress(n)``.
     Results come back in the order of ``jobs``; the first exception raised by a job is re-raised here.
     A single job, or a single worker, runs in this process (no start-up cost, easier debugging). The worker
     processes are kept for the next call (see ``_POOLS``).
     """
-    workers = min(len(jobs), workers or os.cpu_count() or 1)
+    workers = min(len(jobs), workers or default_workers())
     with tqdm(total=total, unit=unit, desc=desc, disable=not show_progress, mininterval=1.0) as bar:
         if workers <= 1:
             results = [fn(job, bar.update) for job in jobs]

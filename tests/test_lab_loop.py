@@ -23,13 +23,16 @@ pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("lab_loop")]
 @pytest.fixture(scope="module")
 def evaluated_and_deployed(tmp_path_factory: pytest.TempPathFactory, tiny_trained: Path,
                            tiny_params_dict: dict) -> Path:
-    """The tiny trained model evaluated on the bench and deployed (forced, as the tiny profile says)."""
+    """The tiny trained model evaluated on the bench and deployed (forced, as the tiny profile says). Without the
+    evaluation's sequences and camera check, which the evaluation plan does not carry (tests/test_evaluate.py
+    covers them)."""
     from pipeline.stages.deploy import deploy
     from pipeline.stages.evaluate import evaluate
 
     root = tmp_path_factory.mktemp("lab_loop")
     shutil.copytree(tiny_trained, root, dirs_exist_ok=True)
-    params = parse_params(tiny_params_dict)
+    params = parse_params(deep_merge(tiny_params_dict, {"evaluate": {"camera_check_targets": 0,
+                                                                      "sequences": {"programs": 0}}}))
     evaluate(params, ws(root), show_progress=False)
     assert deploy(params, ws(root))["deployed"]
     return root

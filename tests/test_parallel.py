@@ -66,3 +66,20 @@ def test_workers_see_the_import_path_and_environment_of_the_call(tmp_path: Path,
 
 def environment(name: str, progress) -> str | None:
     return os.environ.get(name)
+
+
+def test_a_stages_default_worker_count_follows_the_environment(monkeypatch) -> None:
+    from pipeline.errors import PipelineError
+
+    monkeypatch.delenv(parallel.WORKERS_ENV, raising=False)
+    assert parallel.default_workers() == (os.cpu_count() or 1)
+    monkeypatch.setenv(parallel.WORKERS_ENV, "3")
+    assert parallel.default_workers() == 3
+    parallel.shutdown_pools()
+    monkeypatch.setenv(parallel.WORKERS_ENV, "1")  # workers=0 then runs every job here: no pool is started
+    assert parallel.run_parallel(environment, ["PIPELINE_WORKERS"] * 3, 3, "test", "job", 0, False) == ["1"] * 3
+    assert not parallel._POOLS
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv(parallel.WORKERS_ENV, bad)
+        with pytest.raises(PipelineError, match=f"PIPELINE_WORKERS='{bad}': must be a whole number"):
+            parallel.default_workers()
