@@ -58,6 +58,8 @@ stages:
     params:
       - bench
       - characterize
+      - denoise   # the τ of its training responses
+      - track     # its variability runs are filmed and tracked
     outs:
       - plots/nylon/characterize:
           persist: true
@@ -209,6 +211,7 @@ stages:
       - denoise.max_delay_s
       - train
       - finetune
+      - evaluate.gate   # the learning curve's intervals
       - materials.nitinol
     outs:
       - models/nitinol:
@@ -250,11 +253,14 @@ stages:
         - data/interim/${key}/timeseries
       params:
         - bench
+        - acquire    # the specimen's ageing dose from its recording; its source
         - track
+        - resample   # a recorded evaluation's sessions are resampled as the training data was
         - split.group
         - evaluate
         - deploy.max_power_w
         - deploy.max_std_w
+        - deploy.on_uncertain
         - materials.${key}
       outs:
         - data/processed/${key}/evaluate:

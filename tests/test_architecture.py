@@ -259,3 +259,40 @@ def test_every_stage_depends_on_the_code_it_runs() -> None:
         assert not missing, f"dvc.yaml: stage {name} runs {missing} but does not depend on them"
     for (importer, module), names in _NAMES_ONLY_IMPORTS.items():  # each exemption still names a real import
         assert f"from {module} import {', '.join(sorted(names))}" in (REPO / importer).read_text(), importer
+
+
+def _params_read(path: Path) -> set[tuple[str, str | None]]:
+    """The (section, field) pairs a module reads off a whole ``params`` (``params.<section>[.<field>]``, also as an
+    attribute: ``exp.params.<section>``); a section handed on whole reads as (section, None)."""
+    import ast
+
+    from pipeline.config import Params
+
+    sections = set(Params.model_fields)
+    read: set[tuple[str, str | None]] = set()
+    parents: dict[ast.AST, ast.AST] = {}
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        for child in ast.iter_child_nodes(node):
+            parents[child] = node
+    for node in ast.walk(tree):
+        owner = node.value if isinstance(node, ast.Attribute) else None  # `params.x` or `<something>.params.x`
+        named_params = (isinstance(owner, ast.Name) and owner.id == "params") or \
+            (isinstance(owner, ast.Attribute) and owner.attr == "params")
+        if isinstance(node, ast.Attribute) and named_params and node.attr in sections:
+            parent = parents.get(node)
+            field = parent.attr if isinstance(parent, ast.Attribute) and parent.value is node else None
+            read.add((node.attr, field))
+    return read
+
+
+def test_every_stage_declares_the_params_its_code_reads() -> None:
+    """A stage re-runs when a knob it reads changes: every ``params.<section>[.<field>]`` in the code it runs is
+    covered by its dvc.yaml params (the section, or that field). ``bench.material`` is the stage's ``--material``."""
+    for name, stage in _dvc_stages().items():
+        entry = REPO / "pipeline" / "stages" / f"{name.partition('@')[0]}.py"
+        declared = {p for p in stage.get("params", []) if isinstance(p, str)}
+        read = {pair for module in _code_closure(entry) for pair in _params_read(REPO / module)}
+        missing = sorted(f"{section}.{field}" if field else section for section, field in read - {("bench", "material")}
+                         if section not in declared and f"{section}.{field}" not in declared)
+        assert not missing, f"dvc.yaml: stage {name} reads params {missing} but does not declare them"
