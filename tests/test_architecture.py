@@ -3,6 +3,8 @@ tracebacks, stale temporaries cleared, stage commands that find the project's in
 
 from __future__ import annotations
 
+import ast
+import functools
 import os
 import re
 import signal
@@ -166,8 +168,6 @@ def test_the_summary_takes_each_headline_from_the_report_that_has_it(workspace: 
 def test_the_evaluation_runs_the_bench_only_through_the_virtual_rig() -> None:
     """#16: what is evaluated is what the runner does. No evaluation module imports the simulator; its runs go
     through the runner's executor on the sim driver (``pipeline.control.virtual_rig``)."""
-    import ast
-
     modules = [*sorted((REPO / "pipeline" / "control").glob("*.py")), REPO / "pipeline" / "stages" / "evaluate.py"]
     for path in modules:
         tree = ast.parse(path.read_text())
@@ -195,6 +195,12 @@ _NAMES_ONLY_IMPORTS = {
 }
 
 
+@functools.cache
+def _tree(path: Path) -> ast.Module:
+    """A module's syntax tree, parsed once for every stage and test that follows it."""
+    return ast.parse(path.read_text())
+
+
 def _module_file(module: str) -> Path | None:
     path = REPO / Path(*module.split("."))
     if (path / "__init__.py").exists():
@@ -205,12 +211,10 @@ def _module_file(module: str) -> Path | None:
 def _imported_files(path: Path) -> set[Path]:
     """The project's files that importing ``path`` executes: its absolute and relative imports of ``pipeline``
     modules (lazy ones in functions too), each with the packages above it, whose ``__init__`` runs first."""
-    import ast
-
     rel = path.relative_to(REPO).as_posix()
     package = path.relative_to(REPO).parent.parts
     modules: set[str] = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(_tree(path)):
         if isinstance(node, ast.Import):
             modules |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
@@ -231,30 +235,29 @@ def _imported_files(path: Path) -> set[Path]:
 
 
 def _runs_nothing(path: Path) -> bool:
-    import ast
-
-    body = ast.parse(path.read_text()).body
-    return all(isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) for node in body)
+    return all(isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant) for node in _tree(path).body)
 
 
-def _code_closure(entry: Path) -> set[str]:
+@functools.cache
+def _stage_code(stage: str) -> frozenset[str]:
+    """The files of ``pipeline`` that DVC stage ``stage`` (``evaluate@nylon`` or ``train``) runs: its module and the
+    transitive closure of its imports, but for files that run nothing."""
     seen: set[Path] = set()
-    todo = [entry]
+    todo = [REPO / "pipeline" / "stages" / f"{stage.partition('@')[0]}.py"]
     while todo:
         path = todo.pop()
         if path not in seen:
             seen.add(path)
             todo += _imported_files(path) - seen
-    return {p.relative_to(REPO).as_posix() for p in seen if not _runs_nothing(p)}
+    return frozenset(p.relative_to(REPO).as_posix() for p in seen if not _runs_nothing(p))
 
 
 def test_every_stage_depends_on_the_code_it_runs() -> None:
     """A stage re-runs when any module it imports changes: its dvc.yaml deps (files, or folders above them) cover
     the transitive closure of its ``pipeline`` imports, but for modules that cannot change its outputs."""
     for name, stage in _dvc_stages().items():
-        entry = REPO / "pipeline" / "stages" / f"{name.partition('@')[0]}.py"
         deps = [d.rstrip("/") for d in stage.get("deps", []) if d.startswith("pipeline")]
-        missing = sorted(f for f in _code_closure(entry) - set(_RESULT_FREE_MODULES)
+        missing = sorted(f for f in _stage_code(name) - set(_RESULT_FREE_MODULES)
                          if not any(f == d or f.startswith(d + "/") for d in deps))
         assert not missing, f"dvc.yaml: stage {name} runs {missing} but does not depend on them"
     for (importer, module), names in _NAMES_ONLY_IMPORTS.items():  # each exemption still names a real import
@@ -264,14 +267,12 @@ def test_every_stage_depends_on_the_code_it_runs() -> None:
 def _params_read(path: Path) -> set[tuple[str, str | None]]:
     """The (section, field) pairs a module reads off a whole ``params`` (``params.<section>[.<field>]``, also as an
     attribute: ``exp.params.<section>``); a section handed on whole reads as (section, None)."""
-    import ast
-
     from pipeline.config import Params
 
     sections = set(Params.model_fields)
     read: set[tuple[str, str | None]] = set()
     parents: dict[ast.AST, ast.AST] = {}
-    tree = ast.parse(path.read_text())
+    tree = _tree(path)
     for node in ast.walk(tree):
         for child in ast.iter_child_nodes(node):
             parents[child] = node
@@ -290,9 +291,8 @@ def test_every_stage_declares_the_params_its_code_reads() -> None:
     """A stage re-runs when a knob it reads changes: every ``params.<section>[.<field>]`` in the code it runs is
     covered by its dvc.yaml params (the section, or that field). ``bench.material`` is the stage's ``--material``."""
     for name, stage in _dvc_stages().items():
-        entry = REPO / "pipeline" / "stages" / f"{name.partition('@')[0]}.py"
         declared = {p for p in stage.get("params", []) if isinstance(p, str)}
-        read = {pair for module in _code_closure(entry) for pair in _params_read(REPO / module)}
+        read = {pair for module in _stage_code(name) for pair in _params_read(REPO / module)}
         missing = sorted(f"{section}.{field}" if field else section for section, field in read - {("bench", "material")}
                          if section not in declared and f"{section}.{field}" not in declared)
         assert not missing, f"dvc.yaml: stage {name} reads params {missing} but does not declare them"
