@@ -149,7 +149,11 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   dataset (nitinol's fine-tuning fraction: 3 inner moves) is calibrated too. The
                             #   runner's refusal threshold reads the calibrated σ; 0 keeps the raw spread
   early_stopping: true      # each member keeps its weights from its best logged epoch on the inner validation set
-  deterministic: true       # bit-identical models for a seed (TensorFlow op determinism; rules out XLA)
+  deterministic: true       # bit-identical models for a seed: XLA's compiled CPU steps are (trained twice and compared,
+                            #   tests/test_train.py); on a GPU, TensorFlow's op determinism instead, without XLA
+  xla: true                 # XLA-compiled training steps: train's networks 1.47× faster on the 2-core machine than op
+                            #   by op (benchmarks/train.py: 74 s against 109 s), the finetune stage 294 → 203 s; false:
+                            #   TensorFlow's graph, with op determinism
   registry: {name: "controller-{material}", alias: candidate}
 
 evaluate:                   # every controller on the same targets, states and noise (paired), five runs each

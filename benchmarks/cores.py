@@ -35,10 +35,13 @@ def python_loop(n: int) -> float:
 def ensemble_steps(epochs: int) -> float:
     import numpy as np
 
+    from pipeline.config import TrainSection
     from pipeline.model import training
     from pipeline.model.ensemble import bootstrap_counts, build_ensemble, draw_l2, train_ensemble
 
-    training.setup_tensorflow(0, True)
+    cfg = TrainSection(seed=0)  # the pipeline's defaults: XLA-compiled steps
+    training.setup_tensorflow(cfg)
+    xla = training.xla_steps(cfg)
     rng = np.random.default_rng(0)
     rows, features, members = 202, 200, 20
     x, y = rng.normal(size=(rows, features)), rng.normal(size=rows)
@@ -46,9 +49,9 @@ def ensemble_steps(epochs: int) -> float:
                            x.mean(0), x.var(0), 0.0, 1.0, 0)
     counts = bootstrap_counts(rows, members, list(range(members)), None)
     args = (model, x, y, counts, x[:40], y[:40])
-    train_ensemble(*args, 100, None, 2e-3, 0.5, 1200, 100, 0, jit_compile=False)  # compiled before the clock
+    train_ensemble(*args, 100, None, 2e-3, 0.5, 1200, 100, 0, jit_compile=xla)  # compiled before the clock
     start = time.perf_counter()
-    train_ensemble(*args, epochs, None, 2e-3, 0.5, 1200, 100, 0, jit_compile=False)
+    train_ensemble(*args, epochs, None, 2e-3, 0.5, 1200, 100, 0, jit_compile=xla)
     return time.perf_counter() - start
 
 

@@ -90,7 +90,7 @@ def main() -> int:
                                       "stack": "none" if prior == "gp" else base.stack,
                                       "epochs": epochs, "lr_decay_epochs": decay})
         training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
-        training.setup_tensorflow(cfg.seed, cfg.deterministic)
+        training.setup_tensorflow(cfg)
         members = training.draw_members(cfg, fit_set, cfg.seed)
         model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed, offsets[0] if offsets else None)
         started = time.perf_counter()

@@ -30,7 +30,7 @@ def main() -> int:
     folder = args.data / "data/processed/nylon/dataset"
     train, val = read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
     fit, inner = train.fold("fit"), train.fold("inner")
-    training.setup_tensorflow(cfg.seed, cfg.deterministic)
+    training.setup_tensorflow(cfg)
     members = training.draw_members(cfg, fit, cfg.seed)
     model = training.fresh_model(cfg, fit, members.l2, cfg.seed)
     fitted = training.fit(model, fit, val, members.counts, cfg, cfg.epochs, cfg.learning_rate, "a/b", False,

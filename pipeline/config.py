@@ -234,7 +234,8 @@ class TrainSection(_Section):
     bootstrap: Literal["pair", "row"] = "pair"  # what a member resamples: whole (P_from, P_to) pairs, or rows
     calibration_coverage: float = Field(0.95, ge=0, lt=1)  # ±2σ covers this share of new moves (0: raw spread)
     early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set
-    deterministic: bool = True
+    deterministic: bool = True  # bit-identical models for a seed (see pipeline.model.training.xla_steps)
+    xla: bool = True  # XLA-compiled training steps (on a GPU, deterministic training runs op by op instead)
     registry: RegistrySection = RegistrySection()
 
     @model_validator(mode="after")

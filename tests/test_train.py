@@ -74,14 +74,52 @@ def test_mlflow_parent_with_twenty_children_and_registered_candidate(tiny_traine
 
 
 def test_training_is_deterministic_for_a_seed(tiny_trained: Path, tiny_params_dict: dict, workspace: Path) -> None:
+    """The default steps are XLA-compiled (no op determinism to lean on): trained again, every weight is the same."""
     import shutil
 
+    from pipeline.model.training import xla_steps
+
+    assert xla_steps(parse_params(tiny_params_dict).train)  # what the pipeline runs on a CPU
     shutil.copytree(tiny_trained, workspace, dirs_exist_ok=True)
     from pipeline.stages.train import train
 
     train(parse_params(tiny_params_dict), ws(workspace), show_progress=False)
     with np.load(tiny_trained / "models/nylon/ensemble.npz") as a, \
             np.load(workspace / "models/nylon/ensemble.npz") as b:
+        for key in a.files:
+            np.testing.assert_array_equal(a[key], b[key])
+
+
+_XLA_FIT = """
+import sys
+import numpy as np
+from pipeline.config import TrainSection
+from pipeline.model import training
+from pipeline.model.ensemble import bootstrap_counts, build_ensemble, draw_l2, train_ensemble
+
+cfg = TrainSection(seed=3, members=4, widths=[16, 8])
+training.setup_tensorflow(cfg)
+rng = np.random.default_rng(0)
+x, y = rng.normal(size=(40, 12)), rng.normal(size=40)
+model = build_ensemble(4, 12, cfg.widths, draw_l2(4, 1e-3, 1e-3, 0), x.mean(0), x.var(0), 0.0, 1.0, cfg.seed)
+train_ensemble(model, x, y, bootstrap_counts(40, 4, range(4)), x, y, 300, None, 1e-2, 0.5, 100, 100, cfg.seed,
+               jit_compile=training.xla_steps(cfg))
+np.savez(sys.argv[1], *[np.asarray(w) for w in model.weights])
+"""
+
+
+def test_xla_training_is_bit_identical_across_processes(tmp_path: Path) -> None:
+    """Two fresh interpreters, as two ``dvc repro`` runs are, compile and train the same model to the same bits."""
+    import subprocess
+    import sys
+
+    outs = [tmp_path / f"run{i}.npz" for i in range(2)]
+    procs = [subprocess.Popen([sys.executable, "-c", _XLA_FIT, str(out)], stderr=subprocess.PIPE) for out in outs]
+    for proc in procs:
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err.decode()[-2000:]
+    with np.load(outs[0]) as a, np.load(outs[1]) as b:
+        assert len(a.files) == 2 * 3  # a kernel and a bias per dense layer (two hidden, one output)
         for key in a.files:
             np.testing.assert_array_equal(a[key], b[key])
 
@@ -182,7 +220,7 @@ def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: 
     cfg = parse_params(tiny_params_dict).train.model_copy(update={"members": 4, "widths": [8, 4], "stack": "none"})
     train_set, val_set = training.load_datasets(ws(tiny_pipeline).dataset)
     fit, inner = train_set.fold("fit"), train_set.fold("inner")
-    training.setup_tensorflow(cfg.seed, cfg.deterministic)
+    training.setup_tensorflow(cfg)
     members = training.draw_members(cfg, fit, cfg.seed)
     fitted = training.fit(training.fresh_model(cfg, fit, members.l2, cfg.seed), fit, val_set, members.counts, cfg, 30,
                           0.01, "test", False, inner=inner)

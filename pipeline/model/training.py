@@ -214,14 +214,34 @@ def ensemble_metrics(members: np.ndarray, targets: np.ndarray, std_scale: float 
             "member_val_rmse_max_w": float(member_rmse.max()), "member_val_rmse_std_w": float(member_rmse.std())}
 
 
-def setup_tensorflow(seed: int, deterministic: bool) -> None:
+def xla_steps(cfg: TrainSection) -> bool:
+    """Whether the training steps are XLA-compiled: ``train.xla``, except for a deterministic run on a GPU.
+
+    On the CPU, XLA's compiled steps are bit-identical run to run for a seed (its compilation is deterministic and its
+    CPU kernels have no atomics; ``tests/test_train.py`` trains twice, in one process and in two, and compares every
+    weight), and faster than TensorFlow's op-by-op graph with op determinism: train's networks 1.47× on the 2-core
+    machine (``benchmarks/train.py``), fine-tuning's small fits more (the members' small matrices leave each op's
+    dispatch a large share of the step). XLA's GPU kernels are not run-to-run deterministic, so there
+    ``train.deterministic`` takes TensorFlow's op determinism, which rules XLA out."""
+    if not cfg.xla:
+        return False
+    if not cfg.deterministic:
+        return True
+    import tensorflow as tf
+
+    return not tf.config.list_physical_devices("GPU")
+
+
+def setup_tensorflow(cfg: TrainSection) -> None:
+    """Seed every generator (Python, numpy, TensorFlow) with ``train.seed``; for a deterministic run that is not
+    XLA-compiled (:func:`xla_steps`), switch on TensorFlow's op determinism (process-wide, and it rules XLA out)."""
     import keras
     import tensorflow as tf
 
     from pipeline.model import ensemble  # noqa: F401  (imported first: it quiets TensorFlow's start-up logging)
 
-    keras.utils.set_random_seed(seed)
-    if deterministic:  # TensorFlow then refuses XLA, which is ~10 % faster on this model but not bit-exact
+    keras.utils.set_random_seed(cfg.seed)
+    if cfg.deterministic and not xla_steps(cfg):
         tf.config.experimental.enable_op_determinism()
 
 
@@ -471,7 +491,7 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     history = train_ensemble(model, train.matrix(cfg.inputs), network_targets(train, off_train), counts,
                              val.matrix(cfg.inputs), network_targets(val, off_val), epochs, cfg.batch_size or None,
                              learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, min(cfg.log_every, epochs),
-                             cfg.seed, jit_compile=not cfg.deterministic, on_log=on_log,
+                             cfg.seed, jit_compile=xla_steps(cfg), on_log=on_log,
                              inner=inner_data)
     seconds = time.perf_counter() - start
     bar.close()

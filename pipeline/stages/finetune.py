@@ -200,7 +200,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
         raise StageError(f"finetune.data_fraction {cfg.data_fraction} leaves {len(few.fold('fit'))} transitions to "
                          f"train on (fewer than "
                          f"finetune.min_samples = {cfg.min_samples}); raise it or record more")
-    training.setup_tensorflow(tcfg.seed, tcfg.deterministic)
+    training.setup_tensorflow(tcfg)
     from pipeline.model.ensemble import ensemble_from_arrays
     from pipeline.model.numpy_ensemble import NumpyEnsemble
     from pipeline.model.transfer import MaterialScale, transfer_scaling

@@ -25,7 +25,7 @@ def train(params: Params, paths: MaterialPaths, show_progress: bool = True) -> d
     train_set, val_set = training.load_datasets(paths.dataset)
     fit_set, inner_set = train_set.fold("fit"), train_set.fold("inner")
     training.check_datasets(fit_set, val_set, cfg.members, cfg.inputs)
-    training.setup_tensorflow(cfg.seed, cfg.deterministic)
+    training.setup_tensorflow(cfg)
     members = training.draw_members(cfg, fit_set, cfg.seed)
     model = training.fresh_model(cfg, fit_set, members.l2, cfg.seed)
 
