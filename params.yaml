@@ -152,7 +152,7 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   deterministic: true       # bit-identical models for a seed: XLA's compiled CPU steps are (trained twice and compared,
                             #   tests/test_train.py); on a GPU, TensorFlow's op determinism instead, without XLA
   xla: true                 # XLA-compiled training steps: train's networks 1.47× faster on the 2-core machine than op
-                            #   by op (benchmarks/train.py: 74 s against 109 s), the finetune stage 294 → 203 s; false:
+                            #   by op (benchmarks/train.py: 74 s against 109 s), the finetune stage 294 → 203–229 s; false:
                             #   TensorFlow's graph, with op determinism
   registry: {name: "controller-{material}", alias: candidate}
 
