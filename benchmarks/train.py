@@ -1,8 +1,8 @@
 """Benchmark: the train section's networks (its members, epochs and schedule) on the default dataset's fit rows.
 
-Times, in this process: the vectorized ensemble as the pipeline trains it (XLA-compiled steps, ``train.xla``); the
-same model op by op in TensorFlow's graph with its op determinism (the pipeline's way before session 23; it runs
-second, because op determinism cannot be switched off again); and a naive loop of 20 separate ``model.fit`` calls
+Times, in this process: the vectorized ensemble with XLA-compiled steps (as the pipeline trains it on a CPU,
+``train.xla``); the same model op by op in TensorFlow's graph with its op determinism (the pipeline's way before
+session 23; it runs second, because op determinism cannot be switched off again); and a naive loop of 20 separate ``model.fit`` calls
 (timed for a few hundred epochs and extrapolated linearly, which favours it: it ignores nothing but its constant
 start-up). Goals: issue 5's ≤ 150 s and ≥ 30× the naive loop; the XLA steps must be bit-identical for a seed (trained
 twice here and compared). Uses ``data/processed/<material>/dataset`` (``dvc repro split`` makes it; this script runs
