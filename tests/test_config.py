@@ -27,6 +27,7 @@ def test_the_committed_params_file_is_valid_and_holds_the_paper_defaults() -> No
     ({"acquire": {"levels_w": {"min": 3, "max": 1}}}, "max (1.0) must be above min (3.0)"),
     ({"acquire": {"dwelss_s": [20]}}, "unknown key 'acquire.dwelss_s'"),
     ({"characterize": {"cycle": {"cycles": 0}}}, "characterize.cycle.cycles = 0"),
+    ({"train": {"xla": "sometimes"}}, "train.xla = 'sometimes'"),
 ])
 def test_bad_values_are_reported_with_key_and_value(section: dict, message: str) -> None:
     with pytest.raises(ConfigError) as err:
