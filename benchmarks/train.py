@@ -4,9 +4,9 @@ Times, in this process: the vectorized ensemble with XLA-compiled steps (as the 
 ``train.xla``); the same model op by op in TensorFlow's graph with its op determinism (the pipeline's way before
 session 23; it runs second, because op determinism cannot be switched off again); and a naive loop of 20 separate
 ``model.fit`` calls (timed for a few hundred epochs and extrapolated linearly, which favours it: it ignores nothing
-but its constant start-up). Goals: issue 5's ≤ 150 s and ≥ 30× the naive loop; the XLA steps must be bit-identical for a seed (trained
-twice here and compared). Uses ``data/processed/<material>/dataset`` (``dvc repro split`` makes it; this script runs
-that when it is missing). Run: ``.venv/bin/python benchmarks/train.py [--naive-epochs N]``.
+but its constant start-up). Goals: issue 5's ≤ 150 s and ≥ 30× the naive loop; the XLA steps must be bit-identical
+for a seed (trained twice here and compared). Uses ``data/processed/<material>/dataset`` (``dvc repro split`` makes
+it; this script runs that when it is missing). Run: ``.venv/bin/python benchmarks/train.py [--naive-epochs N]``.
 """
 
 from __future__ import annotations
