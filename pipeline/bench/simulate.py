@@ -4,8 +4,9 @@ The heat balance is integrated with forward Euler at the camera's frame interval
 magnitude below the thermal time constants (~1.5 s for the nitinol wire, ~8 s for the nylon coil), so the step
 error is far below the model's own uncertainty. The material supplies its rest state and its strain and resistance
 laws (:mod:`pipeline.bench.material`); the loop owns the heat balance, the source, the slow drifts and the
-bookkeeping. It is plain Python over floats (a step costs ~5.5 µs for the nylon coil, ~3.5 µs for the wire:
-``benchmarks/simulate.py``), and sessions run in parallel processes.
+bookkeeping. The loop is written in plain Python over floats (a step costs ~6 µs for the nylon coil, ~4 µs for the
+wire: ``benchmarks/simulate.py``), and the same loop compiled with numba (:mod:`pipeline.bench.compiled`, bit for bit
+the same runs, ~0.2 µs a step) runs it wherever the material offers a kernel and the source is one of the bench's.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import lfilter
 
+from pipeline.bench import compiled as compiled_loop
 from pipeline.bench import thermal
 from pipeline.bench.material import Material
 from pipeline.bench.protocols import Schedule
@@ -60,6 +62,9 @@ def ou_process(rng: np.random.Generator, n: int, dt: float, sigma: float, tau: f
         x = start
     # x_k = a·x_{k−1} + shock_k as a first-order filter whose state starts at a·x (lfilter's y = shock + a·y_prev is
     # the same IEEE arithmetic as the loop it replaced: the paths are bit-identical, tested)
+    compiled = compiled_loop.ou_path(shocks, a, a * x)
+    if compiled is not None:
+        return compiled
     path, _ = lfilter([1.0], [1.0, -a], shocks, zi=[a * x])
     return np.asarray(path, dtype=float)
 
@@ -105,11 +110,14 @@ def _drives(var: thermal.VariabilityParams, schedule: Schedule, dt_s: float, rng
 
 
 def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random.Generator,
-             source: Source | None = None, state: Any = None, start_dose_j: float = 0.0) -> BenchRun:
+             source: Source | None = None, state: Any = None, start_dose_j: float = 0.0,
+             engine: str = "auto") -> BenchRun:
     """Run ``schedule`` (setpoints in the source's unit) on the actuator from ``state`` (default: at rest, after
     ``start_dose_j`` of use).
 
     ``state`` is not modified; the run's ``final_state`` is a new one that a later run can continue from.
+    ``engine``: "auto" (the Python loop until the process has simulated enough to make compiling worthwhile, then the
+    compiled loop), "compiled" or "python" (the reference); every engine gives the same run, bit for bit.
     """
     supply: Source = source or ConstantPowerSource()
     th = actuator.thermal
@@ -127,6 +135,21 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
     aged = thermal.ageing_law(age)
     age_gain, age_offset = aged(dose)
     strain = dynamics.start(s, d.initial_gain() * age_gain) + age_offset
+    kernel = _kernel(dynamics, supply, s) if compiled_loop.choose(engine, n) else None
+    if kernel is not None:
+        heat_constants = np.array([heat.surface_capacity, heat.core_capacity, th.core_conductance_w_per_k,
+                                   th.core_heating, th.h_base_w_per_m2_k, th.h_natural_w_per_m2_k, th.h_reference_dt_k,
+                                   th.h_exponent, th.area_m2, th.emissivity * thermal.STEFAN_BOLTZMANN * th.area_m2,
+                                   th.damage_c, dt_s, 4.0], dtype=float)
+        ageing_constants = np.array([1.0 if age.dose_scale_j > 0 else 0.0, age.dose_scale_j, age.stroke_loss,
+                                     age.zero_creep], dtype=float)
+        out, surface, core, dose, overheated = compiled_loop.run(
+            kernel[0], kernel[1], heat_constants, ageing_constants, (setpoint, ripple, ambient, conv, gain),
+            np.array([surface, core, dose, strain, age_gain, age_offset], dtype=float))
+        s.temperature_c, s.core_c, s.dose_j = surface, core, dose
+        s.drift = d.final_drift(state.drift if state is not None else None)
+        return BenchRun(d.t, setpoint, out[0], out[1], out[2], out[3], ambient, out[5],
+                        out[5] * actuator.length_mm, s, overheated, out[4])
     # the loop runs over Python floats and appends to lists: the same IEEE arithmetic as numpy's scalars, without
     # their per-element overhead (the bench's runs are most of the evaluation's and the recording's time)
     vs: list[float] = []
@@ -166,3 +189,13 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
     return BenchRun(d.t, setpoint, np.asarray(vs, dtype=float), np.asarray(currents, dtype=float),
                     np.asarray(rs, dtype=float), np.asarray(temps, dtype=float), ambient, strain_array,
                     strain_array * actuator.length_mm, s, overheated, np.asarray(cores, dtype=float))
+
+
+def _kernel(dynamics: Any, supply: Source, state: Any) -> tuple[compiled_loop.MaterialKernel,
+                                                                tuple[int, np.ndarray]] | None:
+    """The material's and the source's kernels for the compiled loop, or None where the Python loop must run."""
+    offer = getattr(dynamics, "compiled", None)
+    if offer is None:
+        return None
+    source = compiled_loop.source_kernel(supply)
+    return (offer(state), source) if source is not None else None

@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from pipeline.bench import sma
+from pipeline.bench.compiled import MaterialKernel
 from pipeline.bench.load import LoadParams
 from pipeline.bench.params import documented, param
 from pipeline.bench.sma import Transformation, TransformationParams
@@ -124,6 +125,56 @@ class WireDynamics:
     def step(self, s: WireState, temperature_c: float, previous_c: float, gain: float) -> float:
         s.transformation.update(temperature_c, previous_c, self.temps)
         return gain * self.eps_l * (1.0 - s.transformation.xi)  # contraction from the cold, fully martensite length
+
+    def compiled(self, s: WireState) -> MaterialKernel:
+        """These laws as the compiled loop's kernel (:mod:`pipeline.bench.compiled`), with ``s`` packed."""
+        x = s.transformation
+        # the square's exponent a constant of the run: a literal 2.0 would be compiled to x·x, not CPython's pow
+        constants = np.array([*self.temps, self.eps_l, self.r_geom, self.rho_m, self.rho_a, self.alpha,
+                              self.reference_c, 2.0], dtype=float)
+        packed = np.array([x.xi, 1.0 if x.heating else 0.0, x.t_reversal_c, x.xi_reversal], dtype=float)
+
+        def unpack(m: np.ndarray) -> None:
+            x.xi, x.heating, x.t_reversal_c, x.xi_reversal = float(m[0]), bool(m[1] > 0), float(m[2]), float(m[3])
+
+        return MaterialKernel(_step_kernel, _resistance_kernel, packed, constants, unpack)
+
+
+def _step_kernel(m: np.ndarray, c: np.ndarray, temperature_c: float, previous_c: float, gain: float) -> float:
+    """:meth:`WireDynamics.step` (:meth:`pipeline.bench.sma.Transformation.update`) over the packed state ``m`` (ξ,
+    heating, reversal temperature, ξ at the reversal) and constants ``c`` (Mf, Ms, As, Af, ε_L, ...), for numba."""
+    def half_cosine(x: float) -> float:  # sma._half_cosine (an inner function: numba compiles it inline)
+        x = 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
+        return 0.5 * (math.cos(math.pi * x) + 1.0)
+
+    m_f, m_s, a_s, a_f = c[0], c[1], c[2], c[3]
+    if temperature_c != previous_c:
+        heating = 1.0 if temperature_c > previous_c else 0.0
+        if heating != m[1]:  # reversal: the new branch starts here
+            m[1], m[2], m[3] = heating, previous_c, m[0]
+        if heating > 0:
+            ref = half_cosine((m[2] - a_s) / (a_f - a_s))
+            new = m[3] * half_cosine((temperature_c - a_s) / (a_f - a_s)) / ref if ref > 1e-12 else 0.0
+            if new < 0.0:
+                new = 0.0
+            if new < m[0]:
+                m[0] = new
+        else:
+            ref = 1.0 - half_cosine((m[2] - m_f) / (m_s - m_f))
+            rest = (1.0 - m[3]) * (1.0 - half_cosine((temperature_c - m_f) / (m_s - m_f))) / ref \
+                if ref > 1e-12 else 0.0
+            new = 1.0 - rest
+            if new > 1.0:
+                new = 1.0
+            if new > m[0]:
+                m[0] = new
+    return gain * c[4] * (1.0 - m[0])
+
+
+def _resistance_kernel(m: np.ndarray, c: np.ndarray, temperature_c: float, strain: float) -> float:
+    """:meth:`WireDynamics.resistance` over the packed state and constants, for numba."""
+    rho = c[7] + m[0] * (c[6] - c[7])
+    return c[5] * rho * (1.0 + c[8] * (temperature_c - c[9])) * (1.0 - strain) ** c[10]
 
 
 _LOT = "Dynalloy Flexinol lot-to-lot variation (assumption within the datasheet's tolerances)"

@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from pipeline.bench.compiled import MaterialKernel
 from pipeline.bench.load import LoadParams
 from pipeline.bench.params import documented, param
 from pipeline.bench.thermal import AgeingParams, ThermalParams, VariabilityParams
@@ -255,6 +256,70 @@ class NylonDynamics:
             creep[j] = c
             crept += share * c
         return self.instant_share * eq + crept + s.set_strain
+
+    def compiled(self, s: BenchState) -> MaterialKernel:
+        """These laws as the compiled loop's kernel (:mod:`pipeline.bench.compiled`), with ``s`` packed."""
+        w, tg = self.st.transition_width_k, self.st.glass_transition_c
+        el = self.el
+        header = [self.training_set_per_k, len(self.radii), len(self.creep_rates), w, tg,
+                  w * softplus((self.st.reference_c - tg) / w), self.st.glassy_slope_per_k,
+                  self.st.rubbery_slope_per_k, load_factor(self.st), self.st.reference_c, self.instant_share,
+                  el.r0_ohm, el.alpha_per_k, el.reference_c, el.contact_strain, el.contact_width, el.contact_drop]
+        assert len(header) == _HEADER
+        constants = np.array([*header, *self.radii, *self.creep_rates, *self.creep_shares], dtype=float)
+        packed = np.array([s.set_strain, s.hottest_c, *s.play, *s.creep_strain], dtype=float)
+        plays = len(s.play)
+
+        def unpack(m: np.ndarray) -> None:
+            values = m.tolist()
+            s.set_strain, s.hottest_c = values[0], values[1]
+            s.play[:] = values[2:2 + plays]
+            s.creep_strain[:] = values[2 + plays:]
+
+        return MaterialKernel(_step_kernel, _resistance_kernel, packed, constants, unpack)
+
+
+_HEADER = 17  # the constants before the radii, creep rates and shares (NylonDynamics.compiled)
+
+
+def _step_kernel(m: np.ndarray, c: np.ndarray, temperature_c: float, previous_c: float, gain: float) -> float:
+    """:meth:`NylonDynamics.step` over the packed state ``m`` (set strain, hottest, plays, creeps) and constants
+    ``c``, for numba (the same operations in the same order)."""
+    if temperature_c > m[1]:
+        m[0] += c[0] * (temperature_c - m[1])
+        m[1] = temperature_c
+    plays, creeps = int(c[1]), int(c[2])
+    if plays:
+        total = 0.0
+        for j in range(plays):
+            z, r = m[2 + j], c[_HEADER + j]
+            lower = temperature_c - r
+            if z < lower:
+                m[2 + j] = lower
+            else:
+                upper = temperature_c + r
+                if z > upper:
+                    m[2 + j] = upper
+            total += m[2 + j]
+        temperature_c = total / plays
+    w, tg, at_reference = c[3], c[4], c[5]
+    x = (temperature_c - tg) / w
+    rubbery = w * (x + math.log1p(math.exp(-x)) if x > 0 else math.log1p(math.exp(x))) - at_reference
+    eq = gain * ((c[6] * (temperature_c - c[9]) + c[7] * rubbery) * c[8])
+    crept = 0.0
+    for j in range(creeps):
+        k = 2 + plays + j
+        creep = m[k]
+        creep += c[_HEADER + plays + j] * (eq - creep)
+        m[k] = creep
+        crept += c[_HEADER + plays + creeps + j] * creep
+    return c[10] * eq + crept + m[0]
+
+
+def _resistance_kernel(m: np.ndarray, c: np.ndarray, temperature_c: float, contraction: float) -> float:
+    """:func:`resistance_law` over the constants ``c`` of :meth:`NylonDynamics.compiled`, for numba."""
+    contact = 1.0 / (1.0 + math.exp(-(contraction - c[14]) / c[15]))
+    return c[11] * (1.0 + c[12] * (temperature_c - c[13])) * (1.0 - c[16] * contact)
 
 
 #: a specimen's parameters within its production batch: dotted name → (relative or absolute, std, source)
