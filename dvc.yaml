@@ -16,6 +16,7 @@ stages:
         - pipeline/stages/acquire.py
         - pipeline/bench
         - pipeline/hysteresis.py   # the coil's play operator
+        - pipeline/jit.py   # numba, optional: the bench's loop compiled (the same runs, bit for bit)
         - pipeline/runner   # the protocols (importing pipeline.runner runs the whole package's __init__)
         - pipeline/model/numpy_ensemble.py   # imported by the runner's bundle module
         - pipeline/contract.py
@@ -41,6 +42,7 @@ stages:
       - pipeline/stages/characterize.py
       - pipeline/bench
       - pipeline/hysteresis.py
+      - pipeline/jit.py   # numba, optional: the bench's loop compiled
       - pipeline/runner
       - pipeline/control/__init__.py
       - pipeline/control/evaluation.py   # the variability runs go through the virtual rig
@@ -232,6 +234,7 @@ stages:
         - pipeline/control
         - pipeline/bench
         - pipeline/hysteresis.py   # the bench's coil and the identified baseline's play operators
+        - pipeline/jit.py   # numba, optional: the bench's and the identified baseline's loops compiled
         - pipeline/vision
         - pipeline/runner
         - pipeline/model   # the registered controller: its inputs, its MLflow wrapper
@@ -293,6 +296,7 @@ stages:
         - pipeline/deploy
         - pipeline/runner
         - pipeline/bench   # imported by the runner's sim driver
+        - pipeline/jit.py   # numba, optional: the bench's loop compiled
         - pipeline/model
         - pipeline/experiment.py
         - pipeline/dataset.py

@@ -83,7 +83,7 @@ def test_without_numba_every_engine_runs_the_python_loop(monkeypatch: pytest.Mon
     actuator, _ = build_bench("nitinol")
     schedule = Schedule(np.array([0.25, 0.0]), np.array([10.0, 10.0]))
     reference = simulate(actuator, schedule, DT, np.random.default_rng(4), engine="python")
-    monkeypatch.setattr(compiled, "_numba", lambda: None)
+    monkeypatch.setattr(compiled, "available", lambda: False)
     assert not compiled.available() and not compiled.choose("compiled", 10)
     assert_same(simulate(actuator, schedule, DT, np.random.default_rng(4), engine="compiled"), reference)
 
@@ -107,3 +107,19 @@ def test_a_material_without_a_kernel_and_a_source_of_its_own_run_in_python() -> 
     schedule = Schedule(np.array([2.0]), np.array([5.0]))
     assert_same(simulate(actuator, schedule, DT, np.random.default_rng(0), source=Doubled(), engine="compiled"),
                 simulate(actuator, schedule, DT, np.random.default_rng(0), engine="python"))
+
+
+def test_the_identified_models_compiled_loops_are_its_python_loops(monkeypatch: pytest.MonkeyPatch) -> None:
+    from pipeline.control import identified
+
+    rng = np.random.default_rng(3)
+    power = np.repeat(rng.uniform(0.0, 1.0, 60), 200)  # 12,000 samples of steps: long enough to compile
+    dt = np.full(len(power), 0.1)
+    radii, start = [0.0, 0.05, 0.1, 0.2], [0.0, 0.01, -0.02, 0.03]
+    theta = identified._theta(power, dt, 0.0, 8.0, 0.3)
+    plays, final = identified._plays(theta, radii, start)
+    monkeypatch.setattr(identified, "COMPILE_FROM", 10**9)  # the Python loops
+    assert np.array_equal(identified._theta(power, dt, 0.0, 8.0, 0.3), theta)
+    python_plays, python_final = identified._plays(theta, radii, start)
+    assert np.array_equal(python_plays, plays) and python_final == final
+    assert np.ptp(plays[:, -1]) > 0.1  # the operators moved

@@ -9,9 +9,10 @@ material without ``compiled()``, a source of another type, or a machine without 
 needs numpy only). The per-step laws of each material are written twice, as methods of its ``Dynamics`` and as a
 numba-compatible kernel in its own module, held equal by ``tests/test_bench_compiled.py``.
 
-A material's ``Dynamics`` may offer ``compiled() -> MaterialKernel``: two plain functions that numba can compile,
-``step(m, c, core_c, previous_c, gain) -> strain`` and ``resistance(m, c, surface_c, strain) -> ohm``, over its
-state ``m`` (a float array it packs from and unpacks into its state object) and constants ``c``.
+numba is optional (:mod:`pipeline.jit`). A material's ``Dynamics`` may offer ``compiled(state) -> MaterialKernel``:
+two plain functions that numba can compile, ``step(m, c, core_c, previous_c, gain) -> strain`` and
+``resistance(m, c, surface_c, strain) -> ohm``, over its state ``m`` (a float array it packs from and unpacks into
+its state object) and constants ``c``.
 
 Writing a kernel: CPython computes ``x ** 2`` with the C library's ``pow``, while numba expands a power with a
 literal exponent into products, which may differ in the last bit; pass such exponents in the constants (the
@@ -28,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.jit import available, jit
+
 #: how each source type drives the element, by its kernel code (see ``_drive``)
 CONSTANT_POWER, CONSTANT_VOLTAGE, CONSTANT_CURRENT = 0, 1, 2
 
@@ -42,30 +45,6 @@ class MaterialKernel:
     state: np.ndarray
     constants: np.ndarray
     unpack: Callable[[np.ndarray], None]
-
-
-@functools.cache
-def _numba() -> Any:
-    """numba, imported on first use (≈0.4 s), or None where it is not installed (the Python loop runs instead)."""
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba
-
-
-@functools.cache
-def jit(function: Callable[..., Any]) -> Any:
-    """``function`` compiled in nopython mode, once per process (the loop closes over its material's kernels, which
-    numba's on-disk cache cannot key on; compiling a material's loop costs ≈1 s)."""
-    numba = _numba()
-    assert numba is not None
-    return numba.njit(function, cache=False)
-
-
-def available() -> bool:
-    """Whether the compiled loop can run here."""
-    return _numba() is not None
 
 
 #: steps a process runs in the Python loop before it compiles: compiling costs ≈2 s (numba's import, then each

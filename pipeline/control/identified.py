@@ -33,6 +33,8 @@ import pandas as pd
 from scipy.optimize import brentq, minimize
 
 from pipeline.hysteresis import play_step
+from pipeline.jit import available as jit_available
+from pipeline.jit import jit
 
 #: (power W, duration s): a piecewise-constant power history, oldest first
 History = Sequence[tuple[float, float]]
@@ -59,9 +61,45 @@ def session_series(name: str, series: pd.DataFrame, windows: Sequence[tuple[floa
     return SessionSeries(name, t, series.set_power_w.to_numpy(float), series.displacement_mm.to_numpy(float), use)
 
 
+#: series at least this long are stepped by the compiled loops (:mod:`pipeline.jit`: the same arithmetic, bit for
+#: bit); the identification replays whole sessions ~80 times, while a move's plan replays a few hundred samples,
+#: for which compiling (≈0.5 s a process) would cost more than it saves
+COMPILE_FROM = 5000
+
+
+def _theta_steps(power_norm: np.ndarray, dts: np.ndarray, theta0: float, tau: float, beta: float,
+                 out: np.ndarray) -> None:
+    th = theta0
+    for k in range(power_norm.shape[0]):
+        p = power_norm[k]
+        h = dts[k] / (2.0 * tau)
+        th += h * (p - th - beta * th * th)
+        th += h * (p - th - beta * th * th)
+        out[k] = th
+
+
+def _play_steps(theta: np.ndarray, radii: np.ndarray, states: np.ndarray, out: np.ndarray) -> None:
+    for k in range(theta.shape[0]):  # pipeline.hysteresis.play_step, written out for numba
+        value = theta[k]
+        for j in range(radii.shape[0]):
+            lower = value - radii[j]
+            if states[j] < lower:
+                states[j] = lower
+            else:
+                upper = value + radii[j]
+                if states[j] > upper:
+                    states[j] = upper
+            out[k, j] = states[j]
+
+
 def _theta(power_norm: np.ndarray, dt: np.ndarray | float, theta0: float, tau: float, beta: float) -> np.ndarray:
     """θ after each sample's power was applied for its interval (two Euler sub-steps per interval)."""
     out = np.empty(len(power_norm))
+    if len(power_norm) >= COMPILE_FROM and jit_available():
+        dts = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, float), power_norm.shape))
+        jit(_theta_steps)(np.ascontiguousarray(power_norm, dtype=float), dts, float(theta0), float(tau),
+                          float(beta), out)
+        return out
     th = theta0
     dts = np.broadcast_to(np.asarray(dt, float), power_norm.shape).tolist()
     for k, p in enumerate(power_norm.tolist()):
@@ -75,6 +113,10 @@ def _theta(power_norm: np.ndarray, dt: np.ndarray | float, theta0: float, tau: f
 def _plays(theta: np.ndarray, radii: Sequence[float], start: Sequence[float]) -> tuple[np.ndarray, list[float]]:
     """(T, J) play-operator outputs along ``theta`` from the ``start`` states; and the final states."""
     out = np.empty((len(theta), len(radii)))
+    if len(theta) >= COMPILE_FROM and jit_available():
+        final = np.array(start, dtype=float)
+        jit(_play_steps)(np.ascontiguousarray(theta, dtype=float), np.array(radii, dtype=float), final, out)
+        return out, final.tolist()
     states = list(start)
     for k, value in enumerate(theta.tolist()):
         play_step(states, radii, value)
