@@ -1,6 +1,7 @@
 """The bench's time loop compiled with numba: the steps of :func:`pipeline.bench.simulate.simulate`'s Python loop,
 in the same order with the same IEEE operations, so the two give the same runs bit for bit (tested for every
-material and source), at ~0.2 µs a step instead of ~6 µs.
+material and source), at ~0.2 µs a step instead of ~6 µs (a run's fixed cost, its drifts' draws and the state's
+packing, comes on top: an 80 s run costs ~0.6 µs a step, ``benchmarks/simulate.py``).
 
 Why a compiled twin rather than only the Python loop: the evaluation replays the bench thousands of times per target
 (every controller, the oracle's search, five states each), and those replays were two thirds of ``make run``'s
@@ -16,7 +17,8 @@ its state object) and constants ``c``.
 
 Writing a kernel: CPython computes ``x ** 2`` with the C library's ``pow``, while numba expands a power with a
 literal exponent into products, which may differ in the last bit; pass such exponents in the constants (the
-radiation's 4 is ``heat[12]``). Sum in the Python loop's order.
+radiation's 4 is ``heat[12]``). Sum in the Python loop's order, one term after another, as Python 3.11's ``sum``
+does (the project pins 3.11; 3.12's ``sum`` of floats compensates its rounding).
 """
 
 from __future__ import annotations
