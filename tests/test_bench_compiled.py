@@ -26,6 +26,21 @@ LEVELS = {("nylon", "W"): [2.0, 3.5, 0.5, 4.5, 0.0], ("nylon", "V"): [9.0, 14.0,
           ("nitinol", "V"): [3.0, 5.0, 1.0, 0.0, 4.5], ("nitinol", "A"): [0.2, 0.35, 0.05, 0.0, 0.3]}
 
 
+@pytest.fixture
+def compiled_runs(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Counts the runs that took the compiled loop: a comparison must compare it, not Python with Python."""
+    assert compiled.available(), "numba is a dependency: the compiled loop must be testable here"
+    calls = [0]
+    run = compiled.run
+
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        calls[0] += 1
+        return run(*args, **kwargs)
+
+    monkeypatch.setattr(compiled, "run", counted)
+    return calls
+
+
 def assert_same(a: BenchRun, b: BenchRun) -> None:
     for name in FIELDS:
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
@@ -37,7 +52,8 @@ def assert_same(a: BenchRun, b: BenchRun) -> None:
 @pytest.mark.parametrize("profile", ["realistic", "ideal"])
 @pytest.mark.parametrize("source", [ConstantPowerSource(), ConstantVoltageSource(), ConstantCurrentSource()],
                          ids=["power", "voltage", "current"])
-def test_the_compiled_loop_gives_the_python_loops_runs_bit_for_bit(material: str, profile: str, source) -> None:
+def test_the_compiled_loop_gives_the_python_loops_runs_bit_for_bit(material: str, profile: str, source,
+                                                                   compiled_runs: list[int]) -> None:
     actuator, _ = build_bench(material, profile=profile, specimen=3)
     schedule = Schedule(np.array(LEVELS[material, source.unit]), np.full(5, 24.0))
     runs = {engine: simulate(actuator, schedule, DT, np.random.default_rng(5), source=source, start_dose_j=400.0,
@@ -48,15 +64,49 @@ def test_the_compiled_loop_gives_the_python_loops_runs_bit_for_bit(material: str
     again = {engine: simulate(actuator, schedule, DT, np.random.default_rng(6), source=source,
                               state=runs[engine].final_state, engine=engine) for engine in ("compiled", "python")}
     assert_same(again["compiled"], again["python"])
+    assert compiled_runs[0] == 2
 
 
-def test_an_overheating_run_is_flagged_by_both_loops() -> None:
+def test_a_coil_without_plays_or_creep_untrained_and_unaged_is_the_same_too(compiled_runs: list[int]) -> None:
+    actuator, _ = build_bench("nylon", overrides={"strain.play_operators": 0, "strain.creep_fast_fraction": 0.0,
+                                                  "strain.creep_fraction": 0.0, "strain.creep_slow_fraction": 0.0,
+                                                  "ageing.dose_scale_j": 0.0, "trained": False})
+    schedule = Schedule(np.array([3.0, 0.0]), np.array([20.0, 10.0]))
+    runs = [simulate(actuator, schedule, DT, np.random.default_rng(8), start_dose_j=5.0, engine=engine)
+            for engine in ("compiled", "python")]
+    assert_same(*runs)
+    assert compiled_runs[0] == 1
+
+
+def test_a_state_of_another_coils_shape_runs_in_python(compiled_runs: list[int]) -> None:
+    actuator, _ = build_bench("nylon")
+    other, _ = build_bench("nylon", overrides={"strain.play_operators": 6})
+    state = other.rest_state()
+    schedule = Schedule(np.array([2.0]), np.array([5.0]))
+    runs = [simulate(actuator, schedule, DT, np.random.default_rng(9), state=state, engine=engine)
+            for engine in ("compiled", "python")]
+    assert_same(*runs)
+    assert compiled_runs[0] == 0  # the kernel declined it: the laws of the Python loop apply, as they always did
+
+
+def test_auto_switches_to_the_compiled_loop_within_a_process(monkeypatch: pytest.MonkeyPatch,
+                                                             compiled_runs: list[int]) -> None:
+    monkeypatch.setattr(compiled, "_python_steps", compiled.COMPILE_AFTER_STEPS - 100)
+    actuator, _ = build_bench("nitinol")
+    schedule = Schedule(np.array([0.2, 0.0]), np.array([4.0, 4.0]))
+    first, second = (simulate(actuator, schedule, DT, np.random.default_rng(10)) for _ in range(2))
+    assert compiled_runs[0] == 1  # the first run crossed the threshold in Python, the second was compiled
+    assert_same(first, second)
+
+
+def test_an_overheating_run_is_flagged_by_both_loops(compiled_runs: list[int]) -> None:
     actuator, _ = build_bench("nylon", specimen=0)
     schedule = Schedule(np.array([9.0]), np.array([120.0]))
     hot = {engine: simulate(actuator, schedule, DT, np.random.default_rng(1), engine=engine)
            for engine in ("compiled", "python")}
     assert hot["python"].overheated
     assert_same(hot["compiled"], hot["python"])
+    assert compiled_runs[0] == 1
 
 
 def test_the_compiled_filter_is_lfilters_arithmetic(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -112,6 +162,7 @@ def test_a_material_without_a_kernel_and_a_source_of_its_own_run_in_python() -> 
 def test_the_identified_models_compiled_loops_are_its_python_loops(monkeypatch: pytest.MonkeyPatch) -> None:
     from pipeline.control import identified
 
+    assert identified.jit_available()
     rng = np.random.default_rng(3)
     power = np.repeat(rng.uniform(0.0, 1.0, 60), 200)  # 12,000 samples of steps: long enough to compile
     dt = np.full(len(power), 0.1)

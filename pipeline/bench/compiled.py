@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.bench.thermal import KELVIN
 from pipeline.jit import available, jit
 
 #: how each source type drives the element, by its kernel code (see ``_drive``)
@@ -139,7 +140,6 @@ def _loop_of(step: Any, resistance: Any, drive: Any) -> Callable[..., np.ndarray
         surface, core, dose, strain = start[0], start[1], start[2], start[3]
         age_gain, age_offset = start[4], start[5]
         overheated = 0.0
-        kelvin = 273.15
         for k in range(setpoint.shape[0]):
             r = resistance(m, c, surface, strain)
             v, i = drive(source_kind, source, setpoint[k], r, ripple[k])
@@ -154,7 +154,7 @@ def _loop_of(step: Any, resistance: Any, drive: Any) -> Callable[..., np.ndarray
             amb = ambient[k]
             dtk = surface - amb  # thermal.heat_loss_law
             loss = (conv[k] * (h_base + h_natural * (abs(dtk) / reference_dt) ** exponent) * area * dtk
-                    + radiation * ((surface + kelvin) ** four - (amb + kelvin) ** four))
+                    + radiation * ((surface + KELVIN) ** four - (amb + KELVIN) ** four))
             if not core_capacity > 0:  # thermal.TwoNode.step
                 surface += dt * (power - loss) / surface_capacity
                 core = surface

@@ -198,4 +198,5 @@ def _kernel(dynamics: Any, supply: Source, state: Any) -> tuple[compiled_loop.Ma
     if offer is None:
         return None
     source = compiled_loop.source_kernel(supply)
-    return (offer(state), source) if source is not None else None
+    kernel = offer(state) if source is not None else None
+    return (kernel, source) if kernel is not None and source is not None else None

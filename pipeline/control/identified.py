@@ -113,7 +113,7 @@ def _theta(power_norm: np.ndarray, dt: np.ndarray | float, theta0: float, tau: f
 def _plays(theta: np.ndarray, radii: Sequence[float], start: Sequence[float]) -> tuple[np.ndarray, list[float]]:
     """(T, J) play-operator outputs along ``theta`` from the ``start`` states; and the final states."""
     out = np.empty((len(theta), len(radii)))
-    if len(theta) >= COMPILE_FROM and jit_available():
+    if len(theta) >= COMPILE_FROM and len(start) == len(radii) and jit_available():
         final = np.array(start, dtype=float)
         jit(_play_steps)(np.ascontiguousarray(theta, dtype=float), np.array(radii, dtype=float), final, out)
         return out, final.tolist()

@@ -257,8 +257,11 @@ class NylonDynamics:
             crept += share * c
         return self.instant_share * eq + crept + s.set_strain
 
-    def compiled(self, s: BenchState) -> MaterialKernel:
-        """These laws as the compiled loop's kernel (:mod:`pipeline.bench.compiled`), with ``s`` packed."""
+    def compiled(self, s: BenchState) -> MaterialKernel | None:
+        """These laws as the compiled loop's kernel (:mod:`pipeline.bench.compiled`), with ``s`` packed; None for a
+        state of another coil's shape (its plays or creep components), which only the Python loop's laws read."""
+        if len(s.play) != len(self.radii) or len(s.creep_strain) != len(self.creep_rates):
+            return None
         w, tg = self.st.transition_width_k, self.st.glass_transition_c
         el = self.el
         header = [self.training_set_per_k, len(self.radii), len(self.creep_rates), w, tg,
