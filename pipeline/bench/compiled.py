@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.bench.thermal import KELVIN
+from pipeline.bench.thermal import KELVIN, STEFAN_BOLTZMANN, AgeingParams, TwoNode
 from pipeline.jit import available, jit
 
 #: how each source type drives the element, by its kernel code (see ``_drive``)
@@ -203,14 +203,21 @@ def _compiled_loop(step: Callable[..., float], resistance: Callable[..., float])
     return jit(_loop_of(jit(step), jit(resistance), jit(_drive)))
 
 
-def run(kernel: MaterialKernel, source: tuple[int, np.ndarray], heat: np.ndarray, ageing: np.ndarray,
-        drives: tuple[np.ndarray, ...], start: np.ndarray) -> tuple[np.ndarray, float, float, float, bool]:
-    """The compiled loop over ``drives`` (setpoint, ripple, ambient, convection, gain); returns the (6, n) samples
-    and the final surface, core and dose and whether it overheated. ``kernel.unpack`` writes the state back."""
-    n = len(drives[0])
-    out = np.empty((6, n))
+def run(kernel: MaterialKernel, source: tuple[int, np.ndarray], heat: TwoNode, age: AgeingParams, dt_s: float,
+        drives: tuple[np.ndarray, ...], start: tuple[float, ...]) -> tuple[np.ndarray, float, float, float, bool]:
+    """The compiled loop over ``drives`` (setpoint, ripple, ambient, convection, gain) from ``start`` (surface, core,
+    dose, strain, age gain, age offset); returns the (6, n) columns V, I, R, surface, core, strain and the final
+    surface, core and dose and whether it overheated. ``kernel.unpack`` writes the material's state back."""
+    th = heat.p
+    heat_constants = np.array([heat.surface_capacity, heat.core_capacity, th.core_conductance_w_per_k,
+                               th.core_heating, th.h_base_w_per_m2_k, th.h_natural_w_per_m2_k, th.h_reference_dt_k,
+                               th.h_exponent, th.area_m2, th.emissivity * STEFAN_BOLTZMANN * th.area_m2, th.damage_c,
+                               dt_s, 4.0], dtype=float)
+    ageing_constants = np.array([1.0 if age.dose_scale_j > 0 else 0.0, age.dose_scale_j, age.stroke_loss,
+                                 age.zero_creep], dtype=float)
+    out = np.empty((6, len(drives[0])))
     m = kernel.state.copy()
-    final = _compiled_loop(kernel.step, kernel.resistance)(m, kernel.constants, source[0], source[1], heat, ageing,
-                                                         *drives, start, out)
+    final = _compiled_loop(kernel.step, kernel.resistance)(m, kernel.constants, source[0], source[1], heat_constants,
+                                                         ageing_constants, *drives, np.array(start, dtype=float), out)
     kernel.unpack(m)
     return out, float(final[0]), float(final[1]), float(final[2]), bool(final[3] > 0)

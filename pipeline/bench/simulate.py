@@ -137,19 +137,27 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
     strain = dynamics.start(s, d.initial_gain() * age_gain) + age_offset
     kernel = _kernel(dynamics, supply, s) if compiled_loop.choose(engine, n) else None
     if kernel is not None:
-        heat_constants = np.array([heat.surface_capacity, heat.core_capacity, th.core_conductance_w_per_k,
-                                   th.core_heating, th.h_base_w_per_m2_k, th.h_natural_w_per_m2_k, th.h_reference_dt_k,
-                                   th.h_exponent, th.area_m2, th.emissivity * thermal.STEFAN_BOLTZMANN * th.area_m2,
-                                   th.damage_c, dt_s, 4.0], dtype=float)
-        ageing_constants = np.array([1.0 if age.dose_scale_j > 0 else 0.0, age.dose_scale_j, age.stroke_loss,
-                                     age.zero_creep], dtype=float)
-        out, surface, core, dose, overheated = compiled_loop.run(
-            kernel[0], kernel[1], heat_constants, ageing_constants, (setpoint, ripple, ambient, conv, gain),
-            np.array([surface, core, dose, strain, age_gain, age_offset], dtype=float))
-        s.temperature_c, s.core_c, s.dose_j = surface, core, dose
-        s.drift = d.final_drift(state.drift if state is not None else None)
-        return BenchRun(d.t, setpoint, out[0], out[1], out[2], out[3], ambient, out[5],
-                        out[5] * actuator.length_mm, s, overheated, out[4])
+        columns, surface, core, dose, overheated = compiled_loop.run(
+            kernel[0], kernel[1], heat, age, dt_s, (setpoint, ripple, ambient, conv, gain),
+            (surface, core, dose, strain, age_gain, age_offset))
+    else:
+        columns, surface, core, dose, overheated = _python_loop(dynamics, supply, heat, aged, age.dose_scale_j > 0,
+                                                                 s, dt_s, (setpoint, ripple, ambient, conv, gain),
+                                                                 (surface, core, dose, strain, age_gain, age_offset))
+    s.temperature_c, s.core_c, s.dose_j = surface, core, dose
+    s.drift = d.final_drift(state.drift if state is not None else None)
+    vs, currents, rs, temps, cores, strains = columns
+    return BenchRun(d.t, setpoint, vs, currents, rs, temps, ambient, strains, strains * actuator.length_mm, s,
+                    overheated, cores)
+
+
+def _python_loop(dynamics: Any, supply: Source, heat: thermal.TwoNode, aged: Any, ageing: bool, s: Any,
+                 dt_s: float, drives: tuple[np.ndarray, ...], start: tuple[float, ...]
+                 ) -> tuple[np.ndarray, float, float, float, bool]:
+    """The bench's loop (the reference the compiled one twins): the columns V, I, R, surface, core, strain, and the
+    final surface, core and dose, and whether it overheated."""
+    setpoint, ripple, ambient, conv, gain = drives
+    surface, core, dose, strain, age_gain, age_offset = start
     # the loop runs over Python floats and appends to lists: the same IEEE arithmetic as numpy's scalars, without
     # their per-element overhead (the bench's runs are most of the evaluation's and the recording's time)
     vs: list[float] = []
@@ -159,7 +167,7 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
     cores: list[float] = []
     strains: list[float] = []
     overheated = False
-    damage, ageing = th.damage_c, age.dose_scale_j > 0
+    damage = heat.p.damage_c
     # the step's calls looked up once (attribute lookups are a measurable share of a ~5 µs step)
     resistance, drive, heat_step, strain_step = dynamics.resistance, supply.drive, heat.step, dynamics.step
     keep_v, keep_i, keep_r, keep_t, keep_core, keep_strain = (vs.append, currents.append, rs.append, temps.append,
@@ -183,12 +191,7 @@ def simulate(actuator: Material, schedule: Schedule, dt_s: float, rng: np.random
             dose += power * dt_s
             age_gain, age_offset = aged(dose)
         strain = strain_step(s, core, prev, g * age_gain) + age_offset
-    s.temperature_c, s.core_c, s.dose_j = surface, core, dose
-    s.drift = d.final_drift(state.drift if state is not None else None)
-    strain_array = np.asarray(strains, dtype=float)
-    return BenchRun(d.t, setpoint, np.asarray(vs, dtype=float), np.asarray(currents, dtype=float),
-                    np.asarray(rs, dtype=float), np.asarray(temps, dtype=float), ambient, strain_array,
-                    strain_array * actuator.length_mm, s, overheated, np.asarray(cores, dtype=float))
+    return np.array([vs, currents, rs, temps, cores, strains], dtype=float), surface, core, dose, overheated
 
 
 def _kernel(dynamics: Any, supply: Source, state: Any) -> tuple[compiled_loop.MaterialKernel,
