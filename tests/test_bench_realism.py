@@ -163,6 +163,86 @@ def test_a_frame_through_the_lens_is_the_whole_pinhole_image_remapped() -> None:
         assert np.array_equal(renderer.render(y, speed, dx), whole)
 
 
+def _whole_window_pinhole(renderer, y_px: float, speed_px_s: float, dx_px: float) -> np.ndarray:
+    """The pinhole image with every layer blended over the load's whole window (the renderer's code before it blended
+    each layer over its own bounding box): the reference the renderer must match bit for bit."""
+    import math
+
+    from pipeline.bench.camera import _ramp
+
+    cam = renderer.cam
+    blur = math.hypot(cam.optical_blur_px, speed_px_s * cam.exposure_s)
+    frame = renderer.background.copy()
+    y_hi = min(cam.height_px, int(math.ceil(y_px + cam.load_half_height_px + 3)))
+    win = frame[renderer.thread_end:y_hi, renderer.x_lo:renderer.x_hi]
+    ys = (np.arange(renderer.thread_end, y_hi) - y_px)[:, None]
+    xs = renderer.xs - dx_px
+    win += (renderer.THREAD - win) * (_ramp(1.0 - np.abs(xs), blur) * _ramp(-ys - cam.load_half_height_px, blur))
+    load = _ramp(cam.load_half_width_px - np.abs(xs), blur) * _ramp(cam.load_half_height_px - np.abs(ys), blur)
+    win += (renderer.LOAD - win) * load
+    radius = np.sqrt(xs * xs + ys * ys)
+    win += (renderer.MARKER - win) * _ramp(cam.marker_radius_px - radius, blur)
+    win += (renderer.DOT - win) * _ramp(cam.dot_radius_px - radius, blur)
+    return frame
+
+
+@pytest.mark.parametrize("engine", ["python", "compiled"])
+@pytest.mark.parametrize("camera", ["realistic", "ideal"])
+def test_each_layer_blended_over_its_own_box_is_the_whole_window_s_frame(camera: str, engine: str) -> None:
+    """Blending each layer only where its coverage can be non-zero (numpy over each layer's box, or the compiled
+    per-pixel loop) leaves every pixel bit for bit as blending it over the whole window does: across the load's travel
+    (the top of the window, the frame's bottom edge that cuts the window), sideways sway beyond the renderer's reach,
+    still and fast motion (the ramps' width)."""
+    from pipeline import jit
+    from pipeline.bench.camera import CAMERA_IDEAL, SceneRenderer
+
+    if engine == "compiled" and not jit.available():
+        pytest.skip("numba is not installed")
+    _, cam = build_bench("nylon")
+    if camera == "ideal":
+        cam = dataclasses.replace(cam, **CAMERA_IDEAL)
+    rng = np.random.default_rng(5)
+    top = cam.rest_y_px - 70.0
+    renderer = SceneRenderer(cam, np.random.default_rng(1), top, 3.0, engine=engine)
+    ys = np.concatenate([[top, top + 0.5, cam.rest_y_px, cam.height_px - 10.0, cam.height_px + 5.0],
+                         rng.uniform(top, cam.height_px, 60)])
+    for y, speed, dx in zip(ys, np.r_[0.0, 900.0, 0.0, 300.0, 40.0, rng.uniform(0, 400, 60)],
+                            np.r_[0.0, -3.0, 3.0, 2.2, -1.0, rng.uniform(-3.0, 3.0, 60)]):
+        assert np.array_equal(renderer.pinhole(y, speed, dx), _whole_window_pinhole(renderer, y, speed, dx))
+
+
+def test_the_render_engine_compiles_only_after_its_threshold_and_the_video_is_the_same(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """"auto" blends with numpy for the process's first ``COMPILE_AFTER_FRAMES`` frames, then compiled; a video written
+    across the switch is byte for byte the numpy one. An unknown engine is refused by name before any frame."""
+    from pipeline import jit
+    from pipeline.bench import camera
+
+    if not jit.available():
+        pytest.skip("numba is not installed")
+    _, cam = build_bench("nylon")
+    rows = cam.rest_y_px - 20.0 * (1.0 - np.cos(np.arange(90) / 9.0))
+    calls = {"compiled": 0}
+    kernel = jit.jit(camera._blend_kernel)
+
+    def counted(*args: object) -> None:
+        calls["compiled"] += 1
+        kernel(*args)
+
+    monkeypatch.setattr(camera, "jit", lambda function: counted)
+    monkeypatch.setattr(camera, "_numpy_frames", 0)
+    monkeypatch.setattr(camera, "COMPILE_AFTER_FRAMES", 40)
+    camera.write_video(tmp_path / "auto.mp4", cam, rows, np.random.default_rng(3))
+    assert calls["compiled"] == len(rows) - 40  # the first 40 frames in numpy, the rest compiled
+    monkeypatch.setattr(camera, "_numpy_frames", 0)
+    monkeypatch.setattr(camera, "COMPILE_AFTER_FRAMES", 10**9)
+    camera.write_video(tmp_path / "numpy.mp4", cam, rows, np.random.default_rng(3))
+    assert calls["compiled"] == len(rows) - 40
+    assert (tmp_path / "auto.mp4").read_bytes() == (tmp_path / "numpy.mp4").read_bytes()
+    with pytest.raises(ValueError, match="unknown render engine 'fast'"):
+        camera.SceneRenderer(cam, np.random.default_rng(0), cam.rest_y_px, engine="fast")
+
+
 def test_the_camera_reads_a_move_with_the_ruler_s_scale_error() -> None:
     from pipeline.control.evaluation import camera_track
 

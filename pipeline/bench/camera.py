@@ -28,6 +28,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pipeline.bench.params import param
+from pipeline.jit import available as jit_available
+from pipeline.jit import jit
 
 
 @dataclass(frozen=True)
@@ -117,9 +119,70 @@ class CameraParams:
         return (int(round(x - hw)), int(round(y_px - hh)), int(round(2 * hw)), int(round(2 * hh)))
 
 
+def _span(lo: float, hi: float, n: int) -> slice:
+    """The indices 0..n-1 that cover [lo, hi] with a pixel to spare on each side."""
+    start = min(n, max(0, math.floor(lo) - 1))
+    return slice(start, max(start, min(n, math.ceil(hi) + 2)))
+
+
 def _ramp(signed_inside: np.ndarray, blur: float) -> np.ndarray:
     """Area coverage of an edge: 1 inside, 0 outside, a linear ramp ``blur`` px wide across it."""
     return np.clip(signed_inside / blur + 0.5, 0.0, 1.0)
+
+
+def _blend_kernel(win: np.ndarray, ys: np.ndarray, xs: np.ndarray, blur: float, half_h: float, half_w: float,
+                  radii: np.ndarray, shades: np.ndarray) -> None:
+    """:meth:`SceneRenderer.pinhole`'s four layers (thread, load, marker, dot) blended into ``win`` (float32, rows
+    ``ys`` and columns ``xs`` relative to the marker's centre) pixel by pixel, compiled by :mod:`pipeline.jit`.
+
+    Each operation is numpy's on the whole arrays, in the same order and precision (the shade minus the pixel in
+    float32, the coverage and the sum in float64, rounded back to float32), so the frame is the same bit for bit
+    (tested); written out because numpy's ~50 calls on a small window cost more in overhead than in arithmetic. A
+    layer is skipped where its coverage is 0 for certain (a blur's width beyond its edge): blending 0 leaves the
+    pixel as it was."""
+    far = max(radii[0], radii[1]) + blur
+    for i in range(win.shape[0]):
+        y = ys[i]
+        thread_y = min(max((-y - half_h) / blur + 0.5, 0.0), 1.0)
+        load_y = min(max((half_h - abs(y)) / blur + 0.5, 0.0), 1.0)
+        near = abs(y) < far
+        for j in range(win.shape[1]):
+            x = xs[j]
+            ax = abs(x)
+            w = win[i, j]
+            if thread_y > 0.0 and ax < 1.0 + blur:
+                cover = min(max((1.0 - ax) / blur + 0.5, 0.0), 1.0) * thread_y
+                w = np.float32(np.float64(w) + np.float64(shades[0] - w) * cover)
+            if load_y > 0.0 and ax < half_w + blur:
+                cover = min(max((half_w - ax) / blur + 0.5, 0.0), 1.0) * load_y
+                w = np.float32(np.float64(w) + np.float64(shades[1] - w) * cover)
+            if near and ax < far:
+                radius = np.sqrt(x * x + y * y)
+                cover = min(max((radii[0] - radius) / blur + 0.5, 0.0), 1.0)
+                w = np.float32(np.float64(w) + np.float64(shades[2] - w) * cover)
+                cover = min(max((radii[1] - radius) / blur + 0.5, 0.0), 1.0)
+                w = np.float32(np.float64(w) + np.float64(shades[3] - w) * cover)
+            win[i, j] = w
+
+
+#: frames a process blends with numpy before it compiles the blend: compiling costs ≈0.5 s and saves ≈0.2 ms a
+#: frame, so a unit test's few clips never pay for it and a recording session compiles within its first seconds
+COMPILE_AFTER_FRAMES = 3000
+_numpy_frames = 0
+
+
+def _compiled_blend(engine: str) -> Callable[..., None] | None:
+    """The compiled blend when ``engine`` takes it ("compiled" wherever numba is installed, "auto" after
+    ``COMPILE_AFTER_FRAMES`` numpy frames in this process, "python" never), else None: the same frames either way."""
+    global _numpy_frames
+    if engine not in ("auto", "compiled", "python"):
+        raise ValueError(f"unknown render engine '{engine}' (auto, compiled or python)")
+    if engine == "python" or not jit_available():
+        return None
+    if engine == "compiled" or _numpy_frames >= COMPILE_AFTER_FRAMES:
+        return jit(_blend_kernel)
+    _numpy_frames += 1
+    return None
 
 
 #: the camera of earlier versions: for known-answer tests (``bench.profile: ideal``)
@@ -132,8 +195,13 @@ class SceneRenderer:
 
     BACKDROP, THREAD, LOAD, MARKER, DOT = 128.0, 55.0, 196.0, 28.0, 235.0
 
-    def __init__(self, cam: CameraParams, rng: np.random.Generator, top_y_px: float, sway_px: float = 0.0) -> None:
+    def __init__(self, cam: CameraParams, rng: np.random.Generator, top_y_px: float, sway_px: float = 0.0,
+                 engine: str = "auto") -> None:
+        _compiled_blend(engine if engine != "auto" else "python")  # an unknown engine is refused here, not per frame
         self.cam = cam
+        self.engine = engine
+        self._shades = np.array([self.THREAD, self.LOAD, self.MARKER, self.DOT], dtype=np.float32)
+        self._radii = np.array([cam.marker_radius_px, cam.dot_radius_px])
         h, w = cam.height_px, cam.width_px
         texture = cv2.GaussianBlur(rng.normal(0, 6, (h, w)).astype(np.float32), (0, 0), 3.0)
         rows = np.linspace(-8, 8, h, dtype=np.float32)[:, None]
@@ -224,13 +292,32 @@ class SceneRenderer:
         win = frame[y_lo:y_hi, self.x_lo:self.x_hi]
         ys = (np.arange(y_lo, y_hi) - y_px)[:, None]
         xs = self.xs - dx_px
-        thread = _ramp(1.0 - np.abs(xs), blur) * _ramp(-ys - cam.load_half_height_px, blur)
-        win += (self.THREAD - win) * thread
-        load = _ramp(cam.load_half_width_px - np.abs(xs), blur) * _ramp(cam.load_half_height_px - np.abs(ys), blur)
-        win += (self.LOAD - win) * load
-        radius = np.sqrt(xs * xs + ys * ys)
-        win += (self.MARKER - win) * _ramp(cam.marker_radius_px - radius, blur)
-        win += (self.DOT - win) * _ramp(cam.dot_radius_px - radius, blur)
+        kernel = _compiled_blend(self.engine)
+        if kernel is not None:
+            kernel(win, ys[:, 0], xs[0], blur, cam.load_half_height_px, cam.load_half_width_px, self._radii,
+                   self._shades)
+            return frame
+        # Each layer is blended only over its own bounding box (its edge plus half a ramp and a pixel's margin):
+        # outside it the coverage is exactly 0 and the blend leaves the pixel as it was (win + 0.0), so the frame is
+        # bit for bit the whole window's (tested) at a quarter of the window's arithmetic (the load's box is ~56 of
+        # up to ~270 rows)
+        reach = blur / 2 + 1.0
+        x_c, y_c = cam.marker_x_px + dx_px - self.x_lo, y_px - y_lo
+        n_rows, n_cols = win.shape
+        hh, hw = cam.load_half_height_px, cam.load_half_width_px
+        layers = (  # (shade, rows, columns, coverage over the box's ys and xs)
+            (self.THREAD, _span(0.0, y_c - hh + reach, n_rows), _span(x_c - 1 - reach, x_c + 1 + reach, n_cols),
+             lambda sy, sx: _ramp(1.0 - np.abs(sx), blur) * _ramp(-sy - hh, blur)),
+            (self.LOAD, _span(y_c - hh - reach, y_c + hh + reach, n_rows),
+             _span(x_c - hw - reach, x_c + hw + reach, n_cols),
+             lambda sy, sx: _ramp(hw - np.abs(sx), blur) * _ramp(hh - np.abs(sy), blur)),
+            *((shade, _span(y_c - r - reach, y_c + r + reach, n_rows), _span(x_c - r - reach, x_c + r + reach, n_cols),
+               lambda sy, sx, r=r: _ramp(r - np.sqrt(sx * sx + sy * sy), blur))
+              for shade, r in ((self.MARKER, cam.marker_radius_px), (self.DOT, cam.dot_radius_px))),
+        )
+        for shade, rows, cols, coverage in layers:
+            sub = win[rows, cols]  # a view: blended in place
+            sub += (shade - sub) * coverage(ys[rows], xs[:, cols])
         return frame
 
 
