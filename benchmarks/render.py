@@ -4,7 +4,8 @@ the acquire stage's time.
 The baseline is ``camera.py`` at ``--baseline`` (default ``8c0a41b``, before the lens remapped only the load's
 window), imported from git into this process; the two write the same video alternately, ``--rounds`` times, and
 each keeps its best time. The videos must be byte for byte the same (the tracking downstream sees the same pixels).
-Also reported: the render alone and the encoder alone per frame.
+Also reported: the render alone per frame, baseline and current (each's best of ``--rounds``; every 7th frame
+compared), and the encoder alone.
 
 Run: ``.venv/bin/python benchmarks/render.py [--baseline 8c0a41b] [--frames 3000] [--rounds 3]``.
 """
@@ -56,11 +57,19 @@ def main() -> int:
             seconds, videos[name] = timed_video(module, cam, rows, sway, folder)
             best[name] = min(best[name], seconds)
             print(f"round {round_ + 1} {name}: {seconds / args.frames * 1e3:.3f} ms per frame", flush=True)
-    renderer = current.SceneRenderer(cam, np.random.default_rng(0), float(rows.min()), 1.0)
-    started = time.perf_counter()
-    for y, dx in zip(rows.tolist(), sway.tolist()):
-        frame = renderer.render(y, 10.0, dx)
-    render_ms = (time.perf_counter() - started) / args.frames * 1e3
+    render_ms: dict[str, float] = {}
+    renderers = {name: module.SceneRenderer(cam, np.random.default_rng(0), float(rows.min()), 1.0)
+                 for name, module in (("baseline", old), ("current", current))}
+    for _ in range(args.rounds):  # the render alone, each module's best
+        for name, renderer in renderers.items():
+            started = time.perf_counter()
+            for y, dx in zip(rows.tolist(), sway.tolist()):
+                frame = renderer.render(y, 10.0, dx)
+            render_ms[name] = min(render_ms.get(name, float("inf")),
+                                  (time.perf_counter() - started) / args.frames * 1e3)
+    frames_identical = all(np.array_equal(renderers["baseline"].render(y, 10.0, dx),
+                                          renderers["current"].render(y, 10.0, dx))
+                           for y, dx in zip(rows.tolist()[::7], sway.tolist()[::7]))
     writer = cv2.VideoWriter(str(folder / "encode.mp4"), cv2.VideoWriter.fourcc(*cam.codec), cam.fps,
                              (cam.width_px, cam.height_px), isColor=False)
     pixels = cv2.convertScaleAbs(frame)
@@ -75,13 +84,15 @@ def main() -> int:
               "baseline_ms_per_frame": round(best["baseline"] / args.frames * 1e3, 3),
               "speedup": round(best["baseline"] / best["current"], 2),
               "video_bytes_identical": videos["current"] == videos["baseline"],
-              "render_only_ms_per_frame": round(render_ms, 3),
+              "render_only_ms_per_frame": round(render_ms["current"], 3),
+              "baseline_render_only_ms_per_frame": round(render_ms["baseline"], 3),
+              "rendered_frames_identical": frames_identical,
               "encode_only_ms_per_frame (one still frame: a lower bound)": round(encode_ms, 3)}
     for key, value in result.items():
         if key not in ("machine", "command", "benchmark"):
             print(f"{key}: {value}")
     print(f"saved {save('render', result)}")
-    return 0 if result["video_bytes_identical"] else 1
+    return 0 if result["video_bytes_identical"] and frames_identical else 1
 
 
 if __name__ == "__main__":
