@@ -35,3 +35,36 @@ def jit(function: Callable[..., Any]) -> Any:
     numba = numba_module()
     assert numba is not None, "pipeline.jit.jit needs numba (check available() first)"
     return numba.njit(function, cache=False)
+
+
+ENGINES = ("auto", "compiled", "python")
+
+
+class AutoSwitch:
+    """When a process's ``engine="auto"`` loop goes from Python to compiled: once ``after`` units of work (the
+    bench's steps, the camera's frames) have run in Python here, since compiling costs seconds a process and a
+    process that does little (a unit test, a short recording) should never pay it. "compiled" compiles wherever numba
+    is installed, "python" never; an unknown engine is refused by name (``what`` names the loop in the message). The
+    numbers are the same either way: only the time differs."""
+
+    def __init__(self, what: str, after: int) -> None:
+        self.what, self.after, self.done = what, after, 0
+
+    def check(self, engine: str) -> None:
+        """Refuse an unknown engine before any work."""
+        if engine not in ENGINES:
+            raise ValueError(f"unknown {self.what} engine '{engine}' (auto, compiled or python)")
+
+    def engaged(self) -> bool:
+        """Whether this process has run enough in Python to have switched."""
+        return self.done >= self.after and available()
+
+    def choose(self, engine: str, units: int = 1) -> bool:
+        """Whether ``units`` of work with ``engine`` take the compiled loop (counting them when they do not)."""
+        self.check(engine)
+        if engine == "python" or not available():
+            return False
+        if engine == "compiled" or self.engaged():
+            return True
+        self.done += units
+        return False

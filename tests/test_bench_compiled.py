@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.signal import lfilter
 
+from pipeline import jit
 from pipeline.bench import build_bench, compiled
 from pipeline.bench.protocols import Schedule
 from pipeline.bench.simulate import BenchRun, simulate
@@ -29,7 +30,7 @@ LEVELS = {("nylon", "W"): [2.0, 3.5, 0.5, 4.5, 0.0], ("nylon", "V"): [9.0, 14.0,
 @pytest.fixture
 def compiled_runs(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     """Counts the runs that took the compiled loop: a comparison must compare it, not Python with Python."""
-    assert compiled.available(), "numba is a dependency: the compiled loop must be testable here"
+    assert jit.available(), "numba is a dependency: the compiled loop must be testable here"
     calls = [0]
     run = compiled.run
 
@@ -91,7 +92,7 @@ def test_a_state_of_another_coils_shape_runs_in_python(compiled_runs: list[int])
 
 def test_auto_switches_to_the_compiled_loop_within_a_process(monkeypatch: pytest.MonkeyPatch,
                                                              compiled_runs: list[int]) -> None:
-    monkeypatch.setattr(compiled, "_python_steps", compiled.COMPILE_AFTER_STEPS - 100)
+    monkeypatch.setattr(compiled.SWITCH, "done", compiled.COMPILE_AFTER_STEPS - 100)
     actuator, _ = build_bench("nitinol")
     schedule = Schedule(np.array([0.2, 0.0]), np.array([4.0, 4.0]))
     first, second = (simulate(actuator, schedule, DT, np.random.default_rng(10)) for _ in range(2))
@@ -110,7 +111,7 @@ def test_an_overheating_run_is_flagged_by_both_loops(compiled_runs: list[int]) -
 
 
 def test_the_compiled_filter_is_lfilters_arithmetic(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(compiled, "_python_steps", compiled.COMPILE_AFTER_STEPS)  # engaged
+    monkeypatch.setattr(compiled.SWITCH, "done", compiled.COMPILE_AFTER_STEPS)  # engaged
     rng = np.random.default_rng(2)
     for n in (1, 2, 31, 20_000):
         shocks, a = rng.standard_normal(n) * 0.01, float(np.exp(-DT / 300.0))
@@ -119,10 +120,10 @@ def test_the_compiled_filter_is_lfilters_arithmetic(monkeypatch: pytest.MonkeyPa
 
 
 def test_auto_compiles_only_after_enough_python_steps(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(compiled, "_python_steps", 0)
+    monkeypatch.setattr(compiled.SWITCH, "done", 0)
     assert not compiled.choose("auto", 1000)
-    assert compiled._python_steps == 1000
-    monkeypatch.setattr(compiled, "_python_steps", compiled.COMPILE_AFTER_STEPS)
+    assert compiled.SWITCH.done == 1000
+    monkeypatch.setattr(compiled.SWITCH, "done", compiled.COMPILE_AFTER_STEPS)
     assert compiled.engaged() and compiled.choose("auto", 10)
     assert not compiled.choose("python", 10)
     with pytest.raises(ValueError, match="unknown simulation engine 'fast'"):
@@ -133,8 +134,8 @@ def test_without_numba_every_engine_runs_the_python_loop(monkeypatch: pytest.Mon
     actuator, _ = build_bench("nitinol")
     schedule = Schedule(np.array([0.25, 0.0]), np.array([10.0, 10.0]))
     reference = simulate(actuator, schedule, DT, np.random.default_rng(4), engine="python")
-    monkeypatch.setattr(compiled, "available", lambda: False)
-    assert not compiled.available() and not compiled.choose("compiled", 10)
+    monkeypatch.setattr(jit, "available", lambda: False)
+    assert not jit.available() and not compiled.choose("compiled", 10)
     assert_same(simulate(actuator, schedule, DT, np.random.default_rng(4), engine="compiled"), reference)
 
 

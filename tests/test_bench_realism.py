@@ -230,12 +230,12 @@ def test_the_render_engine_compiles_only_after_its_threshold_and_the_video_is_th
         kernel(*args)
 
     monkeypatch.setattr(camera, "jit", lambda function: counted)
-    monkeypatch.setattr(camera, "_numpy_frames", 0)
-    monkeypatch.setattr(camera, "COMPILE_AFTER_FRAMES", 40)
+    monkeypatch.setattr(camera.SWITCH, "done", 0)
+    monkeypatch.setattr(camera.SWITCH, "after", 40)
     camera.write_video(tmp_path / "auto.mp4", cam, rows, np.random.default_rng(3))
     assert calls["compiled"] == len(rows) - 40  # the first 40 frames in numpy, the rest compiled
-    monkeypatch.setattr(camera, "_numpy_frames", 0)
-    monkeypatch.setattr(camera, "COMPILE_AFTER_FRAMES", 10**9)
+    monkeypatch.setattr(camera.SWITCH, "done", 0)
+    monkeypatch.setattr(camera.SWITCH, "after", 10**9)
     camera.write_video(tmp_path / "numpy.mp4", cam, rows, np.random.default_rng(3))
     assert calls["compiled"] == len(rows) - 40
     assert (tmp_path / "auto.mp4").read_bytes() == (tmp_path / "numpy.mp4").read_bytes()

@@ -28,8 +28,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pipeline.bench.params import param
-from pipeline.jit import available as jit_available
-from pipeline.jit import jit
+from pipeline.jit import AutoSwitch, jit
 
 
 @dataclass(frozen=True)
@@ -165,24 +164,10 @@ def _blend_kernel(win: np.ndarray, ys: np.ndarray, xs: np.ndarray, blur: float, 
             win[i, j] = w
 
 
-#: frames a process blends with numpy before it compiles the blend: compiling costs ≈0.5 s and saves ≈0.2 ms a
-#: frame, so a unit test's few clips never pay for it and a recording session compiles within its first seconds
+#: frames a process blends with numpy before it compiles the blend: compiling costs ≈1.2 s and saves ≈0.15–0.3 ms
+#: a frame, so a unit test's few clips never pay for it and a recording session compiles within its first seconds
 COMPILE_AFTER_FRAMES = 3000
-_numpy_frames = 0
-
-
-def _compiled_blend(engine: str) -> Callable[..., None] | None:
-    """The compiled blend when ``engine`` takes it ("compiled" wherever numba is installed, "auto" after
-    ``COMPILE_AFTER_FRAMES`` numpy frames in this process, "python" never), else None: the same frames either way."""
-    global _numpy_frames
-    if engine not in ("auto", "compiled", "python"):
-        raise ValueError(f"unknown render engine '{engine}' (auto, compiled or python)")
-    if engine == "python" or not jit_available():
-        return None
-    if engine == "compiled" or _numpy_frames >= COMPILE_AFTER_FRAMES:
-        return jit(_blend_kernel)
-    _numpy_frames += 1
-    return None
+SWITCH = AutoSwitch("render", COMPILE_AFTER_FRAMES)
 
 
 #: the camera of earlier versions: for known-answer tests (``bench.profile: ideal``)
@@ -197,7 +182,7 @@ class SceneRenderer:
 
     def __init__(self, cam: CameraParams, rng: np.random.Generator, top_y_px: float, sway_px: float = 0.0,
                  engine: str = "auto") -> None:
-        _compiled_blend(engine if engine != "auto" else "python")  # an unknown engine is refused here, not per frame
+        SWITCH.check(engine)  # an unknown engine is refused here, not at the first frame
         self.cam = cam
         self.engine = engine
         self._shades = np.array([self.THREAD, self.LOAD, self.MARKER, self.DOT], dtype=np.float32)
@@ -292,10 +277,9 @@ class SceneRenderer:
         win = frame[y_lo:y_hi, self.x_lo:self.x_hi]
         ys = (np.arange(y_lo, y_hi) - y_px)[:, None]
         xs = self.xs - dx_px
-        kernel = _compiled_blend(self.engine)
-        if kernel is not None:
-            kernel(win, ys[:, 0], xs[0], blur, cam.load_half_height_px, cam.load_half_width_px, self._radii,
-                   self._shades)
+        if SWITCH.choose(self.engine):
+            jit(_blend_kernel)(win, ys[:, 0], xs[0], blur, cam.load_half_height_px, cam.load_half_width_px,
+                               self._radii, self._shades)
             return frame
         # Each layer is blended only over its own bounding box (its edge plus half a ramp and a pixel's margin):
         # outside it the coverage is exactly 0 and the blend leaves the pixel as it was (win + 0.0), so the frame is

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.bench.thermal import KELVIN, STEFAN_BOLTZMANN, AgeingParams, TwoNode
-from pipeline.jit import available, jit
+from pipeline.jit import AutoSwitch, jit
 
 #: how each source type drives the element, by its kernel code (see ``_drive``)
 CONSTANT_POWER, CONSTANT_VOLTAGE, CONSTANT_CURRENT = 0, 1, 2
@@ -54,27 +54,19 @@ class MaterialKernel:
 #: material's loop), the Python loop ≈6 µs a step, so a process that simulates little (a recording session, a unit
 #: test) never pays for it, and one that replays the bench for an evaluation compiles within its first seconds
 COMPILE_AFTER_STEPS = 300_000
-_python_steps = 0
+SWITCH = AutoSwitch("simulation", COMPILE_AFTER_STEPS)
 
 
 def engaged() -> bool:
     """Whether this process has switched to the compiled loop (after ``COMPILE_AFTER_STEPS``)."""
-    return _python_steps >= COMPILE_AFTER_STEPS and available()
+    return SWITCH.engaged()
 
 
 def choose(engine: str, steps: int) -> bool:
     """Whether a run of ``steps`` takes the compiled loop: ``engine`` "python" never, "compiled" wherever numba is
     installed, "auto" once the process has run ``COMPILE_AFTER_STEPS`` in Python (the runs are the same either way,
     bit for bit: only the time differs)."""
-    global _python_steps
-    if engine not in ("auto", "compiled", "python"):
-        raise ValueError(f"unknown simulation engine '{engine}' (auto, compiled or python)")
-    if engine == "python" or not available():
-        return False
-    if engine == "compiled" or engaged():
-        return True
-    _python_steps += steps
-    return False
+    return SWITCH.choose(engine, steps)
 
 
 def source_kernel(source: Any) -> tuple[int, np.ndarray] | None:
