@@ -1,6 +1,7 @@
 """The user's tour, end to end on the tiny profile in a fresh copy of the repository: `dvc repro` for both
-materials, the notebooks on its outputs, the MLflow UI in a real browser, a DVC remote round trip and a queued
-sweep. One `dvc repro` serves them all (one xdist group)."""
+materials, the notebooks on its outputs, a DVC remote round trip and a queued sweep. One `dvc repro` serves them all
+(one xdist group). The MLflow UI in a real browser is tests/test_mlflow_ui.py: on the train stage's own run, beside
+this group rather than after it (the repro is the suite's longest chain)."""
 
 from __future__ import annotations
 
@@ -52,7 +53,6 @@ def _dvc(root: Path, *args: str) -> subprocess.CompletedProcess[str]:
 
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("e2e")]
-ARTIFACTS = REPO / "test-artifacts"  # screenshots and the like, kept after the run (git-ignored)
 
 
 def _git(root: Path, *args: str) -> str:
@@ -199,46 +199,3 @@ def test_queued_sweep_logs_to_the_repository_store(reproduced: Path) -> None:
     assert shown.returncode == 0 and "l2-sweep" in shown.stdout
     compared = _dvc(reproduced, "exp", "show", "--only-changed", "--md")
     assert compared.returncode == 0 and "l2-sweep" in compared.stdout and "train.l2_mean" in compared.stdout
-
-
-def test_mlflow_ui_shows_the_ensemble_and_the_champion_in_a_real_browser(reproduced: Path, tmp_path: Path) -> None:
-    import re
-
-    import mlflow
-    from servers import mlflow_server
-
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    if chromium is None:
-        pytest.skip("Debian's chromium is not installed (apt-get install chromium; .ci/run does)")
-    playwright = pytest.importorskip("playwright.sync_api")
-    store = f"sqlite:///{reproduced / 'mlflow.db'}"
-    client = mlflow.MlflowClient(store)
-    experiment = client.get_experiment_by_name("nylon")
-    parents = client.search_runs([experiment.experiment_id], "tags.role = 'ensemble' and tags.stage = 'train'")
-    parent = parents[-1]  # the pipeline's own run (a queued sweep may have added one)
-    version = client.get_model_version_by_alias("controller-nylon", "candidate").version
-    # the tiny model is not meant to pass the gate: promote it as a passed gate would, to see the alias shown
-    client.set_registered_model_alias("controller-nylon", "champion", str(version))
-    ARTIFACTS.mkdir(exist_ok=True)
-    with mlflow_server(store, tmp_path / "ui", ui_only=True) as url, playwright.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium, headless=True, args=[
-            "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-            "--disable-sync", "--no-first-run", "--disable-quic"])
-        try:
-            page = browser.new_page(viewport={"width": 1400, "height": 1400})
-            page.goto(f"{url}/#/experiments/{experiment.experiment_id}/runs")
-            page.wait_for_selector(f"text={parent.info.run_name}", timeout=90_000)
-            row = page.locator("[role=row]", has_text=parent.info.run_name).first
-            row.locator("button[data-component-id*='runnamecellrenderer']").click()  # expand its child runs
-            page.wait_for_selector("text=member-00", timeout=30_000)
-            members = page.get_by_text(re.compile(r"^member-\d{2}$"))
-            # the grid renders its child rows in batches: wait (up to 30 s) until all twenty are there
-            playwright.expect(members).to_have_count(20, timeout=30_000)
-            page.screenshot(path=str(ARTIFACTS / "mlflow-ui-runs.png"), full_page=True)
-            page.goto(f"{url}/#/models/controller-nylon")
-            page.wait_for_selector(f"text=Version {version}", timeout=60_000)
-            version_row = page.locator("tr, [role=row]", has_text=f"Version {version}").first
-            assert "champion" in version_row.inner_text()
-            page.screenshot(path=str(ARTIFACTS / "mlflow-ui-model.png"), full_page=True)
-        finally:
-            browser.close()

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from servers import mlflow_server, postgres_bin, postgres_cluster
 
 pytestmark = pytest.mark.skipif(postgres_bin() is None,
@@ -28,6 +29,10 @@ def test_train_logs_and_registers_on_a_postgres_backed_server(tiny_pipeline: Pat
 
     work = tmp_path / "work"
     shutil.copytree(tiny_pipeline, work)
+    # what is tested is the logging and the registry on the server, not the ensemble: four members log as twenty do
+    params = yaml.safe_load((work / "params.yaml").read_text())
+    params["train"]["members"] = 4
+    (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     with postgres_cluster() as db, mlflow_server(db, tmp_path / "artifacts") as url:
         env = dict(os.environ, MLFLOW_TRACKING_URI=url)
         done = subprocess.run([sys.executable, "-m", "pipeline.stages.train", "--quiet"], cwd=work, env=env,
@@ -41,7 +46,7 @@ def test_train_logs_and_registers_on_a_postgres_backed_server(tiny_pipeline: Pat
         assert version.run_id == meta["mlflow_run_id"] and str(version.version) == meta["registered_version"]
         children = client.search_runs([client.get_run(version.run_id).info.experiment_id],
                                       f"tags.mlflow.parentRunId = '{version.run_id}'", max_results=100)
-        assert len(children) == 20
+        assert len(children) == 4  # one run per member
         old = mlflow.get_tracking_uri()
         mlflow.set_tracking_uri(url)
         mlflow.set_registry_uri(url)

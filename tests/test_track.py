@@ -123,7 +123,8 @@ def test_stage_fails_past_the_lost_fraction_and_keeps_previous_output(
     previous = workspace / "data/interim/nylon/track/keep.txt"
     previous.parent.mkdir(parents=True)
     previous.write_text("previous good output")
-    damaged_workspace(_occlude(400, 1400))
+    folder = damaged_workspace(_occlude(400, 1400))
+    shutil.rmtree(folder.parent / "dwell25s")  # the damaged session alone is tracked (twice): the other adds nothing
     assert track_main(cli(workspace, "--quiet")) == 2
     err = capsys.readouterr().err
     assert "dwell15s" in err and "lost in 1000 of" in err and "track.max_lost_fraction" in err
