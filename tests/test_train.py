@@ -227,3 +227,8 @@ def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: 
     errors = fitted.selection_errors_mm
     assert len(errors) == fitted.metrics["selection_moves"] >= len(inner) > 0 and (errors >= 0).all()
     np.testing.assert_allclose(np.sqrt(np.mean(errors**2)), fitted.metrics["selection_rmse_mm_first_order"])
+    # the powers they come from travel too (what benchmarks/bound_snap.py rescores), the inner moves first
+    sens = training.Sensitivity.from_dataset(fit)
+    truth = fitted.selection_target_w
+    np.testing.assert_allclose(truth[:len(inner)], inner.targets)
+    np.testing.assert_allclose(np.abs(sens.at(truth) * (fitted.selection_power_w - truth)), errors)

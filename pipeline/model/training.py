@@ -446,6 +446,9 @@ class Fitted:
     # the selection moves' first-order errors (mm; the inner moves, then the out-of-bag ones, as
     # :func:`selection_moves` orders them), what the stack's weight and fine-tuning's candidate are chosen on
     selection_errors_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
+    # … and the (stacked) ensemble's power and the target power there, in the same order (W; unclamped)
+    selection_power_w: np.ndarray = field(default_factory=lambda: np.empty(0))
+    selection_target_w: np.ndarray = field(default_factory=lambda: np.empty(0))
 
 
 def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: TrainSection, epochs: int,
@@ -540,4 +543,5 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     metrics["selection_rmse_mm_first_order"] = float(np.sqrt(np.mean(selection_errors**2))) if len(truth) else \
         float("nan")
     metrics["selection_moves"] = float(len(truth))
-    return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs), selection_errors)
+    return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs), selection_errors, chosen,
+                  truth)
