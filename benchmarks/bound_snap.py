@@ -68,21 +68,19 @@ def main() -> int:
     levels = np.unique(np.round(fit_set.targets, 6))
     bounds = np.array([levels.min(), levels.max()])
 
-    def errors(sent: np.ndarray) -> np.ndarray:
-        return np.abs(sens.at(target) * (sent - target))
-
-    clamp = errors(np.clip(power, bounds[0], bounds[1]))
+    clamped = np.clip(power, bounds[0], bounds[1])
+    clamp = sens.errors_mm(clamped, target)
     rows: list[dict] = [{"rule": "none (the ensemble's own power, unclamped: what the stack weight is scored on)",
-                         "rmse_mm": round(float(np.sqrt(np.mean(errors(power) ** 2))), 5)},
+                         "rmse_mm": round(sens.rmse_mm(power, target), 5)},
                         {"rule": "clamp (the reference: what the runner sends)",
                          "rmse_mm": round(float(np.sqrt(np.mean(clamp ** 2))), 5)}]
     for m in args.margins:
         for name, grid in (("snap to 0 W", bounds[:1]), (f"snap to {bounds[1]:g} W", bounds[1:]),
                            ("snap to both bounds", bounds), ("round to the nearest trained level", levels)):
             sent = snapped(power, grid, m, bounds)
-            e = errors(sent)
+            e = sens.errors_mm(sent, target)
             diff = paired_difference_ci(clamp, e, 0.95, 9999, seed=1)  # positive: the rule is better
-            rows.append({"rule": name, "margin_w": m, "moved": int(np.sum(~np.isclose(sent, np.clip(power, *bounds)))),
+            rows.append({"rule": name, "margin_w": m, "moved": int(np.sum(~np.isclose(sent, clamped))),
                          "rmse_mm": round(float(np.sqrt(np.mean(e ** 2))), 5),
                          "clamp_minus_rule_mm": [round(diff.value, 5), round(diff.low, 5), round(diff.high, 5)]})
             print(f"{name:36s} m {m:4.2f} W: moves {rows[-1]['moved']:3d}, {rows[-1]['rmse_mm']:.4f} mm, clamp − rule "

@@ -102,7 +102,7 @@ def main() -> int:
         network = NumpyEnsemble(fitted.arrays)
         inner_mean = network.predict_members(inner_set.matrix(cfg.inputs), inner_set.context).mean(axis=1) + \
             (gp_inner if offsets else 0.0)
-        squared = (sens.at(inner_set.targets) * (inner_mean - inner_set.targets)) ** 2
+        squared = sens.errors_mm(inner_mean, inner_set.targets) ** 2
         rmse = float(np.sqrt(squared.mean()))
         # the moves train and finetune choose on (training.selection_moves): the inner ones, and every fit move
         # judged by the members that left its pair out, against a stack target and a prior that never saw the pair

@@ -132,9 +132,14 @@ class Sensitivity:
         its scale, so the L2 weights mean what they meant for the power loss."""
         return self.at(power_w) ** 2 / float(np.mean(self.at(reference_w) ** 2))
 
+    def errors_mm(self, predicted_w: np.ndarray, target_w: np.ndarray) -> np.ndarray:
+        """Each move's first-order displacement error, |dD/dP at the target| × |power error| (mm)."""
+        target = np.asarray(target_w, float)
+        return np.abs(self.at(target) * (np.asarray(predicted_w, float) - target))
+
     def rmse_mm(self, predicted_w: np.ndarray, target_w: np.ndarray) -> float:
-        """The first-order displacement RMSE (mm) of power errors."""
-        return float(np.sqrt(np.mean((self.at(target_w) * (np.asarray(predicted_w) - target_w)) ** 2)))
+        """The RMS of :meth:`errors_mm` (mm)."""
+        return float(np.sqrt(np.mean(self.errors_mm(predicted_w, target_w) ** 2)))
 
 
 def calibration_rows(coverage: float) -> int:
@@ -539,7 +544,7 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     _, chosen, truth = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
     # the (stacked) members' first-order error there, the fit rows shrunk toward the cross-fitted target: what
     # fine-tuning chooses its candidate on
-    selection_errors = np.abs(sens.at(truth) * (chosen - truth))
+    selection_errors = sens.errors_mm(chosen, truth)
     metrics["selection_rmse_mm_first_order"] = float(np.sqrt(np.mean(selection_errors**2))) if len(truth) else \
         float("nan")
     metrics["selection_moves"] = float(len(truth))
