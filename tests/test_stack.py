@@ -89,6 +89,21 @@ def test_the_weight_is_the_one_the_selection_moves_score_best() -> None:
     assert stack.choose_weight(y[:0], y[:0], y[:0], [0.5], rmse) == (1.0, {})
 
 
+def test_the_weight_is_judged_on_the_clamped_power_the_runner_sends() -> None:
+    """Moves at the supply's top level: networks that overshoot it are exact once clamped, so the clamped score
+    keeps them (w = 1), where the unclamped one would pull them halfway to a GP that undershoots as much."""
+    y, networks, gp = np.full(10, 4.0), np.full(10, 4.4), np.full(10, 3.6)
+
+    def rmse(p: np.ndarray, t: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((p - t) ** 2)))
+
+    weights = [0.25, 0.5, 0.75, 1.0]
+    weight, table = stack.choose_weight(networks, gp, y, weights, rmse)
+    assert weight == 0.5 and table["0.5"] == pytest.approx(0.0, abs=1e-12) and table["1"] == pytest.approx(0.4)
+    weight, table = stack.choose_weight(networks, gp, y, weights, rmse, bounds_w=(0.0, 4.0))
+    assert weight == 1.0 and table["1"] == 0.0 and table["0.25"] == pytest.approx(0.2)
+
+
 def test_cross_fitting_never_predicts_a_pair_from_itself() -> None:
     """A row's cross-fitted power does not move when its own pair's labels do: no GP that predicts it saw them."""
     from pipeline.dataset import pair_key

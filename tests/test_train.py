@@ -231,4 +231,5 @@ def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: 
     sens = training.Sensitivity.from_dataset(fit)
     truth = fitted.selection_target_w
     np.testing.assert_allclose(truth[:len(inner)], inner.targets)
-    np.testing.assert_allclose(np.abs(sens.at(truth) * (fitted.selection_power_w - truth)), errors)
+    sent = np.clip(fitted.selection_power_w, 0.0, max(fit.targets.max(), inner.targets.max()))  # the runner's clamp
+    np.testing.assert_allclose(np.abs(sens.at(truth) * (sent - truth)), errors)

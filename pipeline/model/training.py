@@ -412,6 +412,13 @@ def loss_metric(cfg: TrainSection, sens: Sensitivity) -> Callable[[np.ndarray, n
     return score
 
 
+def sent_bounds(train: Dataset, inner_set: Dataset) -> tuple[float, float]:
+    """[0, P_max]: what the runner clamps a move's power to by default (``deploy.max_power_w: null`` is the highest
+    trained power, of the fit and inner rows together), so that choices are scored on the power the actuator gets."""
+    top = [float(np.max(d.targets)) for d in (train, inner_set) if len(d)]
+    return 0.0, max(top) if top else float("inf")
+
+
 def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Dataset, members_fit: np.ndarray,
                   members_inner: np.ndarray | None, counts: np.ndarray, sens: Sensitivity) -> Stacked:
     """``stack: gp`` or ``branch``: fit the target (the gp baseline's GP, or the branch-aware curves) on the fit rows
@@ -431,7 +438,8 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
     other[inner] = inner_w
     other[~inner] = target.cross_fitted[rows[~inner]]
     keep = np.isfinite(other)  # a fit move no target fitted without its pair could place does not choose
-    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, loss_metric(cfg, sens))
+    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, loss_metric(cfg, sens),
+                                        sent_bounds(train, inner_set))
     metrics = {"stack_weight": weight, "stack_selection_moves": float(keep.sum()),
                **{f"stack_selection_w{w}": v for w, v in table.items()}}
     crossed = np.isfinite(target.cross_fitted)
@@ -451,7 +459,8 @@ class Fitted:
     # the selection moves' first-order errors (mm; the inner moves, then the out-of-bag ones, as
     # :func:`selection_moves` orders them), what the stack's weight and fine-tuning's candidate are chosen on
     selection_errors_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
-    # … and the (stacked) ensemble's power and the target power there, in the same order (W; unclamped)
+    # … and the (stacked) ensemble's power and the target power there, in the same order (W; unclamped: the errors
+    # are of the power clamped to :func:`sent_bounds`)
     selection_power_w: np.ndarray = field(default_factory=lambda: np.empty(0))
     selection_target_w: np.ndarray = field(default_factory=lambda: np.empty(0))
 
@@ -542,9 +551,9 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     if stacked is not None:
         metrics.update(stacked.metrics)
     _, chosen, truth = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
-    # the (stacked) members' first-order error there, the fit rows shrunk toward the cross-fitted target: what
-    # fine-tuning chooses its candidate on
-    selection_errors = sens.errors_mm(chosen, truth)
+    # the (stacked) members' first-order error there, the fit rows shrunk toward the cross-fitted target, on the
+    # power the runner would send (clamped): what fine-tuning chooses its candidate on
+    selection_errors = sens.errors_mm(np.clip(chosen, *sent_bounds(train, inner_set)), truth)
     metrics["selection_rmse_mm_first_order"] = float(np.sqrt(np.mean(selection_errors**2))) if len(truth) else \
         float("nan")
     metrics["selection_moves"] = float(len(truth))
