@@ -258,6 +258,13 @@ finetune:                   # adapt a trained controller to another material (ru
     members: 2              # per curve point (× 3 seeds: 6 per fraction). The from-scratch comparisons at
                             #   data_fraction and at 100 % are the curve's points (mean over seeds); a fraction the
                             #   curve lacks gets a full ensemble trained from scratch
+    strategy: per_fraction  # per_fraction: every finetune.strategies member is trained at every point, and each
+                            #   fraction keeps the one its points' inner moves score lowest (first-order mm, pooled
+                            #   over the seeds); candidate: the deployed candidate's everywhere (before session 27).
+                            #   Session 27, nitinol (inner mm l2sp / frozen): 10 % 0.280 / 0.138, 25 % 0.556 / 0.421,
+                            #   50 % 0.304 / 0.309, 100 % 0.303 / 0.292: frozen but at 50 %. L2-SP at every fraction
+                            #   (an exploratory run, chosen by nothing) is the better on the validation and the bench
+                            #   at 100 % too; the inner moves do not see it
 
 transfer_report:            # metrics/finetune.json: did fine-tuning pay off
   baseline_factor: 2.0      # goal: on the new material's bench, beat the static baseline by this factor

@@ -336,6 +336,9 @@ class LearningCurveSection(_Section):
     fractions: list[float] = Field(default_factory=lambda: [0.1, 0.25, 0.5, 1.0])
     seeds: list[int] = Field(default_factory=lambda: [7, 8, 9], min_length=1)
     members: int = Field(2, ge=2)  # per curve point (a point's spread needs two)
+    # per_fraction: every finetune.strategies member is trained at every point, and each fraction keeps the one whose
+    # points score lowest on their own inner moves (pooled over the seeds); candidate: the deployed candidate's
+    strategy: Literal["per_fraction", "candidate"] = "per_fraction"
 
     @model_validator(mode="after")
     def _fractions(self) -> LearningCurveSection:

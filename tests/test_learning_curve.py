@@ -5,9 +5,19 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from pipeline.dataset import Dataset
-from pipeline.model.learning_curve import CurvePoint, paired_by_fraction, stack, subset_mask, tile_members
+from pipeline.model.learning_curve import (
+    CurvePoint,
+    choose_by_fraction,
+    compose,
+    inner_scores,
+    paired_by_fraction,
+    stack,
+    subset_mask,
+    tile_members,
+)
 
 
 def _dataset(n: int = 30, points: int = 6, seed: int = 0) -> Dataset:
@@ -75,6 +85,41 @@ def test_the_stacked_curve_matches_separately_trained_ensembles() -> None:
     for k in range(2):
         alone = trained(source, st.counts[:, st.columns(k)], st.inner_weights[:, st.columns(k)], l2)
         np.testing.assert_allclose(together[:, st.columns(k)], alone, atol=2e-5)
+
+
+def test_each_fraction_keeps_the_strategy_its_own_inner_moves_score_best() -> None:
+    """Two strategies trained on the same stack: 'frozen' exact at the small fraction, 'l2sp' at the full one. Each
+    fraction is scored on its points' own inner moves alone, chooses its winner, and the composed arm takes every
+    point's members (validation powers and weights) from its fraction's winner."""
+    data = _dataset(40)
+    points = [CurvePoint(0.3, 1), CurvePoint(0.3, 2), CurvePoint(1.0, 1)]
+    st = stack(data, points, 2, seed=0)
+    inner_targets = data.fold("inner").targets
+    small = np.zeros(st.counts.shape[1], bool)
+    small[:4] = True  # the 0.3 points' members
+    frozen = np.where(small, 0.0, 0.5)[None, :] + inner_targets[:, None]  # exact where small, 0.5 W off elsewhere
+    l2sp = np.where(small, 0.2, 0.0)[None, :] + inner_targets[:, None]
+    # a row outside a point's subset carries no weight there: a wild value on it must not count
+    outside = st.inner_weights == 0
+    frozen[outside], l2sp[outside] = 99.0, 99.0
+
+    def rmse(p: np.ndarray, t: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((p - t) ** 2)))
+
+    scores = inner_scores(st, {"l2sp": l2sp, "frozen": frozen}, inner_targets, rmse)
+    assert scores[0.3] == {"l2sp": pytest.approx(0.2), "frozen": pytest.approx(0.0)}
+    assert scores[1.0] == {"l2sp": pytest.approx(0.0), "frozen": pytest.approx(0.5)}
+    chosen = choose_by_fraction(scores, "l2sp")
+    assert chosen == {0.3: "frozen", 1.0: "l2sp"}
+    assert choose_by_fraction({0.3: {"l2sp": float("nan"), "frozen": float("nan")}}, "frozen") == {0.3: "frozen"}
+
+    val = {"l2sp": np.full((5, 6), 1.0), "frozen": np.full((5, 6), 2.0)}
+    arrays = {k: {"kernel_0": np.full((6, 3, 2), v), "x_mean": np.zeros(3)}
+              for k, v in (("l2sp", 1.0), ("frozen", 2.0))}
+    composed_val, composed = compose(st, chosen, val, arrays)
+    np.testing.assert_array_equal(composed_val[0], [2, 2, 2, 2, 1, 1])
+    np.testing.assert_array_equal(composed["kernel_0"][:, 0, 0], [2, 2, 2, 2, 1, 1])
+    np.testing.assert_array_equal(arrays["l2sp"]["kernel_0"], 1.0)  # the inputs are left as they were
 
 
 def test_the_paired_gap_is_positive_when_fine_tuning_is_better() -> None:

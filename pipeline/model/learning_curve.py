@@ -12,6 +12,7 @@ ensembles).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -93,6 +94,48 @@ def tile_members(arrays: dict[str, np.ndarray], members: int, copies: int) -> di
         if key.startswith(("kernel_", "bias_")):
             out[key] = np.concatenate([np.asarray(value)[:members]] * copies, axis=0)
     return out
+
+
+def inner_scores(st: Stack, members_inner: dict[str, np.ndarray], targets: np.ndarray,
+                 score: Callable[[np.ndarray, np.ndarray], float]) -> dict[float, dict[str, float]]:
+    """Per fraction and strategy: ``score(predicted, targets)`` of every point's ensemble mean on the point's own inner
+    moves (those its members' early stopping saw: ``st.inner_weights`` > 0), pooled over the fraction's seeds; NaN
+    where the fraction has no inner move. ``members_inner``: each strategy's (inner rows, points × members) powers."""
+    out: dict[float, dict[str, float]] = {}
+    for fraction in sorted({p.fraction for p in st.points}):
+        ks = [k for k, p in enumerate(st.points) if p.fraction == fraction]
+        out[fraction] = {}
+        for strategy, powers in members_inner.items():
+            mine = [st.inner_weights[:, k * st.members] > 0 for k in ks]
+            predicted = np.concatenate([powers[m, st.columns(k)].mean(axis=1) for k, m in zip(ks, mine)])
+            truth = np.concatenate([targets[m] for m in mine])
+            out[fraction][strategy] = float(score(predicted, truth)) if len(truth) else float("nan")
+    return out
+
+
+def choose_by_fraction(scores: dict[float, dict[str, float]], default: str) -> dict[float, str]:
+    """Each fraction's strategy of lowest score (ties: the first listed); ``default`` where none is finite."""
+    chosen = {}
+    for fraction, by_strategy in scores.items():
+        finite = {s: v for s, v in by_strategy.items() if np.isfinite(v)}
+        chosen[fraction] = min(finite, key=lambda s: round(finite[s], 12)) if finite else default
+    return chosen
+
+
+def compose(st: Stack, chosen: dict[float, str], members_val: dict[str, np.ndarray],
+            arrays: dict[str, dict[str, np.ndarray]]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """One arm out of several stacks trained on the same :class:`Stack`: point ``k``'s members (their validation
+    powers and weights) from the strategy chosen at its fraction; the shared arrays (the scaling) are the first's."""
+    first = next(iter(arrays.values()))
+    out = {key: np.array(value) for key, value in first.items()}
+    val = np.array(next(iter(members_val.values())))
+    for k, point in enumerate(st.points):
+        strategy, cols = chosen[point.fraction], st.columns(k)
+        val[:, cols] = members_val[strategy][:, cols]
+        for key in out:
+            if key.startswith(("kernel_", "bias_")):
+                out[key][cols] = np.asarray(arrays[strategy][key])[cols]
+    return val, out
 
 
 def point_metrics(members_val: np.ndarray, targets: np.ndarray, slope_mm_per_w: np.ndarray, st: Stack,

@@ -32,7 +32,7 @@ from pipeline.errors import StageError
 from pipeline.io import atomic_dir, write_json
 from pipeline.model import artifact, training
 from pipeline.model.artifact import ControllerArtifact
-from pipeline.model.numpy_ensemble import feature_units, input_names, kernels, prior_of
+from pipeline.model.numpy_ensemble import NumpyEnsemble, feature_units, input_names, kernels, prior_of
 from pipeline.model.tau_model import TauModel
 from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
@@ -144,7 +144,6 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     stacked = tcfg.model_copy(update={"loss": "power", "members": size * m, "calibration_coverage": 0.0})
     curves_per_point = point_curves(tcfg.prior, train_set, points)
     offsets = point_offsets(tcfg.prior, train_set, val_set, curves_per_point, m)
-    arms: dict[str, tuple[lc.Stack, training.Fitted]] = {}
     started = time.perf_counter()
     units = training.bootstrap_units(train_set, tcfg.bootstrap)
     fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights, units)
@@ -152,38 +151,60 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     if tcfg.prior != source_prior:  # the head learns another quantity: its scale from the rows the stack sees
         start = rescaled(start, training.network_targets(fit_all, offsets[0] if offsets is not None
                                                          else np.zeros(len(fit_all))))
-    model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
-    prepare_transfer(model, strategy, cfg.head_layers)
     fine_schedule = stacked.model_copy(update={"lr_decay_epochs": cfg.lr_decay_epochs})  # fine-tuning's own
-    arms["finetune"] = (fine_stack, training.fit(model, fit_all, val_set, fine_stack.counts, fine_schedule,
-                                                 cfg.epochs, cfg.learning_rate,
-                                                 f"learning curve: {size} fine-tuned ensembles",
-                                                 show_progress, inner=inner_all,
-                                                 inner_weights=fine_stack.inner_weights, offsets=offsets))
+    # the strategy that suits a fraction can depend on its size (a frozen body where data are scarce, L2-SP where
+    # they are plenty), so each fraction may choose its own, on its points' inner moves: the validation only judges
+    strategies = list(dict.fromkeys(cfg.strategies)) if spec.strategy == "per_fraction" else [strategy]
+    fine: dict[str, training.Fitted] = {}
+    members_inner: dict[str, np.ndarray] = {}
+    for kind in strategies:
+        model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
+        prepare_transfer(model, kind, cfg.head_layers)
+        fine[kind] = training.fit(model, fit_all, val_set, fine_stack.counts, fine_schedule, cfg.epochs,
+                                  cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles ({kind})",
+                                  show_progress, inner=inner_all, inner_weights=fine_stack.inner_weights,
+                                  offsets=offsets)
+        members_inner[kind] = NumpyEnsemble(fine[kind].arrays).predict_members(inner_all.matrix(tcfg.inputs)) + \
+            (offsets[2] if offsets is not None else 0.0)
+    metric = training.loss_metric(tcfg, training.Sensitivity.from_dataset(fit_all))
+    bounds = training.sent_bounds(fit_all, inner_all)
+    scores = lc.inner_scores(fine_stack, members_inner, inner_all.targets,
+                             lambda p, t: metric(np.clip(p, *bounds), t))
+    by_fraction = lc.choose_by_fraction(scores, strategy)
+    fine_val, fine_arrays = lc.compose(fine_stack, by_fraction, {k: f.members_val for k, f in fine.items()},
+                                       {k: f.arrays for k, f in fine.items()})
     scratch_stack = lc.stack(train_set, points, m, tcfg.seed, row_weights, units)
     draws = training.draw_members(stacked, fit_all, tcfg.seed)
     scratch_model = training.fresh_model(stacked, fit_all, draws.l2, tcfg.seed,
                                          None if offsets is None else offsets[0])
-    arms["scratch"] = (scratch_stack, training.fit(scratch_model, fit_all, val_set, scratch_stack.counts, stacked,
-                                                   tcfg.epochs, tcfg.learning_rate,
-                                                   f"learning curve: {size} from-scratch ensembles", show_progress,
-                                                   inner=inner_all, inner_weights=scratch_stack.inner_weights,
-                                                   offsets=offsets))
+    scratch = training.fit(scratch_model, fit_all, val_set, scratch_stack.counts, stacked, tcfg.epochs,
+                           tcfg.learning_rate, f"learning curve: {size} from-scratch ensembles", show_progress,
+                           inner=inner_all, inner_weights=scratch_stack.inner_weights, offsets=offsets)
+    arms = {"finetune": (fine_stack, fine_val, fine_arrays), "scratch": (scratch_stack, scratch.members_val,
+                                                                         scratch.arrays)}
     seconds = time.perf_counter() - started
     slope = training.Sensitivity.from_dataset(fit_all).at(val_set.targets)
     conf, resamples = params.evaluate.gate.confidence, min(params.evaluate.gate.resamples, 1999)
-    rows = {arm: lc.point_metrics(f.members_val, val_set.targets, slope, st, conf, resamples, seed=i * 100)
-            for i, (arm, (st, f)) in enumerate(arms.items())}
-    paired = lc.paired_by_fraction(arms["finetune"][1].members_val, arms["scratch"][1].members_val, val_set.targets,
-                                   fine_stack, scratch_stack, conf, resamples, seed=7)
+    rows = {arm: lc.point_metrics(val, val_set.targets, slope, st, conf, resamples, seed=i * 100)
+            for i, (arm, (st, val, _)) in enumerate(arms.items())}
+    for row in rows["finetune"]:
+        row["strategy"] = by_fraction[row["fraction"]]
+    paired = lc.paired_by_fraction(fine_val, scratch.members_val, val_set.targets, fine_stack, scratch_stack, conf,
+                                   resamples, seed=7)
     with atomic_dir(paths.plots("learning_curve")) as folder:
         frame = training_plots.curve_frame(rows)
         frame.to_csv(folder / "learning_curve.csv", index=False, float_format="%.6g")
         save(training_plots.learning_curve(frame), folder / "learning_curve.png")
     # every point's ensemble beside the controller, so the evaluate stage runs the curve on the bench too
     with atomic_dir(paths.model / lc.CURVE_DIR) as folder:
-        lc.save_points(folder, {arm: (st, f.arrays) for arm, (st, f) in arms.items()}, curves_per_point)
+        lc.save_points(folder, {arm: (st, arrays) for arm, (st, _, arrays) in arms.items()}, curves_per_point)
+    unit = "mm" if tcfg.loss == "displacement" else "w"
     return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy, "prior": tcfg.prior,
+            "strategy_by_fraction": {f"{f:g}": s for f, s in by_fraction.items()},
+            "strategy_chosen_by": f"lowest first-order inner RMSE ({unit}) of the fraction's points, pooled over "
+                                  "its seeds" if len(strategies) > 1 else "the deployed candidate's",
+            f"inner_rmse_{unit}_by_fraction": {f"{f:g}": {k: round(v, 6) if np.isfinite(v) else None
+                                                          for k, v in by.items()} for f, by in scores.items()},
             "fine_tune_epochs": cfg.epochs, "scratch_epochs": tcfg.epochs, "seconds": round(seconds, 1),
             "bench": f"the evaluate stage runs every point on the bench: metrics/{paths.material}/evaluate.json: "
                      "learning_curve"}
@@ -202,7 +223,6 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                          f"finetune.min_samples = {cfg.min_samples}); raise it or record more")
     training.setup_tensorflow(tcfg)
     from pipeline.model.ensemble import ensemble_from_arrays
-    from pipeline.model.numpy_ensemble import NumpyEnsemble
     from pipeline.model.transfer import MaterialScale, transfer_scaling
 
     experiment.configure_mlflow()
