@@ -296,3 +296,28 @@ def test_every_stage_declares_the_params_its_code_reads() -> None:
         missing = sorted(f"{section}.{field}" if field else section for section, field in read - {("bench", "material")}
                          if section not in declared and f"{section}.{field}" not in declared)
         assert not missing, f"dvc.yaml: stage {name} reads params {missing} but does not declare them"
+
+
+def test_every_declared_dependency_is_pinned_by_the_lock_within_its_range() -> None:
+    """`make install` constrains every package to requirements.lock, which is what makes a fresh machine's `dvc repro`
+    reproduce dvc.lock: a dependency added to pyproject.toml without refreshing the lock (`make lock`) would install
+    unpinned, and one pinned outside its declared range would not install at all."""
+    import tomllib
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    declared = [Requirement(r) for r in project["dependencies"]]
+    declared += [Requirement(r) for extra in project["optional-dependencies"].values() for r in extra]
+    pins = {}
+    for line in (REPO / "requirements.lock").read_text().splitlines():
+        if line.strip() and not line.startswith("#"):
+            name, _, version = line.partition("==")
+            assert version, f"requirements.lock: {line!r} is not an exact pin"
+            pins[canonicalize_name(name)] = version.strip()
+    for req in declared:
+        name = canonicalize_name(req.name)
+        assert name in pins, f"{req.name} is declared in pyproject.toml but not pinned in requirements.lock (make lock)"
+        assert req.specifier.contains(pins[name], prereleases=True), \
+            f"requirements.lock pins {req.name}=={pins[name]}, outside pyproject.toml's {req.specifier}"
