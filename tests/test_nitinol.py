@@ -211,6 +211,13 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
         for p in curve["points"][arm]:
             assert p["val_rmse_w_ci"][0] <= p["val_rmse_w"] <= p["val_rmse_w_ci"][1]
     assert [r["fraction"] for r in curve["paired"]] == [0.5, 1.0]
+    # each fraction chose one of finetune.strategies on its points' inner moves, the lower score, and says so
+    scores = curve["inner_rmse_mm_by_fraction"]
+    assert set(curve["strategy_by_fraction"]) == set(scores) == {"0.5", "1"}
+    for fraction, chosen in curve["strategy_by_fraction"].items():
+        finite = {k: v for k, v in scores[fraction].items() if v is not None}
+        assert set(scores[fraction]) == {"l2sp", "frozen"} and chosen == min(finite, key=finite.__getitem__)
+    assert {p["strategy"] for p in curve["points"]["finetune"]} <= {"l2sp", "frozen"}
     assert (nitinol_trained / "plots/nitinol/learning_curve/learning_curve.png").is_file()
 
 
