@@ -91,16 +91,17 @@ def test_the_weight_is_the_one_the_selection_moves_score_best() -> None:
 
 def test_the_weight_is_judged_on_the_clamped_power_the_runner_sends() -> None:
     """Moves at the supply's top level: networks that overshoot it are exact once clamped, so the clamped score
-    keeps them (w = 1), where the unclamped one would pull them halfway to a GP that undershoots as much."""
+    (the training loss's metric with the runner's bounds) keeps them (w = 1), where the unclamped one would pull them
+    halfway to a GP that undershoots as much."""
+    from pipeline.config import TrainSection
+    from pipeline.model.training import Sensitivity, loss_metric
+
     y, networks, gp = np.full(10, 4.0), np.full(10, 4.4), np.full(10, 3.6)
-
-    def rmse(p: np.ndarray, t: np.ndarray) -> float:
-        return float(np.sqrt(np.mean((p - t) ** 2)))
-
+    cfg, flat = TrainSection().model_copy(update={"loss": "power"}), Sensitivity(np.array([0.0, 4.0]), np.ones(2))
     weights = [0.25, 0.5, 0.75, 1.0]
-    weight, table = stack.choose_weight(networks, gp, y, weights, rmse)
+    weight, table = stack.choose_weight(networks, gp, y, weights, loss_metric(cfg, flat))
     assert weight == 0.5 and table["0.5"] == pytest.approx(0.0, abs=1e-12) and table["1"] == pytest.approx(0.4)
-    weight, table = stack.choose_weight(networks, gp, y, weights, rmse, bounds_w=(0.0, 4.0))
+    weight, table = stack.choose_weight(networks, gp, y, weights, loss_metric(cfg, flat, (0.0, 4.0)))
     assert weight == 1.0 and table["1"] == 0.0 and table["0.25"] == pytest.approx(0.2)
 
 

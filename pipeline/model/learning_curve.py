@@ -96,20 +96,24 @@ def tile_members(arrays: dict[str, np.ndarray], members: int, copies: int) -> di
     return out
 
 
-def inner_scores(st: Stack, members_inner: dict[str, np.ndarray], targets: np.ndarray,
+def inner_scores(st: Stack, members_inner: dict[str, np.ndarray | None], targets: np.ndarray,
                  score: Callable[[np.ndarray, np.ndarray], float]) -> dict[float, dict[str, float]]:
     """Per fraction and strategy: ``score(predicted, targets)`` of every point's ensemble mean on the point's own inner
     moves (those its members' early stopping saw: ``st.inner_weights`` > 0), pooled over the fraction's seeds; NaN
-    where the fraction has no inner move. ``members_inner``: each strategy's (inner rows, points × members) powers."""
+    where the fraction has no inner move. ``members_inner``: each strategy's (inner rows, points × members) powers
+    (None without an inner set)."""
     out: dict[float, dict[str, float]] = {}
     for fraction in sorted({p.fraction for p in st.points}):
         ks = [k for k, p in enumerate(st.points) if p.fraction == fraction]
         out[fraction] = {}
+        mine = [st.inner_weights[:, k * st.members] > 0 for k in ks]
+        truth = np.concatenate([targets[m] for m in mine])
         for strategy, powers in members_inner.items():
-            mine = [st.inner_weights[:, k * st.members] > 0 for k in ks]
+            if powers is None or not len(truth):
+                out[fraction][strategy] = float("nan")
+                continue
             predicted = np.concatenate([powers[m, st.columns(k)].mean(axis=1) for k, m in zip(ks, mine)])
-            truth = np.concatenate([targets[m] for m in mine])
-            out[fraction][strategy] = float(score(predicted, truth)) if len(truth) else float("nan")
+            out[fraction][strategy] = float(score(predicted, truth))
     return out
 
 

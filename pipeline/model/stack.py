@@ -143,20 +143,14 @@ def branch_target(fit: Dataset, groups: np.ndarray | None) -> Target:
 
 
 def choose_weight(networks: np.ndarray, gp: np.ndarray, targets: np.ndarray, weights: Sequence[float],
-                  score: Callable[[np.ndarray, np.ndarray], float],
-                  bounds_w: tuple[float, float] | None = None) -> tuple[float, dict[str, float]]:
+                  score: Callable[[np.ndarray, np.ndarray], float]) -> tuple[float, dict[str, float]]:
     """The weight w on the networks (of ``weights``) whose blend w·networks + (1 − w)·gp scores lowest on the
-    selection moves (``score(predicted, targets)``, the training loss's metric), and every weight's score. Ties go
-    to the larger w (fewer changes to the networks' own answer). With ``bounds_w`` each blend is clamped to them
-    first, as the runner clamps what it sends: the weight is judged on the power the actuator would get."""
+    selection moves (``score(predicted, targets)``, the training loss's metric, which clamps the blend as the runner
+    would: :func:`pipeline.model.training.loss_metric`), and every weight's score. Ties go to the larger w (fewer
+    changes to the networks' own answer)."""
     if not len(targets):
         return 1.0, {}
-
-    def sent(w: float) -> np.ndarray:
-        blend = w * networks + (1.0 - w) * gp
-        return blend if bounds_w is None else np.clip(blend, *bounds_w)
-
-    scores = {float(w): float(score(sent(w), targets)) for w in weights}
+    scores = {float(w): float(score(w * networks + (1.0 - w) * gp, targets)) for w in weights}
     best = min(scores, key=lambda w: (round(scores[w], 12), -w))
     return best, {f"{w:g}": round(s, 6) for w, s in scores.items()}
 

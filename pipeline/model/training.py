@@ -402,10 +402,14 @@ def judged_offsets(cfg: TrainSection, train: Dataset, offsets: np.ndarray) -> np
     return np.where(np.isfinite(crossed), crossed, offsets)
 
 
-def loss_metric(cfg: TrainSection, sens: Sensitivity) -> Callable[[np.ndarray, np.ndarray], float]:
+def loss_metric(cfg: TrainSection, sens: Sensitivity,
+                bounds_w: tuple[float, float] | None = None) -> Callable[[np.ndarray, np.ndarray], float]:
     """The training loss's metric on (predicted, target) powers: first-order mm for ``loss: displacement``, W for
-    ``power``."""
+    ``power``. With ``bounds_w`` (:func:`sent_bounds`) the predicted power is clamped to them first, as the runner
+    clamps what it sends: a choice is judged on the power the actuator would get."""
     def score(predicted: np.ndarray, target: np.ndarray) -> float:
+        if bounds_w is not None:
+            predicted = np.clip(predicted, *bounds_w)
         return sens.rmse_mm(predicted, target) if cfg.loss == "displacement" else \
             float(np.sqrt(np.mean((predicted - target) ** 2)))
 
@@ -438,8 +442,8 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
     other[inner] = inner_w
     other[~inner] = target.cross_fitted[rows[~inner]]
     keep = np.isfinite(other)  # a fit move no target fitted without its pair could place does not choose
-    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, loss_metric(cfg, sens),
-                                        sent_bounds(train, inner_set))
+    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights,
+                                        loss_metric(cfg, sens, sent_bounds(train, inner_set)))
     metrics = {"stack_weight": weight, "stack_selection_moves": float(keep.sum()),
                **{f"stack_selection_w{w}": v for w, v in table.items()}}
     crossed = np.isfinite(target.cross_fitted)
@@ -454,6 +458,7 @@ class Fitted:
     history: Any
     seconds: float
     members_val: np.ndarray
+    members_inner: np.ndarray | None  # (inner rows, members) powers, as members_val; None without an inner set
     metrics: dict
     inputs: list[str]
     # the selection moves' first-order errors (mm; the inner moves, then the out-of-bag ones, as
@@ -557,5 +562,6 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     metrics["selection_rmse_mm_first_order"] = float(np.sqrt(np.mean(selection_errors**2))) if len(truth) else \
         float("nan")
     metrics["selection_moves"] = float(len(truth))
-    return Fitted(model, arrays, history, seconds, members_val, metrics, list(cfg.inputs), selection_errors, chosen,
+    return Fitted(model, arrays, history, seconds, members_val, members_inner, metrics, list(cfg.inputs),
+                  selection_errors, chosen,
                   truth)

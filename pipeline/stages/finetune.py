@@ -156,7 +156,6 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     # they are plenty), so each fraction may choose its own, on its points' inner moves: the validation only judges
     strategies = list(dict.fromkeys(cfg.strategies)) if spec.strategy == "per_fraction" else [strategy]
     fine: dict[str, training.Fitted] = {}
-    members_inner: dict[str, np.ndarray] = {}
     for kind in strategies:
         model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
         prepare_transfer(model, kind, cfg.head_layers)
@@ -164,12 +163,9 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
                                   cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles ({kind})",
                                   show_progress, inner=inner_all, inner_weights=fine_stack.inner_weights,
                                   offsets=offsets)
-        members_inner[kind] = NumpyEnsemble(fine[kind].arrays).predict_members(inner_all.matrix(tcfg.inputs)) + \
-            (offsets[2] if offsets is not None else 0.0)
-    metric = training.loss_metric(tcfg, training.Sensitivity.from_dataset(fit_all))
-    bounds = training.sent_bounds(fit_all, inner_all)
-    scores = lc.inner_scores(fine_stack, members_inner, inner_all.targets,
-                             lambda p, t: metric(np.clip(p, *bounds), t))
+    metric = training.loss_metric(tcfg, training.Sensitivity.from_dataset(fit_all),
+                                  training.sent_bounds(fit_all, inner_all))
+    scores = lc.inner_scores(fine_stack, {k: f.members_inner for k, f in fine.items()}, inner_all.targets, metric)
     by_fraction = lc.choose_by_fraction(scores, strategy)
     fine_val, fine_arrays = lc.compose(fine_stack, by_fraction, {k: f.members_val for k, f in fine.items()},
                                        {k: f.arrays for k, f in fine.items()})
