@@ -12,6 +12,8 @@ acquire:                    # protocol (c) of the paper: the training-data recor
   levels_w: {min: 0.0, max: 4.0, step: 0.4}   # 11 power levels, every ordered pair visited once
   dwells_s: [20, 30, 40]    # one session per excitation/relaxation time
   precondition_s: 60        # hold at the lowest level before the first transition
+  session_transitions: 0    # > 0: each dwell's circuit recorded in sessions of at most this many transitions, each
+                            #   from rest (on a rig: an hour's rest before each); 0: the paper's one session per dwell
   log_rate_hz: 10           # power platform log rate
   workers: 0                # parallel sessions; 0 = $PIPELINE_WORKERS, else one per core
 

@@ -84,6 +84,7 @@ class AcquireSection(_Section):
     levels_w: LevelGrid = LevelGrid()
     dwells_s: list[float] = Field(default_factory=lambda: [20.0, 30.0, 40.0], min_length=1)
     precondition_s: float = Field(60.0, ge=0)
+    session_transitions: int = Field(0, ge=0)  # > 0: each dwell's circuit in sessions of at most this many, from rest
     log_rate_hz: float = Field(10.0, gt=0, le=1000)
     workers: int = Field(0, ge=0)
 

@@ -46,6 +46,26 @@ def test_tiny_acquire_writes_contract_sessions(tiny_workspace: Path, tiny_params
     assert metrics["sessions"] == 2 and metrics["frames"] == sum(load_session(f).meta.frame_count for f in folders)
 
 
+def test_shorter_sessions_each_start_from_rest_and_age_the_specimen_in_turn(tmp_path: Path,
+                                                                          tiny_params_dict: dict) -> None:
+    acq = dict(tiny_params_dict["acquire"], levels_w={"min": 0.0, "max": 4.0, "step": 2.0}, dwells_s=[5],
+               precondition_s=5, session_transitions=4)  # 3 levels: a circuit of 6 transitions, cut 4 + 2
+    acquire(parse_params(dict(tiny_params_dict, acquire=acq)), ws(tmp_path), show_progress=False)
+    folders = find_sessions(tmp_path / "data/raw")
+    assert [f.name for f in folders] == ["dwell5s-01", "dwell5s-02"]
+    first, second = (load_session(f).meta.protocol for f in folders)
+    assert len(first["sequence_w"]) - 1 == 4
+    # the second session starts at rest at 0 W, then moves to where the first left the circuit, then goes on
+    assert second["sequence_w"][0] == 0.0 and second["sequence_w"][1] == first["sequence_w"][-1] > 0
+    # each session is preconditioned, and the second starts as old as the first left the coil
+    assert second["start_dose_j"] == pytest.approx(first["sequence_w"][0] * 5 + sum(first["sequence_w"][1:]) * 5)
+    # the camera's first frame, the rest every displacement is measured from, is at rest in both: where the first
+    # session started, not where it ended (at 4 W: millimetres away)
+    starts, ends = zip(*(pd.read_parquet(tmp_path / f"data/bench_truth/nylon/{f.name}/truth.parquet")
+                         .displacement_mm.iloc[[0, -1]] for f in folders))
+    assert abs(starts[1] - starts[0]) < 0.02 and ends[0] - starts[0] > 1.0
+
+
 def test_identical_seeds_give_byte_identical_sessions(tmp_path: Path) -> None:
     actuator, camera = build_bench("nylon")
     sched = Schedule(np.array([0.0, 3.0]), np.array([5.0, 5.0]))

@@ -170,6 +170,20 @@ def test_the_protocols_are_the_benchs_own() -> None:
     sessions = protocol_sessions("fig2a", dwells_s=(20, 40))
     assert [s.name for s in sessions] == ["dwell20s", "dwell40s"]
     assert len(sessions[0].schedule.levels) == 111 and sessions[0].schedule.durations_s[0] == 60.0
+    cut = protocol_sessions("fig2a", dwells_s=(20,), session_transitions=50)
+    assert [s.name for s in cut] == ["dwell20s-01", "dwell20s-02", "dwell20s-03"]
+    assert all(s.schedule.levels[0] == 0.0 and s.schedule.durations_s[0] == 60.0 for s in cut)  # each from rest
+    whole = sessions[0].schedule.levels
+    # the circuit passes 0.4 W where it is cut: the later sessions each move there from rest first
+    assert whole[50] == whole[100] == 0.4 and [len(s.schedule.levels) - 1 for s in cut] == [50, 51, 11]
+    assert cut[1].schedule.levels[1:].tolist() == whole[50:101].tolist()
+
+
+def test_record_refuses_a_negative_session_length(tmp_path: Path, capsys) -> None:
+    assert main(["record", "--protocol", "fig2a", "--session-transitions", "-1", "--material", "nylon",
+                        "--load-g", "100", "--driver", "dry-run", "--out", str(tmp_path)]) != 0
+    assert "--session-transitions -1: expected 0" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing recorded
 
 
 def test_a_protocol_csv_is_read_and_its_errors_named(tmp_path: Path) -> None:

@@ -26,7 +26,7 @@ __all__ = ["RecordingSession", "Schedule", "characterization", "energy_j", "powe
 def recording_plan(acq: AcquireSection) -> list[RecordingSession]:
     """``params.yaml: acquire``'s training-data recording, session by session."""
     levels = power_levels(acq.levels_w.min, acq.levels_w.max, acq.levels_w.step)
-    return recording(levels, acq.dwells_s, acq.seed, acq.precondition_s)
+    return recording(levels, acq.dwells_s, acq.seed, acq.precondition_s, acq.session_transitions)
 
 
 def recording_dose_j(acq: AcquireSection) -> float:

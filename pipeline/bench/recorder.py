@@ -87,6 +87,12 @@ def film(folder: Path, camera: CameraParams, actuator: Material, t_s: np.ndarray
     return Footage(fields, truth, info.frame_count, info.bytes)
 
 
+def session_streams(seed: int) -> tuple[np.random.Generator, ...]:
+    """A session's independent random streams from its seed: physics, camera, instrument, clock, load (in that
+    order; a diagnosis that replays a session's physics draws the same first stream)."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5))
+
+
 def record_session(name: str, material: str, actuator: Material, camera: CameraParams,
                    schedule: Schedule, protocol: dict, seed: int, raw_folder: Path, truth_folder: Path,
                    instrument: Instrument, progress: Callable[[int], None] | None = None,
@@ -95,8 +101,7 @@ def record_session(name: str, material: str, actuator: Material, camera: CameraP
 
     ``start_dose_j`` is the energy the specimen has dissipated before this session (its age).
     """
-    phys_rng, cam_rng, inst_rng, clock_rng, load_rng = (np.random.default_rng(s)
-                                                        for s in np.random.SeedSequence(seed).spawn(5))
+    phys_rng, cam_rng, inst_rng, clock_rng, load_rng = session_streams(seed)
     dt = 1.0 / camera.fps
     run = simulate(actuator, schedule, dt, phys_rng, start_dose_j=start_dose_j)
     video_start = float(np.round(clock_rng.uniform(0.5, 2.0), 4))

@@ -99,6 +99,10 @@ def build_record_parser() -> argparse.ArgumentParser:
     p.add_argument("--dwells-s", default="20,30,40", help="fig2a: one session per dwell")
     p.add_argument("--protocol-seed", type=int, default=20240613, help="fig2a: the order of the pairs")
     p.add_argument("--precondition-s", type=float, default=60.0, help="fig2a: hold at the lowest level first")
+    p.add_argument("--session-transitions", type=int, default=0,
+                   help="fig2a: cut each dwell's circuit into sessions of at most this many transitions, each started "
+                        "from rest after its own preconditioning (rest the element about an hour between them); "
+                        "0: one session per dwell")
     p.add_argument("--material", help="session.json: material (e.g. nylon; default the bundle's)")
     p.add_argument("--load-g", type=float, required=True, help="session.json: the hanging load (g)")
     p.add_argument("--session", default="evaluation", help="evaluation: the session's folder name")
@@ -315,6 +319,9 @@ def record(argv: list[str], default_bundle: Path) -> int:
         levels = _floats(args.levels_w, "--levels-w")
         if len(levels) != 3 or levels[2] <= 0 or levels[1] <= levels[0]:
             raise RunnerError(f"--levels-w {args.levels_w!r}: expected min:max:step with max > min and step > 0")
+        if args.session_transitions < 0:
+            raise RunnerError(f"--session-transitions {args.session_transitions}: expected 0 (one session per dwell) "
+                              "or a positive number of transitions per session")
         bundle, evaluation = _evaluation(args, default_bundle) if args.protocol == "evaluation" else (None, None)
         if args.material is None:
             if bundle is None:
@@ -322,7 +329,7 @@ def record(argv: list[str], default_bundle: Path) -> int:
             args.material = bundle.manifest["material"]
         sessions = protocol_sessions(args.protocol, args.protocol_csv, (levels[0], levels[1], levels[2]),
                                      tuple(_floats(args.dwells_s, "--dwells-s")), args.protocol_seed,
-                                     args.precondition_s, evaluation, args.session)
+                                     args.precondition_s, evaluation, args.session, args.session_transitions)
         profile = load_profile(args.profile) if args.profile else {}
         bound = args.max_power_w if args.max_power_w is not None else (profile.get("limits") or {}).get("power_w")
         if bound is None and bundle is not None:

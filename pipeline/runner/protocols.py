@@ -101,13 +101,39 @@ class RecordingSession:
     dwell_s: float
 
 
-def recording(levels: np.ndarray, dwells_s: list[float], seed: int, precondition_s: float) -> list[RecordingSession]:
-    """The training-data recording: one session per dwell, in the order a rig records them."""
+def recording(levels: np.ndarray, dwells_s: list[float], seed: int, precondition_s: float,
+              session_transitions: int = 0) -> list[RecordingSession]:
+    """The training-data recording: one session per dwell, in the order a rig records them.
+
+    ``session_transitions`` > 0 cuts each dwell's circuit into consecutive sessions of at most that many of its
+    transitions, each with its own noise seed and each started as the paper's sessions are: from rest, preconditioned
+    at the lowest level (``precondition_s``), then one dwell's move to where its part of the circuit begins (unless
+    that is the lowest level), then that part. Every transition of the circuit is recorded once, plus at most one
+    move from the lowest level per session, from a specimen whose creep and hysteresis memory hold only its own
+    session's moves, as every move the runner makes after a start from rest does. (A session has to start at the
+    lowest level: the camera's first frame is the rest every displacement is measured from.) On a rig each session
+    starts from an element rested long enough to forget the last one (the nylon coil's slowest creep is ~900 s: an
+    hour), so the recording takes that much longer. 0: the paper's one session per dwell.
+    """
     sessions = []
     for i, dwell in enumerate(dwells_s):
         session_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
-        sessions.append(RecordingSession(f"dwell{dwell:g}s", session_seed,
-                                         transitions(levels, dwell, session_seed, precondition_s), float(dwell)))
+        circuit = transitions(levels, dwell, session_seed, precondition_s)
+        name = f"dwell{dwell:g}s"
+        n = len(circuit.levels) - 1  # transitions in the circuit
+        if session_transitions <= 0 or session_transitions >= n:
+            sessions.append(RecordingSession(name, session_seed, circuit, float(dwell)))
+            continue
+        lowest = float(np.min(levels))
+        for j, first in enumerate(range(0, n, session_transitions)):
+            part = circuit.levels[first:first + session_transitions + 1]
+            if part[0] != lowest:
+                part = np.concatenate([[lowest], part])
+            durations = np.full(len(part), float(dwell))
+            durations[0] = float(precondition_s) if precondition_s > 0 else float(dwell)
+            part_seed = int(np.random.SeedSequence([seed, i, j]).generate_state(1)[0])
+            sessions.append(RecordingSession(f"{name}-{j + 1:02d}", part_seed, Schedule(part.astype(float), durations),
+                                             float(dwell)))
     return sessions
 
 

@@ -77,9 +77,10 @@ def read_schedule_csv(path: str | Path) -> Schedule:
 def protocol_sessions(protocol: str, csv_path: str | None = None, levels_w: tuple[float, float, float] = (0, 4, 0.4),
                       dwells_s: tuple[float, ...] = (20, 30, 40), seed: int = 20240613,
                       precondition_s: float = 60.0, evaluation: EvaluationProtocol | None = None,
-                      name: str = "evaluation") -> list[ProtocolSession]:
+                      name: str = "evaluation", session_transitions: int = 0) -> list[ProtocolSession]:
     """The sessions a protocol records, from the shared protocol definitions (the paper's parameters by default);
-    ``evaluation`` is the bundle's evaluation plan made into runs (:mod:`.evaluation_plan`)."""
+    ``evaluation`` is the bundle's evaluation plan made into runs (:mod:`.evaluation_plan`); ``session_transitions``
+    > 0 cuts fig2a's circuits into sessions of at most that many transitions (:func:`.protocols.recording`)."""
     if protocol == "fig1a":
         return [ProtocolSession("fig1a_training", sample_training(), {"name": "sample_training"})]
     if protocol == "fig1b":
@@ -88,7 +89,7 @@ def protocol_sessions(protocol: str, csv_path: str | None = None, levels_w: tupl
         levels = power_levels(*levels_w)
         return [ProtocolSession(s.name, s.schedule, {"name": "transitions", "dwell_s": s.dwell_s, "seed": s.seed,
                                                      "levels_w": levels.tolist(), "precondition_s": precondition_s})
-                for s in recording(levels, list(dwells_s), seed, precondition_s)]
+                for s in recording(levels, list(dwells_s), seed, precondition_s, session_transitions)]
     if protocol == "evaluation":
         if evaluation is None:
             raise RunnerError("--protocol evaluation needs the bundle's evaluation plan (--bundle)")
