@@ -10,9 +10,10 @@ workspace defines alike and whose power pair none of the models trained on (off-
 target displacement comes from each workspace's own static curve):
 
 - per workspace: the ensemble's, the gp baseline's and the oracle's RMSE and the floor ratio with its BCa interval;
-- per replicate: the paired difference of each controller's RMSE, paper − cut (positive: the cut sessions are better);
-- pooled over the replicates: each target's mean squared error over a protocol's recordings, so the difference
-  holds the recording-to-recording variation as well as the targets'.
+- per replicate, on the targets both of its models held out: the paired difference of each controller's RMSE,
+  paper − cut (positive: the cut sessions are better), and both floor ratios;
+- pooled over the replicates, on the targets every model held out: each target's mean squared error over a
+  protocol's recordings, so the difference holds the recording-to-recording variation as well as the targets'.
 
 It chooses nothing. Run: ``.venv/bin/python benchmarks/recording_protocol.py --reference /tmp/rp/paper_0
 --paper /tmp/rp/paper_0 /tmp/rp/paper_1 … --cut /tmp/rp/cut_0 …`` (the shell driver runs it at the end).
@@ -40,18 +41,20 @@ def load(root: Path) -> tuple[pd.DataFrame, set[tuple[float, float]]]:
     return targets, set(zip(train.p_from_w.round(3), train.target_power_w.round(3)))
 
 
-def common_targets(reference: Path, loaded: dict[Path, tuple[pd.DataFrame, set]]) -> list[str]:
-    """The reference's validation targets defined alike everywhere, their pair in no model's training set."""
+def common_targets(reference: Path, loaded: dict[Path, tuple[pd.DataFrame, set]], among: list[Path]) -> list[str]:
+    """The reference's validation targets defined alike in every workspace of ``among``, their pair in none of
+    those models' training sets."""
     val = pd.read_parquet(reference / "data/processed/nylon/dataset/val.parquet").set_index("sample_id")
     ref = loaded[reference][0]
-    trained = set().union(*(pairs for _, pairs in loaded.values()))
+    trained = set().union(*(loaded[root][1] for root in among))
     keep = []
     for name in ref.index[ref.kind == "validation"]:
         row = val.loc[name.split(":val:")[1]]
         if (round(row.p_from_w, 3), round(row.target_power_w, 3)) in trained:
             continue
-        if all(name in t.index and np.allclose(t.loc[name, DEFINITION].to_numpy(float),
-                                               ref.loc[name, DEFINITION].to_numpy(float)) for t, _ in loaded.values()):
+        if all(name in loaded[root][0].index and np.allclose(loaded[root][0].loc[name, DEFINITION].to_numpy(float),
+                                                             ref.loc[name, DEFINITION].to_numpy(float))
+               for root in among):
             keep.append(name)
     return keep
 
@@ -70,7 +73,7 @@ def main() -> int:
     if len(args.paper) != len(args.cut):
         ap.error("--paper and --cut need the same replicates")
     loaded = {root: load(root) for root in {args.reference, *args.paper, *args.cut}}
-    names = common_targets(args.reference, loaded)
+    names = common_targets(args.reference, loaded, [*args.paper, *args.cut])
     if len(names) < 10:
         raise SystemExit(f"only {len(names)} common held-out targets: too few to compare")
     oracle = {root: loaded[root][0].loc[names, "oracle_error_mm"].to_numpy() for root in loaded}
@@ -78,8 +81,8 @@ def main() -> int:
     out: dict = {"targets": len(names), "session_transitions": args.session_transitions,
                  "oracle_max_difference_mm": round(spread, 6), "workspaces": {}, "replicates": [], "pooled": {}}
 
-    def errors(root: Path, name: str) -> np.ndarray:
-        return loaded[root][0].loc[names, f"{name}_error_mm"].to_numpy()
+    def errors(root: Path, name: str, subset: list[str] | None = None) -> np.ndarray:
+        return loaded[root][0].loc[names if subset is None else subset, f"{name}_error_mm"].to_numpy()
 
     for root in [*args.paper, *args.cut]:
         ens = errors(root, "ensemble")
@@ -87,9 +90,17 @@ def main() -> int:
             **{f"{c}_rmse_mm": round(float(rms(errors(root, c))), 4) for c in (*CONTROLLERS, "oracle")},
             "floor_ratio": interval(ratio_ci(ens, oracle[root])),
             "gp_minus_ensemble_mm": interval(paired_difference_ci(errors(root, "gp"), ens))}
-    for paper, cut in zip(args.paper, args.cut):
-        out["replicates"].append({c: interval(paired_difference_ci(errors(paper, c), errors(cut, c)))
-                                  for c in CONTROLLERS})
+    for paper, cut in zip(args.paper, args.cut):  # each replicate on the targets both of its models held out
+        pairwise = common_targets(args.reference, loaded, [paper, cut])
+        ens_paper, ens_cut = errors(paper, "ensemble", pairwise), errors(cut, "ensemble", pairwise)
+        floor = loaded[paper][0].loc[pairwise, "oracle_error_mm"].to_numpy()
+        out["replicates"].append({"targets": len(pairwise),
+                                  **{c: interval(paired_difference_ci(errors(paper, c, pairwise),
+                                                                      errors(cut, c, pairwise)))
+                                     for c in CONTROLLERS},
+                                  "ensemble_rmse_mm": [round(float(rms(ens_paper)), 4), round(float(rms(ens_cut)), 4)],
+                                  "floor_ratio_paper": interval(ratio_ci(ens_paper, floor)),
+                                  "floor_ratio_cut": interval(ratio_ci(ens_cut, floor))})
     for c in CONTROLLERS:
         # a target's error over a protocol's recordings: the root of its mean square (the score's own aggregate)
         pooled_paper = rms(np.stack([errors(p, c) for p in args.paper]), axis=0)
@@ -109,8 +120,10 @@ def main() -> int:
               f"{w['oracle_rmse_mm']:.4f} mm, floor {w['floor_ratio'][0]:.3f} {w['floor_ratio'][1:]}, gp − ens "
               f"{w['gp_minus_ensemble_mm']}")
     for r, rep in enumerate(out["replicates"]):
-        print(f"  replicate {r}, paper − cut: " + ", ".join(f"{c} {v[0]:+.4f} [{v[1]:+.4f}, {v[2]:+.4f}]"
-                                                            for c, v in rep.items()))
+        print(f"  replicate {r} ({rep['targets']} targets held out of both): ensemble {rep['ensemble_rmse_mm'][0]:.4f}"
+              f" → {rep['ensemble_rmse_mm'][1]:.4f} mm, floor {rep['floor_ratio_paper']} → {rep['floor_ratio_cut']}; "
+              "paper − cut: " + ", ".join(f"{c} {rep[c][0]:+.4f} [{rep[c][1]:+.4f}, {rep[c][2]:+.4f}]"
+                                          for c in CONTROLLERS))
     print("  pooled, paper − cut: " + ", ".join(f"{c} {out['pooled'][c]['paper_rmse_mm']:.4f} → "
                                                 f"{out['pooled'][c]['cut_rmse_mm']:.4f}: "
                                                 f"{out['pooled'][c]['paper_minus_cut_mm']}" for c in CONTROLLERS))
