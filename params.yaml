@@ -15,9 +15,10 @@ acquire:                    # protocol (c) of the paper: the training-data recor
   session_transitions: 0    # > 0: each dwell's circuit recorded in sessions of at most this many transitions, each
                             #   from rest at the lowest level (on a rig: an hour's rest before each); 0: the paper's
                             #   one session per dwell. 11 (benchmarks/recording_protocol.sh, 3 recordings each, the
-                            #   same targets): nylon's ensemble better on the targets in every recording (+0.023,
-                            #   +0.021, +0.122 mm), but the sequences break on τ-fits that extrapolate far past the
-                            #   stroke, which widen the envelope (docs/evaluation.md): not taken
+                            #   same targets, trajectories and envelope): nylon's ensemble gains +0.023, +0.021,
+                            #   +0.009 mm (fresh seeds 14-16: +0.024, +0.019, +0.009), sequences level; not taken yet:
+                            #   with its own envelope (fitted asymptotes, some extrapolated past the stroke) a cut
+                            #   model's sequences fail (docs/evaluation.md)
   log_rate_hz: 10           # power platform log rate
   workers: 0                # parallel sessions; 0 = $PIPELINE_WORKERS, else one per core
 

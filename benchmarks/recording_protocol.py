@@ -3,11 +3,11 @@ from rest (``acquire.session_transitions``), over several recordings of each.
 
 ``benchmarks/recording_protocol.sh`` records, trains and evaluates every workspace: each protocol at replicates
 r = 0, 1, … (``acquire.seed + r``: another recording, the same circuit for both protocols), each model evaluated on
-the *reference* workspace's targets, with the reference's τ-model planning the trajectories, on the reference's
-specimen at its age (the evaluation's states and noise are the same for every model). This script reads those
-evaluations (``data/processed/nylon/evaluate/targets.parquet``) and reports, on the validation targets that every
-workspace defines alike and whose power pair none of the models trained on (off-grid targets are left out: their
-target displacement comes from each workspace's own static curve):
+the *reference* workspace's targets, with the reference's τ-model planning the trajectories and its envelope bounding
+them, on the reference's specimen at its age (the evaluation's states and noise are the same for every model). This
+script reads those evaluations (``data/processed/nylon/evaluate/targets.parquet``) and reports, on the validation
+targets that every workspace defines alike and whose power pair none of the models trained on (off-grid targets are
+left out: their target displacement comes from each workspace's own static curve):
 
 - per workspace: the ensemble's, the gp baseline's and the oracle's RMSE and the floor ratio with its BCa interval;
 - per replicate, on the targets both of its models held out: the paired difference of each controller's RMSE,

@@ -6,8 +6,9 @@
 # Run: bash benchmarks/recording_protocol.sh REFERENCE [N=11] [REPLICATES=3] [OUT=/tmp/rp]
 #   REFERENCE: a workspace where the default pipeline has run (e.g. the clone benchmarks/pipeline.sh leaves), with
 #   this checkout's code. It is replicate 0 of the paper's protocol and gives every evaluation its targets, its
-#   τ-model and its specimen's age; it is only read. Each other workspace is a copy of it under OUT in which nylon's
-#   chain is re-run from acquire to train (about 4 min on the 2-core machine) and then evaluated (about 1.5 min).
+#   τ-model, its envelope and its specimen's age; it is only read. Each other workspace is a copy of it under OUT in
+#   which nylon's chain is re-run from acquire to train (about 4 min on the 2-core machine) and then evaluated (about
+#   1.5 min).
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 ref="$(cd "$1" && pwd)"
@@ -40,9 +41,11 @@ replicate() {  # replicate() NAME SEED PER: record, train and evaluate one works
     echo "== $1: acquire.seed $2, session_transitions $3, from $(date +%T)"
     (cd "$ws" && PYTHONPATH="$ws" .venv/bin/dvc repro train > "$ws.repro.log" 2>&1) || { tail -20 "$ws.repro.log"; exit 1; }
     grep -a "denoise:\|split:\|train:" "$ws.repro.log" | grep -av "%|" | cut -c1-200 || true
-    # the reference's targets (its held-out moves), trajectories (its τ-model) and specimen (its age)
+    # the reference's targets (its held-out moves), trajectories (its τ-model), specimen (its age) and envelope: a
+    # model's envelope spans its fitted starts and asymptotes, so it moves with the recording's τ-fits; with the
+    # reference's, no model refuses a target another plays, and every model plays the same sequence programs
     cp "$ref/data/processed/nylon/dataset/val.parquet" "$ws/data/processed/nylon/dataset/val.parquet"
-    cp "$ref"/models/nylon/tau_model.* "$ws/models/nylon/"
+    cp "$ref"/models/nylon/tau_model.* "$ref/models/nylon/envelope.json" "$ws/models/nylon/"
     set_acquire "$ws" "$seed" 0
     (cd "$ws" && PYTHONPATH="$ws" bin/stage evaluate --material nylon > "$ws.eval.log" 2>&1) \
         || { tail -20 "$ws.eval.log"; exit 1; }
