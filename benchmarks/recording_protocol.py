@@ -41,10 +41,10 @@ def load(root: Path) -> tuple[pd.DataFrame, set[tuple[float, float]]]:
     return targets, set(zip(train.p_from_w.round(3), train.target_power_w.round(3)))
 
 
-def common_targets(reference: Path, loaded: dict[Path, tuple[pd.DataFrame, set]], among: list[Path]) -> list[str]:
-    """The reference's validation targets defined alike in every workspace of ``among``, their pair in none of
-    those models' training sets."""
-    val = pd.read_parquet(reference / "data/processed/nylon/dataset/val.parquet").set_index("sample_id")
+def common_targets(reference: Path, val: pd.DataFrame, loaded: dict[Path, tuple[pd.DataFrame, set]],
+                   among: list[Path]) -> list[str]:
+    """The reference's validation targets (``val``: its held-out moves by sample id) defined alike in every workspace
+    of ``among``, their pair in none of those models' training sets."""
     ref = loaded[reference][0]
     trained = set().union(*(loaded[root][1] for root in among))
     keep = []
@@ -73,7 +73,8 @@ def main() -> int:
     if len(args.paper) != len(args.cut):
         ap.error("--paper and --cut need the same replicates")
     loaded = {root: load(root) for root in {args.reference, *args.paper, *args.cut}}
-    names = common_targets(args.reference, loaded, [*args.paper, *args.cut])
+    val = pd.read_parquet(args.reference / "data/processed/nylon/dataset/val.parquet").set_index("sample_id")
+    names = common_targets(args.reference, val, loaded, [*args.paper, *args.cut])
     if len(names) < 10:
         raise SystemExit(f"only {len(names)} common held-out targets: too few to compare")
     oracle = {root: loaded[root][0].loc[names, "oracle_error_mm"].to_numpy() for root in loaded}
@@ -91,7 +92,7 @@ def main() -> int:
             "floor_ratio": interval(ratio_ci(ens, oracle[root])),
             "gp_minus_ensemble_mm": interval(paired_difference_ci(errors(root, "gp"), ens))}
     for paper, cut in zip(args.paper, args.cut):  # each replicate on the targets both of its models held out
-        pairwise = common_targets(args.reference, loaded, [paper, cut])
+        pairwise = common_targets(args.reference, val, loaded, [paper, cut])
         ens_paper, ens_cut = errors(paper, "ensemble", pairwise), errors(cut, "ensemble", pairwise)
         floor = loaded[paper][0].loc[pairwise, "oracle_error_mm"].to_numpy()
         out["replicates"].append({"targets": len(pairwise),

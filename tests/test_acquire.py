@@ -66,6 +66,19 @@ def test_shorter_sessions_each_start_from_rest_and_age_the_specimen_in_turn(tmp_
     assert abs(starts[1] - starts[0]) < 0.02 and ends[0] - starts[0] > 1.0
 
 
+def test_a_negative_session_length_is_refused_before_anything_is_recorded(
+        tiny_params_dict: dict, workspace: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    previous = workspace / "data/raw/nylon/dwell15s/keep.txt"
+    previous.parent.mkdir(parents=True)
+    previous.write_text("previous good output")
+    params = dict(tiny_params_dict, acquire=dict(tiny_params_dict["acquire"], session_transitions=-3))
+    (workspace / "params.yaml").write_text(yaml.safe_dump(params))
+    assert main(cli(workspace, "--quiet")) == 2
+    assert "acquire.session_transitions = -3" in capsys.readouterr().err
+    assert previous.read_text() == "previous good output"
+    assert [p.name for p in (workspace / "data/raw/nylon").iterdir()] == ["dwell15s"]
+
+
 def test_identical_seeds_give_byte_identical_sessions(tmp_path: Path) -> None:
     actuator, camera = build_bench("nylon")
     sched = Schedule(np.array([0.0, 3.0]), np.array([5.0, 5.0]))

@@ -26,6 +26,8 @@ def test_the_committed_params_file_is_valid_and_holds_the_paper_defaults() -> No
     ({"acquire": {"source": "camera"}}, "acquire.source = 'camera'"),
     ({"acquire": {"levels_w": {"min": 3, "max": 1}}}, "max (1.0) must be above min (3.0)"),
     ({"acquire": {"dwelss_s": [20]}}, "unknown key 'acquire.dwelss_s'"),
+    ({"acquire": {"session_transitions": -1}}, "acquire.session_transitions = -1: Input should be greater than"),
+    ({"acquire": {"session_transitions": 5.5}}, "acquire.session_transitions = 5.5"),
     ({"characterize": {"cycle": {"cycles": 0}}}, "characterize.cycle.cycles = 0"),
     ({"train": {"xla": "sometimes"}}, "train.xla = 'sometimes'"),
 ])

@@ -83,12 +83,16 @@ def transition_pairs(levels: np.ndarray, seed: int) -> np.ndarray:
     return np.asarray(levels)[circuit[::-1]]
 
 
-def transitions(levels: np.ndarray, dwell_s: float, seed: int, precondition_s: float) -> Schedule:
-    """Protocol (c): a preconditioning hold at the lowest level, then every ordered pair, each held ``dwell_s``."""
-    sequence = transition_pairs(levels, seed)
+def preconditioned(sequence: np.ndarray, dwell_s: float, precondition_s: float) -> Schedule:
+    """``sequence``'s levels each held ``dwell_s``, the first ``precondition_s`` (``dwell_s`` when that is 0)."""
     durations = np.full(len(sequence), float(dwell_s))
     durations[0] = float(precondition_s) if precondition_s > 0 else float(dwell_s)
-    return Schedule(sequence.astype(float), durations)
+    return Schedule(np.asarray(sequence, float), durations)
+
+
+def transitions(levels: np.ndarray, dwell_s: float, seed: int, precondition_s: float) -> Schedule:
+    """Protocol (c): a preconditioning hold at the lowest level, then every ordered pair, each held ``dwell_s``."""
+    return preconditioned(transition_pairs(levels, seed), dwell_s, precondition_s)
 
 
 @dataclass(frozen=True)
@@ -119,22 +123,27 @@ def recording(levels: np.ndarray, dwells_s: list[float], seed: int, precondition
     for i, dwell in enumerate(dwells_s):
         session_seed = int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
         circuit = transitions(levels, dwell, session_seed, precondition_s)
-        name = f"dwell{dwell:g}s"
-        n = len(circuit.levels) - 1  # transitions in the circuit
-        if session_transitions <= 0 or session_transitions >= n:
-            sessions.append(RecordingSession(name, session_seed, circuit, float(dwell)))
+        parts = cut_circuit(circuit.levels, session_transitions)
+        if len(parts) == 1:
+            sessions.append(RecordingSession(f"dwell{dwell:g}s", session_seed, circuit, float(dwell)))
             continue
-        lowest = float(np.min(levels))
-        for j, first in enumerate(range(0, n, session_transitions)):
-            part = circuit.levels[first:first + session_transitions + 1]
-            if part[0] != lowest:
-                part = np.concatenate([[lowest], part])
-            durations = np.full(len(part), float(dwell))
-            durations[0] = float(precondition_s) if precondition_s > 0 else float(dwell)
+        for j, part in enumerate(parts):
             part_seed = int(np.random.SeedSequence([seed, i, j]).generate_state(1)[0])
-            sessions.append(RecordingSession(f"{name}-{j + 1:02d}", part_seed, Schedule(part.astype(float), durations),
-                                             float(dwell)))
+            sessions.append(RecordingSession(f"dwell{dwell:g}s-{j + 1:02d}", part_seed,
+                                             preconditioned(part, dwell, precondition_s), float(dwell)))
     return sessions
+
+
+def cut_circuit(circuit: np.ndarray, per_session: int) -> list[np.ndarray]:
+    """``circuit``'s levels (it starts at the lowest) in consecutive parts of at most ``per_session`` transitions,
+    each led in from the lowest level where it begins elsewhere; the whole circuit where ``per_session`` is 0 or at
+    least its length."""
+    n = len(circuit) - 1
+    if per_session <= 0 or per_session >= n:
+        return [circuit]
+    lowest = circuit[0]
+    parts = [circuit[first:first + per_session + 1] for first in range(0, n, per_session)]
+    return [part if part[0] == lowest else np.concatenate([[lowest], part]) for part in parts]
 
 
 def energy_j(schedule: Schedule) -> float:

@@ -163,8 +163,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
                                   cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles ({kind})",
                                   show_progress, inner=inner_all, inner_weights=fine_stack.inner_weights,
                                   offsets=offsets)
-    metric = training.loss_metric(tcfg, training.Sensitivity.from_dataset(fit_all),
-                                  training.sent_bounds(fit_all, inner_all))
+    sens = training.Sensitivity.from_dataset(fit_all)
+    metric = training.loss_metric(tcfg, sens, training.sent_bounds(fit_all, inner_all))
     scores = lc.inner_scores(fine_stack, {k: f.members_inner for k, f in fine.items()}, inner_all.targets, metric)
     by_fraction = lc.choose_by_fraction(scores, strategy)
     fine_val, fine_arrays = lc.compose(fine_stack, by_fraction, {k: f.members_val for k, f in fine.items()},
@@ -179,7 +179,7 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     arms = {"finetune": (fine_stack, fine_val, fine_arrays), "scratch": (scratch_stack, scratch.members_val,
                                                                          scratch.arrays)}
     seconds = time.perf_counter() - started
-    slope = training.Sensitivity.from_dataset(fit_all).at(val_set.targets)
+    slope = sens.at(val_set.targets)
     conf, resamples = params.evaluate.gate.confidence, min(params.evaluate.gate.resamples, 1999)
     rows = {arm: lc.point_metrics(val, val_set.targets, slope, st, conf, resamples, seed=i * 100)
             for i, (arm, (st, val, _)) in enumerate(arms.items())}
