@@ -180,6 +180,38 @@ def test_a_refused_request_counts_against_its_controller_alone() -> None:
     assert after["rmse_mm"] == before["rmse_mm"]
 
 
+def test_the_envelope_spans_the_measured_displacements_and_moves_outside_it_are_not_drawn() -> None:
+    """A τ several times the window extrapolates its asymptote past anything the camera saw: the envelope keeps to
+    the trajectories, and a held-out move whose fitted target lies outside it never becomes a target."""
+    from pipeline.control.comparison import make_targets, measured_moves
+    from pipeline.dataset import trajectory
+    from pipeline.model.artifact import envelope
+
+    # (di, df, tau): two moves seen to their end, one whose 20 s window shows a fifth of a τ = 100 s exponential
+    moves = [(0.0, 4.0, 3.0), (4.0, 1.0, 4.0), (1.0, 16.0, 100.0)]
+    trajectories = np.array([trajectory(di, df, tau, 20.0, 50)[1] for di, df, tau in moves])
+    context = pd.DataFrame({"sample_id": ["a/0", "a/1", "a/2"], "di_mm": [m[0] for m in moves],
+                            "df_mm": [m[1] for m in moves], "duration_s": 20.0, "dwell_s": 20.0,
+                            "p_before_w": 0.5, "p_from_w": [0.5, 2.0, 1.0], "target_power_w": [2.0, 1.0, 3.0]})
+    env = envelope(context, trajectories, context.target_power_w.to_numpy())
+    lo, hi = env["displacement_mm"]
+    reached = 16.0 - 15.0 * np.exp(-20.0 / 100.0)  # where the slow move's window ends: 3.72 mm
+    assert trajectories[2].max() == pytest.approx(reached)
+    assert (lo, hi) == (0.0, 4.0)  # the first move's start, the second's: not the 16 mm asymptote
+    assert env["points"] == 50 and env["power_w"] == [1.0, 3.0] and env["duration_s"] == [20.0, 20.0]
+
+    def accepts(d: float) -> bool:  # the runner's check, with its 2 % margin
+        return lo - 0.02 * (hi - lo) <= d <= hi + 0.02 * (hi - lo)
+
+    kept = measured_moves(context, accepts)
+    assert kept.sample_id.tolist() == ["a/0", "a/1"]  # only the extrapolated 16 mm target is left out
+    assert measured_moves(context, lambda d: True).sample_id.tolist() == ["a/0", "a/1", "a/2"]
+    cfg = EvaluateSection(validation_targets=5, offgrid_targets=0)
+    targets = make_targets(cfg, 11, kept, np.array([0.5, 1.0, 2.0, 3.0]), (np.array([0.0, 3.0]),
+                                                                          np.array([0.0, 4.0])), [20.0])
+    assert sorted(t.df_mm for t in targets) == [1.0, 4.0]
+
+
 def test_the_accepted_view_compares_every_controller_on_the_targets_the_ensemble_ran() -> None:
     """Refused targets leave the accepted view (for every controller alike), never the headline or the gate."""
     cfg = EvaluateSection(gate={"resamples": 199})

@@ -9,6 +9,7 @@ evaluation's metrics.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,11 +47,19 @@ DEPLOYABLE = ("ensemble", *BASELINES)
 ALL = (*DEPLOYABLE, "oracle")
 
 
+def measured_moves(val_context: pd.DataFrame, accepts: Callable[[float], bool]) -> pd.DataFrame:
+    """The held-out moves whose recorded start and fitted target both lie where ``accepts`` (the runner's envelope
+    check) holds. The others' target is an asymptote extrapolated past every displacement measured (a τ several
+    times the move's window): no position anyone saw, and a runner refuses it for every controller alike."""
+    inside = [accepts(float(di)) and accepts(float(df)) for di, df in zip(val_context.di_mm, val_context.df_mm)]
+    return val_context[np.asarray(inside, dtype=bool)] if len(val_context) else val_context
+
+
 def make_targets(cfg: EvaluateSection, seed: int, val_context: pd.DataFrame, levels: np.ndarray,
                  static_curve: tuple[np.ndarray, np.ndarray], dwells: list[float]) -> list[Target]:
-    """One draw of targets: held-out validation moves (their recorded start state, target and duration) plus
-    off-grid moves between the trained power levels (state and target from midpoints, the target displacement the
-    static curve gives there)."""
+    """One draw of targets: held-out validation moves (their recorded start state, target and duration; pass them
+    through :func:`measured_moves` first) plus off-grid moves between the trained power levels (state and target
+    from midpoints, the target displacement the static curve gives there)."""
     rng = np.random.default_rng(seed)
     n_val = min(cfg.validation_targets, len(val_context))
     pick = val_context.iloc[np.sort(rng.choice(len(val_context), n_val, replace=False))] if n_val else val_context[:0]

@@ -63,16 +63,20 @@ def filename(key: str) -> str:
     return BY_KEY[key].filename
 
 
-def envelope(context: Any, targets: np.ndarray, points: int) -> dict:
+def envelope(context: Any, trajectories_mm: np.ndarray, targets: np.ndarray) -> dict:
     """What a controller trained on these transitions has seen: a target outside it is an extrapolation.
 
-    ``context`` holds the dataset's ``di_mm``, ``df_mm``, ``duration_s`` and ``dwell_s`` columns.
+    ``context`` holds the dataset's ``duration_s`` and ``dwell_s`` columns; ``trajectories_mm`` (n, points) the
+    denoised displacements inside each move's window. The displacement range is where the camera saw the actuator,
+    not the fitted asymptotes ``df_mm``: a move whose τ is several times its window has an asymptote extrapolated
+    far past anything measured (16.5 mm on a 7 mm nylon stroke; 1.5 mm below rest on nitinol), and an envelope
+    that held it let the runner accept, and the sequences draw, positions no recording ever reached.
     """
-    disp = np.concatenate([context.di_mm, context.df_mm])
+    disp = np.asarray(trajectories_mm, dtype=float)
     return {"displacement_mm": [float(disp.min()), float(disp.max())],
             "power_w": [float(np.min(targets)), float(np.max(targets))],
             "duration_s": [float(context.duration_s.min()), float(context.duration_s.max())],
-            "dwells_s": sorted(float(d) for d in context.dwell_s.unique()), "points": int(points)}
+            "dwells_s": sorted(float(d) for d in context.dwell_s.unique()), "points": int(disp.shape[1])}
 
 
 @dataclass

@@ -51,7 +51,7 @@ def training_envelope(train: Dataset, inputs: Sequence[str] = ("paper",)) -> dic
     input the training data's typical values (what a dry run, which measures nothing, plans with)."""
     from pipeline.model.numpy_ensemble import input_names
 
-    env = artifact.envelope(train.context, train.targets, train.inputs.shape[1])
+    env = artifact.envelope(train.context, train.inputs[..., 1], train.targets)
     depth = train.history_moves if "history" in inputs else 0
     env.update({"inputs": list(inputs), "history_moves": depth,
                 "features": input_names(list(inputs), train.inputs.shape[1], depth)})

@@ -44,6 +44,7 @@ from pipeline.control.comparison import (
     camera_agreement,
     evaluate_target,
     make_targets,
+    measured_moves,
     paper_view,
     score,
 )
@@ -207,6 +208,7 @@ class Setup:
     programs: list
     controller: ControllerArtifact
     timings: dict[str, float]
+    unmeasured_moves: int = 0  # held-out moves left out of the draws: their target lies outside the envelope
 
 
 def setup(params: Params, paths: MaterialPaths) -> Setup:
@@ -234,10 +236,11 @@ def setup(params: Params, paths: MaterialPaths) -> Setup:
     exp = Experiment(params, runner_bundle(controller, params, paths), baselines, error_model, power_range,
                      load_points(paths.model) if cfg.learning_curve_seeds else [])
     static = baselines["static"]
-    targets = [t for seed in cfg.seeds for t in make_targets(cfg, seed, val.context, levels, (static.p_, static.d_),
+    held_out = measured_moves(val.context, exp.bundle.within_envelope)
+    targets = [t for seed in cfg.seeds for t in make_targets(cfg, seed, held_out, levels, (static.p_, static.d_),
                                                              env["dwells_s"])]
     programs = make_programs(env, cfg.sequences.programs, cfg.sequences.setpoints, cfg.sequences.seed, power_range[0])
-    return Setup(exp, targets, programs, controller, timings)
+    return Setup(exp, targets, programs, controller, timings, len(val) - len(held_out))
 
 
 def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
@@ -269,6 +272,7 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     metrics = _metrics(results, sequences, cfg, env, params, error_model, controller, baselines)
     metrics["inference_ms"] = round(inference_ms(exp.bundle, results[0]), 4)
     metrics["specimen"], metrics["start_dose_j"] = params.bench.specimen, round(dose, 1)
+    metrics["validation_moves_outside_envelope"] = prepared.unmeasured_moves
     metrics["specimen_transfer"] = transfer
     metrics["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
     metrics["evaluated_version"] = meta.get("registered_version")
