@@ -12,13 +12,13 @@ acquire:                    # protocol (c) of the paper: the training-data recor
   levels_w: {min: 0.0, max: 4.0, step: 0.4}   # 11 power levels, every ordered pair visited once
   dwells_s: [20, 30, 40]    # one session per excitation/relaxation time
   precondition_s: 60        # hold at the lowest level before the first transition
-  session_transitions: 0    # > 0: each dwell's circuit recorded in sessions of at most this many transitions, each
+  session_transitions: 11   # > 0: each dwell's circuit recorded in sessions of at most this many transitions, each
                             #   from rest at the lowest level (on a rig: an hour's rest before each); 0: the paper's
-                            #   one session per dwell. 11 (benchmarks/recording_protocol.sh, 3 recordings each, the
-                            #   same targets, trajectories and envelope): nylon's ensemble gains +0.023, +0.021,
-                            #   +0.009 mm (fresh seeds 14-16: +0.024, +0.019, +0.009), sequences level; not taken yet:
-                            #   with its own envelope (fitted asymptotes, some extrapolated past the stroke) a cut
-                            #   model's sequences fail (docs/evaluation.md)
+                            #   one session per dwell. 11, chosen from the physics diagnosis (benchmarks/
+                            #   start_states.py: the labels' end shift +0.100 → +0.062 mm): on 3 recordings each, the
+                            #   same targets, trajectories and envelope (benchmarks/recording_protocol.sh), nylon's
+                            #   ensemble gains +0.023, +0.021, +0.009 mm (fresh seeds 14-16: +0.024, +0.019, +0.009),
+                            #   sequences level (docs/evaluation.md). Nitinol keeps the paper's (materials, below)
   log_rate_hz: 10           # power platform log rate
   workers: 0                # parallel sessions; 0 = $PIPELINE_WORKERS, else one per core
 
@@ -283,6 +283,7 @@ materials:                  # what differs per material; merged onto the section
       levels_w: {min: 0.06, max: 0.26, step: 0.02}   # 11 levels, fully martensite → fully austenite
       dwells_s: [6, 8, 10]  # 5–8 thermal time constants, as 20–40 s are for nylon
       precondition_s: 20
+      session_transitions: 0  # the diagnosis predicts no gain (end shift RMS 0.453 → 0.455 mm at 11): not measured
     track:
       sync:                 # the wire's resistivity follows its phase fraction, so the logged resistance carries the
         reference: resistance  #   motion itself, without the thermal lag: benchmarks/sync.py, true offsets known,
