@@ -536,6 +536,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{m['rmse_mm']:.3f} mm [{m['rmse_ci_mm'][0]:.3f}, {m['rmse_ci_mm'][1]:.3f}], oracle "
               f"{m['oracle_rmse_mm']:.3f} mm, floor ratio {m['floor_ratio']:.2f} [{m['floor_ratio_ci'][0]:.2f}, "
               f"{m['floor_ratio_ci'][1]:.2f}], paper ratio {m['ratio']:.2f}")
+        if m.get("validation_moves_outside_envelope"):
+            print(f"evaluate:   {m['validation_moves_outside_envelope']} held-out moves not drawn as targets: their "
+                  "fitted target lies outside every displacement measured in training (an extrapolated asymptote)")
         for name, b in m["baselines"].items():
             print(f"evaluate:   {name:7s} {b['rmse_mm']:.3f} mm [{b['rmse_ci_mm'][0]:.3f}, {b['rmse_ci_mm'][1]:.3f}]; "
                   f"{name} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "
