@@ -194,7 +194,10 @@ def test_a_refused_move_leaves_the_power_before_it_in_the_history_of_the_next(ru
 def test_each_move_is_planned_from_where_the_previous_trajectory_ends(runner, bundle) -> None:
     lo, hi = bundle.envelope["displacement_mm"]
     dwell_lo, dwell_hi = bundle.envelope["duration_s"]
-    up, down, far = lo + 0.8 * (hi - lo), lo + 0.6 * (hi - lo), lo + 0.2 * (hi - lo)
+    up = lo + 0.8 * (hi - lo)
+    # the second move goes down from where the first ends (a slow τ may leave it well short of up), the third further
+    reached = runner.make_plan(bundle, [runner.Setpoint(up, dwell_lo)], force=True, allow_extrapolation=True)[0].end_mm
+    down, far = lo + 0.6 * (reached - lo), lo + 0.2 * (reached - lo)
     steps = runner.make_plan(bundle, [runner.Setpoint(up, dwell_lo), runner.Setpoint(down, 1.5 * dwell_hi),
                                       runner.Setpoint(far, 3000.0), runner.Setpoint(up, dwell_lo)],
                              force=True, allow_extrapolation=True)

@@ -76,8 +76,10 @@ def test_the_evaluation_plan_runs_on_the_virtual_rig_and_agrees_with_the_bench(e
     assert set(plan["controllers"]) == {"ensemble", "static", "branch", "gp", "model", "oracle"}
     assert plan["runs"] == 5
     bench = pd.read_parquet(root / "data/processed/nylon/evaluate/targets.parquet").set_index("target")
+    # the runner's default rest before every run (five times the longest move): with 30 s, a target preconditioned
+    # at 4 W started 0.26 mm RMS from its plan on the rig, still cooling from the run before, and no longer agreed
     common = ["--bundle", str(bundle), "--targets", "3", "--controllers", "ensemble,static,oracle",
-              "--repeats", "2", "--rest-s", "30"]
+              "--repeats", "2"]
     assert runner_main(["evaluate-plan", *common]) == 0
     assert "3 targets, runs per controller" in capsys.readouterr().out
     out = root / "data" / "evaluations"

@@ -100,7 +100,11 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(reproduced: Path) -> No
     # nitinol: its own data stages, fine-tuned from nylon, evaluated, deployed
     assert sorted(p.name for p in (clone / "data/raw/nitinol").iterdir()) == ["dwell10s", "dwell6s"]
     finetune = json.loads((clone / "metrics/nitinol/finetune.json").read_text())
-    assert finetune["source_model"] == "controller-nylon" and finetune["weights_moved_from_source"] > 0
+    assert finetune["source_model"] == "controller-nylon" and finetune["candidate"] in finetune["strategies"]
+    # the first layer's largest change: L2-SP moves it, the frozen body keeps it (its head is refitted)
+    moved = finetune["weights_moved_from_source"]
+    assert moved > 0 if finetune["strategy"] == "l2sp" else moved == 0.0
+    assert finetune["strategies"]["l2sp"]["weights_moved_from_source"] > 0
     report = json.loads((clone / "metrics/finetune.json").read_text())
     assert {"finetune_val_rmse_w", "scratch_same_data_val_rmse_w", "scratch_all_data_val_rmse_w", "data_fraction",
             "nitinol_rmse_mm", "nitinol_baseline_static_rmse_mm"} <= set(report)

@@ -3,6 +3,8 @@ acquire:
   levels_w: {min: 0.0, max: 4.0, step: 1.0}   # 5 levels, 20 transitions per session
   dwells_s: [15, 25]
   precondition_s: 15
+  session_transitions: 0    # the paper's one session per dwell: the tiny circuit is too short to cut (the cut's own
+                            #   tests: tests/test_acquire.py, tests/test_protocols.py)
 denoise:
   max_rejected_fraction: 0.15  # measured 4 of 40: two small reversals, two 15 s dwells whose τ is not identified
 characterize:

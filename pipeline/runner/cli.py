@@ -102,7 +102,8 @@ def build_record_parser() -> argparse.ArgumentParser:
     p.add_argument("--session-transitions", type=int, default=0,
                    help="fig2a: cut each dwell's circuit into sessions of at most this many transitions, each started "
                         "from rest after its own preconditioning (rest the element about an hour between them); "
-                        "0: one session per dwell")
+                        "0: one session per dwell, the paper's (the pipeline records nylon with 11: "
+                        "params.yaml acquire.session_transitions)")
     p.add_argument("--material", help="session.json: material (e.g. nylon; default the bundle's)")
     p.add_argument("--load-g", type=float, required=True, help="session.json: the hanging load (g)")
     p.add_argument("--session", default="evaluation", help="evaluation: the session's folder name")
