@@ -42,8 +42,8 @@ replicate() {  # replicate() NAME SEED PER: record, train and evaluate one works
     (cd "$ws" && PYTHONPATH="$ws" .venv/bin/dvc repro train > "$ws.repro.log" 2>&1) || { tail -20 "$ws.repro.log"; exit 1; }
     grep -a "denoise:\|split:\|train:" "$ws.repro.log" | grep -av "%|" | cut -c1-200 || true
     # the reference's targets (its held-out moves), trajectories (its τ-model), specimen (its age) and envelope: a
-    # model's envelope spans its fitted starts and asymptotes, so it moves with the recording's τ-fits; with the
-    # reference's, no model refuses a target another plays, and every model plays the same sequence programs
+    # model's envelope spans its own training trajectories, so it moves with the recording; with the reference's,
+    # no model refuses a target another plays, and every model plays the same sequence programs
     cp "$ref/data/processed/nylon/dataset/val.parquet" "$ws/data/processed/nylon/dataset/val.parquet"
     cp "$ref"/models/nylon/tau_model.* "$ref/models/nylon/envelope.json" "$ws/models/nylon/"
     set_acquire "$ws" "$seed" 0
