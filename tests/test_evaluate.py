@@ -210,6 +210,16 @@ def test_the_envelope_spans_the_measured_displacements_and_moves_outside_it_are_
     targets = make_targets(cfg, 11, kept, np.array([0.5, 1.0, 2.0, 3.0]), (np.array([0.0, 3.0]),
                                                                           np.array([0.0, 4.0])), [20.0])
     assert sorted(t.df_mm for t in targets) == [1.0, 4.0]
+    assert env["displacement_from"] == "training trajectories"
+    # off-grid targets come from the static curve, which averages asymptotes: one it puts past the envelope is left
+    # out as well, and what is kept is what the unfiltered draw holds
+    cfg = EvaluateSection(validation_targets=2, offgrid_targets=4)
+    levels, steep = np.array([0.5, 1.0, 2.0, 3.0]), (np.array([0.0, 3.0]), np.array([0.0, 6.0]))
+    every = make_targets(cfg, 11, kept, levels, steep, [20.0])
+    inside = make_targets(cfg, 11, kept, levels, steep, [20.0], accepts)
+    assert len([t for t in every if t.kind == "off-grid"]) == 4
+    assert inside == [t for t in every if t.kind == "validation" or accepts(t.df_mm)]
+    assert 0 < len([t for t in inside if t.kind == "off-grid"]) < 4  # 1.5 → 3 mm kept, 2.5 → 5 mm left out
 
 
 def test_the_accepted_view_compares_every_controller_on_the_targets_the_ensemble_ran() -> None:

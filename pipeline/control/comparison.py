@@ -49,17 +49,22 @@ ALL = (*DEPLOYABLE, "oracle")
 
 def measured_moves(val_context: pd.DataFrame, accepts: Callable[[float], bool]) -> pd.DataFrame:
     """The held-out moves whose recorded start and fitted target both lie where ``accepts`` (the runner's envelope
-    check) holds. The others' target is an asymptote extrapolated past every displacement measured (a τ several
-    times the move's window): no position anyone saw, and a runner refuses it for every controller alike."""
+    check) holds. The others' target lies past every displacement measured in training, beyond the margin: an
+    asymptote extrapolated past the highest window's end, or fitted below rest. It is no position anyone saw, and
+    the runner refuses it for every deployable controller alike (never for the oracle, which would flatter or
+    penalize the floor ratio by a target no controller plays)."""
     inside = [accepts(float(di)) and accepts(float(df)) for di, df in zip(val_context.di_mm, val_context.df_mm)]
     return val_context[np.asarray(inside, dtype=bool)] if len(val_context) else val_context
 
 
 def make_targets(cfg: EvaluateSection, seed: int, val_context: pd.DataFrame, levels: np.ndarray,
-                 static_curve: tuple[np.ndarray, np.ndarray], dwells: list[float]) -> list[Target]:
+                 static_curve: tuple[np.ndarray, np.ndarray], dwells: list[float],
+                 accepts: Callable[[float], bool] | None = None) -> list[Target]:
     """One draw of targets: held-out validation moves (their recorded start state, target and duration; pass them
     through :func:`measured_moves` first) plus off-grid moves between the trained power levels (state and target
-    from midpoints, the target displacement the static curve gives there)."""
+    from midpoints, the target displacement the static curve gives there). An off-grid target the static curve puts
+    where ``accepts`` fails (its levels average fitted asymptotes) is left out, as :func:`measured_moves` leaves
+    held-out moves out; the draws after it are the same either way."""
     rng = np.random.default_rng(seed)
     n_val = min(cfg.validation_targets, len(val_context))
     pick = val_context.iloc[np.sort(rng.choice(len(val_context), n_val, replace=False))] if n_val else val_context[:0]
@@ -69,8 +74,10 @@ def make_targets(cfg: EvaluateSection, seed: int, val_context: pd.DataFrame, lev
     p_curve, d_curve = static_curve
     for k in range(cfg.offgrid_targets if len(mids) >= 3 else 0):
         p_before, p_from, p_to = rng.choice(mids, 3, replace=False)
-        targets.append(Target(f"s{seed}:offgrid:{k}", "off-grid", seed, float(p_before), float(p_from),
-                              float(np.interp(p_to, p_curve, d_curve)), float(rng.choice(dwells))))
+        target_mm, duration_s = float(np.interp(p_to, p_curve, d_curve)), float(rng.choice(dwells))
+        if accepts is None or accepts(target_mm):
+            targets.append(Target(f"s{seed}:offgrid:{k}", "off-grid", seed, float(p_before), float(p_from),
+                                  target_mm, duration_s))
     return targets
 
 

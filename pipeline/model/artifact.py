@@ -63,6 +63,11 @@ def filename(key: str) -> str:
     return BY_KEY[key].filename
 
 
+#: ``envelope.json: displacement_from`` of an envelope spanning the measured trajectories (an envelope without the key
+#: spans the fitted starts and asymptotes, as before session 29)
+MEASURED = "training trajectories"
+
+
 def envelope(context: Any, trajectories_mm: np.ndarray, targets: np.ndarray) -> dict:
     """What a controller trained on these transitions has seen: a target outside it is an extrapolation.
 
@@ -73,7 +78,7 @@ def envelope(context: Any, trajectories_mm: np.ndarray, targets: np.ndarray) -> 
     that held it let the runner accept, and the sequences draw, positions no recording ever reached.
     """
     disp = np.asarray(trajectories_mm, dtype=float)
-    return {"displacement_mm": [float(disp.min()), float(disp.max())],
+    return {"displacement_mm": [float(disp.min()), float(disp.max())], "displacement_from": MEASURED,
             "power_w": [float(np.min(targets)), float(np.max(targets))],
             "duration_s": [float(context.duration_s.min()), float(context.duration_s.max())],
             "dwells_s": sorted(float(d) for d in context.dwell_s.unique()), "points": int(disp.shape[1])}

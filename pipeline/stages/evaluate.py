@@ -209,6 +209,7 @@ class Setup:
     controller: ControllerArtifact
     timings: dict[str, float]
     unmeasured_moves: int = 0  # held-out moves left out of the draws: their target lies outside the envelope
+    unmeasured_offgrid: int = 0  # off-grid draws left out: the static curve put their target outside it
 
 
 def setup(params: Params, paths: MaterialPaths) -> Setup:
@@ -238,9 +239,11 @@ def setup(params: Params, paths: MaterialPaths) -> Setup:
     static = baselines["static"]
     held_out = measured_moves(val.context, exp.bundle.within_envelope)
     targets = [t for seed in cfg.seeds for t in make_targets(cfg, seed, held_out, levels, (static.p_, static.d_),
-                                                             env["dwells_s"])]
+                                                             env["dwells_s"], exp.bundle.within_envelope)]
+    offgrid = sum(cfg.offgrid_targets for _ in cfg.seeds) if len(levels) >= 4 else 0
     programs = make_programs(env, cfg.sequences.programs, cfg.sequences.setpoints, cfg.sequences.seed, power_range[0])
-    return Setup(exp, targets, programs, controller, timings, len(val) - len(held_out))
+    return Setup(exp, targets, programs, controller, timings, len(val) - len(held_out),
+                 offgrid - sum(t.kind == "off-grid" for t in targets))
 
 
 def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
@@ -273,6 +276,7 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     metrics["inference_ms"] = round(inference_ms(exp.bundle, results[0]), 4)
     metrics["specimen"], metrics["start_dose_j"] = params.bench.specimen, round(dose, 1)
     metrics["validation_moves_outside_envelope"] = prepared.unmeasured_moves
+    metrics["offgrid_targets_outside_envelope"] = prepared.unmeasured_offgrid
     metrics["specimen_transfer"] = transfer
     metrics["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
     metrics["evaluated_version"] = meta.get("registered_version")
@@ -536,9 +540,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{m['rmse_mm']:.3f} mm [{m['rmse_ci_mm'][0]:.3f}, {m['rmse_ci_mm'][1]:.3f}], oracle "
               f"{m['oracle_rmse_mm']:.3f} mm, floor ratio {m['floor_ratio']:.2f} [{m['floor_ratio_ci'][0]:.2f}, "
               f"{m['floor_ratio_ci'][1]:.2f}], paper ratio {m['ratio']:.2f}")
-        if m.get("validation_moves_outside_envelope"):
-            print(f"evaluate:   {m['validation_moves_outside_envelope']} held-out moves not drawn as targets: their "
-                  "fitted target lies outside every displacement measured in training (an extrapolated asymptote)")
+        if m.get("validation_moves_outside_envelope") or m.get("offgrid_targets_outside_envelope"):
+            print(f"evaluate:   {m['validation_moves_outside_envelope']} held-out moves and "
+                  f"{m['offgrid_targets_outside_envelope']} off-grid draws not made targets: their target lies past "
+                  "every displacement measured in training (an asymptote fitted beyond it), which the runner refuses")
         for name, b in m["baselines"].items():
             print(f"evaluate:   {name:7s} {b['rmse_mm']:.3f} mm [{b['rmse_ci_mm'][0]:.3f}, {b['rmse_ci_mm'][1]:.3f}]; "
                   f"{name} − ensemble {b['paired_diff_mm']:+.3f} [{b['paired_diff_ci_mm'][0]:+.3f}, "

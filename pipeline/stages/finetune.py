@@ -364,6 +364,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     out = {"material": material, "source_model": source_name, "source_version": src.version,
            "source_alias": src.alias, "source_forced": src.forced,
            "source_gate": experiment.gate_report(source_paths.verdict) or "passed",
+           # an envelope from before session 29 spans the fitted asymptotes: the transfer then maps another range
+           "source_envelope": source.envelope.get("displacement_from", "fitted starts and asymptotes"),
            "data_fraction": cfg.data_fraction,
            "finetune_val_rmse_w": round(results["finetune"]["val_rmse_w"], 6),
            "scratch_same_data_val_rmse_w": round(results["scratch_same_data"]["val_rmse_w"], 6),
@@ -387,6 +389,9 @@ def main(argv: list[str] | None = None) -> int:
         if m["source_forced"]:
             print(f"finetune: WARNING: the source {m['source_model']} is not promoted ({m['source_gate']}); "
                   f"fine-tuning its @{m['source_alias']} version")
+        if m["source_envelope"] != artifact.MEASURED:
+            print(f"finetune: WARNING: the source's envelope spans its {m['source_envelope']}, not the displacements "
+                  "it measured: the transfer maps that range onto this material's (retrain the source to compare)")
         print(f"finetune: {m['material']} from {m['source_model']} v{m['source_version']} on "
               f"{m['data_fraction']:.0%} of the data: validation RMSE {m['finetune_val_rmse_w']:.4f} W; from scratch "
               f"on the same data {m['scratch_same_data_val_rmse_w']:.4f} W, on all the data "
