@@ -183,7 +183,7 @@ def test_a_refused_request_counts_against_its_controller_alone() -> None:
 def test_the_envelope_spans_the_measured_displacements_and_moves_outside_it_are_not_drawn() -> None:
     """A τ several times the window extrapolates its asymptote past anything the camera saw: the envelope keeps to
     the trajectories, and a held-out move whose fitted target lies outside it never becomes a target."""
-    from pipeline.control.comparison import make_targets, measured_moves
+    from pipeline.control.comparison import make_targets, measured_moves, offgrid_inside
     from pipeline.dataset import trajectory
     from pipeline.model.artifact import envelope
 
@@ -216,7 +216,7 @@ def test_the_envelope_spans_the_measured_displacements_and_moves_outside_it_are_
     cfg = EvaluateSection(validation_targets=2, offgrid_targets=4)
     levels, steep = np.array([0.5, 1.0, 2.0, 3.0]), (np.array([0.0, 3.0]), np.array([0.0, 6.0]))
     every = make_targets(cfg, 11, kept, levels, steep, [20.0])
-    inside = make_targets(cfg, 11, kept, levels, steep, [20.0], accepts)
+    inside = offgrid_inside(every, accepts)
     assert len([t for t in every if t.kind == "off-grid"]) == 4
     assert inside == [t for t in every if t.kind == "validation" or accepts(t.df_mm)]
     assert 0 < len([t for t in inside if t.kind == "off-grid"]) < 4  # 1.5 → 3 mm kept, 2.5 → 5 mm left out

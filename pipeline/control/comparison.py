@@ -57,14 +57,19 @@ def measured_moves(val_context: pd.DataFrame, accepts: Callable[[float], bool]) 
     return val_context[np.asarray(inside, dtype=bool)] if len(val_context) else val_context
 
 
+def offgrid_inside(targets: list[Target], accepts: Callable[[float], bool]) -> list[Target]:
+    """``targets`` without the off-grid ones whose target displacement ``accepts`` refuses: the static curve that
+    places them averages fitted asymptotes per level, so it can put one past every displacement measured, which
+    :func:`measured_moves` keeps out of the held-out moves (filtered after the draw, so the draws are unchanged)."""
+    return [t for t in targets if t.kind != "off-grid" or accepts(t.df_mm)]
+
+
 def make_targets(cfg: EvaluateSection, seed: int, val_context: pd.DataFrame, levels: np.ndarray,
-                 static_curve: tuple[np.ndarray, np.ndarray], dwells: list[float],
-                 accepts: Callable[[float], bool] | None = None) -> list[Target]:
+                 static_curve: tuple[np.ndarray, np.ndarray], dwells: list[float]) -> list[Target]:
     """One draw of targets: held-out validation moves (their recorded start state, target and duration; pass them
     through :func:`measured_moves` first) plus off-grid moves between the trained power levels (state and target
-    from midpoints, the target displacement the static curve gives there). An off-grid target the static curve puts
-    where ``accepts`` fails (its levels average fitted asymptotes) is left out, as :func:`measured_moves` leaves
-    held-out moves out; the draws after it are the same either way."""
+    from midpoints, the target displacement the static curve gives there; pass the draw through
+    :func:`offgrid_inside`)."""
     rng = np.random.default_rng(seed)
     n_val = min(cfg.validation_targets, len(val_context))
     pick = val_context.iloc[np.sort(rng.choice(len(val_context), n_val, replace=False))] if n_val else val_context[:0]
@@ -74,10 +79,8 @@ def make_targets(cfg: EvaluateSection, seed: int, val_context: pd.DataFrame, lev
     p_curve, d_curve = static_curve
     for k in range(cfg.offgrid_targets if len(mids) >= 3 else 0):
         p_before, p_from, p_to = rng.choice(mids, 3, replace=False)
-        target_mm, duration_s = float(np.interp(p_to, p_curve, d_curve)), float(rng.choice(dwells))
-        if accepts is None or accepts(target_mm):
-            targets.append(Target(f"s{seed}:offgrid:{k}", "off-grid", seed, float(p_before), float(p_from),
-                                  target_mm, duration_s))
+        targets.append(Target(f"s{seed}:offgrid:{k}", "off-grid", seed, float(p_before), float(p_from),
+                              float(np.interp(p_to, p_curve, d_curve)), float(rng.choice(dwells))))
     return targets
 
 

@@ -45,6 +45,7 @@ from pipeline.control.comparison import (
     evaluate_target,
     make_targets,
     measured_moves,
+    offgrid_inside,
     paper_view,
     score,
 )
@@ -238,12 +239,11 @@ def setup(params: Params, paths: MaterialPaths) -> Setup:
                      load_points(paths.model) if cfg.learning_curve_seeds else [])
     static = baselines["static"]
     held_out = measured_moves(val.context, exp.bundle.within_envelope)
-    targets = [t for seed in cfg.seeds for t in make_targets(cfg, seed, held_out, levels, (static.p_, static.d_),
-                                                             env["dwells_s"], exp.bundle.within_envelope)]
-    offgrid = sum(cfg.offgrid_targets for _ in cfg.seeds) if len(levels) >= 4 else 0
+    drawn = [t for seed in cfg.seeds for t in make_targets(cfg, seed, held_out, levels, (static.p_, static.d_),
+                                                           env["dwells_s"])]
+    targets = offgrid_inside(drawn, exp.bundle.within_envelope)
     programs = make_programs(env, cfg.sequences.programs, cfg.sequences.setpoints, cfg.sequences.seed, power_range[0])
-    return Setup(exp, targets, programs, controller, timings, len(val) - len(held_out),
-                 offgrid - sum(t.kind == "off-grid" for t in targets))
+    return Setup(exp, targets, programs, controller, timings, len(val) - len(held_out), len(drawn) - len(targets))
 
 
 def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -> dict:
