@@ -71,8 +71,9 @@ denoise:                    # τ-fit of every transition: d(t) = Df + (Di − Df
   max_tau_rel_se: 0.3       # τ's standard error above 30 % of τ: the segment saw too little of the exponential and its
                             #   asymptote is an extrapolation (rejected: "tau not identified")
   max_rejected_fraction: 0.2  # the stage fails when more transitions than this are rejected. Measured on the default
-                            #   realistic nylon bench: 12.4 % (41 of 330), nearly all 0.4 W reversals that stay inside
-                            #   the ≈1 W hysteresis band (they barely move, or keep creeping the old way: not
+                            #   realistic nylon bench: 11.9 % (42 of 354) in sessions of 11, 12.4 % (41 of 330) in
+                            #   the paper's sessions (other recordings: 13.8-15.4 %), nearly all 0.4 W reversals that
+                            #   stay inside the ≈1 W hysteresis band (they barely move, or keep creeping the old way: not
                             #   exponential), and 5 short dwells whose τ is not identified
   history_moves: 3          # the holds before each transition (power, duration), recorded for state-aware inputs
   grid_size: 40             # log-spaced τ candidates of the exact grid stage (then polished by least squares)
