@@ -465,6 +465,7 @@ def test_baselines_are_fitted_on_exactly_the_data_the_model_had(evaluated_copy: 
 @pytest.mark.parametrize("damage, message", [
     ("segments", "segments.parquet: missing (run the denoise stage first)"),
     ("data_ids", "none of its data_ids is in the training set (retrain)"),
+    ("envelope", "held-out moves starts and ends inside the training envelope"),
 ])
 def test_bad_inputs_are_refused_clearly_and_the_previous_evaluation_is_kept(
         evaluated_copy: Path, tiny_params_dict: dict, capsys: pytest.CaptureFixture[str], damage: str,
@@ -480,6 +481,14 @@ def test_bad_inputs_are_refused_clearly_and_the_previous_evaluation_is_kept(
     previous.write_text('{"rmse_mm": 0.123}\n')  # the last good evaluation
     if damage == "segments":
         (evaluated_copy / "data/processed/nylon/denoise/segments.parquet").unlink()
+    elif damage == "envelope":  # every held-out target far past anything the model was trained on
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        path = evaluated_copy / "data/processed/nylon/dataset/val.parquet"
+        table = pq.read_table(path)
+        far = pa.array((table["df_mm"].to_numpy() + 100.0).tolist())
+        pq.write_table(table.set_column(table.schema.get_field_index("df_mm"), "df_mm", far), path)
     else:
         meta = evaluated_copy / "models/nylon/metadata.json"
         meta.write_text(json.dumps({**json.loads(meta.read_text()), "data_ids": ["nowhere/0"]}))

@@ -239,6 +239,11 @@ def setup(params: Params, paths: MaterialPaths) -> Setup:
                      load_points(paths.model) if cfg.learning_curve_seeds else [])
     static = baselines["static"]
     held_out = measured_moves(val.context, exp.bundle.within_envelope)
+    if len(held_out) == 0:
+        lo, hi = env["displacement_mm"]
+        raise StageError(f"{paths.dataset / 'val.parquet'}: none of its {len(val)} held-out moves starts and ends "
+                         f"inside the training envelope ({lo:.2f}–{hi:.2f} mm, models/{paths.material}/envelope.json): "
+                         "no held-out target to evaluate on (are the dataset and the model from the same split?)")
     drawn = [t for seed in cfg.seeds for t in make_targets(cfg, seed, held_out, levels, (static.p_, static.d_),
                                                            env["dwells_s"])]
     targets = offgrid_inside(drawn, exp.bundle.within_envelope)
