@@ -391,47 +391,63 @@ def test_the_calibrated_spread_covers_new_moves_as_promised_with_few_inner_moves
         assert np.mean(covered) >= 0.945 and np.mean(plain) < np.mean(covered)
 
 
-def test_the_spread_bias_of_few_members_is_known() -> None:
-    from pipeline.model.training import spread_bias
+def test_the_tail_of_a_z_score_from_few_members_is_known() -> None:
+    """Monte Carlo of the model member_count_ratio states: members scatter by 1 about their mean, which misses by
+    N(0, c² + 1/k). The 95 % point of |error|/spread from k members, against twenty's, is the ratio it gives."""
+    from pipeline.model.training import member_count_ratio
 
-    assert spread_bias(2) == pytest.approx(1 / np.sqrt(np.pi))  # E|x1 − x2|/2 of two N(0, 1) draws
-    draws = np.random.default_rng(2).normal(size=(200_000, 7))
-    assert spread_bias(7) == pytest.approx(draws.std(axis=1).mean(), rel=0.003)
-    assert spread_bias(1) == 0.0 and spread_bias(200) == pytest.approx(1.0, abs=0.005)
+    rng = np.random.default_rng(2)
+
+    def point(k: int, c2: float) -> float:
+        spread = rng.normal(size=(400_000, k)).std(axis=1)
+        return float(np.quantile(np.abs(rng.normal(size=400_000)) * np.sqrt(c2 + 1 / k) / spread, 0.95))
+
+    for c2 in (16.0, 0.25):
+        full = point(20, c2)
+        for k in (3, 7):
+            assert member_count_ratio(np.array([k]), 20, 0.95, c2)[0] == pytest.approx(point(k, c2) / full, rel=0.02)
+    ratio = member_count_ratio(np.array([3, 7, 20]), 20, 0.95)
+    assert ratio[2] == pytest.approx(1.0) and 1.0 < ratio[1] < ratio[0]
+    assert member_count_ratio(np.array([7]), 20, 0.95, 0.0)[0] > ratio[1]  # the mean's own noise: 1/7 against 1/20
 
 
 def test_out_of_bag_scores_come_from_the_members_that_never_saw_a_row() -> None:
-    from pipeline.model.training import out_of_bag_z_scores, spread_bias
+    from pipeline.model.training import out_of_bag_z_scores
 
     members = np.array([[0.0, 2.0, 4.0, 100.0], [1.0, 1.0, 3.0, 5.0], [9.0, 9.0, 9.0, 9.0]])
     counts = np.array([[0, 0, 0, 2], [0, 1, 0, 0], [1, 1, 1, 0]])  # row 3: one member out of bag, skipped
-    z = out_of_bag_z_scores(members, np.array([1.0, 0.0, 0.0]), counts)
-    full = spread_bias(4)
+    z, k = out_of_bag_z_scores(members, np.array([1.0, 0.0, 0.0]), counts)
     # row 1: members 0–2 (mean 2, spread √(8/3)), not the in-bag member's 100; row 2: members 0, 2, 3 (mean 3)
-    np.testing.assert_allclose(z, [1 / np.sqrt(8 / 3) * spread_bias(3) / full,
-                                   3 / np.std([1.0, 3.0, 5.0]) * spread_bias(3) / full])
+    np.testing.assert_allclose(z, [1 / np.sqrt(8 / 3), 3 / np.std([1.0, 3.0, 5.0])])
+    np.testing.assert_array_equal(k, [3, 3])
 
 
-def test_out_of_bag_calibration_covers_new_moves_where_the_raw_spread_does_not() -> None:
+def test_out_of_bag_calibration_covers_new_moves_as_promised() -> None:
     """A synthetic bagged ensemble whose members share a bias per move (what bootstrap spread cannot see): the
-    out-of-bag scores of 60 training moves calibrate ±2σ to cover ≥ 95 % of new moves, the raw spread far less."""
+    out-of-bag scores of 120 training moves calibrate ±2σ to cover 95 % of new moves, and the same scores taken as
+    if they came from all twenty members cover more (their few members' spread is noisier). With a bias three
+    spreads wide the raw spread covers far less."""
     from pipeline.model.ensemble import bootstrap_counts
     from pipeline.model.training import conformal_scale, out_of_bag_z_scores
 
     rng = np.random.default_rng(3)
-    covered, raw = [], []
-    for _ in range(300):
-        n, m = 61, 20
-        counts = bootstrap_counts(n, m, rng.integers(0, 2**31, m))
-        bias = rng.standard_t(5, n) * 3.0
-        members = bias[:, None] + rng.normal(size=(n, m)) * 1.3
-        members[counts > 0] *= 0.2  # a member is near the truth (0) on the rows it learned: not a new move
-        z = out_of_bag_z_scores(members[:-1], np.zeros(n - 1), counts[:-1])
-        scale = conformal_scale(z, 0.95)
-        new = bias[-1] + rng.normal(size=m) * 1.3  # a new move: every member is out of bag
-        covered.append(abs(new.mean()) <= 2 * scale * new.std())
-        raw.append(abs(new.mean()) <= 2 * new.std())
-    assert 0.93 <= np.mean(covered) <= 0.99 and np.mean(raw) < 0.6  # (fewer members: a little wide)
+    for c, df in ((3.0, 5), (0.5, 0)):  # a heavy-tailed bias three spreads wide; a normal one half a spread
+        covered, uncorrected, raw = [], [], []
+        for _ in range(150):
+            n, m = 120, 20
+            counts = bootstrap_counts(n, m, rng.integers(0, 2**31, m))
+            bias = (rng.standard_t(df, n + 200) if df else rng.normal(size=n + 200)) * c
+            members = bias[:, None] + rng.normal(size=(n + 200, m))
+            members[:n][counts > 0] *= 0.2  # a member is near the truth (0) on the rows it learned: not a new move
+            z, k = out_of_bag_z_scores(members[:n], np.zeros(n), counts)
+            new = members[n:]  # new moves: every member is out of bag
+            error, spread = np.abs(new.mean(axis=1)), new.std(axis=1)
+            covered.append(np.mean(error <= 2 * conformal_scale(z, 0.95, k, m) * spread))
+            uncorrected.append(np.mean(error <= 2 * conformal_scale(z, 0.95) * spread))
+            raw.append(np.mean(error <= 2 * spread))
+        assert np.mean(covered) == pytest.approx(0.95, abs=0.01), (c, df)
+        assert np.mean(uncorrected) > np.mean(covered) + 0.015
+        assert np.mean(raw) < 0.6 or c < 1
 
 
 def test_training_reports_coverage_and_a_reliability_diagram(tiny_trained: Path) -> None:

@@ -153,36 +153,44 @@ def z_scores(members: np.ndarray, targets: np.ndarray) -> np.ndarray:
     return np.abs(members.mean(axis=1) - targets) / np.maximum(members.std(axis=1), 1e-12)
 
 
-def spread_bias(k: int) -> float:
-    """E[spread]/σ of k normal draws, for the spread the ensemble reports (numpy's std, ddof 0): c4(k)·√((k−1)/k).
-    A spread over 7 members is ~9 % smaller in expectation than one over 20, so z-scores from few members are
-    rescaled by ``spread_bias(k) / spread_bias(members)`` to be on the full ensemble's scale."""
-    if k < 2:
-        return 0.0
-    c4 = math.sqrt(2.0 / (k - 1)) * math.exp(math.lgamma(k / 2) - math.lgamma((k - 1) / 2))
-    return c4 * math.sqrt((k - 1) / k)
-
-
 def out_of_bag_z_scores(members: np.ndarray, targets: np.ndarray, counts: np.ndarray,
-                        min_members: int = 3) -> np.ndarray:
-    """The z-score of every training row from the members that never saw it (``counts`` 0: out of bag), on the full
-    ensemble's spread scale (:func:`spread_bias`); rows left out by fewer than ``min_members`` are skipped.
+                        min_members: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """The z-score of every training row from the members that never saw it (``counts`` 0: out of bag), and how
+    many members that is; rows left out by fewer than ``min_members`` are skipped. Returns (z-scores, members).
 
     Jackknife+-after-bootstrap (Kim, Xu & Barber 2020) in its studentized form: a row's out-of-bag members predict
     it as the whole ensemble predicts a new move, so with a bootstrap over whole pairs every fit row becomes a
-    calibration row at no training cost. Their mean averages fewer members than the ensemble's, so these scores
-    err on the wide side."""
+    calibration row at no training cost. They are fewer than the ensemble's members, so their scores have a heavier
+    tail than a new move's: :func:`member_count_ratio` says by how much, and :func:`conformal_scale` takes it out."""
     out = counts == 0
     k = out.sum(axis=1)
-    full = spread_bias(members.shape[1])
-    scores = []
-    for row in np.flatnonzero(k >= min_members):
-        mine = members[row, out[row]]
-        scores.append(abs(mine.mean() - targets[row]) / max(mine.std(), 1e-12) * spread_bias(int(k[row])) / full)
-    return np.asarray(scores, dtype=float)
+    rows = np.flatnonzero(k >= min_members)
+    scores = [abs(members[r, out[r]].mean() - targets[r]) / max(members[r, out[r]].std(), 1e-12) for r in rows]
+    return np.asarray(scores, dtype=float), k[rows].astype(int)
 
 
-def conformal_scale(z: np.ndarray, coverage: float) -> float:
+def member_count_ratio(k: np.ndarray, members: int, coverage: float, excess: float = math.inf) -> np.ndarray:
+    """How much wider the ``coverage`` point of a z-score from k members is than the same point from ``members``.
+
+    A z-score divides the mean's error by the members' spread, itself an estimate from k draws: if the members
+    scatter normally by σ about their mean and the mean misses the target by e ~ N(0, σ²(c² + 1/k)), independent of
+    the scatter (c² the ``excess`` variance the spread cannot see, in units of σ²: bias and noise), then
+    |e|/spread = √((c² + 1/k)·k/(k − 1))·|t(k − 1)|, with numpy's spread (ddof 0). Seven members' spread is so noisy
+    that its 95 % point is ~23 % beyond twenty's, three members' 2.4 times. Dividing each score by this ratio puts the
+    ``coverage`` points of all member counts where the full ensemble's is, so a mix of them calibrates it exactly
+    under that model (at that one level, which is all :func:`conformal_scale` reads)."""
+    from scipy.stats import t
+
+    k = np.asarray(k, dtype=float)
+    point = lambda dof: t.ppf(0.5 + coverage / 2, dof)  # noqa: E731 (two-sided point of |t|)
+    tail = point(k - 1) / point(members - 1) * np.sqrt(k / (k - 1) * (members - 1) / members)
+    if math.isinf(excess):
+        return tail
+    return tail * np.sqrt((excess + 1 / k) / (excess + 1 / members))
+
+
+def conformal_scale(z: np.ndarray, coverage: float, spread_members: np.ndarray | None = None,
+                    members: int | None = None) -> float:
     """The factor on the members' spread that makes mean ± 2·factor·σ cover ``coverage`` of new moves, from the
     z-scores of calibration moves (:func:`z_scores`, :func:`out_of_bag_z_scores`): a bootstrap ensemble's spread
     measures the model's variance but not its bias, so it is too narrow.
@@ -190,12 +198,29 @@ def conformal_scale(z: np.ndarray, coverage: float) -> float:
     The split-conformal quantile (Vovk et al.; Lei et al. 2018): the ⌈(n + 1)·coverage⌉-th smallest of the n
     z-scores, which covers a new move exchangeable with the calibration moves with probability ≥ ``coverage``; the
     plain ``coverage`` quantile of n points covers less (about n/(n + 1) of it). With fewer than
-    :func:`calibration_rows` scores nothing can be calibrated: 1 (the raw spread)."""
+    :func:`calibration_rows` scores nothing can be calibrated: 1 (the raw spread).
+
+    ``spread_members`` gives each score's member count when some come from fewer than the ensemble's ``members``
+    (out of bag): each is divided by :func:`member_count_ratio`, whose excess variance c² follows from the scale
+    itself (2·factor is √((c² + 1/M)·M/(M − 1)) times |t(M − 1)|'s point). Starting from c² = ∞ the ratio only grows
+    and the factor only shrinks, so the iteration settles at the widest consistent factor."""
     n = len(z)
     if n < calibration_rows(coverage):
         return 1.0
     rank = math.ceil(round((n + 1) * coverage, 9))
-    return float(np.sort(z)[rank - 1] / 2.0)
+    if spread_members is None or members is None:
+        return float(np.sort(z)[rank - 1] / 2.0)
+    from scipy.stats import t
+
+    full = t.ppf(0.5 + coverage / 2, members - 1) * math.sqrt(members / (members - 1))
+    excess, factor = math.inf, math.inf
+    for _ in range(50):
+        new = float(np.sort(z / member_count_ratio(spread_members, members, coverage, excess))[rank - 1] / 2.0)
+        if abs(new - factor) <= 1e-9 * new:
+            break
+        factor = new
+        excess = max((2.0 * factor / full) ** 2 - 1.0 / members, 0.0)
+    return new
 
 
 def calibrate_std(members: np.ndarray, targets: np.ndarray, coverage: float) -> float:
@@ -334,17 +359,23 @@ def fresh_model(cfg: TrainSection, train: Dataset, l2: np.ndarray, seed: int,
 
 
 def calibration_scores(cfg: TrainSection, inner_set: Dataset, members_inner: np.ndarray | None, train: Dataset,
-                       members_fit: np.ndarray, counts: np.ndarray) -> np.ndarray:
-    """The z-scores σ is calibrated on: the inner set's, and with ``train.bootstrap: pair`` every fit row's from its
-    out-of-bag members (``members_fit``: every member's power for every fit row; a member that left a move out has
-    seen none of its pair). A row bootstrap leaves a move's pair in the bag at another dwell, so its out-of-bag rows
-    are not new moves: the inner set alone is used."""
+                       members_fit: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The z-scores σ is calibrated on and how many members each comes from (for :func:`conformal_scale`): the
+    inner set's, and with ``train.bootstrap: pair`` every fit row's from its out-of-bag members (``members_fit``:
+    every member's power for every fit row; a member that left a move out has seen none of its pair). A row
+    bootstrap leaves a move's pair in the bag at another dwell, so its out-of-bag rows are not new moves: the inner
+    set alone is used."""
     if cfg.calibration_coverage <= 0:
-        return np.zeros(0)
-    scores = [z_scores(members_inner, inner_set.targets)] if members_inner is not None else []
+        return np.zeros(0), np.zeros(0, dtype=int)
+    scores, spread_members = [np.zeros(0)], [np.zeros(0, dtype=int)]
+    if members_inner is not None:
+        scores.append(z_scores(members_inner, inner_set.targets))
+        spread_members.append(np.full(len(inner_set), members_inner.shape[1]))
     if cfg.bootstrap == "pair" and len(train):
-        scores.append(out_of_bag_z_scores(members_fit, train.targets, counts))
-    return np.concatenate(scores) if scores else np.zeros(0)
+        oob, k = out_of_bag_z_scores(members_fit, train.targets, counts)
+        scores.append(oob)
+        spread_members.append(k)
+    return np.concatenate(scores), np.concatenate(spread_members)
 
 
 def out_of_bag_means(members: np.ndarray, counts: np.ndarray, min_members: int = 3) -> tuple[np.ndarray, np.ndarray]:
@@ -541,9 +572,10 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
         members_fit = shrink(members_fit, stacked.fit_w, stacked.weight)
         if members_inner is not None:
             members_inner = shrink(members_inner, stacked.inner_w, stacked.weight)
-    z = calibration_scores(cfg, inner_set, members_inner, train, members_fit, counts)
+    z, spread_members = calibration_scores(cfg, inner_set, members_inner, train, members_fit, counts)
     if cfg.calibration_coverage > 0:
-        arrays["std_scale"] = np.asarray(conformal_scale(z, cfg.calibration_coverage))
+        arrays["std_scale"] = np.asarray(conformal_scale(z, cfg.calibration_coverage, spread_members,
+                                                         members_fit.shape[1]))
     metrics = ensemble_metrics(members_val, val.targets, float(arrays.get("std_scale", 1.0)))
     metrics["std_calibrated"] = float(cfg.calibration_coverage > 0
                                       and len(z) >= calibration_rows(cfg.calibration_coverage))
