@@ -420,6 +420,19 @@ def test_out_of_bag_scores_come_from_the_members_that_never_saw_a_row() -> None:
     # row 1: members 0–2 (mean 2, spread √(8/3)), not the in-bag member's 100; row 2: members 0, 2, 3 (mean 3)
     np.testing.assert_allclose(z, [1 / np.sqrt(8 / 3), 3 / np.std([1.0, 3.0, 5.0])])
     np.testing.assert_array_equal(k, [3, 3])
+    with pytest.raises(ValueError, match="two members"):
+        out_of_bag_z_scores(members, np.zeros(3), counts, min_members=1)
+
+
+def test_scores_from_a_single_member_are_refused_and_a_one_member_ensemble_is_taken_as_it_is() -> None:
+    from pipeline.model.training import conformal_scale
+
+    z = np.linspace(0.1, 4.0, 40)
+    with pytest.raises(ValueError, match="at least two members"):
+        conformal_scale(z, 0.95, np.r_[np.full(39, 7), 1], 20)
+    assert conformal_scale(z, 0.95, np.full(40, 7), 1) == conformal_scale(z, 0.95) == pytest.approx(z[-2] / 2)
+    assert conformal_scale(z, 0.95, np.full(40, 20), 20) == pytest.approx(z[-2] / 2)  # all from the ensemble
+    assert conformal_scale(z, 0.95, np.full(40, 5), 20) < z[-2] / 2  # from five members: their tail taken out
 
 
 def test_out_of_bag_calibration_covers_new_moves_as_promised() -> None:

@@ -158,10 +158,13 @@ def out_of_bag_z_scores(members: np.ndarray, targets: np.ndarray, counts: np.nda
     """The z-score of every training row from the members that never saw it (``counts`` 0: out of bag), and how
     many members that is; rows left out by fewer than ``min_members`` are skipped. Returns (z-scores, members).
 
-    Jackknife+-after-bootstrap (Kim, Xu & Barber 2020) in its studentized form: a row's out-of-bag members predict
-    it as the whole ensemble predicts a new move, so with a bootstrap over whole pairs every fit row becomes a
-    calibration row at no training cost. They are fewer than the ensemble's members, so their scores have a heavier
-    tail than a new move's: :func:`member_count_ratio` says by how much, and :func:`conformal_scale` takes it out."""
+    After jackknife+-after-bootstrap (Kim, Xu & Barber 2020), whose guarantee covers its own intervals, not these: a
+    row's out-of-bag members predict it as the whole ensemble predicts a new move, so with a bootstrap over whole
+    pairs every fit row becomes a calibration row at no training cost. They are fewer than the ensemble's members,
+    so their scores have a heavier tail than a new move's: :func:`member_count_ratio` says by how much, and
+    :func:`conformal_scale` takes it out. A spread needs two members: ``min_members`` is at least 2."""
+    if min_members < 2:
+        raise ValueError(f"min_members = {min_members}: a spread needs two members")
     out = counts == 0
     k = out.sum(axis=1)
     rows = np.flatnonzero(k >= min_members)
@@ -178,7 +181,9 @@ def member_count_ratio(k: np.ndarray, members: int, coverage: float, excess: flo
     |e|/spread = √((c² + 1/k)·k/(k − 1))·|t(k − 1)|, with numpy's spread (ddof 0). Seven members' spread is so noisy
     that its 95 % point is ~23 % beyond twenty's, three members' 2.4 times. Dividing each score by this ratio puts the
     ``coverage`` points of all member counts where the full ensemble's is, so a mix of them calibrates it exactly
-    under that model (at that one level, which is all :func:`conformal_scale` reads)."""
+    under that model (at that one level, which is all :func:`conformal_scale` reads). Checked on the trained nylon
+    ensemble by drawing k of its 20 members on the validation moves (session 30): 95 % points 2.56 / 1.80 / 1.24×
+    twenty's at k = 3 / 4 / 7, against this model's 2.45 / 1.71 / 1.23; at the 90 % level it runs ~10 % low."""
     from scipy.stats import t
 
     k = np.asarray(k, dtype=float)
@@ -203,18 +208,23 @@ def conformal_scale(z: np.ndarray, coverage: float, spread_members: np.ndarray |
     ``spread_members`` gives each score's member count when some come from fewer than the ensemble's ``members``
     (out of bag): each is divided by :func:`member_count_ratio`, whose excess variance c² follows from the scale
     itself (2·factor is √((c² + 1/M)·M/(M − 1)) times |t(M − 1)|'s point). Starting from c² = ∞ the ratio only grows
-    and the factor only shrinks, so the iteration settles at the widest consistent factor."""
+    and the factor only shrinks, so the iteration settles at the widest consistent factor (5 steps on nylon's scores;
+    if it has not settled after 1000, the last factor, wider than the limit, is kept). Those scores are independent
+    but not exchangeable with a new move's, so the rank gives about ``coverage`` under that model, not the
+    split-conformal "at least"; with a spread of one member (``members`` < 2) they are taken as they are."""
     n = len(z)
     if n < calibration_rows(coverage):
         return 1.0
     rank = math.ceil(round((n + 1) * coverage, 9))
-    if spread_members is None or members is None:
+    if spread_members is None or members is None or members < 2:
         return float(np.sort(z)[rank - 1] / 2.0)
     from scipy.stats import t
 
+    if np.min(spread_members) < 2:
+        raise ValueError("a z-score needs the spread of at least two members")
     full = t.ppf(0.5 + coverage / 2, members - 1) * math.sqrt(members / (members - 1))
     excess, factor = math.inf, math.inf
-    for _ in range(50):
+    for _ in range(1000):
         new = float(np.sort(z / member_count_ratio(spread_members, members, coverage, excess))[rank - 1] / 2.0)
         if abs(new - factor) <= 1e-9 * new:
             break
