@@ -154,7 +154,10 @@ train:                      # the ensemble neural controller (paper Fig. 4)
   calibration_coverage: 0.95  # the members' spread is scaled so that ±2σ covers this share of new moves: the split-
                             #   conformal quantile of the inner moves' z-scores and, with bootstrap: pair, every fit
                             #   move's from the members that left it out (jackknife+-after-bootstrap), so a small
-                            #   dataset (nitinol's fine-tuning fraction: 3 inner moves) is calibrated too. The
+                            #   dataset (nitinol's fine-tuning fraction: 3 inner moves) is calibrated too; an out-of-
+                            #   bag score from k members is put on the 20 members' scale (training.member_count_ratio).
+                            #   Validation ±2σ coverage on the default bench: nylon 97.7 % (84 of 86), nitinol 98.5 %
+                            #   (66 of 67); before the tail correction 100 % and 100 % (benchmarks/calibration.py). The
                             #   runner's refusal threshold reads the calibrated σ; 0 keeps the raw spread
   early_stopping: true      # each member keeps its weights from its best logged epoch on the inner validation set
   deterministic: true       # bit-identical models for a seed: XLA's compiled CPU steps are (trained twice and compared,

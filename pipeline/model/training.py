@@ -182,8 +182,9 @@ def member_count_ratio(k: np.ndarray, members: int, coverage: float, excess: flo
     that its 95 % point is ~23 % beyond twenty's, three members' 2.4 times. Dividing each score by this ratio puts the
     ``coverage`` points of all member counts where the full ensemble's is, so a mix of them calibrates it exactly
     under that model (at that one level, which is all :func:`conformal_scale` reads). Checked on the trained nylon
-    ensemble by drawing k of its 20 members on the validation moves (session 30): 95 % points 2.56 / 1.80 / 1.24×
-    twenty's at k = 3 / 4 / 7, against this model's 2.45 / 1.71 / 1.23; at the 90 % level it runs ~10 % low."""
+    ensemble by drawing k of its 20 members (``benchmarks/calibration.py``, session 30): on its 86 validation moves
+    the 95 % points are 2.54 / 1.80 / 1.24× twenty's at k = 3 / 4 / 7, against this model's 2.48 / 1.73 / 1.24; on
+    its 43 inner moves 2.86 / 2.01 / 1.46 (there the correction errs wide). At the 90 % level it runs ~10 % low."""
     from scipy.stats import t
 
     k = np.asarray(k, dtype=float)
