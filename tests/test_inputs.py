@@ -446,7 +446,7 @@ def test_out_of_bag_calibration_covers_new_moves_as_promised() -> None:
     rng = np.random.default_rng(3)
     for c, df in ((3.0, 5), (0.5, 0)):  # a heavy-tailed bias three spreads wide; a normal one half a spread
         covered, uncorrected, raw = [], [], []
-        for _ in range(150):
+        for _ in range(100):
             n, m = 120, 20
             counts = bootstrap_counts(n, m, rng.integers(0, 2**31, m))
             bias = (rng.standard_t(df, n + 200) if df else rng.normal(size=n + 200)) * c

@@ -190,6 +190,12 @@ def member_count_ratio(k: np.ndarray, members: int, coverage: float, excess: flo
     k = np.asarray(k, dtype=float)
     point = lambda dof: t.ppf(0.5 + coverage / 2, dof)  # noqa: E731 (two-sided point of |t|)
     tail = point(k - 1) / point(members - 1) * np.sqrt(k / (k - 1) * (members - 1) / members)
+    return with_mean_noise(tail, k, members, excess)
+
+
+def with_mean_noise(tail: np.ndarray, k: np.ndarray, members: int, excess: float) -> np.ndarray:
+    """:func:`member_count_ratio` from its spread part ``tail`` (the ratio at c² = ∞): times the mean's own noise,
+    √((c² + 1/k)/(c² + 1/M)). Apart so that :func:`conformal_scale`'s fixed point computes the t points once."""
     if math.isinf(excess):
         return tail
     return tail * np.sqrt((excess + 1 / k) / (excess + 1 / members))
@@ -224,9 +230,11 @@ def conformal_scale(z: np.ndarray, coverage: float, spread_members: np.ndarray |
     if np.min(spread_members) < 2:
         raise ValueError("a z-score needs the spread of at least two members")
     full = t.ppf(0.5 + coverage / 2, members - 1) * math.sqrt(members / (members - 1))
+    k = np.asarray(spread_members, dtype=float)
+    tail = member_count_ratio(k, members, coverage)
     excess, factor = math.inf, math.inf
     for _ in range(1000):
-        new = float(np.sort(z / member_count_ratio(spread_members, members, coverage, excess))[rank - 1] / 2.0)
+        new = float(np.sort(z / with_mean_noise(tail, k, members, excess))[rank - 1] / 2.0)
         if abs(new - factor) <= 1e-9 * new:
             break
         factor = new
