@@ -19,26 +19,26 @@ Writes ``benchmarks/results/calibration-<material>.json``.
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 import numpy as np
 from _common import machine, save
-from scipy.stats import binomtest, t
+from scipy.stats import binomtest
 
-from pipeline.dataset import Dataset, read_dataset
+from pipeline.dataset import read_dataset
 from pipeline.model.artifact import ControllerArtifact
-from pipeline.model.training import member_count_ratio, z_scores
+from pipeline.model.training import excess_variance, member_count_ratio, z_scores
+from pipeline.stages.evaluate import model_data
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def coverage(model: ControllerArtifact, data: Dataset, inputs: list[str]) -> dict:
-    """The share of ``data``'s moves inside mean ± 2σ, with its exact binomial 95 % interval."""
-    mean, std = model.ensemble.predict(data.matrix(inputs), data.context)
-    inside = int(np.sum(np.abs(mean - data.targets) <= 2 * std))
-    ci = binomtest(inside, len(data)).proportion_ci(0.95)
-    return {"moves": len(data), "inside_2sigma": inside, "share": round(inside / len(data), 4),
+def coverage(members: np.ndarray, targets: np.ndarray, std_scale: float) -> dict:
+    """The share of the moves inside mean ± 2σ (σ the members' spread × ``std_scale``), with its exact binomial
+    95 % interval."""
+    inside = int(np.sum(np.abs(members.mean(axis=1) - targets) <= 2 * std_scale * members.std(axis=1)))
+    ci = binomtest(inside, len(targets)).proportion_ci(0.95)
+    return {"moves": len(targets), "inside_2sigma": inside, "share": round(inside / len(targets), 4),
             "ci": [round(ci.low, 4), round(ci.high, 4)]}
 
 
@@ -52,7 +52,7 @@ def subsample_ratios(members: np.ndarray, targets: np.ndarray, ks: list[int], le
     for k in ks:
         picks = np.argsort(rng.random((draws, len(targets), members.shape[1])), axis=2)[..., :k]
         sub = np.take_along_axis(np.broadcast_to(members, (draws, *members.shape)), picks, axis=2)
-        z = np.abs(sub.mean(axis=2) - targets) / np.maximum(sub.std(axis=2), 1e-12)
+        z = z_scores(sub.reshape(-1, k), np.tile(targets, draws))
         out[k] = float(np.quantile(z, level) / full)
     return out
 
@@ -69,27 +69,22 @@ def main() -> None:
     folder = args.root / "data/processed" / args.material / "dataset"
     train, val = read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
     model = ControllerArtifact.load(args.root / "models" / args.material)
-    ids = model.metadata.get("data_ids")
-    if ids:  # a fine-tuned model's inner moves are its fraction's
-        train = train.rows(train.context.sample_id.isin(set(ids)).to_numpy())
+    train = model_data(train, model.metadata)  # a fine-tuned model's inner moves are its fraction's
     inner = train.rows(train.context.fold.to_numpy() == "inner")
     inputs = model.envelope.get("inputs", ["paper"])
-    m = model.ensemble.predict_members(val.matrix(inputs), val.context).shape[1]
-    # the excess variance the training stage's fixed point settles at, from the scale (2·factor = √((c² + 1/M)·
-    # M/(M − 1))·|t(M − 1)|'s point)
-    point = t.ppf(0.5 + args.coverage / 2, m - 1) * math.sqrt(m / (m - 1))
-    excess = max((2 * model.ensemble.std_scale / point) ** 2 - 1 / m, 0.0)
-    result: dict = {"material": args.material, "members": m, "std_scale": model.ensemble.std_scale,
+    m, scale = model.ensemble.members, model.ensemble.std_scale
+    excess = excess_variance(scale, m, args.coverage)  # where the training stage's fixed point settled
+    sets = {name: (model.ensemble.predict_members(data.matrix(inputs), data.context), data.targets)
+            for name, data in (("validation", val), ("inner", inner)) if len(data)}
+    result: dict = {"material": args.material, "members": m, "std_scale": scale,
                     "excess_variance_c2": round(excess, 3), "coverage_level": args.coverage,
-                    "validation": coverage(model, val, inputs), "tail": {}}
-    if len(inner):
-        result["inner"] = coverage(model, inner, inputs)
+                    **{name: coverage(members, targets, scale) for name, (members, targets) in sets.items()},
+                    "tail": {}}
     model_ratio = member_count_ratio(np.array(args.ks), m, args.coverage, excess)
-    for name, data in (("validation", val), ("inner", inner)):
-        if len(data) < 10:
+    for name, (members, targets) in sets.items():
+        if len(targets) < 10:
             continue
-        members = model.ensemble.predict_members(data.matrix(inputs), data.context)
-        ratios = subsample_ratios(members, data.targets, args.ks, args.coverage, args.draws, args.seed)
+        ratios = subsample_ratios(members, targets, args.ks, args.coverage, args.draws, args.seed)
         result["tail"][name] = {str(k): {"empirical": round(v, 3), "model": round(float(r), 3)}
                                 for (k, v), r in zip(ratios.items(), model_ratio, strict=True)}
     result["machine"] = machine()

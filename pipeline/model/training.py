@@ -225,11 +225,8 @@ def conformal_scale(z: np.ndarray, coverage: float, spread_members: np.ndarray |
     rank = math.ceil(round((n + 1) * coverage, 9))
     if spread_members is None or members is None or members < 2:
         return float(np.sort(z)[rank - 1] / 2.0)
-    from scipy.stats import t
-
     if np.min(spread_members) < 2:
         raise ValueError("a z-score needs the spread of at least two members")
-    full = t.ppf(0.5 + coverage / 2, members - 1) * math.sqrt(members / (members - 1))
     k = np.asarray(spread_members, dtype=float)
     tail = member_count_ratio(k, members, coverage)
     excess, factor = math.inf, math.inf
@@ -238,8 +235,18 @@ def conformal_scale(z: np.ndarray, coverage: float, spread_members: np.ndarray |
         if abs(new - factor) <= 1e-9 * new:
             break
         factor = new
-        excess = max((2.0 * factor / full) ** 2 - 1.0 / members, 0.0)
+        excess = excess_variance(factor, members, coverage)
     return new
+
+
+def excess_variance(factor: float, members: int, coverage: float) -> float:
+    """The error variance the members' spread cannot see, c² in units of their scatter's, that a calibration
+    ``factor`` implies under :func:`member_count_ratio`'s model: 2·factor = √((c² + 1/M)·M/(M − 1))·|t(M − 1)|'s
+    ``coverage`` point (0 when the factor is within what the scatter alone explains)."""
+    from scipy.stats import t
+
+    full = t.ppf(0.5 + coverage / 2, members - 1) * math.sqrt(members / (members - 1))
+    return max((2.0 * factor / full) ** 2 - 1.0 / members, 0.0)
 
 
 def calibrate_std(members: np.ndarray, targets: np.ndarray, coverage: float) -> float:
