@@ -232,13 +232,16 @@ finetune:                   # adapt a trained controller to another material (ru
     force: true
     fallback_alias: candidate
   registry: {name: "controller-{material}", alias: candidate}
-  data_fraction: 0.25       # share of the new material's training transitions used. Measured at 1.0 (session 15,
-                            #   a copy of the default workspace): the fine-tuned ensemble (l2sp+branch) 0.347 mm on
-                            #   the bench, the GP baseline 0.223 (gp − ensemble −0.124 [−0.164, −0.092]), model
-                            #   0.296, branch 0.387, static 0.514: with all of nitinol's data the GP is the best
-                            #   nitinol controller, and the ensemble does not gain from the data the GP gains from.
-                            #   Session 16, the GP reading the move's planned end: GP 0.265 (gp − ensemble −0.083
-                            #   [−0.125, −0.047]), every other row identical: still the best at 100 %
+  data_fraction: 1.0        # share of the new material's training transitions the deployed controller is fine-tuned
+                            #   on: all of them, as a lab deploys with every recording it has (the baselines get the
+                            #   same rows); the learning curve below measures what fewer would give, and its
+                            #   goal_fraction holds the transfer goal. 0.25 until session 31, a few-data demonstration:
+                            #   there every learner shares the bias of the fraction's 42 labels, and the branch-aware
+                            #   inverse was better (−0.010 [−0.019, −0.000] mm; benchmarks/power_gap.py). Session 31 at
+                            #   1.0 (candidate frozen, stack gp chosen at w = 0.5): 0.245 mm, branch +0.142 [+0.105,
+                            #   +0.182], model +0.051, static +0.270 (0.48×), gp +0.020 [−0.010, +0.046]; fresh draws
+                            #   (seeds 14–16) 0.263 mm, every baseline significantly worse (gp +0.048 [+0.013,
+                            #   +0.090]). Session 15, at 1.0 before stacking: the GP was the best (−0.124 mm)
   min_samples: 4            # a fraction with fewer transitions is refused
   epochs: 3000              # fine-tuning epochs (Adam at learning_rate, its own decay schedule below)
   learning_rate: 5.0e-4
@@ -253,25 +256,25 @@ finetune:                   # adapt a trained controller to another material (ru
                             #   branch (the correction to the branch-aware baseline fitted on the fraction's fit
                             #   rows; a source that predicts the power gets its output re-normalized and its head
                             #   learns the correction). Residual learning paid on nitinol from scratch (train.prior)
-  stack: branch             # every candidate's members shrunk toward the branch-aware curves of the fraction's fit rows
-                            #   (train.stack's kinds: none, gp, branch; w of train.stack_weights chosen on the inner
-                            #   and out-of-bag moves against curves that never saw the move's pair); for a branch
-                            #   residual this scales the correction by w. The candidate (strategy × prior) is chosen on
-                            #   the same moves (3 inner + 38 out-of-bag of 42 at 25 %, not the 3 inner alone). Session
-                            #   19: frozen (the power) at w = 0.25 chosen (selection 0.180 mm; frozen+branch, the former
-                            #   choice, 0.188 stacked, its prior judged leave-one-pair-out); bench 0.291 mm against
-                            #   0.337, branch − ensemble +0.019 [+0.004, +0.037] pooled (was −0.027; seeds 11 and 13
-                            #   alone level); fresh seeds 14–16 +0.024 [+0.009, +0.042]. The learning curve is not
-                            #   stacked (its 2-member points have no out-of-bag moves)
+  stack: [branch, gp]       # what every candidate's members are shrunk toward (train.stack's kinds: none, gp, branch;
+                            #   w of train.stack_weights chosen on the inner and out-of-bag moves against a target
+                            #   that never saw the move's pair); for a branch residual this scales the correction by w.
+                            #   Each (strategy, prior) is trained once and stacked with every kind listed; the
+                            #   candidate (strategy × prior × stack) is chosen on the same moves (the inner and the
+                            #   out-of-bag ones, not the inner alone). Session 19, at 25 % and branch alone: frozen at
+                            #   w = 0.25 chosen, bench 0.291 mm against 0.337 unstacked. The learning curve is not
+                            #   stacked (a stack is fitted per ensemble)
   learning_curve:           # fine-tuned (the chosen strategy) against from scratch at every fraction × seed, each arm
     fractions: [0.1, 0.25, 0.5, 1.0]   # one stacked model (members of all points trained together); [] disables
     seeds: [7, 8, 9]
     members: 2              # per curve point (× 3 seeds: 6 per fraction). The from-scratch comparisons at
                             #   data_fraction and at 100 % are the curve's points (mean over seeds); a fraction the
                             #   curve lacks gets a full ensemble trained from scratch
+    goal_fraction: 0.25     # the transfer goal: fine-tuned on this share no worse than from scratch on all the data
     strategy: per_fraction  # per_fraction: every finetune.strategies member is trained at every point, and each
-                            #   fraction keeps the one its points' inner moves score lowest (first-order mm, pooled
-                            #   over the seeds); candidate: the deployed candidate's everywhere (before session 27).
+                            #   fraction keeps the one its points' inner and out-of-bag moves score lowest (first-order
+                            #   mm, pooled over the seeds; the inner moves alone until session 31: 3 at 10 %); candidate:
+                            #   the deployed candidate's everywhere (before session 27).
                             #   Session 27, nitinol (inner mm l2sp / frozen): 10 % 0.280 / 0.138, 25 % 0.556 / 0.421,
                             #   50 % 0.304 / 0.309, 100 % 0.303 / 0.292: frozen but at 50 %. L2-SP at every fraction
                             #   (an exploratory run, chosen by nothing) is the better on the validation and the bench

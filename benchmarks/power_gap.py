@@ -26,6 +26,11 @@ evaluation's start state is from the recording's (recorded Di − the true Di th
 spread divided by the mean |dD/dP| (stroke over power range) is printed too: the share of it repeatability alone
 explains.
 
+A bias that changes sign with the direction hides in a pooled mean, so every controller's and the labels' mean
+error to the floor is also given per direction, beside the branch-aware curves (of the model's rows, and of every
+training row) against the validation moves' recorded labels from their recorded starts: a bias there is the curves'
+own, with no evaluation state involved, and a controller shrunk toward them inherits it.
+
 Every reference and controller is paired with the ensemble over the targets (difference of RMS power errors, BCa
 95 %, targets resampled together). Reads only the evaluation's per-target output and the training and validation
 sets; it chooses nothing (the held-out targets never choose a model).
@@ -55,6 +60,7 @@ from pipeline.control.baselines import planned_end_mm
 from pipeline.control.comparison import DEPLOYABLE
 from pipeline.control.statistics import paired_difference_ci, rms
 from pipeline.dataset import pair_key, read_dataset
+from pipeline.model.numpy_ensemble import branch_curves, branch_power
 
 REPO = Path(__file__).resolve().parents[1]
 DESCRIPTIONS = {"move": ["di_mm", "df_mm", "heating", "duration_s"],
@@ -172,6 +178,23 @@ def label_error(targets: pd.DataFrame, val: pd.DataFrame) -> dict:
                                                .items()}}
 
 
+def by_direction(error: np.ndarray, direction: np.ndarray) -> dict:
+    """The mean of ``error`` per move direction, with its 95 % BCa interval and the count: a bias that changes
+    sign with the direction is invisible in the pooled mean."""
+    return {str(d): {"n": int(np.sum(direction == d)), "mean": round(float(error[direction == d].mean()), 5),
+                     "ci": mean_ci(error[direction == d])}
+            for d in ("heating", "cooling") if np.sum(direction == d) >= 2}
+
+
+def curve_bias(rows: pd.DataFrame, val: pd.DataFrame) -> dict:
+    """The branch-aware curves of ``rows`` against the recorded labels of the validation moves, from their recorded
+    start (no evaluation state involved): power − label per direction. A bias here is the curves' own (the few rows
+    per power level of a fraction), which every controller shrunk toward them inherits."""
+    curves = branch_curves(rows["direction"], rows["target_power_w"], rows["df_mm"])
+    error = branch_power(curves, val["di_mm"], val["df_mm"]) - val["target_power_w"].to_numpy(float)
+    return by_direction(error, val["direction"].to_numpy(str))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--root", type=Path, default=REPO, help="an evaluated workspace")
@@ -196,7 +219,8 @@ def main() -> int:
         result["controllers"][name] = {
             "power_error_rms_w": round(float(rms(error)), 5), "bias_w": round(float(error.mean()), 5),
             "linear_in_di_df_r2": round(float(1 - np.sum((error - fitted) ** 2) / np.sum((error - error.mean()) ** 2)),
-                                        4)}
+                                        4),
+            "bias_by_direction_w": by_direction(error, targets["direction"].to_numpy(str))}
     for kind in LEARNERS:
         for label, columns in DESCRIPTIONS.items():
             for folds in args.folds:
@@ -221,6 +245,12 @@ def main() -> int:
                                                f"gp, every training row (move+end, {len(train)})"], "std_w": 0.0}}
     val = read_dataset(args.root / "data/processed" / args.material / "dataset/val.parquet").context
     result["label_error"] = label_error(targets, val)
+    documented = recorded_moves(targets, val)
+    result["label_error"]["label_minus_floor_by_direction_w"] = by_direction(
+        (documented["target_power_w"] - documented["oracle_power_w"]).to_numpy(float),
+        documented["direction"].to_numpy(str))
+    result["branch_curves_minus_recorded_label_w"] = {f"the model's rows ({len(own)})": curve_bias(own, val),
+                                                      f"every training row ({len(train)})": curve_bias(train, val)}
     # each against the ensemble on the same targets: RMS power error difference, targets resampled together (BCa)
     result["paired_vs_ensemble_w"] = {}
     for key, error in errors.items():
@@ -236,6 +266,16 @@ def main() -> int:
     for name, row in result["controllers"].items():
         print(f"  {name:9s} {row['power_error_rms_w']:.4f} W (bias {row['bias_w']:+.4f}, linear in Di/Df "
               f"R² {row['linear_in_di_df_r2']:.2f})")
+    print("  mean power error to the floor by direction (95 % BCa), controllers and recorded labels:")
+    directional = {**{name: row["bias_by_direction_w"] for name, row in result["controllers"].items()},
+                   "label": result["label_error"]["label_minus_floor_by_direction_w"]}
+    for name, split in directional.items():
+        print(f"    {name:9s} " + "; ".join(f"{d} {v['mean']:+.4f} [{v['ci'][0]:+.4f}, {v['ci'][1]:+.4f}] (n {v['n']})"
+                                        for d, v in split.items()))
+    print("  the branch curves against the validation moves' recorded labels, from their recorded starts:")
+    for rows, split in result["branch_curves_minus_recorded_label_w"].items():
+        print(f"    curves of {rows}: " + "; ".join(f"{d} {v['mean']:+.4f} [{v['ci'][0]:+.4f}, {v['ci'][1]:+.4f}]"
+                                                   for d, v in split.items()))
     for label, value in result["clean_label_learner_w"].items():
         kind, description = label.split(", ", 1)
         print(f"  {kind} on the floor's own powers ({description}, cross-fitted by move: {result['moves']} moves in "

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from pipeline.errors import PipelineError
 from pipeline.model.numpy_ensemble import INPUT_KINDS  # numpy only: the runner bundle's own list
@@ -338,13 +338,21 @@ class LearningCurveSection(_Section):
     seeds: list[int] = Field(default_factory=lambda: [7, 8, 9], min_length=1)
     members: int = Field(2, ge=2)  # per curve point (a point's spread needs two)
     # per_fraction: every finetune.strategies member is trained at every point, and each fraction keeps the one whose
-    # points score lowest on their own inner moves (pooled over the seeds); candidate: the deployed candidate's
+    # points score lowest on their own inner and out-of-bag moves (pooled over the seeds); candidate: the deployed
+    # candidate's
     strategy: Literal["per_fraction", "candidate"] = "per_fraction"
+    # the transfer goal's share: fine-tuned on it, no worse than from scratch on all the data (validation and bench);
+    # None: finetune.data_fraction. One of the fractions, so that the curve holds both sides of the comparison
+    goal_fraction: float | None = None
 
     @model_validator(mode="after")
     def _fractions(self) -> LearningCurveSection:
         if any(not 0 < f <= 1 for f in self.fractions):
             raise ValueError(f"fractions {self.fractions}: each must lie in (0, 1]")
+        if self.goal_fraction is not None and self.fractions and \
+                not any(abs(f - self.goal_fraction) < 1e-9 for f in self.fractions):
+            raise ValueError(f"goal_fraction {self.goal_fraction} is not one of the fractions {self.fractions}: the "
+                             "curve would hold no fine-tuned point to judge the transfer goal on")
         return self
 
 
@@ -367,10 +375,17 @@ class FinetuneSection(_Section):
     # (the power), branch (the correction to the branch-aware baseline fitted on this material's fraction)
     priors: list[Literal["source", "none", "branch"]] = Field(default_factory=lambda: ["source"],  # type: ignore[arg-type]
                                                               min_length=1)
-    # what every candidate's members are shrunk toward (train.stack's kinds, w of train.stack_weights); the candidate
-    # is then chosen on the inner and out-of-bag moves. The source's own stack is never carried over
-    stack: Literal["none", "gp", "branch"] = "none"
+    # what every candidate's members are shrunk toward (train.stack's kinds, w of train.stack_weights), one kind or a
+    # list: each (strategy, prior) is trained once and stacked with every kind listed, and the candidate is then
+    # chosen on the inner and out-of-bag moves. The source's own stack is never carried over
+    stack: list[Literal["none", "gp", "branch"]] = Field(default_factory=lambda: ["none"],  # type: ignore[arg-type]
+                                                         min_length=1)
     learning_curve: LearningCurveSection = LearningCurveSection()
+
+    @field_validator("stack", mode="before")
+    @classmethod
+    def _one_kind_is_a_list(cls, value: Any) -> Any:
+        return [value] if isinstance(value, str) else value
 
 
 class TransferReportSection(_Section):

@@ -97,8 +97,16 @@ def test_bench_parameter_page_is_in_step_with_the_code() -> None:
     ({"train": {"loss": "mm"}}, "train.loss"),
     ({"finetune": {"strategies": ["l1"]}}, "finetune.strategies"),
     ({"finetune": {"learning_curve": {"fractions": [0.0, 0.5]}}}, "each must lie in (0, 1]"),
+    ({"finetune": {"learning_curve": {"fractions": [0.5, 1.0], "goal_fraction": 0.25}}},
+     "goal_fraction 0.25 is not one of the fractions"),
+    ({"finetune": {"stack": ["branch", "median"]}}, "finetune.stack.1"),
 ])
 def test_the_new_model_choices_are_refused_clearly(section: dict, needle: str) -> None:
     with pytest.raises(ConfigError) as err:
         parse_params(section)
     assert str(err.value).startswith("params.yaml: ") and needle in str(err.value)  # names the file and the key
+
+
+def test_one_finetune_stack_kind_is_a_list_of_one() -> None:
+    assert parse_params({"finetune": {"stack": "gp"}}).finetune.stack == ["gp"]
+    assert parse_params({"finetune": {"stack": ["branch", "gp"]}}).finetune.stack == ["branch", "gp"]

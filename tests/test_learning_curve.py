@@ -12,8 +12,8 @@ from pipeline.model.learning_curve import (
     CurvePoint,
     choose_by_fraction,
     compose,
-    inner_scores,
     paired_by_fraction,
+    selection_scores,
     stack,
     subset_mask,
     tile_members,
@@ -106,7 +106,9 @@ def test_each_fraction_keeps_the_strategy_its_own_inner_moves_score_best() -> No
     def rmse(p: np.ndarray, t: np.ndarray) -> float:
         return float(np.sqrt(np.mean((p - t) ** 2)))
 
-    scores = inner_scores(st, {"l2sp": l2sp, "frozen": frozen}, inner_targets, rmse)
+    scores, moves = selection_scores(st, {"l2sp": l2sp, "frozen": frozen}, inner_targets, rmse)
+    assert moves == {0.3: int((st.inner_weights[:, 0] > 0).sum() + (st.inner_weights[:, 2] > 0).sum()),
+                     1.0: len(inner_targets)}
     assert scores[0.3] == {"l2sp": pytest.approx(0.2), "frozen": pytest.approx(0.0)}
     assert scores[1.0] == {"l2sp": pytest.approx(0.0), "frozen": pytest.approx(0.5)}
     chosen = choose_by_fraction(scores, "l2sp")
@@ -120,6 +122,32 @@ def test_each_fraction_keeps_the_strategy_its_own_inner_moves_score_best() -> No
     np.testing.assert_array_equal(composed_val[0], [2, 2, 2, 2, 1, 1])
     np.testing.assert_array_equal(composed["kernel_0"][:, 0, 0], [2, 2, 2, 2, 1, 1])
     np.testing.assert_array_equal(arrays["l2sp"]["kernel_0"], 1.0)  # the inputs are left as they were
+
+
+def test_a_fraction_is_also_scored_on_the_fit_moves_its_members_left_out() -> None:
+    """With the fit rows' powers, a fraction's score pools its points' inner moves with every fit row of a point's
+    subset that one of its members left out, that row predicted by the mean of those members only: a member that
+    trained on the row, or a row outside the point's subset, must not count (both get a wild value here)."""
+    data = _dataset(60)
+    points = [CurvePoint(0.5, 1), CurvePoint(0.5, 2), CurvePoint(1.0, 1)]
+    st = stack(data, points, 2, seed=3)
+    inner_targets, fit_targets = data.fold("inner").targets, data.fold("fit").targets
+    inner = {"a": np.repeat(inner_targets[:, None], 6, axis=1) + 0.1}  # 0.1 W off on every inner move
+    judging = (st.counts == 0) & np.repeat(st.fit_subsets, 2, axis=1)  # (fit rows, members): left out, in subset
+    fit = {"a": np.where(judging, fit_targets[:, None] + 0.3, 99.0)}  # 0.3 W off where a member judges the row
+    def rms(p: np.ndarray, t: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((p - t) ** 2)))
+
+    scores, moves = selection_scores(st, inner, inner_targets, rms, fit, fit_targets)
+    for fraction, ks in ((0.5, [0, 1]), (1.0, [2])):
+        n_inner = sum(int((st.inner_weights[:, 2 * k] > 0).sum()) for k in ks)
+        n_out = sum(int(judging[:, 2 * k:2 * k + 2].any(axis=1).sum()) for k in ks)
+        assert n_out > 0 and moves[fraction] == n_inner + n_out
+        expected = np.sqrt((n_inner * 0.1 ** 2 + n_out * 0.3 ** 2) / (n_inner + n_out))
+        assert scores[fraction]["a"] == pytest.approx(expected)
+    # without the fit rows' powers the score is the inner moves' alone, as before
+    alone, _ = selection_scores(st, inner, inner_targets, rms)
+    assert alone[1.0]["a"] == pytest.approx(0.1)
 
 
 def test_the_paired_gap_is_positive_when_fine_tuning_is_better() -> None:
@@ -183,3 +211,31 @@ def test_the_curve_on_the_bench_pairs_each_fraction_and_the_transfer_goal() -> N
     assert versus["fraction"] == 0.25 and versus["ci_mm"][0] > 0
     for point in out["points"]["scratch"]:
         assert point["bench_rmse_mm_ci"][0] <= point["bench_rmse_mm"] <= point["bench_rmse_mm_ci"][1]
+
+
+def test_a_curve_points_fit_rows_are_judged_with_its_curves_fitted_without_their_pair() -> None:
+    """A residual curve point's prior saw every row of its subset; the out-of-bag judgement of a row takes the
+    point's curves fitted on its subset with the row's pair left out, and leaves rows outside the subset alone."""
+    from pipeline.dataset import pair_key
+    from pipeline.model.stack import branch_left_out
+    from pipeline.stages.finetune import point_judged_offsets
+
+    data = _dataset(60, seed=4)
+    data.context["di_mm"] = np.roll(data.context["df_mm"].to_numpy(), 1)
+    data.context["p_from_w"] = np.roll(data.targets, 1).round(1)
+    data.context["target_power_w"] = data.targets.round(1)
+    points = [CurvePoint(0.5, 1), CurvePoint(1.0, 1)]
+    st = stack(data, points, 2, seed=0)
+    fit_all = data.fold("fit")
+    own = np.random.default_rng(0).normal(size=st.counts.shape)  # stand-in for each point's in-sample offsets
+    judged = point_judged_offsets("branch", data, st, own)
+    assert judged is not None
+    for k in range(len(points)):
+        inside = st.fit_subsets[:, k]
+        sub = fit_all.rows(inside)
+        crossed = branch_left_out(sub, pair_key(sub.context).to_numpy())
+        expected = np.where(np.isfinite(crossed)[:, None], crossed[:, None], own[inside][:, st.columns(k)])
+        np.testing.assert_allclose(judged[inside][:, st.columns(k)], expected)
+        np.testing.assert_array_equal(judged[~inside][:, st.columns(k)], own[~inside][:, st.columns(k)])
+        assert np.isfinite(crossed).any()
+    assert point_judged_offsets("none", data, st, None) is None

@@ -170,9 +170,17 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
     meta = json.loads((nitinol_trained / "models/nitinol/metadata.json").read_text())
     chosen, key = metrics["strategy"], metrics["candidate"]
     assert meta["origin"].startswith(f"fine-tuned ({key}) from controller-nylon") and meta["strategy"] == chosen
-    # every strategy with every prior (the source's, nylon's power, and the branch correction fitted on nitinol)
+    # every strategy with every prior (the source's, nylon's power, and the branch correction fitted on nitinol),
+    # each trained once and stacked with every finetune.stack kind
     assert metrics["source_prior"] == "none"
-    assert set(metrics["strategies"]) == {"l2sp", "frozen", "l2sp+branch", "frozen+branch"}
+    stacks = metrics["stacks"]
+    assert len(stacks) >= 1 and metrics["stack"] in stacks
+
+    def name(candidate: str, kind: str) -> str:
+        return candidate if len(stacks) == 1 else f"{candidate}, stack {kind}"
+
+    assert set(metrics["strategies"]) == {name(c, k) for c in ("l2sp", "frozen", "l2sp+branch", "frozen+branch")
+                                          for k in stacks}
     # the one kept has the lowest error on the inner and out-of-bag moves of the candidates (the first listed when
     # there are none)
     scores = {k: v["selection_rmse_mm_first_order"] for k, v in metrics["strategies"].items()}
@@ -182,16 +190,23 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
         assert scores[key] == min(scores.values())
         assert metrics["strategy_chosen_by"] == "lowest displacement error on the inner and out-of-bag moves"
         assert all(v["selection_moves"] > 0 for v in metrics["strategies"].values())
-    assert key == (chosen if metrics["prior"] == "none" else f"{chosen}+{metrics['prior']}")
-    for frozen in ("frozen", "frozen+branch"):  # its body is the source's, whatever the head learns
-        assert metrics["strategies"][frozen]["weights_moved_from_source"] == 0.0
-    assert metrics["strategies"]["l2sp"]["weights_moved_from_source"] > 0
+    assert key == name(chosen if metrics["prior"] == "none" else f"{chosen}+{metrics['prior']}", metrics["stack"])
+    for kind in stacks:
+        for frozen in ("frozen", "frozen+branch"):  # its body is the source's, whatever the head learns
+            assert metrics["strategies"][name(frozen, kind)]["weights_moved_from_source"] == 0.0
+        assert metrics["strategies"][name("l2sp", kind)]["weights_moved_from_source"] > 0
+    if len(stacks) > 1:  # one training per (strategy, prior): the stacks share its members, hence its time
+        assert len({metrics["strategies"][name("l2sp", k)]["seconds"] for k in stacks}) == 1
     with np.load(nitinol_trained / "models/nitinol/ensemble.npz") as kept:
         arrays = {k: kept[k] for k in kept.files}
     assert prior_of(arrays) == metrics["prior"]
-    # finetune.stack's curves, nitinol's own, with the chosen weight; never the nylon source's GP
-    assert stack_kind(arrays) == metrics["stack"] == "branch" and "stack_alpha" not in arrays
-    assert float(arrays["stack_weight"]) == metrics["stack_weight"] and arrays["stack_heating_p"].max() <= 0.3
+    # the chosen finetune.stack kind, fitted on nitinol's own rows with the chosen weight; never the nylon source's
+    assert stack_kind(arrays) == metrics["stack"] and metrics["stack"] in ("branch", "gp")
+    assert float(arrays["stack_weight"]) == metrics["stack_weight"]
+    if metrics["stack"] == "branch":
+        assert arrays["stack_heating_p"].max() <= 0.3 and "stack_alpha" not in arrays
+    else:  # a GP on nitinol's moves: its training powers are nitinol's watts
+        assert meta["stack"] == "gp" and np.abs(arrays["stack_y_mean"]).max() <= 0.3
     if metrics["prior"] == "branch":  # nitinol's own curves, fitted on its fraction: its powers, not nylon's watts
         assert arrays["prior_heating_p"].max() <= 0.3
     with np.load(nitinol_trained / "models/nylon/ensemble.npz") as nylon, \
@@ -211,8 +226,10 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
         for p in curve["points"][arm]:
             assert p["val_rmse_w_ci"][0] <= p["val_rmse_w"] <= p["val_rmse_w_ci"][1]
     assert [r["fraction"] for r in curve["paired"]] == [0.5, 1.0]
-    # each fraction chose one of finetune.strategies on its points' inner moves, the lower score, and says so
-    scores = curve["inner_rmse_mm_by_fraction"]
+    # each fraction chose one of finetune.strategies on its points' inner and out-of-bag moves, the lower score,
+    # and says so
+    scores = curve["selection_rmse_mm_by_fraction"]
+    assert all(n > 0 for n in curve["selection_moves_by_fraction"].values())
     assert set(curve["strategy_by_fraction"]) == set(scores) == {"0.5", "1"}
     for fraction, chosen in curve["strategy_by_fraction"].items():
         finite = {k: v for k, v in scores[fraction].items() if v is not None}

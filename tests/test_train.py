@@ -14,7 +14,7 @@ from conftest import cli, ws
 
 from pipeline.config import parse_params
 from pipeline.dataset import read_dataset
-from pipeline.model.numpy_ensemble import NumpyEnsemble
+from pipeline.model.numpy_ensemble import NumpyEnsemble, branch_power
 from pipeline.stages.train import main as train_main
 
 DATASET = Path("data/processed/nylon/dataset")
@@ -233,3 +233,31 @@ def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: 
     np.testing.assert_allclose(truth[:len(inner)], inner.targets)
     sent = np.clip(fitted.selection_power_w, 0.0, max(fit.targets.max(), inner.targets.max()))  # the runner's clamp
     np.testing.assert_allclose(np.abs(sens.at(truth) * (sent - truth)), errors)
+
+
+def test_one_training_assessed_with_another_stack_shrinks_the_same_members(tiny_pipeline: Path,
+                                                                         tiny_params_dict: dict) -> None:
+    """finetune stacks each training with every finetune.stack kind without training again: assessing the same
+    trained members reproduces the fit exactly, and with a branch stack every member becomes w·member + (1 − w)·the
+    curves' power, w one of the weights offered."""
+    from pipeline.model import training
+
+    cfg = parse_params(tiny_params_dict).train.model_copy(update={"members": 4, "widths": [8, 4], "stack": "none"})
+    train_set, val_set = training.load_datasets(ws(tiny_pipeline).dataset)
+    fit, inner = train_set.fold("fit"), train_set.fold("inner")
+    training.setup_tensorflow(cfg)
+    members = training.draw_members(cfg, fit, cfg.seed)
+    fitted = training.fit(training.fresh_model(cfg, fit, members.l2, cfg.seed), fit, val_set, members.counts, cfg, 30,
+                          0.01, "test", False, inner=inner)
+    assert fitted.trained is not None
+    again = training.assess(fitted.trained, cfg)
+    np.testing.assert_array_equal(again.members_val, fitted.members_val)
+    np.testing.assert_array_equal(again.members_fit, fitted.members_fit)
+    assert again.metrics == fitted.metrics
+    stacked = training.assess(fitted.trained, cfg.model_copy(update={"stack": "branch"}))
+    w = float(stacked.arrays["stack_weight"])
+    assert w in cfg.stack_weights and stacked.seconds == fitted.seconds
+    curves = {k.replace("stack_", "prior_", 1): v for k, v in stacked.arrays.items()
+              if k.startswith("stack_") and k != "stack_weight"}
+    target = branch_power(curves, val_set.context.di_mm, val_set.context.df_mm)
+    np.testing.assert_allclose(stacked.members_val, w * fitted.members_val + (1 - w) * target[:, None], atol=1e-12)

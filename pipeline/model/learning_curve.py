@@ -47,6 +47,7 @@ class Stack:
     members: int
     counts: np.ndarray
     inner_weights: np.ndarray
+    fit_subsets: np.ndarray  # (fit rows, points) bool: which fit rows are in each point's subset
 
     def columns(self, k: int) -> slice:
         """The members of point ``k``."""
@@ -68,12 +69,14 @@ def stack(train: Dataset, points: list[CurvePoint], members: int, seed: int,
     fit_rows, inner_rows = np.flatnonzero(is_fit), np.flatnonzero(~is_fit)
     counts = np.zeros((len(fit_rows), len(points) * members))
     inner = np.zeros((len(inner_rows), len(points) * members))
+    subsets = np.zeros((len(fit_rows), len(points)), dtype=bool)
     seeds = np.random.SeedSequence(seed)
     for k, (point, child) in enumerate(zip(points, seeds.spawn(len(points)))):
         mask = subset_mask(train, point.fraction, point.seed)
         weights = np.ones(int(mask.sum())) if row_weights is None else np.asarray(row_weights(train.rows(mask)))
         own_fit = is_fit[mask]  # which of the subset's rows are fit rows (the subset keeps the original order)
         mine = np.flatnonzero(mask[fit_rows])  # the subset's fit rows, as positions among all fit rows
+        subsets[mine, k] = True
         for m, draw in enumerate(child.spawn(members)):
             col = np.zeros(len(fit_rows))
             if len(mine):
@@ -83,7 +86,7 @@ def stack(train: Dataset, points: list[CurvePoint], members: int, seed: int,
         in_inner = np.zeros(len(inner_rows))
         in_inner[np.flatnonzero(mask[inner_rows])] = weights[~own_fit]
         inner[:, k * members:(k + 1) * members] = in_inner[:, None]
-    return Stack(points, members, counts, inner)
+    return Stack(points, members, counts, inner, subsets)
 
 
 def tile_members(arrays: dict[str, np.ndarray], members: int, copies: int) -> dict[str, np.ndarray]:
@@ -96,25 +99,42 @@ def tile_members(arrays: dict[str, np.ndarray], members: int, copies: int) -> di
     return out
 
 
-def inner_scores(st: Stack, members_inner: dict[str, np.ndarray | None], targets: np.ndarray,
-                 score: Callable[[np.ndarray, np.ndarray], float]) -> dict[float, dict[str, float]]:
-    """Per fraction and strategy: ``score(predicted, targets)`` of every point's ensemble mean on the point's own inner
-    moves (those its members' early stopping saw: ``st.inner_weights`` > 0), pooled over the fraction's seeds; NaN
-    where the fraction has no inner move. ``members_inner``: each strategy's (inner rows, points × members) powers
-    (None without an inner set)."""
-    out: dict[float, dict[str, float]] = {}
+def selection_scores(st: Stack, members_inner: dict[str, np.ndarray | None], inner_targets: np.ndarray,
+                     score: Callable[[np.ndarray, np.ndarray], float],
+                     members_fit: dict[str, np.ndarray] | None = None,
+                     fit_targets: np.ndarray | None = None) -> tuple[dict[float, dict[str, float]], dict[float, int]]:
+    """Per fraction and strategy: ``score(predicted, targets)`` on the moves no judging member saw, pooled over the
+    fraction's seeds, as the deployed candidate is chosen (:func:`pipeline.model.training.selection_moves`): every
+    point's inner moves (those its members' early stopping saw: ``st.inner_weights`` > 0; the point's ensemble mean)
+    and, with ``members_fit``, every fit row of the point's subset that one of its members left out (the mean of
+    those members; with a pair bootstrap such a member saw none of the row's pair). A 2-member point has few inner
+    moves, so the out-of-bag ones carry most of the choice. NaN where a fraction has no such move.
+
+    ``members_inner`` / ``members_fit``: each strategy's (inner / fit rows, points × members) powers (None without an
+    inner set); every strategy trains on the same ``st``, so all are scored on the same moves. Also returns each
+    fraction's number of moves scored."""
+    scores: dict[float, dict[str, float]] = {}
+    moves: dict[float, int] = {}
     for fraction in sorted({p.fraction for p in st.points}):
         ks = [k for k, p in enumerate(st.points) if p.fraction == fraction]
-        out[fraction] = {}
-        mine = [st.inner_weights[:, k * st.members] > 0 for k in ks]
-        truth = np.concatenate([targets[m] for m in mine])
+        inner = [st.inner_weights[:, k * st.members] > 0 for k in ks]
+        out = [(st.counts[:, st.columns(k)] == 0) & st.fit_subsets[:, [k]] for k in ks] if members_fit else []
+        left_out = [np.flatnonzero(o.any(axis=1)) for o in out]
+        truth = np.concatenate([inner_targets[m] for m in inner]
+                               + ([fit_targets[r] for r in left_out] if members_fit and fit_targets is not None
+                                  else []))
+        moves[fraction] = len(truth)
+        scores[fraction] = {}
         for strategy, powers in members_inner.items():
-            if powers is None or not len(truth):
-                out[fraction][strategy] = float("nan")
-                continue
-            predicted = np.concatenate([powers[m, st.columns(k)].mean(axis=1) for k, m in zip(ks, mine)])
-            out[fraction][strategy] = float(score(predicted, truth))
-    return out
+            predicted = [] if powers is None else [powers[m, st.columns(k)].mean(axis=1) for k, m in zip(ks, inner)]
+            if members_fit:
+                fit = members_fit[strategy]
+                predicted += [np.array([fit[r, st.columns(k)][o[r]].mean() for r in rows])
+                              for k, o, rows in zip(ks, out, left_out)]
+            values = np.concatenate(predicted) if predicted else np.zeros(0)
+            scores[fraction][strategy] = float(score(values, truth)) if len(truth) and len(values) == len(truth) \
+                else float("nan")
+    return scores, moves
 
 
 def choose_by_fraction(scores: dict[float, dict[str, float]], default: str) -> dict[float, str]:

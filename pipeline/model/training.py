@@ -509,6 +509,23 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
 
 
 @dataclass
+class Trained:
+    """What training leaves before stacking and calibration (:func:`assess`): the trained model and the rows,
+    counts and prior offsets it was trained with, so one training can be assessed with several stacks."""
+
+    model: Any
+    history: Any
+    seconds: float
+    train: Dataset
+    val: Dataset
+    inner_set: Dataset
+    counts: np.ndarray  # as trained: a displacement loss's weights already in them
+    offsets: tuple[np.ndarray, np.ndarray, np.ndarray]  # the prior's power on the train, val and inner rows
+    given_offsets: bool  # a stack of ensembles on different subsets brought its own (per-member) offsets
+    curves: dict[str, np.ndarray]  # the prior's arrays fitted on ``train`` (empty without a prior or given offsets)
+
+
+@dataclass
 class Fitted:
     model: Any
     arrays: dict[str, np.ndarray]
@@ -525,13 +542,18 @@ class Fitted:
     # are of the power clamped to :func:`sent_bounds`)
     selection_power_w: np.ndarray = field(default_factory=lambda: np.empty(0))
     selection_target_w: np.ndarray = field(default_factory=lambda: np.empty(0))
+    # (fit rows, members) powers as the members that left a row's pair out judge it (the prior from curves without
+    # the pair, where the fit brought none of its own offsets; stacked like members_val)
+    members_fit: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
+    trained: Trained | None = None  # what :func:`assess` made this from (assess it again with another stack)
 
 
 def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: TrainSection, epochs: int,
         learning_rate: float, desc: str, show_progress: bool, inner: Dataset | None = None,
         inner_weights: np.ndarray | None = None,
         offsets: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> Fitted:
-    """Train every member at once for ``epochs`` (Adam, the train section's schedule), with a progress bar.
+    """Train every member at once for ``epochs`` (Adam, the train section's schedule), with a progress bar, then
+    :func:`assess` the ensemble (stack, calibration, metrics) with ``cfg``.
 
     With a non-empty ``inner`` set (and ``train.early_stopping``) each member keeps its weights from the logged epoch
     with the lowest error on it; ``inner_weights`` (inner rows, members) replaces the loss's own weighting there (a
@@ -541,7 +563,7 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     travel with the exported ones); ``offsets`` (train, val, inner rows × members) gives every member its own prior
     power instead (a stack of residual ensembles on different subsets: their exported arrays carry none).
     """
-    from pipeline.model.ensemble import export_arrays, train_ensemble
+    from pipeline.model.ensemble import train_ensemble
 
     bar = tqdm(total=epochs, unit="epoch", desc=desc, disable=not show_progress, mininterval=1.0)
     last = [0]
@@ -574,22 +596,36 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
                              inner=inner_data)
     seconds = time.perf_counter() - start
     bar.close()
-    arrays = export_arrays(model)
+    return assess(Trained(model, history, seconds, train, val, inner_set, counts, offsets, given_offsets, curves),
+                  cfg)
+
+
+def assess(trained: Trained, cfg: TrainSection) -> Fitted:
+    """A trained ensemble as ``cfg`` makes it a controller: its members' powers on every set, shrunk toward
+    ``cfg.stack``'s target (w chosen on the selection moves), σ calibrated, the metrics and the selection moves'
+    errors. Deterministic given ``trained``: assessing it with another ``stack`` compares stacks on one training."""
+    from pipeline.model.ensemble import export_arrays
     from pipeline.model.numpy_ensemble import NumpyEnsemble, per_member
     from pipeline.model.stack import members_shrunk as shrink
 
+    t = trained
+    model, history, seconds, train, val, inner_set, counts = (t.model, t.history, t.seconds, t.train, t.val,
+                                                               t.inner_set, t.counts)
+    off_train, off_val, off_inner = t.offsets
+    sens = Sensitivity.from_dataset(train)
+    arrays = export_arrays(model)
     network = NumpyEnsemble(arrays)  # the network's own output: the power, or its correction to the prior
     members_val = network.predict_members(val.matrix(cfg.inputs)) + per_member(off_val)
     members_inner = network.predict_members(inner_set.matrix(cfg.inputs)) + per_member(off_inner) \
         if len(inner_set) else None
     # the fit rows are judged by the members that left their pair out: a prior that never saw the pair (a stack of
     # ensembles on different subsets brings its own offsets)
-    off_judged = off_train if given_offsets else judged_offsets(cfg, train, off_train)
+    off_judged = off_train if t.given_offsets else judged_offsets(cfg, train, off_train)
     members_fit = network.predict_members(train.matrix(cfg.inputs)) + per_member(off_judged)
-    arrays.update(curves)
+    arrays.update(t.curves)
     stacked = None
     if cfg.stack != "none":
-        if given_offsets:
+        if t.given_offsets:
             raise ValueError(f"stack: {cfg.stack} stacks one ensemble with one target; a stack of ensembles "
                              "(per-member offsets) takes stack: none")
         stacked = stack_members(cfg, train, inner_set, val, members_fit, members_inner, counts, sens)
@@ -621,5 +657,4 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
         float("nan")
     metrics["selection_moves"] = float(len(truth))
     return Fitted(model, arrays, history, seconds, members_val, members_inner, metrics, list(cfg.inputs),
-                  selection_errors, chosen,
-                  truth)
+                  selection_errors, chosen, truth, members_fit, trained)

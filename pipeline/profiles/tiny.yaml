@@ -25,7 +25,7 @@ evaluate:
 finetune:
   epochs: 100
   data_fraction: 0.5
-  learning_curve: {fractions: [0.5, 1.0], seeds: [7, 8], members: 2}
+  learning_curve: {fractions: [0.5, 1.0], seeds: [7, 8], members: 2, goal_fraction: 0.5}
   source: {force: true}
 materials:
   nitinol:

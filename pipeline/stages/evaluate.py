@@ -285,7 +285,8 @@ def evaluate(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     metrics["specimen_transfer"] = transfer
     metrics["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
     metrics["evaluated_version"] = meta.get("registered_version")
-    curve = curve_on_bench(results, exp.curve, cfg, meta.get("data_fraction"))
+    # the transfer goal's share (finetune.learning_curve.goal_fraction; the data fraction for an older model)
+    curve = curve_on_bench(results, exp.curve, cfg, meta.get("transfer_goal_fraction", meta.get("data_fraction")))
     if curve is not None:
         metrics["learning_curve"] = curve
     _write(results, sequences, metrics, paths, meta, cfg, params.deploy.max_std_w)

@@ -3,10 +3,11 @@
 The source ensemble's registered weights are re-expressed in this material's units by per-material normalization
 (:mod:`pipeline.model.transfer`: every input feature by its unit, and the power range) and trained further on
 ``finetune.data_fraction`` of this material's training transitions, once per ``finetune.strategies`` (L2-SP toward
-the source's weights, a frozen body with a refitted head; each shrunk toward ``finetune.stack``'s baseline), keeping
-the one with the lower displacement error on the inner and out-of-bag moves. The
-learning curve (``finetune.learning_curve``) then trains fine-tuned against from-scratch ensembles at every fraction
-and seed, each arm in one stacked model; its points at the data fraction and at 100 % are the from-scratch
+the source's weights, a frozen body with a refitted head) and ``finetune.priors``; each training is shrunk toward
+every one of ``finetune.stack``'s targets in turn, and the (strategy, prior, stack) with the lowest displacement error
+on the inner and out-of-bag moves is kept. The learning curve (``finetune.learning_curve``) then trains fine-tuned
+against from-scratch ensembles at every fraction and seed, each arm in one stacked model, each fraction's strategy
+chosen on its points' inner and out-of-bag moves; its points at the data fraction and at 100 % are the from-scratch
 comparisons (a fraction the curve lacks gets a full ensemble from scratch). Every candidate is a parent run in this
 material's MLflow experiment; the kept one is written to ``models/<material>/`` and registered as
 ``controller-<material>@candidate``, so the evaluate and deploy stages take it from there. The source model and its
@@ -110,6 +111,31 @@ def point_offsets(prior: str, train_set: Dataset, val_set: Dataset, curves_per_p
     return fit_off, val_off, inner_off
 
 
+def point_judged_offsets(prior: str, train_set: Dataset, st: Any,
+                         fit_offsets: np.ndarray | None) -> np.ndarray | None:
+    """Every stacked member's prior power on the fit rows as the members that left a row out judge it: from its
+    point's curves with the row's power pair left out (:func:`pipeline.model.stack.branch_left_out` on the point's
+    own subset), where those exist, else the point's own; the point's curves saw the row's label, so they would
+    flatter its out-of-bag score (as :func:`pipeline.model.training.judged_offsets` keeps from the deployed
+    candidate's). None without a prior."""
+    if prior == "none" or fit_offsets is None:
+        return fit_offsets
+    from pipeline.dataset import pair_key
+    from pipeline.model.stack import branch_left_out
+
+    fit_all = train_set.fold("fit")
+    judged = np.array(fit_offsets, dtype=float, copy=True)
+    for k in range(len(st.points)):
+        rows = np.flatnonzero(st.fit_subsets[:, k])
+        if not len(rows):
+            continue
+        sub = fit_all.rows(st.fit_subsets[:, k])
+        crossed = branch_left_out(sub, pair_key(sub.context).to_numpy())
+        cols = st.columns(k)
+        judged[rows, cols] = np.where(np.isfinite(crossed)[:, None], crossed[:, None], judged[rows, cols])
+    return judged
+
+
 def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val_set: Dataset,
                    warm: dict[str, np.ndarray], source_l2: np.ndarray, strategy: str,
                    show_progress: bool, tcfg: TrainSection, source_prior: str = "none") -> dict | None:
@@ -165,7 +191,13 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
                                   offsets=offsets)
     sens = training.Sensitivity.from_dataset(fit_all)
     metric = training.loss_metric(tcfg, sens, training.sent_bounds(fit_all, inner_all))
-    scores = lc.inner_scores(fine_stack, {k: f.members_inner for k, f in fine.items()}, inner_all.targets, metric)
+    # each fraction's strategy is chosen on the moves its members never saw, inner and out-of-bag, as the deployed
+    # candidate is: a 2-member point has a handful of inner moves (3 at 10 % of nitinol) and dozens left out
+    judged = point_judged_offsets(tcfg.prior, train_set, fine_stack, None if offsets is None else offsets[0])
+    judged_fit = {k: f.members_fit if offsets is None or judged is None else f.members_fit - offsets[0] + judged
+                  for k, f in fine.items()}
+    scores, moves = lc.selection_scores(fine_stack, {k: f.members_inner for k, f in fine.items()},
+                                        inner_all.targets, metric, judged_fit, fit_all.targets)
     by_fraction = lc.choose_by_fraction(scores, strategy)
     fine_val, fine_arrays = lc.compose(fine_stack, by_fraction, {k: f.members_val for k, f in fine.items()},
                                        {k: f.arrays for k, f in fine.items()})
@@ -195,12 +227,16 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     with atomic_dir(paths.model / lc.CURVE_DIR) as folder:
         lc.save_points(folder, {arm: (st, arrays) for arm, (st, _, arrays) in arms.items()}, curves_per_point)
     unit = "mm" if tcfg.loss == "displacement" else "w"
+    goal = spec.goal_fraction if spec.goal_fraction is not None else cfg.data_fraction
     return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy, "prior": tcfg.prior,
+            "goal_fraction": goal,
             "strategy_by_fraction": {f"{f:g}": s for f, s in by_fraction.items()},
-            "strategy_chosen_by": f"lowest first-order inner RMSE ({unit}) of the fraction's points, pooled over "
-                                  "its seeds" if len(strategies) > 1 else "the deployed candidate's",
-            f"inner_rmse_{unit}_by_fraction": {f"{f:g}": {k: round(v, 6) if np.isfinite(v) else None
-                                                          for k, v in by.items()} for f, by in scores.items()},
+            "strategy_chosen_by": f"lowest first-order RMSE ({unit}) of the fraction's points on their inner and "
+                                  "out-of-bag moves, pooled over its seeds" if len(strategies) > 1
+                                  else "the deployed candidate's",
+            f"selection_rmse_{unit}_by_fraction": {f"{f:g}": {k: round(v, 6) if np.isfinite(v) else None
+                                                              for k, v in by.items()} for f, by in scores.items()},
+            "selection_moves_by_fraction": {f"{f:g}": n for f, n in moves.items()},
             "fine_tune_epochs": cfg.epochs, "scratch_epochs": tcfg.epochs, "seconds": round(seconds, 1),
             "bench": f"the evaluate stage runs every point on the bench: metrics/{paths.material}/evaluate.json: "
                      "learning_curve"}
@@ -238,7 +274,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     # is fitted on this material's own rows
     # The source's stack (train.stack) is not carried over (transfer_scaling drops it: a GP on the source's moves);
     # every candidate gets finetune.stack's, fitted on this material's fraction
-    tcfg = tcfg.model_copy(update={"inputs": source_inputs, "prior": prior_of(source.arrays), "stack": cfg.stack})
+    tcfg = tcfg.model_copy(update={"inputs": source_inputs, "prior": prior_of(source.arrays),
+                                   "stack": cfg.stack[0]})
     training.check_datasets(train_set, val_set, 1, source_inputs)
     features = source.envelope.get("features") or input_names(source_inputs, train_set.inputs.shape[1], 0)
     target_env = training.training_envelope(train_set, source_inputs)
@@ -265,10 +302,10 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     source_prior = tcfg.prior
     priors = list(dict.fromkeys(source_prior if p == "source" else p for p in cfg.priors))
     candidates: dict[str, tuple[str, training.Fitted, float]] = {}
-    kinds: dict[str, tuple[str, str]] = {}  # candidate → (strategy, prior)
+    kinds: dict[str, tuple[str, str, str]] = {}  # candidate → (strategy, prior, stack)
+    stacks = list(dict.fromkeys(cfg.stack))
     for prior, strategy in ((p, s) for p in priors for s in cfg.strategies):
         key = strategy if prior == "none" else f"{strategy}+{prior}"
-        kinds[key] = (strategy, prior)
         pcfg = tcfg.model_copy(update={"prior": prior, "lr_decay_epochs": cfg.lr_decay_epochs})
         model = ensemble_from_arrays(warm_for_prior(warm, source_prior, prior, few_fit), members.l2, tcfg.seed)
         prepare_transfer(model, strategy, cfg.head_layers)
@@ -284,26 +321,36 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                                "head_layers": cfg.head_layers, "train_samples": len(few_fit),
                                "inner_samples": len(few_inner), "val_samples": len(val_set), "seed": cfg.seed,
                                "source_model": source_name, "source_version": src.version})
-            fitted = training.fit(model, few_fit, val_set, members.counts, pcfg, cfg.epochs, cfg.learning_rate,
-                                  f"finetune ({key}) {material} from {cfg.source_material}", show_progress,
-                                  inner=few_inner)
-            inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs),
-                                                                 few_inner.context).mean(axis=1) \
-                if len(few_inner) else None
-            fitted.metrics["inner_rmse_mm_first_order"] = sens.rmse_mm(inner, few_inner.targets) \
-                if inner is not None else float("nan")
-            # chosen on the inner and the out-of-bag moves (training.selection_moves): a fraction's inner set is a
-            # handful of moves (3 of nitinol's 42 at 25 %), too few to tell four candidates apart
-            score = fitted.metrics["selection_rmse_mm_first_order"]
-            fitted.metrics["weights_moved_from_source"] = float(np.abs(
-                np.asarray(fitted.model.get_layer("hidden_0").get_weights()[0]) - start_kernels[0]).max())
-            mlflow.log_metrics(fitted.metrics)
-            candidates[key] = (run.info.run_id, fitted, score)
+            first = training.fit(model, few_fit, val_set, members.counts, pcfg, cfg.epochs, cfg.learning_rate,
+                                 f"finetune ({key}) {material} from {cfg.source_material}", show_progress,
+                                 inner=few_inner)
+            moved_w = float(np.abs(np.asarray(first.model.get_layer("hidden_0").get_weights()[0])
+                                   - start_kernels[0]).max())
+            # one training, every stack kind: the stack shrinks the trained members, it does not train them
+            for kind in stacks:
+                assert first.trained is not None
+                fitted = first if kind == pcfg.stack else \
+                    training.assess(first.trained, pcfg.model_copy(update={"stack": kind}))
+                inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs),
+                                                                     few_inner.context).mean(axis=1) \
+                    if len(few_inner) else None
+                fitted.metrics["inner_rmse_mm_first_order"] = sens.rmse_mm(inner, few_inner.targets) \
+                    if inner is not None else float("nan")
+                fitted.metrics["weights_moved_from_source"] = moved_w
+                # chosen on the inner and the out-of-bag moves (training.selection_moves): a fraction's inner set
+                # is a handful of moves (3 of nitinol's 42 at 25 %), too few to tell the candidates apart
+                score = fitted.metrics["selection_rmse_mm_first_order"]
+                name = key if len(stacks) == 1 else f"{key}, stack {kind}"
+                mlflow.log_metrics(fitted.metrics if len(stacks) == 1 else
+                                   {f"stack_{kind}/{m}": v for m, v in fitted.metrics.items()})
+                kinds[name] = (strategy, prior, kind)
+                candidates[name] = (run.info.run_id, fitted, score)
     scored = {k: v[2] for k, v in candidates.items() if np.isfinite(v[2])}
     # without inner or out-of-bag moves nothing can be chosen on: the first candidate listed is kept, and said so
     best = min(scored, key=scored.__getitem__) if scored else next(iter(candidates))
-    chosen, chosen_prior = kinds[best]
-    tcfg = tcfg.model_copy(update={"prior": chosen_prior})  # the curve and the from-scratch comparisons follow it
+    chosen, chosen_prior, chosen_stack = kinds[best]
+    # the curve and the from-scratch comparisons follow the chosen prior (the curve is never stacked)
+    tcfg = tcfg.model_copy(update={"prior": chosen_prior, "stack": chosen_stack})
     chosen_by = "lowest displacement error on the inner and out-of-bag moves" if scored else \
         "first listed (the fraction has no inner or out-of-bag moves)"
     run_id, fitted, _ = candidates[best]
@@ -316,7 +363,9 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                                         {"widths": [int(k.shape[2]) for k in kernels(warm)[:-1]],
                                          "features": len(features), "epochs": cfg.epochs, "seed": cfg.seed,
                                          "data_hash": data_hash, "data_fraction": cfg.data_fraction,
-                                         "strategy": chosen, "prior": chosen_prior,
+                                         "transfer_goal_fraction": cfg.learning_curve.goal_fraction
+                                         if cfg.learning_curve.goal_fraction is not None else cfg.data_fraction,
+                                         "strategy": chosen, "prior": chosen_prior, "stack": chosen_stack,
                                          "origin": f"fine-tuned ({best}) from {source_name} v{src.version} "
                                                    f"@{src.alias}" + (" (forced: not promoted)" if src.forced else ""),
                                          "data_ids": few.sample_ids})
@@ -371,7 +420,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
            "scratch_same_data_val_rmse_w": round(results["scratch_same_data"]["val_rmse_w"], 6),
            "scratch_all_data_val_rmse_w": round(results["scratch_all_data"]["val_rmse_w"], 6),
            "weights_moved_from_source": round(moved, 6), "candidate": best, "strategy": chosen,
-           "prior": chosen_prior, "source_prior": source_prior, "stack": tcfg.stack,
+           "prior": chosen_prior, "source_prior": source_prior, "stack": chosen_stack, "stacks": stacks,
            "stack_weight": fitted.metrics.get("stack_weight"), "strategy_chosen_by": chosen_by,
            "strategies": strategies,
            "variants": {k: {m: round(float(v), 6) if isinstance(v, (int, float)) else v for m, v in r.items()}

@@ -2,8 +2,9 @@
 
 The goal (issue 8): the controller fine-tuned on ``finetune.data_fraction`` of the new material's data validates no
 worse than one trained from scratch on all of it, and on the new material's bench beats the static-inverse baseline
-by at least ``transfer_report.baseline_factor``. The report says which parts of the goal were met, with the measured
-numbers, never a verdict without them.
+by at least ``transfer_report.baseline_factor``. The learning curve's goals (issue 15) compare like with like: its
+fine-tuned points at ``finetune.learning_curve.goal_fraction`` against its from-scratch points on all the data. The
+report says which parts of the goal were met, with the measured numbers, never a verdict without them.
 """
 
 from __future__ import annotations
@@ -45,14 +46,16 @@ def report(params: Params, paths: MaterialPaths) -> dict:
     curve = fine.get("learning_curve")
     if curve:
         # issue 15: at every fraction fine-tuning beats from scratch (the paired CI above zero), and fine-tuned on
-        # finetune.data_fraction validates no worse than from scratch on all the data (validation RMSE, W)
+        # the goal's fraction validates no worse than from scratch on all the data (validation RMSE, W)
         goals["curve_finetune_beats_scratch_at_every_fraction"] = all(r["ci_w"][0] > 0 for r in curve["paired"])
 
         def mean_at(arm: str, fraction: float) -> float | None:
             values = [p["val_rmse_w"] for p in curve["points"][arm] if abs(p["fraction"] - fraction) < 1e-9]
             return float(sum(values) / len(values)) if values else None
 
-        few, full = mean_at("finetune", fine["data_fraction"]), mean_at("scratch", 1.0)
+        goal = curve.get("goal_fraction", fine["data_fraction"])  # finetune.learning_curve.goal_fraction
+        out["goal_fraction"] = goal
+        few, full = mean_at("finetune", goal), mean_at("scratch", 1.0)
         if few is not None and full is not None:  # like for like: the curve's own ensembles on both sides
             goals["curve_finetune_at_fraction_no_worse_than_scratch_all"] = few <= full
         out["learning_curve_paired"] = curve["paired"]
