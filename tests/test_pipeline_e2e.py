@@ -104,7 +104,9 @@ def test_dvc_repro_runs_the_pipeline_and_then_is_a_no_op(reproduced: Path) -> No
     # the first layer's largest change: L2-SP moves it, the frozen body keeps it (its head is refitted)
     moved = finetune["weights_moved_from_source"]
     assert moved > 0 if finetune["strategy"] == "l2sp" else moved == 0.0
-    assert finetune["strategies"]["l2sp"]["weights_moved_from_source"] > 0
+    # every L2-SP candidate (with each prior and finetune.stack kind: "l2sp", "l2sp+branch, stack gp", …) moved it
+    l2sp = [v for k, v in finetune["strategies"].items() if k.split(",")[0].split("+")[0] == "l2sp"]
+    assert l2sp and all(v["weights_moved_from_source"] > 0 for v in l2sp)
     report = json.loads((clone / "metrics/finetune.json").read_text())
     assert {"finetune_val_rmse_w", "scratch_same_data_val_rmse_w", "scratch_all_data_val_rmse_w", "data_fraction",
             "nitinol_rmse_mm", "nitinol_baseline_static_rmse_mm"} <= set(report)
