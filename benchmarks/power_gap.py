@@ -158,6 +158,14 @@ def mean_ci(values: np.ndarray) -> list[float]:
     return [round(float(ci.low), 5), round(float(ci.high), 5)]
 
 
+def by_direction(error: np.ndarray, direction: np.ndarray) -> dict:
+    """The mean of ``error`` per move direction, with its 95 % BCa interval and the count: a bias that changes
+    sign with the direction is invisible in the pooled mean."""
+    return {str(d): {"n": int(np.sum(direction == d)), "mean": round(float(error[direction == d].mean()), 5),
+                     "ci": mean_ci(error[direction == d])}
+            for d in ("heating", "cooling") if np.sum(direction == d) >= 2}
+
+
 def label_error(targets: pd.DataFrame, val: pd.DataFrame) -> dict:
     """One recording's label against the floor, per documented validation move: recorded power − the floor's, and
     the recording's start (Di) against the evaluation's true start, overall and per recording session. A move drawn
@@ -166,6 +174,7 @@ def label_error(targets: pd.DataFrame, val: pd.DataFrame) -> dict:
     moves = joined.groupby("sample_id", as_index=False).agg(
         target_power_w=("target_power_w", "first"), oracle_power_w=("oracle_power_w", "mean"),
         di_mm_rec=("di_mm_rec", "first"), true_di_mm=("true_di_mm", "mean"), session=("session", "first"))
+    per_target = (joined["target_power_w"] - joined["oracle_power_w"]).to_numpy(float)
     error = (moves["target_power_w"] - moves["oracle_power_w"]).to_numpy(float)
     shift = (moves["di_mm_rec"] - moves["true_di_mm"]).to_numpy(float)
     return {"moves": len(moves), "targets": len(joined), "label_minus_floor_rms_w": round(float(rms(error)), 5),
@@ -173,17 +182,11 @@ def label_error(targets: pd.DataFrame, val: pd.DataFrame) -> dict:
             "start_shift_rms_mm": round(float(rms(shift)), 4), "start_shift_mean_mm": round(float(shift.mean()), 4),
             "start_shift_mean_ci_mm": mean_ci(shift),
             "corr_label_error_start_shift": round(float(np.corrcoef(error, shift)[0, 1]), 3),
+            # per target, as the controllers' split is (a move drawn by several seeds counts for each)
+            "label_minus_floor_by_direction_w": by_direction(per_target, joined["direction"].to_numpy(str)),
             "start_shift_mean_mm_by_session": {str(k): round(float(v), 4)
                                                for k, v in pd.Series(shift).groupby(moves["session"].to_numpy()).mean()
                                                .items()}}
-
-
-def by_direction(error: np.ndarray, direction: np.ndarray) -> dict:
-    """The mean of ``error`` per move direction, with its 95 % BCa interval and the count: a bias that changes
-    sign with the direction is invisible in the pooled mean."""
-    return {str(d): {"n": int(np.sum(direction == d)), "mean": round(float(error[direction == d].mean()), 5),
-                     "ci": mean_ci(error[direction == d])}
-            for d in ("heating", "cooling") if np.sum(direction == d) >= 2}
 
 
 def curve_bias(rows: pd.DataFrame, val: pd.DataFrame) -> dict:
@@ -245,10 +248,6 @@ def main() -> int:
                                                f"gp, every training row (move+end, {len(train)})"], "std_w": 0.0}}
     val = read_dataset(args.root / "data/processed" / args.material / "dataset/val.parquet").context
     result["label_error"] = label_error(targets, val)
-    documented = recorded_moves(targets, val)
-    result["label_error"]["label_minus_floor_by_direction_w"] = by_direction(
-        (documented["target_power_w"] - documented["oracle_power_w"]).to_numpy(float),
-        documented["direction"].to_numpy(str))
     result["branch_curves_minus_recorded_label_w"] = {f"the model's rows ({len(own)})": curve_bias(own, val),
                                                       f"every training row ({len(train)})": curve_bias(train, val)}
     # each against the ensemble on the same targets: RMS power error difference, targets resampled together (BCa)

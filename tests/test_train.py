@@ -212,9 +212,8 @@ def test_the_run_names_the_data_it_saw(tiny_trained: Path) -> None:
         read_dataset(tiny_trained / DATASET / "train.parquet"))
 
 
-def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: Path, tiny_params_dict: dict) -> None:
-    """Each selection move's first-order error travels with the fit, so that configurations are compared move by
-    move (paired) on exactly what train chooses its stack weight on and finetune its candidate."""
+def _small_fit(tiny_pipeline: Path, tiny_params_dict: dict) -> tuple:
+    """A 4-member, 30-epoch ensemble on the tiny profile's data, unstacked: (train section, fit, inner, val, Fitted)."""
     from pipeline.model import training
 
     cfg = parse_params(tiny_params_dict).train.model_copy(update={"members": 4, "widths": [8, 4], "stack": "none"})
@@ -224,6 +223,15 @@ def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: 
     members = training.draw_members(cfg, fit, cfg.seed)
     fitted = training.fit(training.fresh_model(cfg, fit, members.l2, cfg.seed), fit, val_set, members.counts, cfg, 30,
                           0.01, "test", False, inner=inner)
+    return cfg, fit, inner, val_set, fitted
+
+
+def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: Path, tiny_params_dict: dict) -> None:
+    """Each selection move's first-order error travels with the fit, so that configurations are compared move by
+    move (paired) on exactly what train chooses its stack weight on and finetune its candidate."""
+    from pipeline.model import training
+
+    _, fit, inner, _, fitted = _small_fit(tiny_pipeline, tiny_params_dict)
     errors = fitted.selection_errors_mm
     assert len(errors) == fitted.metrics["selection_moves"] >= len(inner) > 0 and (errors >= 0).all()
     np.testing.assert_allclose(np.sqrt(np.mean(errors**2)), fitted.metrics["selection_rmse_mm_first_order"])
@@ -242,13 +250,7 @@ def test_one_training_assessed_with_another_stack_shrinks_the_same_members(tiny_
     curves' power, w one of the weights offered."""
     from pipeline.model import training
 
-    cfg = parse_params(tiny_params_dict).train.model_copy(update={"members": 4, "widths": [8, 4], "stack": "none"})
-    train_set, val_set = training.load_datasets(ws(tiny_pipeline).dataset)
-    fit, inner = train_set.fold("fit"), train_set.fold("inner")
-    training.setup_tensorflow(cfg)
-    members = training.draw_members(cfg, fit, cfg.seed)
-    fitted = training.fit(training.fresh_model(cfg, fit, members.l2, cfg.seed), fit, val_set, members.counts, cfg, 30,
-                          0.01, "test", False, inner=inner)
+    cfg, fit, inner, val_set, fitted = _small_fit(tiny_pipeline, tiny_params_dict)
     assert fitted.trained is not None
     again = training.assess(fitted.trained, cfg)
     np.testing.assert_array_equal(again.members_val, fitted.members_val)

@@ -113,27 +113,31 @@ def selection_scores(st: Stack, members_inner: dict[str, np.ndarray | None], inn
     ``members_inner`` / ``members_fit``: each strategy's (inner / fit rows, points × members) powers (None without an
     inner set); every strategy trains on the same ``st``, so all are scored on the same moves. Also returns each
     fraction's number of moves scored."""
+    from pipeline.model.training import out_of_bag_means
+
     scores: dict[float, dict[str, float]] = {}
     moves: dict[float, int] = {}
     for fraction in sorted({p.fraction for p in st.points}):
         ks = [k for k, p in enumerate(st.points) if p.fraction == fraction]
         inner = [st.inner_weights[:, k * st.members] > 0 for k in ks]
-        out = [(st.counts[:, st.columns(k)] == 0) & st.fit_subsets[:, [k]] for k in ks] if members_fit else []
-        left_out = [np.flatnonzero(o.any(axis=1)) for o in out]
-        truth = np.concatenate([inner_targets[m] for m in inner]
-                               + ([fit_targets[r] for r in left_out] if members_fit and fit_targets is not None
-                                  else []))
-        moves[fraction] = len(truth)
+        truth = [inner_targets[m] for m in inner]
+        left_out: list[np.ndarray] = []  # each point's fit rows of its own subset that one of its members left out
+        if members_fit is not None and fit_targets is not None:
+            for k in ks:
+                rows = np.flatnonzero(st.fit_subsets[:, k])
+                left_out.append(rows[(st.counts[rows][:, st.columns(k)] == 0).any(axis=1)])
+                truth.append(fit_targets[left_out[-1]])
+        moves[fraction] = sum(len(t) for t in truth)
         scores[fraction] = {}
         for strategy, powers in members_inner.items():
             predicted = [] if powers is None else [powers[m, st.columns(k)].mean(axis=1) for k, m in zip(ks, inner)]
-            if members_fit:
-                fit = members_fit[strategy]
-                predicted += [np.array([fit[r, st.columns(k)][o[r]].mean() for r in rows])
-                              for k, o, rows in zip(ks, out, left_out)]
+            if members_fit is not None:
+                predicted += [out_of_bag_means(members_fit[strategy][rows][:, st.columns(k)],
+                                               st.counts[rows][:, st.columns(k)], min_members=1)[1]
+                              for k, rows in zip(ks, left_out)]
             values = np.concatenate(predicted) if predicted else np.zeros(0)
-            scores[fraction][strategy] = float(score(values, truth)) if len(truth) and len(values) == len(truth) \
-                else float("nan")
+            scores[fraction][strategy] = float(score(values, np.concatenate(truth))) \
+                if moves[fraction] and len(values) == moves[fraction] else float("nan")
     return scores, moves
 
 

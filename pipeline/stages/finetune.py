@@ -327,8 +327,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
             moved_w = float(np.abs(np.asarray(first.model.get_layer("hidden_0").get_weights()[0])
                                    - start_kernels[0]).max())
             # one training, every stack kind: the stack shrinks the trained members, it does not train them
+            assert first.trained is not None
             for kind in stacks:
-                assert first.trained is not None
                 fitted = first if kind == pcfg.stack else \
                     training.assess(first.trained, pcfg.model_copy(update={"stack": kind}))
                 inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs),
