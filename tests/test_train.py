@@ -250,7 +250,7 @@ def test_one_training_assessed_with_another_stack_shrinks_the_same_members(tiny_
     curves' power, w one of the weights offered."""
     from pipeline.model import training
 
-    cfg, fit, inner, val_set, fitted = _small_fit(tiny_pipeline, tiny_params_dict)
+    cfg, _, _, val_set, fitted = _small_fit(tiny_pipeline, tiny_params_dict)
     assert fitted.trained is not None
     again = training.assess(fitted.trained, cfg)
     np.testing.assert_array_equal(again.members_val, fitted.members_val)
