@@ -190,3 +190,30 @@ def test_l2sp_pulls_toward_the_source_weights_and_a_frozen_body_stays() -> None:
             assert np.linalg.norm(after["kernel_0"]) < np.linalg.norm(source["kernel_0"])  # shrunk toward zero
     assert moved["l2sp"][0] < 0.5 * moved["l2"][0]
     assert moved["frozen"][0] == 0.0 and moved["frozen"][1] > 0
+
+
+def test_a_frozen_body_trains_its_head_alone_as_the_whole_model_would() -> None:
+    """The head trained on the body's features computed once (the default) is the head the whole model trains step
+    by step, up to the last float bit of the features; the body is untouched in both."""
+    from pipeline.model.ensemble import ensemble_from_arrays, export_arrays, freeze_body, frozen_split
+
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(size=(40, 6)), rng.normal(size=40)
+    source = export_arrays(build(3, x, y, np.full(3, 1e-3)))
+    after = {}
+    for split in (False, True):
+        model = ensemble_from_arrays(source, np.full(3, 1e-3), seed=0)
+        freeze_body(model, 2)
+        body, head = frozen_split(model)
+        assert [layer.name for layer in head] == [f"hidden_{len(WIDTHS) - 1}", "output"]
+        assert len(body) == len(WIDTHS) - 1
+        history = train_ensemble(model, x, y, bootstrap_counts(len(x), 3, range(3)), x, y, 20, None, 0.01, 0.5, 1000,
+                                 10, 0, jit_compile=False, inner=(x[:10], y[:10], None), split_frozen=split)
+        assert history.epochs == [10, 20] and history.best_epoch is not None
+        after[split] = export_arrays(model)
+    for key, value in after[True].items():
+        if key.startswith(("kernel_", "bias_")) and int(key.split("_")[1]) < len(WIDTHS) - 1:
+            assert np.array_equal(value, source[key]) and np.array_equal(after[False][key], source[key])
+        else:
+            np.testing.assert_allclose(value, after[False][key], rtol=1e-4, atol=1e-5)
+    assert not np.allclose(after[True][f"kernel_{len(WIDTHS)}"], source[f"kernel_{len(WIDTHS)}"])  # the head moved

@@ -82,6 +82,35 @@ def freeze_body(model: keras.Model, head_layers: int) -> None:
         layer.trainable = False
 
 
+def frozen_split(model: keras.Model) -> tuple[list[EnsembleDense], list[EnsembleDense]]:
+    """The leading dense layers that do not train (a :func:`freeze_body` body) and the rest, the head."""
+    layers = dense_layers(model)
+    body = 0
+    while body < len(layers) and not layers[body].trainable:
+        body += 1
+    return layers[:body], layers[body:]
+
+
+def head_model(model: keras.Model, head: list[EnsembleDense]) -> keras.Model:
+    """A model of ``model``'s own ``head`` layers (shared, so training it trains them) and its output scaling, from
+    the frozen body's per-member features ``(batch, members, width)`` to every member's power (W)."""
+    members, width = head[0].kernel.shape[0], head[0].kernel.shape[1]
+    inputs = keras.Input(shape=(members, width), name="body_features")
+    h = MembersFirst(name="members_first")(inputs)
+    for layer in head:
+        h = layer(h)
+    h = model.get_layer("members_last")(h)
+    return keras.Model(inputs, model.get_layer("to_watts")(h), name="ensemble_head")
+
+
+def body_features(model: keras.Model, body: list[EnsembleDense], x: np.ndarray) -> np.ndarray:
+    """The frozen ``body``'s output for inputs ``x``, as :func:`head_model` takes it: (rows, members, width)."""
+    h = model.get_layer("standardize")(x)
+    for layer in body:
+        h = layer(h)
+    return np.ascontiguousarray(np.transpose(np.asarray(h), (1, 0, 2)))
+
+
 def dense_layers(model: keras.Model) -> list[EnsembleDense]:
     return [layer for layer in model.layers if isinstance(layer, EnsembleDense)]
 
@@ -138,6 +167,13 @@ class MembersLast(keras.layers.Layer):
 
     def call(self, inputs: Any) -> Any:
         return ops.transpose(ops.squeeze(inputs, axis=-1))
+
+
+class MembersFirst(keras.layers.Layer):
+    """(batch, members, width) → (members, batch, width): per-member features batched along rows, as Keras batches."""
+
+    def call(self, inputs: Any) -> Any:
+        return ops.transpose(inputs, (1, 0, 2))
 
 
 def build_ensemble(members: int, features: int, widths: Sequence[int], l2: Sequence[float] | np.ndarray,
@@ -280,7 +316,8 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
                    y_val: np.ndarray, epochs: int, batch_size: int | None, learning_rate: float,
                    decay_rate: float, decay_epochs: int, log_every: int, seed: int, jit_compile: bool = True,
                    on_log: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
-                   inner: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None) -> History:
+                   inner: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None,
+                   split_frozen: bool = True) -> History:
     """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes.
 
     Targets ``y`` (and the validation and inner ones) are (n,), or (n, members) when every member has its own.
@@ -292,9 +329,25 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     The squared error is measured in the model's own output unit (its ``to_watts`` scale, the training targets'
     std), so an L2 weight means the same for nylon's 0–4 W as for nitinol's 0.06–0.26 W: in watts, the penalty
     would outweigh a small power range's errors by the square of the ratio.
+
+    A model with a frozen body (:func:`freeze_body`) trains its head alone on the body's features, computed once
+    (``split_frozen``; False runs the whole model every step, as a check that both train the same).
     """
     import tensorflow as tf
 
+    body, head = frozen_split(model)
+    if body and head and split_frozen:
+        # a frozen body computes the same features at every step: computed once, so that only the head's layers run
+        # (forward and backward) in the training loop. The same optimization (the body's L2 term is a constant; the
+        # features differ from the whole model's in the last float bit), 2.8× faster on nitinol's 138 fit rows
+        # (benchmarks/finetune_split.py: 32.7 → 11.8 s for 20 members × 3000 epochs)
+        def features(rows: np.ndarray) -> np.ndarray:
+            return body_features(model, body, rows.astype("float32"))
+
+        inner_features = None if inner is None else (features(inner[0]), inner[1], inner[2])
+        return train_ensemble(head_model(model, head), features(x), y, counts, features(x_val), y_val, epochs,
+                              batch_size, learning_rate, decay_rate, decay_epochs, log_every, seed, jit_compile,
+                              on_log, inner_features)
     n = len(x)
     batch = n if not batch_size or batch_size >= n else batch_size
     steps_per_epoch = int(np.ceil(n / batch))

@@ -1,0 +1,95 @@
+"""A frozen-body fine-tuning's training, through the whole model every step against the head alone on the body's
+features computed once (``train_ensemble(split_frozen=...)``), in the same process on the same data: seconds, the
+ratio, how far the two trainings' head weights end apart (the body's features differ in the last float bit, and
+3000 Adam steps on a fresh draw grow that), and the validation RMSE each reaches.
+
+The rows are a workspace's dataset (``--data``: nitinol's, as fine-tuning sees them; all its fit rows, i.e.
+``finetune.data_fraction: 1.0``), the network the train section's shape with ``--members`` members from a fresh draw
+(the weights do not change the time), the schedule fine-tuning's (``finetune.epochs``, learning rate, decay).
+
+Run: .venv/bin/python benchmarks/finetune_split.py --data /path/to/workspace [--material nitinol]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._common import machine, save
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", type=Path, required=True, help="a workspace holding data/processed/<material>/dataset")
+    ap.add_argument("--material", default="nitinol")
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    ap.add_argument("--members", type=int, default=20)
+    ap.add_argument("--epochs", type=int, default=None, help="default finetune.epochs")
+    args = ap.parse_args()
+    from pipeline.config import load_params
+    from pipeline.dataset import read_dataset
+    from pipeline.model import training
+    from pipeline.model.ensemble import (
+        build_ensemble,
+        draw_l2,
+        ensemble_from_arrays,
+        export_arrays,
+        freeze_body,
+        train_ensemble,
+    )
+    from pipeline.model.numpy_ensemble import NumpyEnsemble
+
+    params = load_params(args.params, material=args.material)
+    cfg, tcfg = params.finetune, params.train
+    epochs = args.epochs or cfg.epochs
+    folder = args.data / f"data/processed/{args.material}/dataset"
+    train, val = read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
+    fit, inner = train.fold("fit"), train.fold("inner")
+    training.setup_tensorflow(tcfg)
+    x, y = fit.matrix(tcfg.inputs), fit.targets
+    l2 = draw_l2(args.members, tcfg.l2_mean, tcfg.l2_std, tcfg.seed)
+    start = export_arrays(build_ensemble(args.members, x.shape[1], tcfg.widths, l2, x.mean(axis=0), x.var(axis=0),
+                                         float(y.mean()), float(y.std()), tcfg.seed))
+    counts = np.ones((len(x), args.members))
+    seconds, heads, val_rmse = {}, {}, {}
+    for split in (False, True):
+        model = ensemble_from_arrays(start, l2, tcfg.seed)
+        freeze_body(model, cfg.head_layers)
+        began = time.perf_counter()
+        train_ensemble(model, x, y, counts, val.matrix(tcfg.inputs), val.targets, epochs, tcfg.batch_size or None,
+                       cfg.learning_rate, tcfg.lr_decay_rate, cfg.lr_decay_epochs, tcfg.log_every, tcfg.seed,
+                       jit_compile=training.xla_steps(tcfg), inner=(inner.matrix(tcfg.inputs), inner.targets, None),
+                       split_frozen=split)
+        seconds[split] = time.perf_counter() - began
+        heads[split] = export_arrays(model)
+        val_rmse[split] = float(np.sqrt(np.mean((NumpyEnsemble(heads[split]).predict_members(val.matrix(tcfg.inputs))
+                                                 .mean(axis=1) - val.targets) ** 2)))
+    last = len(tcfg.widths)
+    head_keys = [f"{kind}_{i}" for i in range(last - cfg.head_layers + 1, last + 1) for kind in ("kernel", "bias")]
+    body_same = all(np.array_equal(heads[False][k], heads[True][k]) for k in heads[True]
+                    if k.startswith(("kernel_", "bias_")) and k not in head_keys)
+    result = {
+        "command": " ".join(sys.argv), "machine": machine(), "material": args.material, "rows": len(x),
+        "members": args.members, "epochs": epochs, "head_layers": cfg.head_layers,
+        "whole_model_s": round(seconds[False], 2), "head_alone_s": round(seconds[True], 2),
+        "speedup": round(seconds[False] / seconds[True], 2),
+        "body_unchanged_in_both": body_same,
+        "val_rmse_w": {"whole_model": round(val_rmse[False], 6), "head_alone": round(val_rmse[True], 6)},
+        "head_max_abs_difference": {k: float(np.max(np.abs(heads[False][k] - heads[True][k]))) for k in head_keys},
+    }
+    path = save(f"finetune_split_{args.material}", result)
+    print(f"{args.material}: {len(x)} rows × {args.members} members × {epochs} epochs, frozen body: whole model "
+          f"{seconds[False]:.1f} s, head alone {seconds[True]:.1f} s ({result['speedup']:.2f}× faster); body "
+          f"unchanged in both: {body_same}; largest head difference "
+          f"{max(result['head_max_abs_difference'].values()):.2e}; validation RMSE {val_rmse[False]:.5f} / "
+          f"{val_rmse[True]:.5f} W → {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
