@@ -232,17 +232,18 @@ finetune:                   # adapt a trained controller to another material (ru
     force: true
     fallback_alias: candidate
   registry: {name: "controller-{material}", alias: candidate}
-  data_fraction: 0.25       # share of the new material's training transitions the deployed controller is fine-tuned
-                            #   on: a few-data deployment (the learning curve below measures 10–100 %). Every learner
-                            #   on the fraction's 42 rows shares their bias (benchmarks/power_gap.py), and the branch-
-                            #   aware inverse fitted on them is better (−0.010 [−0.019, −0.000] mm, session 30).
-                            #   Session 31 at 1.0 (a copy of the default workspace; frozen, stack gp at w = 0.5 chosen):
-                            #   0.245 mm, branch +0.142 [+0.105, +0.182], model +0.051, static +0.270 (0.48×), gp +0.020
-                            #   [−0.010, +0.046]; fresh draws (seeds 14–16) 0.263 mm, every baseline significantly
-                            #   worse (gp +0.048 [+0.013, +0.090], 0.49× static), floor 2.05 / 2.17. Not the default:
-                            #   fine-tuning's candidates then train on 4× the rows, and the stage takes ≈8 min against
-                            #   its 240 s budget (candidates 186 s, the curve 210 s, on the 2-core host). Session 15, at
-                            #   1.0 before stacking: the GP was the best (−0.124 mm)
+  data_fraction: 1.0        # share of the new material's training transitions the deployed controller is fine-tuned
+                            #   on: all of them (the learning curve measures 10–100 %, and the transfer goal reads
+                            #   learning_curve.goal_fraction). Session 31, a copy of the default workspace (frozen, stack
+                            #   gp at w = 0.5 chosen on 160 selection moves): 0.245 mm, branch +0.142 [+0.105, +0.182],
+                            #   model +0.051, static +0.270 (0.48×), gp +0.020 [−0.010, +0.046]; fresh draws (seeds
+                            #   14–16) 0.263 mm, every baseline significantly worse (gp +0.048 [+0.013, +0.090], 0.49×
+                            #   static), floor 2.05 / 2.17. At 0.25 (the default until session 32) every learner on the
+                            #   fraction's 42 rows shares their bias (benchmarks/power_gap.py) and the branch-aware
+                            #   inverse was better (−0.010 [−0.019, −0.000] mm). It waited on the stage's time: the
+                            #   candidates train on 4× the rows. Since session 32 a frozen body's head trains alone on
+                            #   the body's features (benchmarks/finetune_split.py), and the stage at 1.0 (≈660 s on
+                            #   session 32's slow host) takes no longer than 0.25 did without it (701 s in the same hour)
   min_samples: 4            # a fraction with fewer transitions is refused
   epochs: 3000              # fine-tuning epochs (Adam at learning_rate, its own decay schedule below)
   learning_rate: 5.0e-4
