@@ -1,7 +1,8 @@
 """A frozen-body fine-tuning's training, through the whole model every step against the head alone on the body's
 features computed once (``train_ensemble(split_frozen=...)``), in the same process on the same data: seconds, the
-ratio, how far the two trainings' head weights end apart (the body's features differ in the last float bit, and
-3000 Adam steps on a fresh draw grow that), and the validation RMSE each reaches.
+ratio (the median of ``--repeats`` alternating pairs), how far the two trainings' head weights end apart (the body's
+features differ in the last float bit, and 3000 Adam steps on a fresh draw grow that), and the validation RMSE each
+reaches.
 
 The rows are a workspace's dataset (``--data``: nitinol's, as fine-tuning sees them; all its fit rows, i.e.
 ``finetune.data_fraction: 1.0``), the network the train section's shape with ``--members`` members from a fresh draw
@@ -30,6 +31,8 @@ def main() -> int:
     ap.add_argument("--params", type=Path, default=Path("params.yaml"))
     ap.add_argument("--members", type=int, default=20)
     ap.add_argument("--epochs", type=int, default=None, help="default finetune.epochs")
+    ap.add_argument("--repeats", type=int, default=3, help="pairs of trainings, alternating (a shared host's speed "
+                                                           "drifts: the median pair's ratio is reported)")
     args = ap.parse_args()
     from pipeline.config import load_params
     from pipeline.dataset import read_dataset
@@ -56,8 +59,9 @@ def main() -> int:
     start = export_arrays(build_ensemble(args.members, x.shape[1], tcfg.widths, l2, x.mean(axis=0), x.var(axis=0),
                                          float(y.mean()), float(y.std()), tcfg.seed))
     counts = np.ones((len(x), args.members))
-    seconds, heads, val_rmse = {}, {}, {}
-    for split in (False, True):
+    seconds: dict[bool, list[float]] = {False: [], True: []}
+    heads, val_rmse = {}, {}
+    for split in [False, True] * args.repeats:
         model = ensemble_from_arrays(start, l2, tcfg.seed)
         freeze_body(model, cfg.head_layers)
         began = time.perf_counter()
@@ -65,7 +69,7 @@ def main() -> int:
                        cfg.learning_rate, tcfg.lr_decay_rate, cfg.lr_decay_epochs, tcfg.log_every, tcfg.seed,
                        jit_compile=training.xla_steps(tcfg), inner=(inner.matrix(tcfg.inputs), inner.targets, None),
                        split_frozen=split)
-        seconds[split] = time.perf_counter() - began
+        seconds[split].append(time.perf_counter() - began)
         heads[split] = export_arrays(model)
         val_rmse[split] = float(np.sqrt(np.mean((NumpyEnsemble(heads[split]).predict_members(val.matrix(tcfg.inputs))
                                                  .mean(axis=1) - val.targets) ** 2)))
@@ -76,16 +80,18 @@ def main() -> int:
     result = {
         "command": " ".join(sys.argv), "machine": machine(), "material": args.material, "rows": len(x),
         "members": args.members, "epochs": epochs, "head_layers": cfg.head_layers,
-        "whole_model_s": round(seconds[False], 2), "head_alone_s": round(seconds[True], 2),
-        "speedup": round(seconds[False] / seconds[True], 2),
+        "whole_model_s": [round(t, 2) for t in seconds[False]], "head_alone_s": [round(t, 2) for t in seconds[True]],
+        "speedup_by_pair": [round(w / h, 2) for w, h in zip(seconds[False], seconds[True])],
+        "speedup": round(float(np.median([w / h for w, h in zip(seconds[False], seconds[True])])), 2),
         "body_unchanged_in_both": body_same,
         "val_rmse_w": {"whole_model": round(val_rmse[False], 6), "head_alone": round(val_rmse[True], 6)},
         "head_max_abs_difference": {k: float(np.max(np.abs(heads[False][k] - heads[True][k]))) for k in head_keys},
     }
     path = save(f"finetune_split_{args.material}", result)
     print(f"{args.material}: {len(x)} rows × {args.members} members × {epochs} epochs, frozen body: whole model "
-          f"{seconds[False]:.1f} s, head alone {seconds[True]:.1f} s ({result['speedup']:.2f}× faster); body "
-          f"unchanged in both: {body_same}; largest head difference "
+          f"{np.median(seconds[False]):.1f} s, head alone {np.median(seconds[True]):.1f} s (median of "
+          f"{args.repeats}; {result['speedup']:.2f}× faster, the median of the pairs {result['speedup_by_pair']}); "
+          f"body unchanged in both: {body_same}; largest head difference "
           f"{max(result['head_max_abs_difference'].values()):.2e}; validation RMSE {val_rmse[False]:.5f} / "
           f"{val_rmse[True]:.5f} W → {path}")
     return 0
