@@ -43,6 +43,7 @@ def main() -> int:
         ensemble_from_arrays,
         export_arrays,
         freeze_body,
+        frozen_split,
         train_ensemble,
     )
     from pipeline.model.numpy_ensemble import NumpyEnsemble
@@ -64,6 +65,7 @@ def main() -> int:
     for split in [False, True] * args.repeats:
         model = ensemble_from_arrays(start, l2, tcfg.seed)
         freeze_body(model, cfg.head_layers)
+        frozen = len(frozen_split(model)[0])
         began = time.perf_counter()
         train_ensemble(model, x, y, counts, val.matrix(tcfg.inputs), val.targets, epochs, tcfg.batch_size or None,
                        cfg.learning_rate, tcfg.lr_decay_rate, cfg.lr_decay_epochs, tcfg.log_every, tcfg.seed,
@@ -71,10 +73,9 @@ def main() -> int:
                        split_frozen=split)
         seconds[split].append(time.perf_counter() - began)
         heads[split] = export_arrays(model)
-        val_rmse[split] = float(np.sqrt(np.mean((NumpyEnsemble(heads[split]).predict_members(val.matrix(tcfg.inputs))
-                                                 .mean(axis=1) - val.targets) ** 2)))
-    last = len(tcfg.widths)
-    head_keys = [f"{kind}_{i}" for i in range(last - cfg.head_layers + 1, last + 1) for kind in ("kernel", "bias")]
+        val_rmse[split] = training.ensemble_metrics(
+            NumpyEnsemble(heads[split]).predict_members(val.matrix(tcfg.inputs)), val.targets)["val_rmse_w"]
+    head_keys = [f"{kind}_{i}" for i in range(frozen, len(tcfg.widths) + 1) for kind in ("kernel", "bias")]
     body_same = all(np.array_equal(heads[False][k], heads[True][k]) for k in heads[True]
                     if k.startswith(("kernel_", "bias_")) and k not in head_keys)
     result = {
