@@ -22,6 +22,9 @@ from pipeline.model.numpy_ensemble import prior_of, stack_kind
 
 SHARED_FLEXINOL = SHARED / "reference-data" / "flexinol-isobaric"
 DT = 1 / 30
+# the tests of the fine-tuned workspace share one xdist worker, so its session fixture (a tiny fine-tuning, ≈40 s)
+# is built once rather than once per worker
+ON_ONE_WORKER = pytest.mark.xdist_group("nitinol_trained")
 
 
 def quiet() -> NitinolActuator:
@@ -153,6 +156,7 @@ def nitinol_trained(tmp_path_factory: pytest.TempPathFactory, tiny_trained: Path
     return root
 
 
+@ON_ONE_WORKER
 def test_each_material_gets_its_own_outputs(nitinol_trained: Path) -> None:
     for material in ("nylon", "nitinol"):
         assert (nitinol_trained / "data" / "raw" / material).is_dir()
@@ -164,6 +168,7 @@ def test_each_material_gets_its_own_outputs(nitinol_trained: Path) -> None:
     assert session["material"] == "nitinol" and 150 < session["load_g"] < 200
 
 
+@ON_ONE_WORKER
 def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None:
     metrics = json.loads((nitinol_trained / "metrics/nitinol/finetune.json").read_text())
     assert metrics["source_model"] == "controller-nylon"
@@ -277,6 +282,7 @@ def test_the_keras_warm_start_holds_the_same_arrays(tiny_trained: Path) -> None:
             np.testing.assert_allclose(back[key], value, rtol=1e-6, atol=1e-7, err_msg=key)
 
 
+@ON_ONE_WORKER
 def test_finetune_refuses_without_a_promoted_source(nitinol_trained: Path, tiny_params_dict: dict,
                                                     tmp_path: Path) -> None:
     from pipeline.config import deep_merge
@@ -318,6 +324,7 @@ def test_material_sections_override_the_shared_ones(tiny_params_dict: dict) -> N
         parse_params(tiny_params_dict, material="steel")
 
 
+@ON_ONE_WORKER
 def test_the_stacked_nitinol_model_answers_alike_registered_and_in_the_runners_form(nitinol_trained: Path) -> None:
     """The fine-tuned model shrunk toward its branch curves: the registered MLflow model on the dataset's own rows and
     the runner's power model on a move it describes (start, target, the planned trajectory) give the same power."""
