@@ -3,7 +3,9 @@ default) or the branch baseline's curves (``finetune.stack: branch``, nitinol's)
 
 Training: the target on the model's fit rows and its cross-fitted twin the weight is chosen with (ten GPs by pair,
 or one set of curves per pair left out), timed here beside the networks' own fit time that ``metrics/<m>/train.json``
-records for the same workspace (``train_seconds``: the networks alone; nylon). Inference: the deployed path's
+records for the same workspace (``train_seconds``: the networks alone; nylon); and for a GP, the whole target
+(``stack.gp_target``) asked twice on the same rows, as the finetune stage asks once per candidate: fitted, then
+reused (the first fit is kept for the process). Inference: the deployed path's
 ``NumpyEnsemble.predict`` on one move described as the runner describes it (a dict of scalars), with the bundle's
 stack and with its ``stack_*`` arrays removed, in this process on the same move, as a ratio (the runner's budget is
 1 ms per move); and the stacked one given a DataFrame row, as the registered model is.
@@ -62,6 +64,14 @@ def main() -> int:
     else:
         stack.branch_target(fit_rows, groups)
     cross_s = time.perf_counter() - started
+    reuse: dict[str, float] = {}
+    if kind == "gp":  # the whole target as training asks for it, once per candidate: fitted, then reused
+        stack._GP_TARGETS.clear()
+        for name in ("gp_target_first_s", "gp_target_reused_s"):
+            started = time.perf_counter()
+            stack.gp_target(fit_rows.context, groups, cfg.stack_restarts, cfg.seed)
+            reuse[name] = round(time.perf_counter() - started, 4)
+        reuse["gp_target_ratio"] = round(reuse["gp_target_first_s"] / max(reuse["gp_target_reused_s"], 1e-9), 1)
 
     stacked = NumpyEnsemble(arrays)
     plain = NumpyEnsemble({k: v for k, v in arrays.items() if not k.startswith("stack_")})
@@ -82,7 +92,7 @@ def main() -> int:
     result = {"benchmark": "stack", "machine": machine(),
               "command": f"benchmarks/stack.py --root {args.root} --material {args.material}",
               "material": args.material, "stack": kind, "fit_rows": len(fit_rows), "target_fit_s": round(target_s, 3),
-              "cross_fitted_s": round(cross_s, 3), "stack_training_s": round(target_s + cross_s, 3),
+              "cross_fitted_s": round(cross_s, 3), "stack_training_s": round(target_s + cross_s, 3), **reuse,
               "train_seconds_recorded": recorded.get("train_seconds"),
               "predict_ms_plain": round(plain_ms, 4), "predict_ms_stacked": round(stacked_ms, 4),
               "predict_ratio": round(stacked_ms / plain_ms, 2), "predict_ms_stacked_dataframe_row": round(frame_ms, 4)}

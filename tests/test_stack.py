@@ -123,6 +123,36 @@ def test_cross_fitting_never_predicts_a_pair_from_itself() -> None:
     assert np.isnan(stack.cross_fitted(moves, np.zeros(len(moves)), restarts=0)).all()  # one group: nothing to cross
 
 
+def test_a_gp_target_is_fitted_once_for_the_same_moves_and_anew_for_others(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The finetune stage stacks every candidate with a GP on the same fit rows: the second ask reuses the first fit
+    (the same numbers a new fit makes), and a change in any row's power, the groups or the seed fits again."""
+    moves = _moves(30, 8)
+    groups = pair_key(moves).to_numpy()
+    fits: list[int] = []
+    real_fit = stack.fit_gp
+    monkeypatch.setattr(stack, "fit_gp", lambda ctx, *a, **k: fits.append(len(ctx)) or real_fit(ctx, *a, **k))
+    monkeypatch.setattr(stack, "_GP_TARGETS", {})
+    first = stack.gp_target(moves, groups, 0, 3)
+    made = len(fits)
+    assert made == 1 + min(10, len(np.unique(groups)))  # the GP and its cross-fits
+    again = stack.gp_target(moves.copy(), groups.copy(), 0, 3)
+    assert len(fits) == made  # reused
+    np.testing.assert_array_equal(again.cross_fitted, first.cross_fitted)
+    for key, value in first.export(0.5).items():
+        np.testing.assert_array_equal(again.export(0.5)[key], value)
+    again.cross_fitted[:] = 0.0  # a caller's edit stays its own
+    assert np.isfinite(stack.gp_target(moves, groups, 0, 3).cross_fitted).all()
+    stack._GP_TARGETS.clear()
+    fresh = stack.gp_target(moves, groups, 0, 3)  # the reused target is what a new fit makes, bit for bit
+    np.testing.assert_array_equal(fresh.cross_fitted, first.cross_fitted)
+    np.testing.assert_array_equal(fresh.on(moves), first.on(moves))
+    fits.clear()
+    stack.gp_target(moves.assign(target_power_w=moves.target_power_w + np.eye(len(moves))[0] * 0.1), groups, 0, 3)
+    stack.gp_target(moves, groups, 0, 4)
+    stack.gp_target(moves, None, 0, 3)
+    assert fits.count(len(moves)) == 3  # each of them a new GP on every row
+
+
 def test_a_stacked_gp_refuses_a_move_it_cannot_place() -> None:
     """A NaN in the state would pass every comparison downstream; the GP says which field is missing instead."""
     fit = _moves(30, 7)

@@ -19,6 +19,7 @@ be checked; with the curves as the target, w scales that correction down on the 
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -52,11 +53,12 @@ def export(model: Pipeline, weight: float) -> dict[str, np.ndarray]:
     evaluates with numpy alone (the white-noise term enters only the training covariance, not a prediction's)."""
     scaler, gp = model.named_steps["scale"], model.named_steps["gp"]
     signal = gp.kernel_.k1  # ConstantKernel × RBF (+ WhiteKernel as k2)
-    return {"stack_x": np.asarray(gp.X_train_, float), "stack_x_mean": np.asarray(scaler.mean_, float),
-            "stack_x_scale": np.asarray(scaler.scale_, float),
+    # copies: the fitted GP may serve several exports (gp_target keeps it), and a bundle's arrays are its own
+    return {"stack_x": np.array(gp.X_train_, float), "stack_x_mean": np.array(scaler.mean_, float),
+            "stack_x_scale": np.array(scaler.scale_, float),
             "stack_length": np.broadcast_to(np.asarray(signal.k2.length_scale, float), (gp.X_train_.shape[1],)).copy(),
             "stack_amplitude": np.asarray(float(signal.k1.constant_value)),
-            "stack_alpha": np.asarray(gp.alpha_, float).ravel(),
+            "stack_alpha": np.array(gp.alpha_, float).ravel(),
             "stack_y_mean": np.asarray(float(np.ravel(gp._y_train_mean)[0])),
             "stack_y_std": np.asarray(float(np.ravel(gp._y_train_std)[0])), "stack_weight": np.asarray(float(weight))}
 
@@ -98,11 +100,38 @@ class Target:
         return self.power(context) if len(context) else np.zeros(0)
 
 
+# the GP targets this process fitted, newest last: the finetune stage stacks every candidate (strategy × prior)
+# with a GP on the same fit rows, 1 + 10 cross-fitted GP fits each (5.1 s a candidate on nitinol's 138 fit rows, the
+# 2-core machine: benchmarks/stack.py)
+_GP_TARGETS: dict[str, Target] = {}
+_GP_TARGETS_KEPT = 4
+
+
+def _gp_key(context: pd.DataFrame, groups: np.ndarray | None, restarts: int, seed: int) -> str:
+    """What a GP target depends on: its inputs, the powers it regresses, the groups it is cross-fitted by, and the
+    optimizer's restarts and seed."""
+    digest = hashlib.sha256()
+    digest.update(np.ascontiguousarray(move_state(context, len(context)), dtype=float).tobytes())
+    digest.update(np.ascontiguousarray(context.target_power_w.to_numpy(float)).tobytes())
+    digest.update(b"none" if groups is None else pd.util.hash_array(np.asarray(groups, dtype=object)).tobytes())
+    digest.update(f"{restarts}/{seed}".encode())
+    return digest.hexdigest()
+
+
 def gp_target(context: pd.DataFrame, groups: np.ndarray | None, restarts: int, seed: int) -> Target:
-    """``stack: gp``: the gp baseline's GP on ``context`` (the fit rows), cross-fitted by ``groups`` when given."""
-    gp = fit_gp(context, restarts, seed)
-    cross = cross_fitted(context, groups, restarts) if groups is not None else np.full(len(context), np.nan)
-    return Target(lambda w: export(gp, w), lambda ctx: gp.predict(move_state(ctx, len(ctx))), cross)
+    """``stack: gp``: the gp baseline's GP on ``context`` (the fit rows), cross-fitted by ``groups`` when given.
+
+    Fitted once per process for the same moves, groups, restarts and seed (:func:`_gp_key`), and reused: the fits are
+    deterministic given them, so a reused target is the one a new fit would make, bit for bit."""
+    key = _gp_key(context, groups, restarts, seed)
+    if key not in _GP_TARGETS:
+        gp = fit_gp(context, restarts, seed)
+        cross = cross_fitted(context, groups, restarts) if groups is not None else np.full(len(context), np.nan)
+        while len(_GP_TARGETS) >= _GP_TARGETS_KEPT:
+            _GP_TARGETS.pop(next(iter(_GP_TARGETS)))
+        _GP_TARGETS[key] = Target(lambda w: export(gp, w), lambda ctx: gp.predict(move_state(ctx, len(ctx))), cross)
+    kept = _GP_TARGETS[key]
+    return Target(kept.export, kept.power, kept.cross_fitted.copy())  # a caller's edit never reaches the next one
 
 
 def branch_left_out(fit: Dataset, groups: np.ndarray) -> np.ndarray:
