@@ -271,7 +271,10 @@ finetune:                   # adapt a trained controller to another material (ru
     seeds: [7, 8, 9]
     members: 2              # per curve point (× 3 seeds: 6 per fraction). The from-scratch comparisons at
                             #   data_fraction and at 100 % are the curve's points (mean over seeds); a fraction the
-                            #   curve lacks gets a full ensemble trained from scratch
+                            #   curve lacks gets a full ensemble trained from scratch. The from-scratch points are
+                            #   trained with every prior of finetune.priors, each fraction keeping the one its points'
+                            #   inner and out-of-bag moves score lowest (since session 33; the baseline gets the choice
+                            #   the fine-tuned arm gets)
     goal_fraction: 0.25     # the transfer goal: fine-tuned on this share no worse than from scratch on all the data
     strategy: per_fraction  # per_fraction: every finetune.strategies member is trained at every point, and each
                             #   fraction keeps the one its points' inner and out-of-bag moves score lowest (first-order

@@ -167,7 +167,7 @@ def test_a_saved_point_predicts_what_its_members_predicted_in_the_stack(tmp_path
     """A curve point's ensemble, cut out of the stack with its own subset's prior, gives the stack's columns for it
     plus that prior: what the evaluate stage runs on the bench is what the curve trained."""
     from pipeline.model.ensemble import build_ensemble, export_arrays
-    from pipeline.model.learning_curve import load_points, save_points
+    from pipeline.model.learning_curve import load_points, point_arrays, save_points
     from pipeline.model.numpy_ensemble import NumpyEnsemble, branch_curves, branch_power
 
     data = _dataset()
@@ -180,7 +180,8 @@ def test_a_saved_point_predicts_what_its_members_predicted_in_the_stack(tmp_path
     curves = [branch_curves(["heating", "cooling"] * 2, [1.0, 1.0, 3.0, 3.0], [0.5 + k, 0.4 + k, 2.0 + k, 1.8 + k])
               for k in range(2)]
     (tmp_path / "curve").mkdir()
-    index = save_points(tmp_path / "curve", {"finetune": (st, stacked)}, curves)
+    index = save_points(tmp_path / "curve", {"finetune": (st, [point_arrays(stacked, k, 2, curves[k])
+                                                               for k in range(2)])})
     loaded = load_points(tmp_path)
     assert [e["name"] for e in loaded] == [e["name"] for e in index] == ["finetune:0.5:1", "finetune:1:2"]
     raw = NumpyEnsemble(stacked).predict_members(x)

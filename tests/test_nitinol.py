@@ -231,15 +231,34 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
         for p in curve["points"][arm]:
             assert p["val_rmse_w_ci"][0] <= p["val_rmse_w"] <= p["val_rmse_w_ci"][1]
     assert [r["fraction"] for r in curve["paired"]] == [0.5, 1.0]
-    # each fraction chose one of finetune.strategies on its points' inner and out-of-bag moves, the lower score,
-    # and says so
-    scores = curve["selection_rmse_mm_by_fraction"]
-    assert all(n > 0 for n in curve["selection_moves_by_fraction"].values())
-    assert set(curve["strategy_by_fraction"]) == set(scores) == {"0.5", "1"}
-    for fraction, chosen in curve["strategy_by_fraction"].items():
-        finite = {k: v for k, v in scores[fraction].items() if v is not None}
-        assert set(scores[fraction]) == {"l2sp", "frozen"} and chosen == min(finite, key=finite.__getitem__)
-    assert {p["strategy"] for p in curve["points"]["finetune"]} <= {"l2sp", "frozen"}
+
+    def chosen_per_fraction(prefix: str, chosen_key: str, options: set[str]) -> None:
+        """Each fraction kept the option of lowest score on its points' inner and out-of-bag moves, and says so."""
+        scores = curve[f"{prefix}selection_rmse_mm_by_fraction"]
+        assert all(n > 0 for n in curve[f"{prefix}selection_moves_by_fraction"].values())
+        assert set(curve[chosen_key]) == set(scores) == {"0.5", "1"}
+        for fraction, chosen in curve[chosen_key].items():
+            finite = {k: v for k, v in scores[fraction].items() if v is not None}
+            assert set(scores[fraction]) == options and chosen == min(finite, key=finite.__getitem__)
+
+    # the fine-tuned points: every strategy of finetune.strategies with every prior of finetune.priors (the
+    # source's, the power, and the branch correction), named as the deployed candidates are
+    chosen_per_fraction("", "strategy_by_fraction", {"l2sp", "frozen", "l2sp+branch", "frozen+branch"})
+    for p in curve["points"]["finetune"]:
+        chosen = curve["strategy_by_fraction"][f"{p['fraction']:g}"]
+        assert p["strategy"] in ("l2sp", "frozen") and chosen.split("+")[0] == p["strategy"]
+        assert p["prior"] == ("branch" if chosen.endswith("+branch") else "none")
+    # the from-scratch arm, the baseline, gets the same choice of prior
+    chosen_per_fraction("scratch_", "scratch_prior_by_fraction", {"none", "branch"})
+    index = json.loads((nitinol_trained / "models/nitinol/curve/index.json").read_text())
+    for entry in index:  # each point's saved ensemble carries its prior's curves exactly when it has that prior
+        with np.load(nitinol_trained / "models/nitinol/curve" / entry["file"]) as point:
+            kind = prior_of({k: point[k] for k in point.files})
+        (row,) = [p for p in curve["points"][entry["arm"]] if (p["fraction"], p["seed"]) ==
+                  (entry["fraction"], entry["seed"])]
+        assert kind == row["prior"], entry
+    assert [p["prior"] for p in curve["points"]["scratch"]] == \
+        [curve["scratch_prior_by_fraction"][f"{p['fraction']:g}"] for p in curve["points"]["scratch"]]
     assert (nitinol_trained / "plots/nitinol/learning_curve/learning_curve.png").is_file()
 
 

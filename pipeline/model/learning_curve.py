@@ -245,19 +245,20 @@ def point_arrays(stacked: dict[str, np.ndarray], k: int, members: int,
     return out
 
 
-def save_points(folder: Any, arms: dict[str, tuple[Stack, dict[str, np.ndarray]]],
-                curves: list[dict[str, np.ndarray]]) -> list[dict]:
-    """Write every arm's point ensembles (``<arm>-<fraction>-<seed>.npz``) and an index of them into ``folder``;
-    ``curves[k]`` is point ``k``'s prior. Returns the index."""
+def save_points(folder: Any, arms: dict[str, tuple[Stack, list[dict[str, np.ndarray]]]]) -> list[dict]:
+    """Write every arm's point ensembles (``<arm>-<fraction>-<seed>.npz``; each arm's list holds point ``k``'s
+    arrays, :func:`point_arrays`) and an index of them into ``folder``. Returns the index."""
     import json
     from pathlib import Path
 
     folder = Path(folder)
     index = []
-    for arm, (st, arrays) in arms.items():
+    for arm, (st, per_point) in arms.items():
+        if len(per_point) != len(st.points):
+            raise ValueError(f"the {arm} arm has {len(per_point)} ensembles for {len(st.points)} points")
         for k, point in enumerate(st.points):
             file = f"{arm}-{point.fraction:g}-{point.seed}.npz"
-            np.savez(folder / file, allow_pickle=False, **point_arrays(arrays, k, st.members, curves[k]))
+            np.savez(folder / file, allow_pickle=False, **per_point[k])
             index.append({"name": point_name(arm, point), "arm": arm, "fraction": point.fraction,
                           "seed": point.seed, "file": file})
     (folder / CURVE_INDEX).write_text(json.dumps(index, indent=2) + "\n")

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +137,54 @@ def point_judged_offsets(prior: str, train_set: Dataset, st: Any,
     return judged
 
 
+@dataclass
+class CurveChoice:
+    """One arm of the learning curve after each fraction chose among its options: the option per fraction, the
+    scores and moves it was chosen on, every point's validation powers and every point's ensemble as it runs alone."""
+
+    by_fraction: dict[float, str]
+    scores: dict[float, dict[str, float]]
+    moves: dict[float, int]
+    val: np.ndarray
+    points: list[dict[str, np.ndarray]]
+
+    def report(self, unit: str, prefix: str) -> dict:
+        """The scores and moves, as ``finetune.json: learning_curve`` keeps them."""
+        return {f"{prefix}selection_rmse_{unit}_by_fraction": {
+                    f"{f:g}": {k: round(v, 6) if np.isfinite(v) else None for k, v in by.items()}
+                    for f, by in self.scores.items()},
+                f"{prefix}selection_moves_by_fraction": {f"{f:g}": n for f, n in self.moves.items()}}
+
+
+@dataclass
+class CurveArm:
+    """The stacks one arm of the learning curve trained, one per option (a strategy with a prior), all on the same
+    :class:`~pipeline.model.learning_curve.Stack`."""
+
+    fitted: dict[str, training.Fitted] = field(default_factory=dict)
+    judged_fit: dict[str, np.ndarray] = field(default_factory=dict)
+    kind: dict[str, str] = field(default_factory=dict)
+    prior: dict[str, str] = field(default_factory=dict)
+
+    def add(self, key: str, kind: str, prior: str, fitted: training.Fitted, judged_fit: np.ndarray) -> None:
+        self.fitted[key], self.judged_fit[key], self.kind[key], self.prior[key] = fitted, judged_fit, kind, prior
+
+    def choose(self, st: Any, metric: Any, inner_targets: np.ndarray, fit_targets: np.ndarray, default: str,
+               curves: dict[str, list[dict[str, np.ndarray]]]) -> CurveChoice:
+        """Each fraction's option of lowest ``metric`` on its points' inner and out-of-bag moves (``default`` where
+        none can be scored), and every point's ensemble from its fraction's option, with that prior's ``curves``."""
+        from pipeline.model import learning_curve as lc
+
+        scores, moves = lc.selection_scores(st, {k: f.members_inner for k, f in self.fitted.items()}, inner_targets,
+                                            metric, self.judged_fit, fit_targets)
+        by_fraction = lc.choose_by_fraction(scores, default)
+        val, _ = lc.compose(st, by_fraction, {k: f.members_val for k, f in self.fitted.items()},
+                            {k: f.arrays for k, f in self.fitted.items()})
+        points = [lc.point_arrays(self.fitted[by_fraction[p.fraction]].arrays, k, st.members,
+                                  curves[self.prior[by_fraction[p.fraction]]][k]) for k, p in enumerate(st.points)]
+        return CurveChoice(by_fraction, scores, moves, val, points)
+
+
 def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val_set: Dataset,
                    warm: dict[str, np.ndarray], source_l2: np.ndarray, strategy: str,
                    show_progress: bool, tcfg: TrainSection, source_prior: str = "none") -> dict | None:
@@ -144,7 +193,10 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     validation RMSE per point with CIs, the paired gap per fraction, and ``plots/<m>/learning_curve/``. ``tcfg`` is
     the train section the curve trains with: the source's inputs and the chosen prior (``source_prior`` is the
     source's own: where they differ, the stack's output is re-normalized on the curve's fit rows, as the
-    from-scratch arm's is)."""
+    from-scratch arm's is). With ``strategy: per_fraction`` both arms are trained with every prior of
+    ``finetune.priors`` (the fine-tuned one also with every strategy), and each fraction of each arm keeps the option
+    its points' inner and out-of-bag moves score lowest: the from-scratch baseline gets the choice the transfer
+    gets."""
     import time
 
     from pipeline.model import learning_curve as lc
@@ -168,75 +220,102 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
     # the loss weights are already in the counts: the stack trains on them as given
     stacked = tcfg.model_copy(update={"loss": "power", "members": size * m, "calibration_coverage": 0.0})
-    curves_per_point = point_curves(tcfg.prior, train_set, points)
-    offsets = point_offsets(tcfg.prior, train_set, val_set, curves_per_point, m)
     started = time.perf_counter()
     units = training.bootstrap_units(train_set, tcfg.bootstrap)
-    fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights, units)
-    start = lc.tile_members(warm, m, size)
-    if tcfg.prior != source_prior:  # the head learns another quantity: its scale from the rows the stack sees
-        start = rescaled(start, training.network_targets(fit_all, offsets[0] if offsets is not None
-                                                         else np.zeros(len(fit_all))))
-    fine_schedule = stacked.model_copy(update={"lr_decay_epochs": cfg.lr_decay_epochs})  # fine-tuning's own
-    # the strategy that suits a fraction can depend on its size (a frozen body where data are scarce, L2-SP where
-    # they are plenty), so each fraction may choose its own, on its points' inner moves: the validation only judges
-    strategies = list(dict.fromkeys(cfg.strategies)) if spec.strategy == "per_fraction" else [strategy]
-    fine: dict[str, training.Fitted] = {}
-    for kind in strategies:
-        model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
-        prepare_transfer(model, kind, cfg.head_layers)
-        fine[kind] = training.fit(model, fit_all, val_set, fine_stack.counts, fine_schedule, cfg.epochs,
-                                  cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles ({kind})",
-                                  show_progress, inner=inner_all, inner_weights=fine_stack.inner_weights,
-                                  offsets=offsets)
+    per_fraction = spec.strategy == "per_fraction"
+    # every prior of finetune.priors in both arms (the chosen one first: the default where nothing can choose), each
+    # point's prior fitted on its own subset; with strategy: candidate, the deployed candidate's alone
+    priors = list(dict.fromkeys([tcfg.prior, *(source_prior if p == "source" else p for p in cfg.priors)])) \
+        if per_fraction else [tcfg.prior]
+    curves = {p: point_curves(p, train_set, points) for p in priors}
+    offsets = {p: point_offsets(p, train_set, val_set, curves[p], m) for p in priors}
     sens = training.Sensitivity.from_dataset(fit_all)
     metric = training.loss_metric(tcfg, sens, training.sent_bounds(fit_all, inner_all))
-    # each fraction's strategy is chosen on the moves its members never saw, inner and out-of-bag, as the deployed
-    # candidate is: a 2-member point has a handful of inner moves (3 at 10 % of nitinol) and dozens left out
-    judged = point_judged_offsets(tcfg.prior, train_set, fine_stack, None if offsets is None else offsets[0])
-    judged_fit = {k: f.members_fit if offsets is None or judged is None else f.members_fit - offsets[0] + judged
-                  for k, f in fine.items()}
-    scores, moves = lc.selection_scores(fine_stack, {k: f.members_inner for k, f in fine.items()},
-                                        inner_all.targets, metric, judged_fit, fit_all.targets)
-    by_fraction = lc.choose_by_fraction(scores, strategy)
-    fine_val, fine_arrays = lc.compose(fine_stack, by_fraction, {k: f.members_val for k, f in fine.items()},
-                                       {k: f.arrays for k, f in fine.items()})
+
+    def trained(st: Any, model: Any, prior: str, schedule: TrainSection, epochs: int, learning_rate: float,
+                label: str) -> tuple[training.Fitted, np.ndarray]:
+        """The stack trained with ``prior``'s offsets, and its members' fit-row powers as the members that left a
+        row out judge it (the prior with the row's pair left out)."""
+        off = offsets[prior]
+        fitted = training.fit(model, fit_all, val_set, st.counts, schedule.model_copy(update={"prior": prior}), epochs,
+                              learning_rate, label, show_progress, inner=inner_all, inner_weights=st.inner_weights,
+                              offsets=off)
+        judged = point_judged_offsets(prior, train_set, st, None if off is None else off[0])
+        return fitted, (fitted.members_fit if off is None or judged is None else fitted.members_fit - off[0] + judged)
+
+    # fine-tuned: the strategy (and prior) that suits a fraction can depend on its size (a frozen body where data are
+    # scarce, L2-SP where they are plenty), so each fraction chooses its own, as the deployed candidate is chosen
+    fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights, units)
+    fine_schedule = stacked.model_copy(update={"lr_decay_epochs": cfg.lr_decay_epochs})  # fine-tuning's own
+    strategies = list(dict.fromkeys(cfg.strategies)) if per_fraction else [strategy]
+    fine = CurveArm()
+    for prior in priors:
+        start = lc.tile_members(warm, m, size)
+        if prior != source_prior:  # the head learns another quantity: its scale from the rows the stack sees
+            off = offsets[prior]
+            start = rescaled(start, training.network_targets(fit_all, off[0] if off is not None
+                                                             else np.zeros(len(fit_all))))
+        for kind in strategies:
+            key = kind if prior == "none" else f"{kind}+{prior}"
+            model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
+            prepare_transfer(model, kind, cfg.head_layers)
+            fine.add(key, kind, prior, *trained(fine_stack, model, prior, fine_schedule, cfg.epochs, cfg.learning_rate,
+                                                f"learning curve: {size} fine-tuned ensembles ({key})"))
+    # from scratch, the baseline the transfer is judged against, gets the same choice of prior: a network that learns
+    # nitinol's power from scratch on a few moves is weak, one that learns the correction to the branch curves is not
+    # (inner 0.353 against 0.141 mm, benchmarks/model_sweep.py)
     scratch_stack = lc.stack(train_set, points, m, tcfg.seed, row_weights, units)
     draws = training.draw_members(stacked, fit_all, tcfg.seed)
-    scratch_model = training.fresh_model(stacked, fit_all, draws.l2, tcfg.seed,
-                                         None if offsets is None else offsets[0])
-    scratch = training.fit(scratch_model, fit_all, val_set, scratch_stack.counts, stacked, tcfg.epochs,
-                           tcfg.learning_rate, f"learning curve: {size} from-scratch ensembles", show_progress,
-                           inner=inner_all, inner_weights=scratch_stack.inner_weights, offsets=offsets)
-    arms = {"finetune": (fine_stack, fine_val, fine_arrays), "scratch": (scratch_stack, scratch.members_val,
-                                                                         scratch.arrays)}
+    scratch = CurveArm()
+    for prior in priors:
+        off = offsets[prior]
+        model = training.fresh_model(stacked.model_copy(update={"prior": prior}), fit_all, draws.l2, tcfg.seed,
+                                     None if off is None else off[0])
+        label = f"learning curve: {size} from-scratch ensembles" + (f" (prior {prior})" if len(priors) > 1 else "")
+        scratch.add(prior, "scratch", prior, *trained(scratch_stack, model, prior, stacked, tcfg.epochs,
+                                                      tcfg.learning_rate, label))
+    # each fraction's choice is made on the moves its members never saw, inner and out-of-bag, as the deployed
+    # candidate's is: a 2-member point has a handful of inner moves (3 at 10 % of nitinol) and dozens left out
+    fine_key = strategy if tcfg.prior == "none" else f"{strategy}+{tcfg.prior}"
+    fine_choice = fine.choose(fine_stack, metric, inner_all.targets, fit_all.targets, fine_key, curves)
+    scratch_choice = scratch.choose(scratch_stack, metric, inner_all.targets, fit_all.targets, tcfg.prior, curves)
+    by_fraction, prior_by_fraction = fine_choice.by_fraction, scratch_choice.by_fraction
+    arms = {"finetune": (fine_stack, fine_choice.val), "scratch": (scratch_stack, scratch_choice.val)}
     seconds = time.perf_counter() - started
     slope = sens.at(val_set.targets)
     conf, resamples = params.evaluate.gate.confidence, min(params.evaluate.gate.resamples, 1999)
     rows = {arm: lc.point_metrics(val, val_set.targets, slope, st, conf, resamples, seed=i * 100)
-            for i, (arm, (st, val, _)) in enumerate(arms.items())}
+            for i, (arm, (st, val)) in enumerate(arms.items())}
     for row in rows["finetune"]:
-        row["strategy"] = by_fraction[row["fraction"]]
-    paired = lc.paired_by_fraction(fine_val, scratch.members_val, val_set.targets, fine_stack, scratch_stack, conf,
-                                   resamples, seed=7)
+        key = by_fraction[row["fraction"]]
+        row["strategy"], row["prior"] = fine.kind[key], fine.prior[key]
+    for row in rows["scratch"]:
+        row["prior"] = prior_by_fraction[row["fraction"]]
+    paired = lc.paired_by_fraction(fine_choice.val, scratch_choice.val, val_set.targets, fine_stack, scratch_stack,
+                                   conf, resamples, seed=7)
     with atomic_dir(paths.plots("learning_curve")) as folder:
         frame = training_plots.curve_frame(rows)
         frame.to_csv(folder / "learning_curve.csv", index=False, float_format="%.6g")
         save(training_plots.learning_curve(frame), folder / "learning_curve.png")
     # every point's ensemble beside the controller, so the evaluate stage runs the curve on the bench too
     with atomic_dir(paths.model / lc.CURVE_DIR) as folder:
-        lc.save_points(folder, {arm: (st, arrays) for arm, (st, _, arrays) in arms.items()}, curves_per_point)
+        lc.save_points(folder, {"finetune": (fine_stack, fine_choice.points),
+                                "scratch": (scratch_stack, scratch_choice.points)})
     unit = "mm" if tcfg.loss == "displacement" else "w"
     goal = spec.goal_fraction if spec.goal_fraction is not None else cfg.data_fraction
     return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy, "prior": tcfg.prior,
             "goal_fraction": goal,
+            # each fraction's fine-tuned candidate: its strategy, and "+branch" where it learns the branch correction
             "strategy_by_fraction": {f"{f:g}": s for f, s in by_fraction.items()},
             "strategy_chosen_by": f"lowest first-order RMSE ({unit}) of the fraction's points on their inner and "
-                                  "out-of-bag moves, pooled over its seeds" if len(strategies) > 1
+                                  "out-of-bag moves, pooled over its seeds" if len(fine.kind) > 1
                                   else "the deployed candidate's",
-            f"selection_rmse_{unit}_by_fraction": {f"{f:g}": {k: round(v, 6) if np.isfinite(v) else None
-                                                              for k, v in by.items()} for f, by in scores.items()},
-            "selection_moves_by_fraction": {f"{f:g}": n for f, n in moves.items()},
+            **fine_choice.report(unit, ""),
+            "scratch_prior_by_fraction": {f"{f:g}": p for f, p in prior_by_fraction.items()},
+            "scratch_prior_chosen_by": f"lowest first-order RMSE ({unit}) of the fraction's from-scratch points on "
+                                       "their inner and out-of-bag moves, pooled over its seeds"
+                                       if len(priors) > 1 else "the fine-tuned arm's",
+            **scratch_choice.report(unit, "scratch_"),
             "fine_tune_epochs": cfg.epochs, "scratch_epochs": tcfg.epochs, "seconds": round(seconds, 1),
             "bench": f"the evaluate stage runs every point on the bench: metrics/{paths.material}/evaluate.json: "
                      "learning_curve"}
