@@ -25,7 +25,7 @@ from sklearn.isotonic import IsotonicRegression
 
 from pipeline.control.statistics import paired_difference_ci
 from pipeline.dataset import pair_key, read_dataset
-from pipeline.model.numpy_ensemble import DIRECTIONS, branch_power, steady_curve
+from pipeline.model.numpy_ensemble import branch_curves, branch_power, steady_curve
 from pipeline.model.training import Sensitivity
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,15 +41,12 @@ def isotonic_curve(power_w: np.ndarray, df_mm: np.ndarray) -> tuple[np.ndarray, 
 
 
 def curves(context: pd.DataFrame, curve: Curve) -> dict[str, np.ndarray] | None:
-    """The heating and cooling curves of ``context``'s moves; None when a direction has none."""
-    out: dict[str, np.ndarray] = {}
-    for name in DIRECTIONS:
-        sel = (context.direction == name).to_numpy()
-        if not sel.any():
-            return None
-        out[f"prior_{name}_p"], out[f"prior_{name}_d"] = curve(context.target_power_w.to_numpy(float)[sel],
-                                                               context.df_mm.to_numpy(float)[sel])
-    return out
+    """The heating and cooling curves of ``context``'s moves, each made by ``curve``; None when a direction has
+    none."""
+    try:
+        return branch_curves(context.direction, context.target_power_w, context.df_mm, curve)
+    except ValueError:
+        return None
 
 
 def left_out_power(context: pd.DataFrame, curve: Curve) -> np.ndarray:

@@ -150,20 +150,30 @@ def choose_by_fraction(scores: dict[float, dict[str, float]], default: str) -> d
     return chosen
 
 
+def compose_val(st: Stack, chosen: dict[float, str], members_val: dict[str, np.ndarray]) -> np.ndarray:
+    """One arm's validation powers out of several stacks trained on the same :class:`Stack`: point ``k``'s members'
+    columns from the option chosen at its fraction."""
+    val = np.array(next(iter(members_val.values())))
+    for k, point in enumerate(st.points):
+        cols = st.columns(k)
+        val[:, cols] = members_val[chosen[point.fraction]][:, cols]
+    return val
+
+
 def compose(st: Stack, chosen: dict[float, str], members_val: dict[str, np.ndarray],
             arrays: dict[str, dict[str, np.ndarray]]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """One arm out of several stacks trained on the same :class:`Stack`: point ``k``'s members (their validation
-    powers and weights) from the strategy chosen at its fraction; the shared arrays (the scaling) are the first's."""
+    powers, :func:`compose_val`, and weights) from the strategy chosen at its fraction; the shared arrays (the
+    scaling) are the first's, so the stacks must share their scaling (stacks of different priors do not: take each
+    point's arrays from its own, :func:`point_arrays`)."""
     first = next(iter(arrays.values()))
     out = {key: np.array(value) for key, value in first.items()}
-    val = np.array(next(iter(members_val.values())))
     for k, point in enumerate(st.points):
         strategy, cols = chosen[point.fraction], st.columns(k)
-        val[:, cols] = members_val[strategy][:, cols]
         for key in out:
             if key.startswith(("kernel_", "bias_")):
                 out[key][cols] = np.asarray(arrays[strategy][key])[cols]
-    return val, out
+    return compose_val(st, chosen, members_val), out
 
 
 def point_metrics(members_val: np.ndarray, targets: np.ndarray, slope_mm_per_w: np.ndarray, st: Stack,

@@ -16,6 +16,7 @@ Gaussian process, :class:`StackedGP`, or the branch-aware curves, :class:`Stacke
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -57,9 +58,12 @@ def invert_curve(power_w: np.ndarray, df_mm: np.ndarray, target_mm: ArrayLike) -
     return np.interp(np.asarray(target_mm, float), df_mm[keep], power_w[keep])
 
 
-def branch_curves(direction: ArrayLike, power_w: ArrayLike, df_mm: ArrayLike) -> dict[str, np.ndarray]:
+def branch_curves(direction: ArrayLike, power_w: ArrayLike, df_mm: ArrayLike,
+                  curve: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] = steady_curve,
+                  ) -> dict[str, np.ndarray]:
     """The branch-aware baseline's curves as bundle arrays: a heating and a cooling steady-state curve of the
-    training transitions (``prior_heating_p``, ``prior_heating_d``, ``prior_cooling_p``, ``prior_cooling_d``)."""
+    training transitions (``prior_heating_p``, ``prior_heating_d``, ``prior_cooling_p``, ``prior_cooling_d``), each
+    made by ``curve`` (power levels, Df) from its branch's (power, Df) pairs."""
     direction = np.asarray(direction, dtype=object)
     power, df = np.asarray(power_w, float), np.asarray(df_mm, float)
     out: dict[str, np.ndarray] = {}
@@ -67,7 +71,7 @@ def branch_curves(direction: ArrayLike, power_w: ArrayLike, df_mm: ArrayLike) ->
         sel = direction == name
         if not sel.any():
             raise ValueError(f"the branch curves need {' and '.join(DIRECTIONS)} transitions; there is no {name} one")
-        out[f"prior_{name}_p"], out[f"prior_{name}_d"] = steady_curve(power[sel], df[sel])
+        out[f"prior_{name}_p"], out[f"prior_{name}_d"] = curve(power[sel], df[sel])
     return out
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +47,16 @@ def subset(data: Dataset, fraction: float, seed: int) -> Dataset:
     from pipeline.model.learning_curve import subset_mask
 
     return data.rows(subset_mask(data, fraction, seed))
+
+
+def candidate_key(strategy: str, prior: str) -> str:
+    """A fine-tuned candidate's name: its strategy, and ``+<prior>`` where it learns a prior's correction."""
+    return strategy if prior == "none" else f"{strategy}+{prior}"
+
+
+def resolved_priors(priors: Sequence[str], source_prior: str) -> list[str]:
+    """``finetune.priors`` with ``source`` read as the source's own prior, each once, in order."""
+    return list(dict.fromkeys(source_prior if p == "source" else p for p in priors))
 
 
 def prepare_transfer(model: Any, strategy: str, head_layers: int) -> None:
@@ -178,8 +189,7 @@ class CurveArm:
         scores, moves = lc.selection_scores(st, {k: f.members_inner for k, f in self.fitted.items()}, inner_targets,
                                             metric, self.judged_fit, fit_targets)
         by_fraction = lc.choose_by_fraction(scores, default)
-        val, _ = lc.compose(st, by_fraction, {k: f.members_val for k, f in self.fitted.items()},
-                            {k: f.arrays for k, f in self.fitted.items()})
+        val = lc.compose_val(st, by_fraction, {k: f.members_val for k, f in self.fitted.items()})
         points = [lc.point_arrays(self.fitted[by_fraction[p.fraction]].arrays, k, st.members,
                                   curves[self.prior[by_fraction[p.fraction]]][k]) for k, p in enumerate(st.points)]
         return CurveChoice(by_fraction, scores, moves, val, points)
@@ -225,8 +235,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     per_fraction = spec.strategy == "per_fraction"
     # every prior of finetune.priors in both arms (the chosen one first: the default where nothing can choose), each
     # point's prior fitted on its own subset; with strategy: candidate, the deployed candidate's alone
-    priors = list(dict.fromkeys([tcfg.prior, *(source_prior if p == "source" else p for p in cfg.priors)])) \
-        if per_fraction else [tcfg.prior]
+    priors = list(dict.fromkeys([tcfg.prior, *resolved_priors(cfg.priors, source_prior)])) if per_fraction \
+        else [tcfg.prior]
     curves = {p: point_curves(p, train_set, points) for p in priors}
     offsets = {p: point_offsets(p, train_set, val_set, curves[p], m) for p in priors}
     sens = training.Sensitivity.from_dataset(fit_all)
@@ -256,7 +266,7 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
             start = rescaled(start, training.network_targets(fit_all, off[0] if off is not None
                                                              else np.zeros(len(fit_all))))
         for kind in strategies:
-            key = kind if prior == "none" else f"{kind}+{prior}"
+            key = candidate_key(kind, prior)
             model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
             prepare_transfer(model, kind, cfg.head_layers)
             fine.add(key, kind, prior, *trained(fine_stack, model, prior, fine_schedule, cfg.epochs, cfg.learning_rate,
@@ -276,8 +286,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
                                                       tcfg.learning_rate, label))
     # each fraction's choice is made on the moves its members never saw, inner and out-of-bag, as the deployed
     # candidate's is: a 2-member point has a handful of inner moves (3 at 10 % of nitinol) and dozens left out
-    fine_key = strategy if tcfg.prior == "none" else f"{strategy}+{tcfg.prior}"
-    fine_choice = fine.choose(fine_stack, metric, inner_all.targets, fit_all.targets, fine_key, curves)
+    fine_choice = fine.choose(fine_stack, metric, inner_all.targets, fit_all.targets,
+                              candidate_key(strategy, tcfg.prior), curves)
     scratch_choice = scratch.choose(scratch_stack, metric, inner_all.targets, fit_all.targets, tcfg.prior, curves)
     by_fraction, prior_by_fraction = fine_choice.by_fraction, scratch_choice.by_fraction
     arms = {"finetune": (fine_stack, fine_choice.val), "scratch": (scratch_stack, scratch_choice.val)}
@@ -379,12 +389,12 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
         members.l2 = np.asarray(src_l2, dtype=float)  # every member keeps its own regularization
     sens = training.Sensitivity.from_dataset(few_fit)
     source_prior = tcfg.prior
-    priors = list(dict.fromkeys(source_prior if p == "source" else p for p in cfg.priors))
+    priors = resolved_priors(cfg.priors, source_prior)
     candidates: dict[str, tuple[str, training.Fitted, float]] = {}
     kinds: dict[str, tuple[str, str, str]] = {}  # candidate → (strategy, prior, stack)
     stacks = list(dict.fromkeys(cfg.stack))
     for prior, strategy in ((p, s) for p in priors for s in cfg.strategies):
-        key = strategy if prior == "none" else f"{strategy}+{prior}"
+        key = candidate_key(strategy, prior)
         pcfg = tcfg.model_copy(update={"prior": prior, "lr_decay_epochs": cfg.lr_decay_epochs})
         model = ensemble_from_arrays(warm_for_prior(warm, source_prior, prior, few_fit), members.l2, tcfg.seed)
         prepare_transfer(model, strategy, cfg.head_layers)
