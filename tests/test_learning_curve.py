@@ -192,6 +192,26 @@ def test_a_saved_point_predicts_what_its_members_predicted_in_the_stack(tmp_path
         np.testing.assert_allclose(alone, raw[:, st.columns(k)] + prior[:, None], atol=1e-5)
 
 
+def test_an_arm_without_an_ensemble_for_every_point_is_refused_and_the_saved_curve_kept(tmp_path) -> None:
+    """The stage writes the curve through an atomic folder: an arm whose ensembles do not match its points is a
+    clear error, and the curve saved before stays whole."""
+    from pipeline.io import atomic_dir
+    from pipeline.model.learning_curve import load_points, save_points
+
+    data = _dataset()
+    st = stack(data, [CurvePoint(0.5, 1), CurvePoint(1.0, 2)], 2, seed=0)
+    ensemble = {"kernel_0": np.ones((2, 3, 1)), "bias_0": np.zeros((2, 1, 1))}
+    with atomic_dir(tmp_path / "curve") as folder:
+        save_points(folder, {"finetune": (st, [ensemble, ensemble])})
+    before = {p.name: p.read_bytes() for p in (tmp_path / "curve").iterdir()}
+    with pytest.raises(ValueError, match="the scratch arm has 1 ensembles for 2 points"), \
+            atomic_dir(tmp_path / "curve") as folder:
+        save_points(folder, {"finetune": (st, [ensemble, ensemble]), "scratch": (st, [ensemble])})
+    assert {p.name: p.read_bytes() for p in (tmp_path / "curve").iterdir()} == before
+    assert [e["name"] for e in load_points(tmp_path)] == ["finetune:0.5:1", "finetune:1:2"]
+    assert [p.name for p in tmp_path.iterdir()] == ["curve"]  # no half-written folder left beside it
+
+
 def test_the_curve_on_the_bench_pairs_each_fraction_and_the_transfer_goal() -> None:
     from pipeline.model.learning_curve import bench_points
 
