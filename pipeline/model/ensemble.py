@@ -317,7 +317,7 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
                    decay_rate: float, decay_epochs: int, log_every: int, seed: int, jit_compile: bool = True,
                    on_log: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
                    inner: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None,
-                   split_frozen: bool = True) -> History:
+                   split_frozen: bool = True, data_autotune: bool = False) -> History:
     """Adam with an exponential learning-rate schedule, through ``model.fit``, for ``epochs`` passes.
 
     Targets ``y`` (and the validation and inner ones) are (n,), or (n, members) when every member has its own.
@@ -332,6 +332,9 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
 
     A model with a frozen body (:func:`freeze_body`) trains its head alone on the body's features, computed once
     (``split_frozen``; False runs the whole model every step, as a check that both train the same).
+
+    ``data_autotune`` leaves tf.data's autotuned prefetching on (its default, slower here: kept for
+    ``benchmarks/data_autotune.py``).
     """
     import tensorflow as tf
 
@@ -347,7 +350,7 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
         inner_features = None if inner is None else (features(inner[0]), inner[1], inner[2])
         return train_ensemble(head_model(model, head), features(x), y, counts, features(x_val), y_val, epochs,
                               batch_size, learning_rate, decay_rate, decay_epochs, log_every, seed, jit_compile,
-                              on_log, inner_features)
+                              on_log, inner_features, data_autotune=data_autotune)
     n = len(x)
     batch = n if not batch_size or batch_size >= n else batch_size
     steps_per_epoch = int(np.ceil(n / batch))
@@ -362,6 +365,13 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     else:
         data = tf.data.Dataset.from_tensor_slices((x32, packed)).shuffle(n, seed=seed, reshuffle_each_iteration=True) \
             .batch(batch).repeat()
+    if not data_autotune:
+        # the loop reads a few hundred rows per step, so there is nothing to prefetch; tf.data's autotuning of its
+        # prefetch buffers competes with the steps for the two cores and, in most trainings, keeps model.fit busy
+        # 20-35 s after its last epoch (benchmarks/data_autotune.py). Off, the steps and their order are the same
+        options = tf.data.Options()
+        options.autotune.enabled = False
+        data = data.with_options(options)
     inner32 = None
     if inner is not None and len(inner[1]):
         weights = np.ones(len(inner[1])) if inner[2] is None else np.asarray(inner[2], float)
