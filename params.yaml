@@ -147,6 +147,18 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   1.58×), gp − ensemble +0.004 [−0.002, +0.011]: the gate promotes it. Fresh seeds
                             #   14–16: 0.160 vs 0.179 mm unstacked (+0.019 [+0.010, +0.035]), floor 1.504 (fails)
   stack_weights: [0.25, 0.5, 0.75, 1.0]   # the networks' share; 1.0 is no stack, 0 (the GP alone) is not offered
+  stack_by_direction: true  # w chosen apart for heating and cooling moves (target above or below the start), each on
+                            #   its own selection moves (a direction with fewer than 20 keeps the pooled w), for the
+                            #   finetune stage's candidates too. Session 34, nylon's 226 selection moves (first-order
+                            #   mm at w 0.25 / 0.5 / 0.75 / 1): pooled 0.164 / 0.164 / 0.180 / 0.209 (w = 0.5);
+                            #   heating, 127 moves, 0.194 / 0.190 / 0.195 / 0.209 (0.5); cooling, 99 moves, 0.115 /
+                            #   0.121 / 0.157 / 0.209 (0.25): the GP places a cooling move (convection, not the supply,
+                            #   drives it) better than the networks. Bench, paired against the pooled w on the same
+                            #   targets, states and noise (pooled − per direction): seeds 11-13 0.1192 → 0.1138 mm,
+                            #   +0.0053 [+0.0009, +0.0100] (cooling +0.0167 [+0.0087, +0.0251]), floor 1.529 → 1.461;
+                            #   fresh seeds 14-16 0.1038 → 0.1011, +0.0027 [−0.0021, +0.0081] (cooling +0.0087 [+0.0001,
+                            #   +0.0192]), floor 1.455 → 1.417. The idea came from seeds 11-13's breakdown by direction;
+                            #   14-16 are its check. Nitinol's chosen candidate keeps w = 0.5 both ways (unchanged)
   stack_restarts: 2         # the GP's kernel fit restarts
   bootstrap: pair           # what each member resamples: pair (whole (P_from, P_to) pairs, every dwell of a pair
                             #   together: a member that left a move out saw none of its pair, so its out-of-bag moves

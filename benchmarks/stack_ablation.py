@@ -56,8 +56,10 @@ def main() -> int:
         original = Path(tmp) / "ensemble.npz"
         shutil.copy2(bundle, original)
         try:
-            for variant, weight in (("stacked", float(arrays["stack_weight"])), ("networks_alone", 1.0)):
-                np.savez(bundle, **{**arrays, "stack_weight": np.asarray(weight)})
+            weight_keys = [k for k in arrays if k.startswith("stack_weight")]  # pooled, and per direction if any
+            for variant, alone in (("stacked", False), ("networks_alone", True)):
+                np.savez(bundle, **{**arrays, **({k: np.asarray(1.0) for k in weight_keys} if alone else {})})
+                weight = 1.0 if alone else float(arrays["stack_weight"])
                 started = time.perf_counter()
                 ev = evaluate(params, paths, show_progress=False)
                 table = pd.read_parquet(paths.evaluate / "targets.parquet").set_index("target")

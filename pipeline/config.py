@@ -231,6 +231,7 @@ class TrainSection(_Section):
     # the networks alone
     stack: Literal["none", "gp", "branch"] = "none"
     stack_weights: list[float] = Field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0], min_length=1)
+    stack_by_direction: bool = False  # w chosen for heating and for cooling moves apart (each on its own moves)
     stack_restarts: int = Field(2, ge=0)  # the GP's kernel fit restarts (evaluate.gp_restarts for the baseline)
     bootstrap: Literal["pair", "row"] = "pair"  # what a member resamples: whole (P_from, P_to) pairs, or rows
     calibration_coverage: float = Field(0.95, ge=0, lt=1)  # ±2σ covers this share of new moves (0: raw spread)

@@ -254,3 +254,73 @@ def test_a_residuals_fit_rows_are_judged_with_a_prior_that_never_saw_their_pair(
     assert np.abs(judged - own).max() > 1e-3  # the in-sample curves, which saw each row's label, differ
     for cfg in (TrainSection(prior="none"), TrainSection(prior="branch", bootstrap="row")):
         np.testing.assert_array_equal(judged_offsets(cfg, data, own), own)
+
+
+def test_a_weight_per_direction_shrinks_heating_and_cooling_moves_apart() -> None:
+    """train.stack_by_direction's bundle: heating moves (target above start) take stack_weight_heating, cooling moves
+    stack_weight_cooling, for the GP and the curves alike; without them every move takes stack_weight."""
+    fit, new = _moves(30, 20), _moves(8, 21)
+    heating = (new.df_mm > new.di_mm).to_numpy()
+    assert heating.any() and (~heating).any()
+    x = np.random.default_rng(22).normal(size=(len(new), 5))
+    plain = NumpyEnsemble(_linear_arrays(5)).predict_members(x)
+    per_direction = {"stack_weight_heating": np.array(1.0), "stack_weight_cooling": np.array(0.25)}
+    gp_arrays = stack.export(stack.fit_gp(fit, restarts=0), 0.5)
+    curves = branch_curves(fit.direction, fit.target_power_w, fit.df_mm)
+    for target_arrays, target in ((gp_arrays, StackedGP(gp_arrays).mean(move_state(new, len(new)))),
+                                  (stack.export_curves(curves, 0.5), branch_power(curves, new.di_mm, new.df_mm))):
+        stacked = NumpyEnsemble({**_linear_arrays(5), **target_arrays, **per_direction}).predict_members(x, new)
+        np.testing.assert_allclose(stacked[heating], plain[heating])
+        np.testing.assert_allclose(stacked[~heating], 0.25 * plain[~heating] + 0.75 * target[~heating, None])
+        pooled = NumpyEnsemble({**_linear_arrays(5), **target_arrays}).predict_members(x, new)
+        np.testing.assert_allclose(pooled, 0.5 * plain + 0.5 * target[:, None])
+
+
+def _selection_case(n: int, monkeypatch: pytest.MonkeyPatch) -> tuple:
+    """Out-of-bag networks exact on heating moves and 0.5 W off on cooling ones, a target the other way round."""
+    moves = _moves(n, 23)
+    moves["target_power_w"] = np.linspace(1.0, 3.0, n)
+    heating = (moves.df_mm > moves.di_mm).to_numpy()
+    y = moves.target_power_w.to_numpy()
+    off = np.where(np.arange(n) % 2, 0.5, -0.5)
+    networks, crossed = y + np.where(heating, 0.0, off), y + np.where(heating, off, 0.0)
+    target = stack.Target(lambda w: {"stack_weight": np.asarray(w)}, lambda ctx: np.zeros(len(ctx)), crossed)
+    monkeypatch.setattr(stack, "branch_target", lambda train, groups: target)
+    members = 4
+    return _dataset(moves), np.repeat(networks[:, None], members, axis=1), np.zeros((n, members)), heating
+
+
+def test_each_direction_chooses_its_weight_on_its_own_selection_moves(monkeypatch: pytest.MonkeyPatch) -> None:
+    from pipeline.config import TrainSection
+    from pipeline.model.training import MIN_DIRECTION_MOVES, Sensitivity, stack_members
+
+    train, members_fit, counts, heating = _selection_case(80, monkeypatch)
+    assert min(heating.sum(), (~heating).sum()) >= MIN_DIRECTION_MOVES
+    empty = train.rows(np.zeros(len(train), dtype=bool))
+    flat = Sensitivity(np.array([0.0, 4.0]), np.ones(2))
+    cfg = TrainSection(stack="branch", loss="power", bootstrap="pair")
+    pooled = stack_members(cfg, train, empty, train, members_fit, None, counts, flat)
+    assert pooled.by_direction is None and "stack_weight_heating" not in pooled.arrays
+    np.testing.assert_allclose(pooled.on(train.context), pooled.weight)
+    split = stack_members(cfg.model_copy(update={"stack_by_direction": True}), train, empty, train, members_fit, None,
+                          counts, flat)
+    assert split.by_direction == {"heating": 1.0, "cooling": 0.25}  # the networks where they are right, the target …
+    assert split.weight == pooled.weight  # … and the pooled choice still reported beside them
+    assert float(split.arrays["stack_weight_heating"]) == 1.0 and float(split.arrays["stack_weight_cooling"]) == 0.25
+    np.testing.assert_allclose(split.on(train.context), np.where(heating, 1.0, 0.25))
+    assert split.metrics["stack_selection_moves_heating"] == heating.sum()
+
+
+def test_a_direction_with_too_few_selection_moves_keeps_the_pooled_weight(monkeypatch: pytest.MonkeyPatch) -> None:
+    from pipeline.config import TrainSection
+    from pipeline.model.training import MIN_DIRECTION_MOVES, Sensitivity, stack_members
+
+    train, members_fit, counts, heating = _selection_case(24, monkeypatch)
+    small = "heating" if heating.sum() < (~heating).sum() else "cooling"
+    assert min(heating.sum(), (~heating).sum()) < MIN_DIRECTION_MOVES
+    empty = train.rows(np.zeros(len(train), dtype=bool))
+    cfg = TrainSection(stack="branch", loss="power", bootstrap="pair", stack_by_direction=True)
+    split = stack_members(cfg, train, empty, train, members_fit, None, counts, Sensitivity(np.array([0.0, 4.0]),
+                                                                                           np.ones(2)))
+    assert split.by_direction is not None and split.by_direction[small] == split.weight
+    assert split.metrics[f"stack_selection_moves_{small}"] < MIN_DIRECTION_MOVES

@@ -254,6 +254,24 @@ def _missing(values: np.ndarray) -> np.ndarray:
                      for v in flat.ravel()], dtype=bool).reshape(np.shape(values))  # NAType: pandas' NA
 
 
+class StackWeight:
+    """The networks' share w of a stacked ensemble's power: ``stack_weight``, or with ``stack_weight_heating`` and
+    ``stack_weight_cooling`` (``train.stack_by_direction``) one per direction of the move, heating where its target
+    lies above its start (as :func:`gp_state` reads a move's direction)."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]) -> None:
+        self.pooled = float(arrays["stack_weight"])
+        self.by_direction = {d: float(arrays[f"stack_weight_{d}"]) for d in DIRECTIONS} \
+            if all(f"stack_weight_{d}" in arrays for d in DIRECTIONS) else None
+
+    def on(self, di: np.ndarray, df: np.ndarray) -> np.ndarray:
+        """(n,) the weight for each move from ``di`` to ``df`` (mm)."""
+        di, df = np.asarray(di, float), np.asarray(df, float)
+        if self.by_direction is None:
+            return np.full(di.shape, self.pooled)
+        return np.where(df > di, self.by_direction["heating"], self.by_direction["cooling"])
+
+
 class StackedGP:
     """A Gaussian process the members are shrunk toward (``train.stack: gp``): member_k ← w·member_k + (1 − w)·GP.
 
@@ -262,8 +280,9 @@ class StackedGP:
     and exported as arrays so that numpy alone evaluates its posterior mean: ``stack_x`` (the standardized training
     states), ``stack_x_mean``, ``stack_x_scale``, ``stack_length``, ``stack_amplitude``, ``stack_alpha`` (the
     normalized labels solved against the kernel matrix), ``stack_y_mean``, ``stack_y_std`` and ``stack_weight`` (w,
-    chosen in training on the inner and out-of-bag moves). A shared term moves every member alike: the spread shrinks
-    by w, and the calibration (``std_scale``) is fitted on the stacked members."""
+    chosen in training on the inner and out-of-bag moves; per direction: :class:`StackWeight`). A shared term moves
+    every member alike: the spread shrinks by w, and the calibration (``std_scale``) is fitted on the stacked
+    members."""
 
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         self.x = np.asarray(arrays["stack_x"], float)
@@ -273,7 +292,7 @@ class StackedGP:
         self.amplitude = float(arrays["stack_amplitude"])
         self.alpha = np.asarray(arrays["stack_alpha"], float)
         self.y_mean, self.y_std = float(arrays["stack_y_mean"]), float(arrays["stack_y_std"])
-        self.weight = float(arrays["stack_weight"])
+        self.weight = StackWeight(arrays)
 
     def mean(self, state: np.ndarray) -> np.ndarray:
         """(n,) the GP's posterior mean power (W) at (n, 7) states."""
@@ -283,7 +302,9 @@ class StackedGP:
 
     def shrink(self, members: np.ndarray, moves: Any) -> np.ndarray:
         """(n, members) powers shrunk toward the GP's power for each move."""
-        return self.weight * members + (1.0 - self.weight) * self.mean(move_state(moves, len(members)))[:, None]
+        state = move_state(moves, len(members))
+        w = self.weight.on(state[:, 0], state[:, 1])[:, None]
+        return w * members + (1.0 - w) * self.mean(state)[:, None]
 
 
 class StackedCurves:
@@ -296,7 +317,7 @@ class StackedCurves:
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         self.curves = {f"prior_{d}_{c}": np.asarray(arrays[f"stack_{d}_{c}"], float) for d in DIRECTIONS
                        for c in ("p", "d")}
-        self.weight = float(arrays["stack_weight"])
+        self.weight = StackWeight(arrays)
 
     def shrink(self, members: np.ndarray, moves: Any) -> np.ndarray:
         """(n, members) powers shrunk toward the curves' power for each move (its start ``di_mm`` and target
@@ -305,8 +326,9 @@ class StackedCurves:
             raise ValueError("this ensemble is stacked with the branch-aware curves: it needs each move's di_mm and "
                              "df_mm")
         n = len(members)
-        target = branch_power(self.curves, _column(moves, "di_mm", n), _column(moves, "df_mm", n))
-        return self.weight * members + (1.0 - self.weight) * target[:, None]
+        di, df = _column(moves, "di_mm", n), _column(moves, "df_mm", n)
+        w = self.weight.on(di, df)[:, None]
+        return w * members + (1.0 - w) * branch_power(self.curves, di, df)[:, None]
 
 
 def stack_kind(arrays: dict[str, np.ndarray]) -> str:

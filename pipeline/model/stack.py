@@ -184,6 +184,8 @@ def choose_weight(networks: np.ndarray, gp: np.ndarray, targets: np.ndarray, wei
     return best, {f"{w:g}": round(s, 6) for w, s in scores.items()}
 
 
-def members_shrunk(members: np.ndarray, gp: np.ndarray, weight: float) -> np.ndarray:
-    """(rows, members) powers shrunk toward (rows,) GP powers: what :class:`StackedGP` does in the bundle."""
-    return weight * members + (1.0 - weight) * np.asarray(gp, float)[:, None]
+def members_shrunk(members: np.ndarray, gp: np.ndarray, weight: float | np.ndarray) -> np.ndarray:
+    """(rows, members) powers shrunk toward (rows,) GP powers by a weight, or one per row: what :class:`StackedGP`
+    does in the bundle."""
+    w = np.broadcast_to(np.asarray(weight, float), (len(members),))[:, None]
+    return w * members + (1.0 - w) * np.asarray(gp, float)[:, None]

@@ -22,6 +22,10 @@ from pipeline.config import TrainSection
 from pipeline.dataset import Dataset, DatasetError, pair_key, read_dataset
 from pipeline.model import artifact
 
+# train.stack_by_direction: a direction with fewer selection moves than this keeps the weight every move chose (a
+# handful of moves cannot tell the grid's weights apart: nitinol's 25 % fraction has 41 selection moves in all)
+MIN_DIRECTION_MOVES = 20
+
 
 def load_datasets(folder: Path) -> tuple[Dataset, Dataset]:
     """``train.parquet`` and ``val.parquet`` of a dataset folder (the split stage's output)."""
@@ -421,8 +425,23 @@ class Stacked:
     fit_w: np.ndarray  # every fit row's target power, cross-fitted by pair (for its out-of-bag members)
     inner_w: np.ndarray  # the inner rows', from the target fitted on every fit row
     val_w: np.ndarray
-    weight: float
+    weight: float  # w on the networks, chosen on every selection move
     metrics: dict[str, float]
+    by_direction: dict[str, float] | None = None  # train.stack_by_direction: w per direction of the move
+
+    def on(self, context: pd.DataFrame) -> np.ndarray:
+        """(rows,) the weight of each of ``context``'s moves (heating where its target lies above its start, as the
+        bundle's :class:`~pipeline.model.numpy_ensemble.StackWeight` reads it)."""
+        heating = heating_moves(context)
+        if self.by_direction is None:
+            return np.full(len(heating), self.weight)
+        return np.where(heating, self.by_direction["heating"], self.by_direction["cooling"])
+
+
+def heating_moves(context: pd.DataFrame) -> np.ndarray:
+    """(rows,) whether each move's target lies above its start: the direction a stack's weight and the GP's state
+    read (the runner knows a move's start and target, not which branch the recording labelled it with)."""
+    return context.df_mm.to_numpy(float) > context.di_mm.to_numpy(float)
 
 
 def selection_moves(cfg: TrainSection, members_inner: np.ndarray | None, inner_set: Dataset, members_fit: np.ndarray,
@@ -499,13 +518,27 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
     other[inner] = inner_w
     other[~inner] = target.cross_fitted[rows[~inner]]
     keep = np.isfinite(other)  # a fit move no target fitted without its pair could place does not choose
-    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights,
-                                        loss_metric(cfg, sens, sent_bounds(train, inner_set)))
+    metric = loss_metric(cfg, sens, sent_bounds(train, inner_set))
+    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, metric)
     metrics = {"stack_weight": weight, "stack_selection_moves": float(keep.sum()),
                **{f"stack_selection_w{w}": v for w, v in table.items()}}
+    arrays, by_direction = target.export(weight), None
+    if cfg.stack_by_direction:
+        heating = np.empty(len(rows), dtype=bool)
+        heating[inner] = heating_moves(inner_set.context)
+        heating[~inner] = heating_moves(train.context)[rows[~inner]]
+        by_direction = {}
+        for direction, chosen in (("heating", keep & heating), ("cooling", keep & ~heating)):
+            # a direction with too few selection moves to choose on keeps the weight all of them chose
+            w, table = stack.choose_weight(net[chosen], other[chosen], y[chosen], cfg.stack_weights, metric) \
+                if chosen.sum() >= MIN_DIRECTION_MOVES else (weight, {})
+            by_direction[direction] = w
+            arrays[f"stack_weight_{direction}"] = np.asarray(float(w))
+            metrics.update({f"stack_weight_{direction}": w, f"stack_selection_moves_{direction}": float(chosen.sum()),
+                            **{f"stack_selection_{direction}_w{k}": v for k, v in table.items()}})
     crossed = np.isfinite(target.cross_fitted)
     fit_w = target.cross_fitted if crossed.all() else np.where(crossed, target.cross_fitted, target.on(train.context))
-    return Stacked(target.export(weight), fit_w, inner_w, val_w, weight, metrics)
+    return Stacked(arrays, fit_w, inner_w, val_w, weight, metrics, by_direction)
 
 
 @dataclass
@@ -630,10 +663,10 @@ def assess(trained: Trained, cfg: TrainSection) -> Fitted:
                              "(per-member offsets) takes stack: none")
         stacked = stack_members(cfg, train, inner_set, val, members_fit, members_inner, counts, sens)
         arrays.update(stacked.arrays)
-        members_val = shrink(members_val, stacked.val_w, stacked.weight)
-        members_fit = shrink(members_fit, stacked.fit_w, stacked.weight)
+        members_val = shrink(members_val, stacked.val_w, stacked.on(val.context))
+        members_fit = shrink(members_fit, stacked.fit_w, stacked.on(train.context))
         if members_inner is not None:
-            members_inner = shrink(members_inner, stacked.inner_w, stacked.weight)
+            members_inner = shrink(members_inner, stacked.inner_w, stacked.on(inner_set.context))
     z, spread_members = calibration_scores(cfg, inner_set, members_inner, train, members_fit, counts)
     if cfg.calibration_coverage > 0:
         arrays["std_scale"] = np.asarray(conformal_scale(z, cfg.calibration_coverage, spread_members,

@@ -463,6 +463,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                       **{m: round(float(f.metrics[m]), 6) for m in ("selection_moves", "inner_rmse_mm_first_order",
                                                                     "inner_rmse_w", "val_rmse_w",
                                                                     "val_rmse_mm_first_order", "stack_weight",
+                                                                    "stack_weight_heating", "stack_weight_cooling",
                                                                     "weights_moved_from_source")
                          if m in f.metrics and np.isfinite(f.metrics[m])},
                       "seconds": round(f.seconds, 1)} for k, (_, f, score) in candidates.items()}
