@@ -259,6 +259,9 @@ def test_a_residuals_fit_rows_are_judged_with_a_prior_that_never_saw_their_pair(
 def test_a_weight_per_direction_shrinks_heating_and_cooling_moves_apart() -> None:
     """train.stack_by_direction's bundle: heating moves (target above start) take stack_weight_heating, cooling moves
     stack_weight_cooling, for the GP and the curves alike; without them every move takes stack_weight."""
+    from pipeline.model.numpy_ensemble import request_move
+    from pipeline.runner import MoveRequest
+
     fit, new = _moves(30, 20), _moves(8, 21)
     heating = (new.df_mm > new.di_mm).to_numpy()
     assert heating.any() and (~heating).any()
@@ -274,6 +277,13 @@ def test_a_weight_per_direction_shrinks_heating_and_cooling_moves_apart() -> Non
         np.testing.assert_allclose(stacked[~heating], 0.25 * plain[~heating] + 0.75 * target[~heating, None])
         pooled = NumpyEnsemble({**_linear_arrays(5), **target_arrays}).predict_members(x, new)
         np.testing.assert_allclose(pooled, 0.5 * plain + 0.5 * target[:, None])
+        # the runner's move request reads the same weight as the dataset's row (heating and cooling alike)
+        ensemble = NumpyEnsemble({**_linear_arrays(5), **target_arrays, **per_direction})
+        for i in (int(np.argmax(heating)), int(np.argmax(~heating))):
+            row = new.iloc[i]
+            request = MoveRequest(1, float(row.di_mm), float(row.df_mm), float(row.duration_s), float(row.duration_s),
+                                  str(row.prev_direction), np.zeros((0, 2)), (), float(row.tau_s), float(row.delay_s))
+            np.testing.assert_allclose(ensemble.predict_members(x[[i]], request_move(request)), stacked[[i]])
 
 
 def _selection_case(n: int, monkeypatch: pytest.MonkeyPatch) -> tuple:
