@@ -9,12 +9,12 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from conftest import ws
 
 from pipeline.config import deep_merge, parse_params
-from pipeline.control.statistics import score_ci
 from pipeline.runner.cli import main as runner_main
 
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("lab_loop")]
@@ -96,12 +96,18 @@ def test_the_evaluation_plan_runs_on_the_virtual_rig_and_agrees_with_the_bench(e
     assert "3 targets scored" in metrics["gate_failures"][0]  # and a short evaluation cannot pass it
     first = list(json.loads((root / "data/processed/nylon/evaluate/evaluation_plan.json").read_text())["targets"])
     first = [t["name"] for t in first]
-    # the same targets on the bench: its per-target errors' CI and the recorded one overlap, per controller
+    # the same targets on the bench: each target's recorded error agrees with the bench's within the two runs' own
+    # noise (an n-run mean moves by about its runs' spread / √n, an upper bound for the error of a biased one; 3σ of
+    # the difference, six comparisons). It replaced an overlap of two bootstrap intervals of three targets each,
+    # which is no test of agreement: session 34's host drew three bench errors of static within 0.02 mm of each
+    # other, [0.617, 0.631] mm, which the rig's 2-run [0.518, 0.614] missed by 3 µm. There the largest gap was
+    # 0.88σ (static, 0.112 mm), the ensemble's 0.39σ
     mine = bench.loc[first]
+    recorded = pd.read_parquet(root / "data/processed/nylon/evaluate/targets.parquet").set_index("target").loc[first]
     for c in ("ensemble", "static"):  # (the bench oracle's power is the bench specimen's best, not the rig's)
-        b = score_ci(mine[f"{c}_error_mm"].to_numpy(), resamples=999)
-        r = metrics["rmse_ci_mm"] if c == "ensemble" else metrics["baselines"][c]["rmse_ci_mm"]
-        assert r[0] <= b.high and b.low <= r[1], (c, b, r)
+        noise = np.sqrt(recorded[f"{c}_spread_mm"] ** 2 / metrics["runs"] + mine[f"{c}_spread_mm"] ** 2 / plan["runs"])
+        gap = (recorded[f"{c}_error_mm"] - mine[f"{c}_error_mm"]).abs()
+        assert (gap <= 3 * noise).all(), (c, gap.round(4).tolist(), noise.round(4).tolist())
     assert metrics["repeatability_floor_mm"] > 0 and metrics["floor_ratio"] > 0
     # scored from where the rig's runs started; the error against the plan's own trajectory is reported beside it
     assert set(metrics["against_plan"]) == {"ensemble", "static", "oracle"}

@@ -371,9 +371,9 @@ def test_the_stacked_nitinol_model_answers_alike_registered_and_in_the_runners_f
                               str(row.prev_direction), val.inputs[i], tau_s=float(row.tau_s),
                               delay_s=float(row.delay_s))
         assert model.power(request)[0] == pytest.approx(float(registered["power_w_mean"][i]), abs=1e-6)
-    unstacked = NumpyEnsemble({**dict(np.load(nitinol_trained / "models/nitinol/ensemble.npz")),
-                               "stack_weight": np.asarray(1.0)})
-    if ensemble.stack.weight < 1:  # the shrinkage is there: the networks alone answer otherwise
+    arrays = dict(np.load(nitinol_trained / "models/nitinol/ensemble.npz"))
+    unstacked = NumpyEnsemble({**arrays, **{k: np.asarray(1.0) for k in arrays if k.startswith("stack_weight")}})
+    if ensemble.stack.weights.on(val.context.di_mm, val.context.df_mm).min() < 1:  # else the networks alone answer
         assert np.abs(unstacked.predict(val.matrix(["paper"]), val.context)[0] - mean).max() > 1e-6
 
 

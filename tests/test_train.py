@@ -14,7 +14,7 @@ from conftest import cli, ws
 
 from pipeline.config import parse_params
 from pipeline.dataset import read_dataset
-from pipeline.model.numpy_ensemble import NumpyEnsemble, branch_power
+from pipeline.model.numpy_ensemble import NumpyEnsemble, StackWeight, branch_power
 from pipeline.stages.train import main as train_main
 
 DATASET = Path("data/processed/nylon/dataset")
@@ -257,9 +257,10 @@ def test_one_training_assessed_with_another_stack_shrinks_the_same_members(tiny_
     np.testing.assert_array_equal(again.members_fit, fitted.members_fit)
     assert again.metrics == fitted.metrics
     stacked = training.assess(fitted.trained, cfg.model_copy(update={"stack": "branch"}))
-    w = float(stacked.arrays["stack_weight"])
-    assert w in cfg.stack_weights and stacked.seconds == fitted.seconds
+    # the pooled weight, or one per direction (train.stack_by_direction), each of the weights offered
+    w = StackWeight(stacked.arrays).on(val_set.context.di_mm, val_set.context.df_mm)[:, None]
+    assert set(w.ravel()) <= set(cfg.stack_weights) and stacked.seconds == fitted.seconds
     curves = {k.replace("stack_", "prior_", 1): v for k, v in stacked.arrays.items()
-              if k.startswith("stack_") and k != "stack_weight"}
+              if k.startswith("stack_") and not k.startswith("stack_weight")}
     target = branch_power(curves, val_set.context.di_mm, val_set.context.df_mm)
     np.testing.assert_allclose(stacked.members_val, w * fitted.members_val + (1 - w) * target[:, None], atol=1e-12)

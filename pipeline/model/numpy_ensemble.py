@@ -292,7 +292,8 @@ class StackedGP:
         self.amplitude = float(arrays["stack_amplitude"])
         self.alpha = np.asarray(arrays["stack_alpha"], float)
         self.y_mean, self.y_std = float(arrays["stack_y_mean"]), float(arrays["stack_y_std"])
-        self.weight = StackWeight(arrays)
+        self.weight = float(arrays["stack_weight"])  # the pooled choice
+        self.weights = StackWeight(arrays)
 
     def mean(self, state: np.ndarray) -> np.ndarray:
         """(n,) the GP's posterior mean power (W) at (n, 7) states."""
@@ -303,7 +304,7 @@ class StackedGP:
     def shrink(self, members: np.ndarray, moves: Any) -> np.ndarray:
         """(n, members) powers shrunk toward the GP's power for each move."""
         state = move_state(moves, len(members))
-        w = self.weight.on(state[:, 0], state[:, 1])[:, None]
+        w = self.weights.on(state[:, 0], state[:, 1])[:, None]
         return w * members + (1.0 - w) * self.mean(state)[:, None]
 
 
@@ -317,7 +318,8 @@ class StackedCurves:
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         self.curves = {f"prior_{d}_{c}": np.asarray(arrays[f"stack_{d}_{c}"], float) for d in DIRECTIONS
                        for c in ("p", "d")}
-        self.weight = StackWeight(arrays)
+        self.weight = float(arrays["stack_weight"])  # the pooled choice
+        self.weights = StackWeight(arrays)
 
     def shrink(self, members: np.ndarray, moves: Any) -> np.ndarray:
         """(n, members) powers shrunk toward the curves' power for each move (its start ``di_mm`` and target
@@ -327,7 +329,7 @@ class StackedCurves:
                              "df_mm")
         n = len(members)
         di, df = _column(moves, "di_mm", n), _column(moves, "df_mm", n)
-        w = self.weight.on(di, df)[:, None]
+        w = self.weights.on(di, df)[:, None]
         return w * members + (1.0 - w) * branch_power(self.curves, di, df)[:, None]
 
 
