@@ -430,12 +430,11 @@ class Stacked:
     by_direction: dict[str, float] | None = None  # train.stack_by_direction: w per direction of the move
 
     def on(self, context: pd.DataFrame) -> np.ndarray:
-        """(rows,) the weight of each of ``context``'s moves (heating where its target lies above its start, as the
-        bundle's :class:`~pipeline.model.numpy_ensemble.StackWeight` reads it)."""
-        heating = heating_moves(context)
-        if self.by_direction is None:
-            return np.full(len(heating), self.weight)
-        return np.where(heating, self.by_direction["heating"], self.by_direction["cooling"])
+        """(rows,) the weight of each of ``context``'s moves, read from the arrays as the bundle reads them
+        (:class:`~pipeline.model.numpy_ensemble.StackWeight`)."""
+        from pipeline.model.numpy_ensemble import StackWeight
+
+        return StackWeight(self.arrays).on(context.di_mm.to_numpy(float), context.df_mm.to_numpy(float))
 
 
 def heating_moves(context: pd.DataFrame) -> np.ndarray:
