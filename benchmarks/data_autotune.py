@@ -6,7 +6,7 @@ autotuning on, the model.fit of most trainings on the 2-core machine stayed busy
 and the spread between trainings was up to 2×. Both settings run the same steps in the same order, so the weights
 must come out bit for bit equal: checked here. Every training is timed in total and after its last logged epoch (the
 stall). Uses ``data/processed/<material>/dataset`` of a workspace (``--root``; ``dvc repro split`` makes it) and the
-train section's members, widths, schedule and seed.
+train stage's own members and fresh model (:func:`pipeline.model.training.draw_members`, ``fresh_model``).
 
 Run: ``.venv/bin/python benchmarks/data_autotune.py [--root WS] [--repeats 3] [--epochs N]``.
 """
@@ -20,13 +20,13 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import keras
 import numpy as np
 from _common import REPO, machine, save
 
 from pipeline.config import load_params
 from pipeline.dataset import read_dataset
-from pipeline.model.ensemble import bootstrap_counts, build_ensemble, draw_l2, train_ensemble
+from pipeline.model import training
+from pipeline.model.ensemble import train_ensemble
 
 
 def main() -> int:
@@ -45,18 +45,14 @@ def main() -> int:
     data = read_dataset(folder / "train.parquet")
     fit, inner, val = data.fold("fit"), data.fold("inner"), read_dataset(folder / "val.parquet")
     x, xv, xi = fit.matrix(cfg.inputs), val.matrix(cfg.inputs), inner.matrix(cfg.inputs)
-    l2 = draw_l2(cfg.members, cfg.l2_mean, cfg.l2_std, cfg.seed)
-    counts = bootstrap_counts(len(x), cfg.members, range(cfg.members))
-    var = x.var(0)
-    var[var < 1e-12] = 1.0
+    members = training.draw_members(cfg, fit, cfg.seed)  # the train stage's members: L2 weights, pair bootstrap
 
     def trained(autotune: bool) -> tuple[float, float, list[np.ndarray]]:
-        keras.utils.set_random_seed(cfg.seed)
-        model = build_ensemble(cfg.members, x.shape[1], cfg.widths, l2, x.mean(0), var,
-                               float(fit.targets.mean()), float(fit.targets.std()), cfg.seed)
+        training.setup_tensorflow(cfg)
+        model = training.fresh_model(cfg, fit, members.l2, cfg.seed)
         last = [0.0]
         start = time.perf_counter()
-        train_ensemble(model, x, fit.targets, counts, xv, val.targets, epochs, cfg.batch_size or None,
+        train_ensemble(model, x, fit.targets, members.counts, xv, val.targets, epochs, cfg.batch_size or None,
                        cfg.learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, cfg.log_every, cfg.seed,
                        on_log=lambda *_: last.__setitem__(0, time.perf_counter()),
                        inner=(xi, inner.targets, None), data_autotune=autotune)

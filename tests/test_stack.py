@@ -14,6 +14,7 @@ from pipeline.model.numpy_ensemble import (
     NumpyEnsemble,
     StackedCurves,
     StackedGP,
+    StackWeight,
     branch_curves,
     branch_power,
     move_state,
@@ -310,11 +311,12 @@ def test_each_direction_chooses_its_weight_on_its_own_selection_moves(monkeypatc
     flat = Sensitivity(np.array([0.0, 4.0]), np.ones(2))
     cfg = TrainSection(stack="branch", loss="power", bootstrap="pair")
     pooled = stack_members(cfg, train, empty, train, members_fit, None, counts, flat)
-    assert pooled.by_direction is None and "stack_weight_heating" not in pooled.arrays
+    assert StackWeight(pooled.arrays).by_direction is None and "stack_weight_heating" not in pooled.arrays
     np.testing.assert_allclose(pooled.on(train.context), pooled.weight)
     split = stack_members(cfg.model_copy(update={"stack_by_direction": True}), train, empty, train, members_fit, None,
                           counts, flat)
-    assert split.by_direction == {"heating": 1.0, "cooling": 0.25}  # the networks where they are right, the target …
+    # the networks where they are right, the target …
+    assert StackWeight(split.arrays).by_direction == {"heating": 1.0, "cooling": 0.25}
     assert split.weight == pooled.weight  # … and the pooled choice still reported beside them
     assert float(split.arrays["stack_weight_heating"]) == 1.0 and float(split.arrays["stack_weight_cooling"]) == 0.25
     np.testing.assert_allclose(split.on(train.context), np.where(heating, 1.0, 0.25))
@@ -332,5 +334,6 @@ def test_a_direction_with_too_few_selection_moves_keeps_the_pooled_weight(monkey
     cfg = TrainSection(stack="branch", loss="power", bootstrap="pair", stack_by_direction=True)
     split = stack_members(cfg, train, empty, train, members_fit, None, counts, Sensitivity(np.array([0.0, 4.0]),
                                                                                            np.ones(2)))
-    assert split.by_direction is not None and split.by_direction[small] == split.weight
+    by_direction = StackWeight(split.arrays).by_direction
+    assert by_direction is not None and by_direction[small] == split.weight
     assert split.metrics[f"stack_selection_moves_{small}"] < MIN_DIRECTION_MOVES

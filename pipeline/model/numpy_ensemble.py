@@ -292,7 +292,6 @@ class StackedGP:
         self.amplitude = float(arrays["stack_amplitude"])
         self.alpha = np.asarray(arrays["stack_alpha"], float)
         self.y_mean, self.y_std = float(arrays["stack_y_mean"]), float(arrays["stack_y_std"])
-        self.weight = float(arrays["stack_weight"])  # the pooled choice
         self.weights = StackWeight(arrays)
 
     def mean(self, state: np.ndarray) -> np.ndarray:
@@ -318,7 +317,6 @@ class StackedCurves:
     def __init__(self, arrays: dict[str, np.ndarray]) -> None:
         self.curves = {f"prior_{d}_{c}": np.asarray(arrays[f"stack_{d}_{c}"], float) for d in DIRECTIONS
                        for c in ("p", "d")}
-        self.weight = float(arrays["stack_weight"])  # the pooled choice
         self.weights = StackWeight(arrays)
 
     def shrink(self, members: np.ndarray, moves: Any) -> np.ndarray:

@@ -427,7 +427,6 @@ class Stacked:
     val_w: np.ndarray
     weight: float  # w on the networks, chosen on every selection move
     metrics: dict[str, float]
-    by_direction: dict[str, float] | None = None  # train.stack_by_direction: w per direction of the move
 
     def on(self, context: pd.DataFrame) -> np.ndarray:
         """(rows,) the weight of each of ``context``'s moves, read from the arrays as the bundle reads them
@@ -521,23 +520,21 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
     weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, metric)
     metrics = {"stack_weight": weight, "stack_selection_moves": float(keep.sum()),
                **{f"stack_selection_w{w}": v for w, v in table.items()}}
-    arrays, by_direction = target.export(weight), None
+    arrays = target.export(weight)
     if cfg.stack_by_direction:
         heating = np.empty(len(rows), dtype=bool)
         heating[inner] = heating_moves(inner_set.context)
         heating[~inner] = heating_moves(train.context)[rows[~inner]]
-        by_direction = {}
         for direction, chosen in (("heating", keep & heating), ("cooling", keep & ~heating)):
             # a direction with too few selection moves to choose on keeps the weight all of them chose
             w, table = stack.choose_weight(net[chosen], other[chosen], y[chosen], cfg.stack_weights, metric) \
                 if chosen.sum() >= MIN_DIRECTION_MOVES else (weight, {})
-            by_direction[direction] = w
             arrays[f"stack_weight_{direction}"] = np.asarray(float(w))
             metrics.update({f"stack_weight_{direction}": w, f"stack_selection_moves_{direction}": float(chosen.sum()),
                             **{f"stack_selection_{direction}_w{k}": v for k, v in table.items()}})
     crossed = np.isfinite(target.cross_fitted)
     fit_w = target.cross_fitted if crossed.all() else np.where(crossed, target.cross_fitted, target.on(train.context))
-    return Stacked(arrays, fit_w, inner_w, val_w, weight, metrics, by_direction)
+    return Stacked(arrays, fit_w, inner_w, val_w, weight, metrics)
 
 
 @dataclass
