@@ -126,6 +126,15 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   resistance 0.185 mm: its resistance (the phase fraction) adds nothing Di does not carry
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
+  sensitivity: pooled       # where the displacement loss and every first-order score read dD/dP: pooled (one
+                            #   steady-state curve of all fit moves) or branch (each move's own hysteresis branch's,
+                            #   heating or cooling). The pooled curve averages both branches' end points per level, and
+                            #   for nitinol they lie millimetres apart: it goes flat at 0.16 W (1.9 mm/W, where either
+                            #   branch rises 31-33) and prices the saturated top alike. Session 35, branch against pooled
+                            #   (the whole of train and finetune retrained; bench, paired, pooled − branch, BCa 95 %):
+                            #   nylon seeds 11-13 −0.0001 [−0.0009, +0.0007] mm, 14-16 +0.0004 [−0.0004, +0.0012];
+                            #   nitinol 11-13 +0.0050 [−0.0027, +0.0146] (heating 0.16-0.18 W better, 0.22-0.24 worse),
+                            #   14-16 −0.0064 [−0.0135, +0.0022]. Level on both draws: pooled stays
   prior: none               # residual learning: branch (the network predicts the correction to the branch-aware
                             #   baseline's power; its heating and cooling curves, fitted on the fit rows, travel in
                             #   the bundle) or none (the power itself, the paper's way). Inner first-order RMSE (mm),

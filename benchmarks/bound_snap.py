@@ -61,24 +61,24 @@ def main() -> int:
     started = time.perf_counter()
     fitted = training.fit(training.fresh_model(cfg, fit_set, members.l2, cfg.seed), fit_set, val_set, members.counts,
                           cfg, cfg.epochs, cfg.learning_rate, "train", True, inner=inner_set)
-    power, target = fitted.selection_power_w, fitted.selection_target_w
+    power, target, heating = fitted.selection_power_w, fitted.selection_target_w, fitted.selection_heating
     if not len(target):
         raise SystemExit("no selection moves (no inner rows and no pair bootstrap): nothing to score")
-    sens = training.Sensitivity.from_dataset(fit_set)
+    sens = training.sensitivity(cfg, fit_set)
     levels = np.unique(np.round(fit_set.targets, 6))
     bounds = np.array([levels.min(), levels.max()])
 
     clamped = np.clip(power, bounds[0], bounds[1])
-    clamp = sens.errors_mm(clamped, target)
+    clamp = sens.errors_mm(clamped, target, heating)
     rows: list[dict] = [{"rule": "none (the ensemble's own power, unclamped: what the stack weight is scored on)",
-                         "rmse_mm": round(sens.rmse_mm(power, target), 5)},
+                         "rmse_mm": round(sens.rmse_mm(power, target, heating), 5)},
                         {"rule": "clamp (the reference: what the runner sends)",
                          "rmse_mm": round(float(np.sqrt(np.mean(clamp ** 2))), 5)}]
     for m in args.margins:
         for name, grid in (("snap to 0 W", bounds[:1]), (f"snap to {bounds[1]:g} W", bounds[1:]),
                            ("snap to both bounds", bounds), ("round to the nearest trained level", levels)):
             sent = snapped(power, grid, m, bounds)
-            e = sens.errors_mm(sent, target)
+            e = sens.errors_mm(sent, target, heating)
             diff = paired_difference_ci(clamp, e, 0.95, 9999, seed=1)  # positive: the rule is better
             rows.append({"rule": name, "margin_w": m, "moved": int(np.sum(~np.isclose(sent, clamped))),
                          "rmse_mm": round(float(np.sqrt(np.mean(e ** 2))), 5),

@@ -75,7 +75,8 @@ def main() -> int:
     grid = itertools.product([s.split(",") for s in args.inputs] if args.inputs else [base.inputs],
                              args.loss or [base.loss], args.l2 or [base.l2_mean], args.prior or [base.prior],
                              schedules)
-    sens = training.Sensitivity.from_dataset(fit_set)
+    sens = training.sensitivity(base, fit_set)
+    inner_heating, val_heating = training.heating_moves(inner_set.context), training.heating_moves(val_set.context)
     gp_fit, (gp_val, gp_inner) = (None, (None, None))
     if "gp" in (args.prior or []):
         gp_fit, (gp_val, gp_inner) = gp_offsets(fit_set, [val_set, inner_set], params.evaluate.gp_restarts)
@@ -102,7 +103,7 @@ def main() -> int:
         network = NumpyEnsemble(fitted.arrays)
         inner_mean = network.predict_members(inner_set.matrix(cfg.inputs), inner_set.context).mean(axis=1) + \
             (gp_inner if offsets else 0.0)
-        squared = sens.errors_mm(inner_mean, inner_set.targets) ** 2
+        squared = sens.errors_mm(inner_mean, inner_set.targets, inner_heating) ** 2
         rmse = float(np.sqrt(squared.mean()))
         # the moves train and finetune choose on (training.selection_moves): the inner ones, and every fit move
         # judged by the members that left its pair out, against a stack target and a prior that never saw the pair
@@ -129,13 +130,15 @@ def main() -> int:
     # the branch-aware baseline alone, on the same rows: what a residual network starts from
     curves = training.prior_curves("branch", fit_set)
     alone = training.prior_offsets(curves, inner_set)
-    branch_alone = {"inner_rmse_mm": round(sens.rmse_mm(alone, inner_set.targets), 5),
+    branch_alone = {"inner_rmse_mm": round(sens.rmse_mm(alone, inner_set.targets, inner_heating), 5),
                     "inner_rmse_w": round(float(np.sqrt(np.mean((alone - inner_set.targets) ** 2))), 5),
-                    "val_rmse_mm": round(sens.rmse_mm(training.prior_offsets(curves, val_set), val_set.targets), 5)}
+                    "val_rmse_mm": round(sens.rmse_mm(training.prior_offsets(curves, val_set), val_set.targets,
+                                                      val_heating), 5)}
     print(f"branch baseline alone: {branch_alone}", flush=True)
-    gp_alone = {"inner_rmse_mm": round(sens.rmse_mm(gp_inner, inner_set.targets), 5),
+    gp_alone = {"inner_rmse_mm": round(sens.rmse_mm(gp_inner, inner_set.targets, inner_heating), 5),
                 "inner_rmse_w": round(float(np.sqrt(np.mean((gp_inner - inner_set.targets) ** 2))), 5),
-                "val_rmse_mm": round(sens.rmse_mm(gp_val, val_set.targets), 5)} if gp_inner is not None else None
+                "val_rmse_mm": round(sens.rmse_mm(gp_val, val_set.targets, val_heating), 5)} \
+        if gp_inner is not None else None
     if gp_alone:
         print(f"gp baseline alone (fitted on the fit rows): {gp_alone}", flush=True)
     if len(errors) > 1:  # every candidate against the first, on the same inner + out-of-bag moves (BCa 95 %)

@@ -29,7 +29,7 @@ from pipeline.control.statistics import paired_difference_ci
 from pipeline.dataset import read_dataset
 from pipeline.model.artifact import ControllerArtifact
 from pipeline.model.numpy_ensemble import branch_power
-from pipeline.model.training import Sensitivity, fallback_curves
+from pipeline.model.training import fallback_curves, heating_moves, sensitivity
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,7 +60,7 @@ def main() -> None:
         raise SystemExit(f"{args.material}: the fit rows lack a heating or a cooling move (no fallback)")
     fallback = branch_power({k: np.asarray(v) for k, v in curves.items() if k != "kind"}, ctx.di_mm, ctx.df_mm)
     truth, flagged = inner.targets, std > max_std
-    slope = Sensitivity.from_dataset(train).at(truth)
+    slope = sensitivity(params.train, train).at(truth, heating_moves(ctx))
     sigma_b = curves["error_w"]  # training.fallback_error_w: leave one fit pair out at a time
     weight = sigma_b ** 2 / (sigma_b ** 2 + std ** 2)
     blended = weight * mean + (1 - weight) * fallback

@@ -140,6 +140,40 @@ def test_the_sensitivity_weighted_loss_counts_millimetres() -> None:
     assert np.mean(sens.weights(data.targets, data.targets)) == pytest.approx(1.0)  # the loss keeps its scale
 
 
+def test_the_sensitivity_reads_each_move_on_its_own_branch() -> None:
+    """Heating moves at 1, 2, 3 W ending at 1, 3, 9 mm (|dD/dP| 2, 4, 6 mm/W), cooling moves at 0, 1, 2 W ending at
+    0, 0.5, 1 mm (0.5 mm/W): per branch a 0.1 W error at 2 W costs 0.4 mm heating and 0.05 mm cooling. The pooled
+    curve averages both branches' end points per level (0, 0.75, 2, 9 mm) and prices both alike (4.125 mm/W at
+    2 W)."""
+    from pipeline.config import TrainSection
+    from pipeline.model.training import sensitivity
+
+    heat_p, heat_d = [1.0, 2.0, 3.0], [1.0, 3.0, 9.0]
+    cool_p, cool_d = [0.0, 1.0, 2.0], [0.0, 0.5, 1.0]
+    context = pd.DataFrame({"di_mm": [0.0] * 3 + [10.0] * 3, "df_mm": heat_d + cool_d})
+    data = SimpleNamespace(context=context, targets=np.array(heat_p + cool_p))
+    sens = Sensitivity.from_dataset(data, branches=True)  # type: ignore[arg-type]
+    power, heating = np.array([1.0, 2.0, 3.0, 0.0, 2.0]), np.array([True, True, True, False, False])
+    np.testing.assert_allclose(sens.at(power, heating), [2.0, 4.0, 6.0, 0.5, 0.5])
+    targets, rising = np.array([2.0, 2.0]), np.array([True, False])
+    np.testing.assert_allclose(sens.errors_mm(targets + 0.1, targets, rising), [0.4, 0.05])
+    weights = sens.weights(targets, data.targets, rising, np.array([True] * 3 + [False] * 3))
+    assert weights[0] / weights[1] == pytest.approx(64.0)  # (4 / 0.5)²
+    # without directions, and as train.sensitivity: pooled builds it, the one curve of both branches
+    pooled = Sensitivity.from_dataset(data)  # type: ignore[arg-type]
+    np.testing.assert_allclose(sens.at(power), pooled.at(power))
+    np.testing.assert_allclose(pooled.at(np.array([0.0, 1.0, 2.0, 3.0])), [0.75, 1.0, 4.125, 7.0])
+    cfg = TrainSection()
+    assert sensitivity(cfg.model_copy(update={"sensitivity": "pooled"}), data).heating is None  # type: ignore[arg-type]
+    branch = sensitivity(cfg.model_copy(update={"sensitivity": "branch"}), data)  # type: ignore[arg-type]
+    np.testing.assert_allclose(branch.at(power, heating), sens.at(power, heating))
+    # a direction with a single level has no slope of its own: it reads the pooled curve
+    one = SimpleNamespace(context=context.iloc[:4], targets=np.array(heat_p + [0.0]))
+    lone = Sensitivity.from_dataset(one, branches=True)  # type: ignore[arg-type]
+    assert lone.cooling is not None
+    np.testing.assert_allclose(lone.cooling.at(power), Sensitivity.from_dataset(one).at(power))  # type: ignore[arg-type]
+
+
 # ------------------------------------------------------------------------------------- the runner reads R
 
 def _linear_bundle(tmp_path: Path, second_member_rise_w: float = 10.0) -> Bundle:

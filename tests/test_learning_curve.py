@@ -148,6 +148,18 @@ def test_a_fraction_is_also_scored_on_the_fit_moves_its_members_left_out() -> No
     # without the fit rows' powers the score is the inner moves' alone, as before
     alone, _ = selection_scores(st, inner, inner_targets, rms)
     assert alone[1.0]["a"] == pytest.approx(0.1)
+    # with every row's direction the score gets the scored moves' own, in their order (a per-branch dD/dP): here
+    # heating moves, every inner one, count double
+    def doubled(p: np.ndarray, t: np.ndarray, heating: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((np.where(heating, 2.0, 1.0) * (p - t)) ** 2)))
+
+    priced, _ = selection_scores(st, inner, inner_targets, doubled, fit, fit_targets,
+                                 np.ones(len(inner_targets), bool), np.zeros(len(fit_targets), bool))
+    for fraction, ks in ((0.5, [0, 1]), (1.0, [2])):
+        n_inner = sum(int((st.inner_weights[:, 2 * k] > 0).sum()) for k in ks)
+        n_out = moves[fraction] - n_inner
+        expected = np.sqrt((n_inner * 0.2 ** 2 + n_out * 0.3 ** 2) / (n_inner + n_out))
+        assert priced[fraction]["a"] == pytest.approx(expected)
 
 
 def test_the_paired_gap_is_positive_when_fine_tuning_is_better() -> None:

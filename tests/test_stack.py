@@ -106,6 +106,27 @@ def test_the_weight_is_judged_on_the_clamped_power_the_runner_sends() -> None:
     assert weight == 1.0 and table["1"] == 0.0 and table["0.25"] == pytest.approx(0.2)
 
 
+def test_a_per_branch_sensitivity_prices_the_weight_on_each_moves_own_branch() -> None:
+    """Networks exact on heating moves and 0.4 W off on cooling ones, the GP the other way round. Priced alike (one
+    slope) the even blend is best; with heating moves worth 10 mm/W and cooling ones 1 mm/W (``train.sensitivity:
+    branch``) the networks' own answer (w = 1) is, since the score reads each move's direction."""
+    from pipeline.config import TrainSection
+    from pipeline.model.training import Sensitivity, loss_metric
+
+    heating = np.array([True] * 5 + [False] * 5)
+    y = np.full(10, 2.0)
+    networks, gp = np.where(heating, 2.0, 2.4), np.where(heating, 2.4, 2.0)
+    weights = [0.25, 0.5, 0.75, 1.0]
+    cfg = TrainSection()  # the displacement loss
+    one = Sensitivity(np.array([0.0, 4.0]), np.ones(2))
+    assert stack.choose_weight(networks, gp, y, weights, loss_metric(cfg, one), heating)[0] == 0.5
+    branch = Sensitivity(one.power_w, one.slope_mm_per_w, heating=Sensitivity(one.power_w, np.full(2, 10.0)),
+                         cooling=one)
+    weight, table = stack.choose_weight(networks, gp, y, weights, loss_metric(cfg, branch), heating)
+    assert weight == 1.0 and table["1"] == pytest.approx(np.sqrt(0.4 ** 2 / 2), abs=1e-6)
+    # without the directions the same metric falls back to the pooled slope
+    assert stack.choose_weight(networks, gp, y, weights, loss_metric(cfg, branch))[0] == 0.5
+
 def test_cross_fitting_never_predicts_a_pair_from_itself() -> None:
     """A row's cross-fitted power does not move when its own pair's labels do: no GP that predicts it saw them."""
     from pipeline.dataset import pair_key

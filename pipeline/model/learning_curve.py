@@ -100,10 +100,12 @@ def tile_members(arrays: dict[str, np.ndarray], members: int, copies: int) -> di
 
 
 def selection_scores(st: Stack, members_inner: dict[str, np.ndarray | None], inner_targets: np.ndarray,
-                     score: Callable[[np.ndarray, np.ndarray], float],
+                     score: Callable[..., float],
                      members_fit: dict[str, np.ndarray] | None = None,
-                     fit_targets: np.ndarray | None = None) -> tuple[dict[float, dict[str, float]], dict[float, int]]:
-    """Per fraction and strategy: ``score(predicted, targets)`` on the moves no judging member saw, pooled over the
+                     fit_targets: np.ndarray | None = None, inner_heating: np.ndarray | None = None,
+                     fit_heating: np.ndarray | None = None) -> tuple[dict[float, dict[str, float]], dict[float, int]]:
+    """Per fraction and strategy: ``score(predicted, targets, heating)`` on the moves no judging member saw (with
+    ``inner_heating`` and ``fit_heating``, whether each inner and fit row heats; None: unknown), pooled over the
     fraction's seeds, as the deployed candidate is chosen (:func:`pipeline.model.training.selection_moves`): every
     point's inner moves (those its members' early stopping saw: ``st.inner_weights`` > 0; the point's ensemble mean)
     and, with ``members_fit``, every fit row of the point's subset that one of its members left out (the mean of
@@ -121,12 +123,15 @@ def selection_scores(st: Stack, members_inner: dict[str, np.ndarray | None], inn
         ks = [k for k, p in enumerate(st.points) if p.fraction == fraction]
         inner = [st.inner_weights[:, k * st.members] > 0 for k in ks]
         truth = [inner_targets[m] for m in inner]
+        heats = [inner_heating[m] for m in inner] if inner_heating is not None else None
         left_out: list[np.ndarray] = []  # each point's fit rows of its own subset that one of its members left out
         if members_fit is not None and fit_targets is not None:
             for k in ks:
                 rows = np.flatnonzero(st.fit_subsets[:, k])
                 left_out.append(rows[(st.counts[rows][:, st.columns(k)] == 0).any(axis=1)])
                 truth.append(fit_targets[left_out[-1]])
+                if heats is not None and fit_heating is not None:
+                    heats.append(fit_heating[left_out[-1]])
         moves[fraction] = sum(len(t) for t in truth)
         scores[fraction] = {}
         for strategy, powers in members_inner.items():
@@ -136,7 +141,9 @@ def selection_scores(st: Stack, members_inner: dict[str, np.ndarray | None], inn
                                                st.counts[rows][:, st.columns(k)], min_members=1)[1]
                               for k, rows in zip(ks, left_out)]
             values = np.concatenate(predicted) if predicted else np.zeros(0)
-            scores[fraction][strategy] = float(score(values, np.concatenate(truth))) \
+            heating = np.concatenate(heats) if heats is not None and len(heats) == len(truth) else None
+            extra = () if heating is None else (heating,)
+            scores[fraction][strategy] = float(score(values, np.concatenate(truth), *extra)) \
                 if moves[fraction] and len(values) == moves[fraction] else float("nan")
     return scores, moves
 

@@ -105,21 +105,50 @@ def fallback_error_w(context: pd.DataFrame) -> float | None:
     return float(np.sqrt(np.mean(np.concatenate(errors) ** 2))) if errors else None
 
 
+# a score of (predicted, target) powers of moves, and which of them are heating moves (None: unknown)
+Metric = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], float]
+
+
+def sensitivity(cfg: TrainSection, train: Dataset) -> Sensitivity:
+    """The loss's dD/dP, from ``train``'s moves as ``train.sensitivity`` reads it (per branch or pooled)."""
+    return Sensitivity.from_dataset(train, branches=cfg.sensitivity == "branch")
+
+
 @dataclass(frozen=True)
 class Sensitivity:
     """How many millimetres a watt is worth at each power: |dD/dP| of the training data's steady-state curve (the
     end point Df against the power that produced it, averaged per level, made monotone).
 
     A watt moves nitinol ~25 mm on its steep transformation and nylon ~2 mm, so a squared power error weighted by
-    (dD/dP)² is, to first order, the squared displacement error the user sees.
+    (dD/dP)² is, to first order, the squared displacement error the user sees. A move travels one hysteresis branch,
+    so with ``heating`` and ``cooling`` (``train.sensitivity: branch``) a move's slope is its own branch's curve's,
+    read by the runner's rule (:func:`heating_moves`: the target above the start). One curve of both branches
+    averages two end points per level that can lie millimetres apart (nitinol's hysteresis): its slope then goes
+    flat between them (1.9 mm/W at nitinol's 0.16 W, where either branch rises 31–33 mm/W).
     """
 
     power_w: np.ndarray
     slope_mm_per_w: np.ndarray
+    heating: Sensitivity | None = None
+    cooling: Sensitivity | None = None
 
     @classmethod
-    def from_dataset(cls, train: Dataset) -> Sensitivity:
-        frame = train.context.assign(p=np.round(train.targets, 6)).groupby("p").df_mm.mean()
+    def from_dataset(cls, train: Dataset, branches: bool = False) -> Sensitivity:
+        """The curve of ``train``'s moves and, with ``branches``, one per direction (a direction with fewer than two
+        power levels gets the pooled curve)."""
+        pooled = cls.of_curve(train.targets, train.context.df_mm.to_numpy(float))
+        if not branches:
+            return pooled
+        heating = heating_moves(train.context)
+        curves = {name: cls.of_curve(train.targets[rows], train.context.df_mm.to_numpy(float)[rows])
+                  if len(np.unique(np.round(train.targets[rows], 6))) >= 2 else pooled
+                  for name, rows in (("heating", heating), ("cooling", ~heating))}
+        return cls(pooled.power_w, pooled.slope_mm_per_w, curves["heating"], curves["cooling"])
+
+    @classmethod
+    def of_curve(cls, power_w: np.ndarray, df_mm: np.ndarray) -> Sensitivity:
+        """|dD/dP| of the steady-state curve of (power, Df) pairs: Df averaged per level, made non-decreasing."""
+        frame = pd.Series(np.asarray(df_mm, float)).groupby(np.round(np.asarray(power_w, float), 6)).mean()
         p, d = frame.index.to_numpy(float), np.maximum.accumulate(frame.to_numpy(float))
         if len(p) < 2:
             return cls(np.array([0.0, 1.0]), np.ones(2))
@@ -127,23 +156,29 @@ class Sensitivity:
         floor = 0.1 * float(np.mean(slope))  # a flat stretch of the curve still costs something
         return cls(p, np.maximum(slope, floor))
 
-    def at(self, power_w: np.ndarray) -> np.ndarray:
-        """|dD/dP| (mm/W) at each power (held constant beyond the trained levels)."""
-        return np.interp(np.asarray(power_w, float), self.power_w, self.slope_mm_per_w)
+    def at(self, power_w: np.ndarray, heating: np.ndarray | None = None) -> np.ndarray:
+        """|dD/dP| (mm/W) at each power (held constant beyond the trained levels), on each move's branch where
+        ``heating`` (rows,) says which and the curves are per branch."""
+        power = np.asarray(power_w, float)
+        if heating is None or self.heating is None or self.cooling is None:
+            return np.interp(power, self.power_w, self.slope_mm_per_w)
+        return np.where(np.asarray(heating, bool), self.heating.at(power), self.cooling.at(power))
 
-    def weights(self, power_w: np.ndarray, reference_w: np.ndarray) -> np.ndarray:
+    def weights(self, power_w: np.ndarray, reference_w: np.ndarray, heating: np.ndarray | None = None,
+                reference_heating: np.ndarray | None = None) -> np.ndarray:
         """(dD/dP)² at ``power_w``, in units of its mean over ``reference_w`` (the training targets): the loss keeps
         its scale, so the L2 weights mean what they meant for the power loss."""
-        return self.at(power_w) ** 2 / float(np.mean(self.at(reference_w) ** 2))
+        return self.at(power_w, heating) ** 2 / float(np.mean(self.at(reference_w, reference_heating) ** 2))
 
-    def errors_mm(self, predicted_w: np.ndarray, target_w: np.ndarray) -> np.ndarray:
+    def errors_mm(self, predicted_w: np.ndarray, target_w: np.ndarray,
+                  heating: np.ndarray | None = None) -> np.ndarray:
         """Each move's first-order displacement error, |dD/dP at the target| × |power error| (mm)."""
         target = np.asarray(target_w, float)
-        return np.abs(self.at(target) * (np.asarray(predicted_w, float) - target))
+        return np.abs(self.at(target, heating) * (np.asarray(predicted_w, float) - target))
 
-    def rmse_mm(self, predicted_w: np.ndarray, target_w: np.ndarray) -> float:
+    def rmse_mm(self, predicted_w: np.ndarray, target_w: np.ndarray, heating: np.ndarray | None = None) -> float:
         """The RMS of :meth:`errors_mm` (mm)."""
-        return float(np.sqrt(np.mean(self.errors_mm(predicted_w, target_w) ** 2)))
+        return float(np.sqrt(np.mean(self.errors_mm(predicted_w, target_w, heating) ** 2)))
 
 
 def calibration_rows(coverage: float) -> int:
@@ -463,6 +498,16 @@ def selection_moves(cfg: TrainSection, members_inner: np.ndarray | None, inner_s
     return np.concatenate(index), np.concatenate(means), np.concatenate(targets)
 
 
+def selection_heating(rows: np.ndarray, inner_set: Dataset, train: Dataset) -> np.ndarray:
+    """(selection moves,) whether each of :func:`selection_moves`' moves (``rows``: −1 for the inner rows, first and
+    in order, else a row of ``train``) is a heating move (:func:`heating_moves`)."""
+    inner = rows < 0
+    heating = np.empty(len(rows), dtype=bool)
+    heating[inner] = heating_moves(inner_set.context)[: int(inner.sum())]
+    heating[~inner] = heating_moves(train.context)[rows[~inner]]
+    return heating
+
+
 def judged_offsets(cfg: TrainSection, train: Dataset, offsets: np.ndarray) -> np.ndarray:
     """The prior's power for the fit rows as the members that left a row's pair out should see it: from the curves
     fitted without that pair (:func:`pipeline.model.stack.branch_target`), since every fit row is judged by those
@@ -477,14 +522,15 @@ def judged_offsets(cfg: TrainSection, train: Dataset, offsets: np.ndarray) -> np
 
 
 def loss_metric(cfg: TrainSection, sens: Sensitivity,
-                bounds_w: tuple[float, float] | None = None) -> Callable[[np.ndarray, np.ndarray], float]:
-    """The training loss's metric on (predicted, target) powers: first-order mm for ``loss: displacement``, W for
-    ``power``. With ``bounds_w`` (:func:`sent_bounds`) the predicted power is clamped to them first, as the runner
-    clamps what it sends: a choice is judged on the power the actuator would get."""
-    def score(predicted: np.ndarray, target: np.ndarray) -> float:
+                bounds_w: tuple[float, float] | None = None) -> Metric:
+    """The training loss's metric on (predicted, target) powers of moves (and whether each is a heating move, for a
+    per-branch sensitivity): first-order mm for ``loss: displacement``, W for ``power``. With ``bounds_w``
+    (:func:`sent_bounds`) the predicted power is clamped to them first, as the runner clamps what it sends: a choice
+    is judged on the power the actuator would get."""
+    def score(predicted: np.ndarray, target: np.ndarray, heating: np.ndarray | None = None) -> float:
         if bounds_w is not None:
             predicted = np.clip(predicted, *bounds_w)
-        return sens.rmse_mm(predicted, target) if cfg.loss == "displacement" else \
+        return sens.rmse_mm(predicted, target, heating) if cfg.loss == "displacement" else \
             float(np.sqrt(np.mean((predicted - target) ** 2)))
 
     return score
@@ -517,17 +563,16 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
     other[~inner] = target.cross_fitted[rows[~inner]]
     keep = np.isfinite(other)  # a fit move no target fitted without its pair could place does not choose
     metric = loss_metric(cfg, sens, sent_bounds(train, inner_set))
-    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, metric)
+    heating = selection_heating(rows, inner_set, train)
+    weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, metric, heating[keep])
     metrics = {"stack_weight": weight, "stack_selection_moves": float(keep.sum()),
                **{f"stack_selection_w{w}": v for w, v in table.items()}}
     arrays = target.export(weight)
     if cfg.stack_by_direction:
-        heating = np.empty(len(rows), dtype=bool)
-        heating[inner] = heating_moves(inner_set.context)
-        heating[~inner] = heating_moves(train.context)[rows[~inner]]
         for direction, chosen in (("heating", keep & heating), ("cooling", keep & ~heating)):
             # a direction with too few selection moves to choose on keeps the weight all of them chose
-            w, table = stack.choose_weight(net[chosen], other[chosen], y[chosen], cfg.stack_weights, metric) \
+            w, table = stack.choose_weight(net[chosen], other[chosen], y[chosen], cfg.stack_weights, metric,
+                                           heating[chosen]) \
                 if chosen.sum() >= MIN_DIRECTION_MOVES else (weight, {})
             arrays[f"stack_weight_{direction}"] = np.asarray(float(w))
             metrics.update({f"stack_weight_{direction}": w, f"stack_selection_moves_{direction}": float(chosen.sum()),
@@ -571,6 +616,7 @@ class Fitted:
     # are of the power clamped to :func:`sent_bounds`)
     selection_power_w: np.ndarray = field(default_factory=lambda: np.empty(0))
     selection_target_w: np.ndarray = field(default_factory=lambda: np.empty(0))
+    selection_heating: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=bool))  # … heating moves there
     # (fit rows, members) powers as the members that left a row's pair out judge it (the prior from curves without
     # the pair, where the fit brought none of its own offsets; stacked like members_val)
     members_fit: np.ndarray = field(default_factory=lambda: np.empty((0, 0)))
@@ -603,7 +649,8 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
         bar.set_postfix(val_rmse_w=f"{np.median(val_rmse):.3f}")
 
     start = time.perf_counter()
-    sens = Sensitivity.from_dataset(train)
+    sens = sensitivity(cfg, train)
+    train_heating = heating_moves(train.context)
     inner_set = inner if inner is not None else train.rows(np.zeros(len(train), dtype=bool))
     curves: dict[str, np.ndarray] = {}
     given_offsets = offsets is not None
@@ -614,10 +661,11 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     inner_data = None
     if len(inner_set) and cfg.early_stopping:
         weights = inner_weights if inner_weights is not None else \
-            sens.weights(inner_set.targets, train.targets) if cfg.loss == "displacement" else None
+            sens.weights(inner_set.targets, train.targets, heating_moves(inner_set.context), train_heating) \
+            if cfg.loss == "displacement" else None
         inner_data = (inner_set.matrix(cfg.inputs), network_targets(inner_set, off_inner), weights)
     if cfg.loss == "displacement":  # each member's epoch is then also chosen on the inner displacement error
-        counts = counts * sens.weights(train.targets, train.targets)[:, None]
+        counts = counts * sens.weights(train.targets, train.targets, train_heating, train_heating)[:, None]
     history = train_ensemble(model, train.matrix(cfg.inputs), network_targets(train, off_train), counts,
                              val.matrix(cfg.inputs), network_targets(val, off_val), epochs, cfg.batch_size or None,
                              learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, min(cfg.log_every, epochs),
@@ -641,7 +689,7 @@ def assess(trained: Trained, cfg: TrainSection) -> Fitted:
     model, history, seconds, train, val, inner_set, counts = (t.model, t.history, t.seconds, t.train, t.val,
                                                                t.inner_set, t.counts)
     off_train, off_val, off_inner = t.offsets
-    sens = Sensitivity.from_dataset(train)
+    sens = sensitivity(cfg, train)
     arrays = export_arrays(model)
     network = NumpyEnsemble(arrays)  # the network's own output: the power, or its correction to the prior
     members_val = network.predict_members(val.matrix(cfg.inputs)) + per_member(off_val)
@@ -671,19 +719,21 @@ def assess(trained: Trained, cfg: TrainSection) -> Fitted:
     metrics["std_calibrated"] = float(cfg.calibration_coverage > 0
                                       and len(z) >= calibration_rows(cfg.calibration_coverage))
     metrics["calibration_moves"] = float(len(z))
-    metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets)
+    metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets,
+                                                      heating_moves(val.context))
     if members_inner is not None:
         metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner_set.targets) ** 2)))
     if history.best_epoch is not None:
         metrics["best_epoch_median"] = float(np.median(history.best_epoch))
     if stacked is not None:
         metrics.update(stacked.metrics)
-    _, chosen, truth = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
+    rows, chosen, truth = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
     # the (stacked) members' first-order error there, the fit rows shrunk toward the cross-fitted target, on the
     # power the runner would send (clamped): what fine-tuning chooses its candidate on
-    selection_errors = sens.errors_mm(np.clip(chosen, *sent_bounds(train, inner_set)), truth)
+    heating = selection_heating(rows, inner_set, train)
+    selection_errors = sens.errors_mm(np.clip(chosen, *sent_bounds(train, inner_set)), truth, heating)
     metrics["selection_rmse_mm_first_order"] = float(np.sqrt(np.mean(selection_errors**2))) if len(truth) else \
         float("nan")
     metrics["selection_moves"] = float(len(truth))
     return Fitted(model, arrays, history, seconds, members_val, members_inner, metrics, list(cfg.inputs),
-                  selection_errors, chosen, truth, members_fit, trained)
+                  selection_errors, chosen, truth, heating, members_fit, trained)

@@ -180,14 +180,15 @@ class CurveArm:
     def add(self, key: str, kind: str, prior: str, fitted: training.Fitted, judged_fit: np.ndarray) -> None:
         self.fitted[key], self.judged_fit[key], self.kind[key], self.prior[key] = fitted, judged_fit, kind, prior
 
-    def choose(self, st: Any, metric: Any, inner_targets: np.ndarray, fit_targets: np.ndarray, default: str,
+    def choose(self, st: Any, metric: Any, inner: Dataset, fit: Dataset, default: str,
                curves: dict[str, list[dict[str, np.ndarray]]]) -> CurveChoice:
         """Each fraction's option of lowest ``metric`` on its points' inner and out-of-bag moves (``default`` where
         none can be scored), and every point's ensemble from its fraction's option, with that prior's ``curves``."""
         from pipeline.model import learning_curve as lc
 
-        scores, moves = lc.selection_scores(st, {k: f.members_inner for k, f in self.fitted.items()}, inner_targets,
-                                            metric, self.judged_fit, fit_targets)
+        scores, moves = lc.selection_scores(st, {k: f.members_inner for k, f in self.fitted.items()}, inner.targets,
+                                            metric, self.judged_fit, fit.targets,
+                                            training.heating_moves(inner.context), training.heating_moves(fit.context))
         by_fraction = lc.choose_by_fraction(scores, default)
         val = lc.compose_val(st, by_fraction, {k: f.members_val for k, f in self.fitted.items()})
         points = [lc.point_arrays(self.fitted[by_fraction[p.fraction]].arrays, k, st.members,
@@ -225,7 +226,9 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
         fit_rows = sub.fold("fit")
         if tcfg.loss != "displacement" or not len(fit_rows):
             return np.ones(len(sub))
-        return training.Sensitivity.from_dataset(fit_rows).weights(sub.targets, fit_rows.targets)
+        return training.sensitivity(tcfg, fit_rows).weights(sub.targets, fit_rows.targets,
+                                                            training.heating_moves(sub.context),
+                                                            training.heating_moves(fit_rows.context))
 
     fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
     # the loss weights are already in the counts: the stack trains on them as given
@@ -239,7 +242,7 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
         else [tcfg.prior]
     curves = {p: point_curves(p, train_set, points) for p in priors}
     offsets = {p: point_offsets(p, train_set, val_set, curves[p], m) for p in priors}
-    sens = training.Sensitivity.from_dataset(fit_all)
+    sens = training.sensitivity(tcfg, fit_all)
     metric = training.loss_metric(tcfg, sens, training.sent_bounds(fit_all, inner_all))
 
     def trained(st: Any, model: Any, prior: str, schedule: TrainSection, epochs: int, learning_rate: float,
@@ -286,13 +289,12 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
                                                       tcfg.learning_rate, label))
     # each fraction's choice is made on the moves its members never saw, inner and out-of-bag, as the deployed
     # candidate's is: a 2-member point has a handful of inner moves (3 at 10 % of nitinol) and dozens left out
-    fine_choice = fine.choose(fine_stack, metric, inner_all.targets, fit_all.targets,
-                              candidate_key(strategy, tcfg.prior), curves)
-    scratch_choice = scratch.choose(scratch_stack, metric, inner_all.targets, fit_all.targets, tcfg.prior, curves)
+    fine_choice = fine.choose(fine_stack, metric, inner_all, fit_all, candidate_key(strategy, tcfg.prior), curves)
+    scratch_choice = scratch.choose(scratch_stack, metric, inner_all, fit_all, tcfg.prior, curves)
     by_fraction, prior_by_fraction = fine_choice.by_fraction, scratch_choice.by_fraction
     arms = {"finetune": (fine_stack, fine_choice.val), "scratch": (scratch_stack, scratch_choice.val)}
     seconds = time.perf_counter() - started
-    slope = sens.at(val_set.targets)
+    slope = sens.at(val_set.targets, training.heating_moves(val_set.context))
     conf, resamples = params.evaluate.gate.confidence, min(params.evaluate.gate.resamples, 1999)
     rows = {arm: lc.point_metrics(val, val_set.targets, slope, st, conf, resamples, seed=i * 100)
             for i, (arm, (st, val)) in enumerate(arms.items())}
@@ -387,7 +389,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
     members = training.draw_members(tcfg.model_copy(update={"members": src_members}), few_fit, cfg.seed)
     if src_l2 is not None and len(src_l2) == src_members:
         members.l2 = np.asarray(src_l2, dtype=float)  # every member keeps its own regularization
-    sens = training.Sensitivity.from_dataset(few_fit)
+    sens = training.sensitivity(tcfg, few_fit)
     source_prior = tcfg.prior
     priors = resolved_priors(cfg.priors, source_prior)
     candidates: dict[str, tuple[str, training.Fitted, float]] = {}
@@ -423,7 +425,8 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                 inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs),
                                                                      few_inner.context).mean(axis=1) \
                     if len(few_inner) else None
-                fitted.metrics["inner_rmse_mm_first_order"] = sens.rmse_mm(inner, few_inner.targets) \
+                fitted.metrics["inner_rmse_mm_first_order"] = sens.rmse_mm(inner, few_inner.targets,
+                                                                           training.heating_moves(few_inner.context)) \
                     if inner is not None else float("nan")
                 fitted.metrics["weights_moved_from_source"] = moved_w
                 # chosen on the inner and the out-of-bag moves (training.selection_moves): a fraction's inner set
