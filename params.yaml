@@ -126,15 +126,20 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   resistance 0.185 mm: its resistance (the phase fraction) adds nothing Di does not carry
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
-  sensitivity: pooled       # where the displacement loss and every first-order score read dD/dP: pooled (one
-                            #   steady-state curve of all fit moves) or branch (each move's own hysteresis branch's,
-                            #   heating or cooling). The pooled curve averages both branches' end points per level, and
-                            #   for nitinol they lie millimetres apart: it goes flat at 0.16 W (1.9 mm/W, where either
-                            #   branch rises 31-33) and prices the saturated top alike. Session 35, branch against pooled
-                            #   (the whole of train and finetune retrained; bench, paired, pooled − branch, BCa 95 %):
-                            #   nylon seeds 11-13 −0.0001 [−0.0009, +0.0007] mm, 14-16 +0.0004 [−0.0004, +0.0012];
-                            #   nitinol 11-13 +0.0050 [−0.0027, +0.0146] (heating 0.16-0.18 W better, 0.22-0.24 worse),
-                            #   14-16 −0.0064 [−0.0135, +0.0022]. Level on both draws: pooled stays
+  sensitivity: trajectory   # where the displacement loss and every first-order score read dD/dP: pooled (one
+                            #   steady-state curve of all fit moves, before session 35), branch (each move's own
+                            #   hysteresis branch's curve) or trajectory (on its branch, the RMS of ∂d/∂P along the level's
+                            #   planned move: the end point's slope and τ's, training.Sensitivity.of_trajectories). The
+                            #   pooled curve averages both branches' end points per level, millimetres apart for nitinol:
+                            #   it goes flat at 0.16 W (1.9 mm/W, where either branch rises 31-33); at the saturated top
+                            #   (3.1-3.6 mm/W) the power still sets the move's speed (τ 0.99 → 0.53 s over 0.22-0.26 W).
+                            #   Session 35, the whole of train and finetune retrained, bench paired against pooled on the
+                            #   same targets, states and noise (pooled − other, BCa 95 %), seeds 11-13 / fresh 14-16:
+                            #   branch: nylon −0.0001 [−0.0009, +0.0007] / +0.0004 [−0.0004, +0.0012] mm, nitinol
+                            #   +0.0050 [−0.0027, +0.0146] / −0.0064 [−0.0135, +0.0022] (level); trajectory: nylon
+                            #   +0.0025 [+0.0007, +0.0072] / +0.0020 [+0.0005, +0.0075] (floor 1.461 → 1.429 / 1.417 →
+                            #   1.389), nitinol +0.0216 [+0.0061, +0.0411] / +0.0088 [−0.0107, +0.0270] (floor 2.03 →
+                            #   1.85 / 2.17 → 2.10; its cooling moves lose on both, −0.020 / −0.023 mm, heating gains)
   prior: none               # residual learning: branch (the network predicts the correction to the branch-aware
                             #   baseline's power; its heating and cooling curves, fitted on the fit rows, travel in
                             #   the bundle) or none (the power itself, the paper's way). Inner first-order RMSE (mm),

@@ -152,7 +152,7 @@ def test_the_sensitivity_reads_each_move_on_its_own_branch() -> None:
     cool_p, cool_d = [0.0, 1.0, 2.0], [0.0, 0.5, 1.0]
     context = pd.DataFrame({"di_mm": [0.0] * 3 + [10.0] * 3, "df_mm": heat_d + cool_d})
     data = SimpleNamespace(context=context, targets=np.array(heat_p + cool_p))
-    sens = Sensitivity.from_dataset(data, branches=True)  # type: ignore[arg-type]
+    sens = Sensitivity.from_dataset(data, "branch")  # type: ignore[arg-type]
     power, heating = np.array([1.0, 2.0, 3.0, 0.0, 2.0]), np.array([True, True, True, False, False])
     np.testing.assert_allclose(sens.at(power, heating), [2.0, 4.0, 6.0, 0.5, 0.5])
     targets, rising = np.array([2.0, 2.0]), np.array([True, False])
@@ -169,9 +169,46 @@ def test_the_sensitivity_reads_each_move_on_its_own_branch() -> None:
     np.testing.assert_allclose(branch.at(power, heating), sens.at(power, heating))
     # a direction with a single level has no slope of its own: it reads the pooled curve
     one = SimpleNamespace(context=context.iloc[:4], targets=np.array(heat_p + [0.0]))
-    lone = Sensitivity.from_dataset(one, branches=True)  # type: ignore[arg-type]
+    lone = Sensitivity.from_dataset(one, "branch")  # type: ignore[arg-type]
     assert lone.cooling is not None
     np.testing.assert_allclose(lone.cooling.at(power), Sensitivity.from_dataset(one).at(power))  # type: ignore[arg-type]
+
+
+def _moves(p: list[float], df: list[float], tau: list[float], di: float, duration: float = 10.0,
+           delay: float = 0.0) -> SimpleNamespace:
+    n = len(p)
+    context = pd.DataFrame({"di_mm": [di] * n, "df_mm": df, "tau_s": tau, "delay_s": [delay] * n,
+                            "duration_s": [duration] * n})
+    return SimpleNamespace(context=context, targets=np.array(p))
+
+
+def test_the_trajectory_sensitivity_is_the_rms_of_the_planned_moves_derivative() -> None:
+    """Heating moves from 0 mm to 1 W → 2 mm and 2 W → 4 mm (D′ = 2 mm/W). With τ the same at both levels the
+    trajectory's derivative is D′·(1 − exp(−t/τ)), whose RMS over the planned samples is below D′ (the move has not
+    got there yet early on) and tends to it as the move outlasts τ; a dead time lowers it further. When more power
+    also makes the move faster (τ falling with P, as a heating wire's does), the earlier samples rise with it: the
+    sensitivity grows, though the end point's slope is the same."""
+    t = np.linspace(0.0, 10.0, 100)
+    steady = _moves([1.0, 2.0], [2.0, 4.0], [2.0, 2.0], di=0.0)
+    sens = Sensitivity.from_dataset(steady, "trajectory")  # type: ignore[arg-type]
+    assert sens.heating is not None
+    expected = 2.0 * np.sqrt(np.mean((1.0 - np.exp(-t / 2.0)) ** 2))
+    np.testing.assert_allclose(sens.heating.slope_mm_per_w, [expected, expected])
+    long = Sensitivity.of_trajectories(steady.targets, steady.context.assign(duration_s=2000.0))
+    np.testing.assert_allclose(long.slope_mm_per_w, 2.0, rtol=0.01)
+    late = Sensitivity.of_trajectories(steady.targets, steady.context.assign(delay_s=3.0))
+    assert (late.slope_mm_per_w < sens.heating.slope_mm_per_w).all()
+    # τ 3 s at 1 W, 1 s at 2 W: τ′ = −2 s/W; (Di − D)·τ′ > 0, so faster adds to the rise
+    power = np.array([1.0, 2.0])
+    faster = Sensitivity.of_trajectories(power, _moves([1.0, 2.0], [2.0, 4.0], [3.0, 1.0], di=0.0).context)
+    move, tau = np.array([-2.0, -4.0]), np.array([3.0, 1.0])
+    decay = np.exp(-t[None, :] / tau[:, None])
+    derivative = 2.0 * (1.0 - decay) + (move * -2.0 / tau ** 2)[:, None] * decay * t[None, :]
+    np.testing.assert_allclose(faster.slope_mm_per_w, np.sqrt(np.mean(derivative ** 2, axis=1)))
+    slow = Sensitivity.of_trajectories(power, _moves([1.0, 2.0], [2.0, 4.0], [3.0, 3.0], di=0.0).context)
+    assert faster.slope_mm_per_w[0] > slow.slope_mm_per_w[0]
+    with pytest.raises(ValueError, match="the kinds are"):
+        Sensitivity.from_dataset(steady, "end")  # type: ignore[arg-type]
 
 
 # ------------------------------------------------------------------------------------- the runner reads R

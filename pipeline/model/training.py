@@ -110,8 +110,9 @@ Metric = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], float]
 
 
 def sensitivity(cfg: TrainSection, train: Dataset) -> Sensitivity:
-    """The loss's dD/dP, from ``train``'s moves as ``train.sensitivity`` reads it (per branch or pooled)."""
-    return Sensitivity.from_dataset(train, branches=cfg.sensitivity == "branch")
+    """The loss's dD/dP, from ``train``'s moves as ``train.sensitivity`` reads it (pooled, per branch, or per branch
+    along the planned trajectory)."""
+    return Sensitivity.from_dataset(train, cfg.sensitivity)
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,10 @@ class Sensitivity:
     read by the runner's rule (:func:`heating_moves`: the target above the start). One curve of both branches
     averages two end points per level that can lie millimetres apart (nitinol's hysteresis): its slope then goes
     flat between them (1.9 mm/W at nitinol's 0.16 W, where either branch rises 31–33 mm/W).
+
+    The user feels the whole trajectory, not only its end: ``trajectory`` prices a move along it
+    (:meth:`of_trajectories`). Where the end point saturates (nitinol's austenite finish, 3.1–3.6 mm/W) the power
+    still sets how fast the move gets there (the fit moves' τ falls from 0.99 to 0.53 s between 0.22 and 0.26 W).
     """
 
     power_w: np.ndarray
@@ -133,17 +138,46 @@ class Sensitivity:
     cooling: Sensitivity | None = None
 
     @classmethod
-    def from_dataset(cls, train: Dataset, branches: bool = False) -> Sensitivity:
-        """The curve of ``train``'s moves and, with ``branches``, one per direction (a direction with fewer than two
-        power levels gets the pooled curve)."""
+    def from_dataset(cls, train: Dataset, kind: str = "pooled") -> Sensitivity:
+        """The curve of ``train``'s moves and, for ``kind`` ``branch`` or ``trajectory``, one per direction (a
+        direction with fewer than two power levels gets the pooled curve)."""
         pooled = cls.of_curve(train.targets, train.context.df_mm.to_numpy(float))
-        if not branches:
+        if kind == "pooled":
             return pooled
+        if kind not in ("branch", "trajectory"):
+            raise ValueError(f"sensitivity {kind!r}: the kinds are pooled, branch and trajectory")
         heating = heating_moves(train.context)
-        curves = {name: cls.of_curve(train.targets[rows], train.context.df_mm.to_numpy(float)[rows])
+        curves = {name: (cls.of_curve(train.targets[rows], train.context.df_mm.to_numpy(float)[rows])
+                         if kind == "branch" else cls.of_trajectories(train.targets[rows], train.context[rows]))
                   if len(np.unique(np.round(train.targets[rows], 6))) >= 2 else pooled
                   for name, rows in (("heating", heating), ("cooling", ~heating))}
         return cls(pooled.power_w, pooled.slope_mm_per_w, curves["heating"], curves["cooling"])
+
+    @classmethod
+    def of_trajectories(cls, power_w: np.ndarray, moves: pd.DataFrame, points: int = 100) -> Sensitivity:
+        """|∂d/∂P| along each level's typical planned move, for the moves of one branch (their target powers and
+        contexts, ≥ 2 levels). The plant is the τ-fit's own: d(t) = D(P) + (Di − D(P))·exp(−(t − δ)/τ(P)) after
+        the dead time δ, so
+
+            ∂d/∂P = D′(P)·(1 − e) + (Di − D(P))·e·(t − δ)/τ²·τ′(P),  e = exp(−(t − δ)/τ),
+
+        and a level's sensitivity is its RMS over the move's ``points`` planned samples (the displacement error per
+        watt the trajectory RMSE counts). Per level: D the mean end point made non-decreasing (as :meth:`of_curve`),
+        τ the median fitted τ (its scatter is heavy-tailed: nylon's 1.6 W heating moves, 29.6 ± 29.8 s), Di − D,
+        the duration and the dead time their means; D′ and τ′ by finite differences over the levels."""
+        frame = moves.assign(p=np.round(np.asarray(power_w, float), 6), move=moves.di_mm - moves.df_mm).groupby("p")
+        p = np.array(sorted(frame.groups), float)
+        end = np.maximum.accumulate(frame.df_mm.mean().to_numpy(float))
+        tau = np.maximum(frame.tau_s.median().to_numpy(float), 1e-6)
+        move, duration = frame.move.mean().to_numpy(float), frame.duration_s.mean().to_numpy(float)
+        delay = frame.delay_s.mean().to_numpy(float)
+        d_end, d_tau = np.gradient(end, p), np.gradient(tau, p)
+        t = np.array([np.linspace(0.0, d, points) for d in duration])
+        since = np.maximum(t - delay[:, None], 0.0)
+        decay = np.exp(-since / tau[:, None])
+        slope = d_end[:, None] * (1.0 - decay) + move[:, None] * decay * since / tau[:, None] ** 2 * d_tau[:, None]
+        rms = np.sqrt(np.mean(slope ** 2, axis=1))
+        return cls(p, np.maximum(rms, 0.1 * float(np.mean(rms))))  # as of_curve: a flat stretch still costs
 
     @classmethod
     def of_curve(cls, power_w: np.ndarray, df_mm: np.ndarray) -> Sensitivity:
