@@ -95,6 +95,7 @@ def test_bench_parameter_page_is_in_step_with_the_code() -> None:
     ({"train": {"inputs": ["trajectory"]}}, "inputs names ['trajectory']; the kinds are"),
     ({"train": {"inputs": []}}, "train.inputs"),
     ({"train": {"loss": "mm"}}, "train.loss"),
+    ({"train": {"sensitivity": "end"}}, "train.sensitivity"),
     ({"finetune": {"strategies": ["l1"]}}, "finetune.strategies"),
     ({"finetune": {"learning_curve": {"fractions": [0.0, 0.5]}}}, "each must lie in (0, 1]"),
     ({"finetune": {"learning_curve": {"fractions": [0.5, 1.0], "goal_fraction": 0.25}}},

@@ -103,7 +103,7 @@ def test_each_fraction_keeps_the_strategy_its_own_inner_moves_score_best() -> No
     outside = st.inner_weights == 0
     frozen[outside], l2sp[outside] = 99.0, 99.0
 
-    def rmse(p: np.ndarray, t: np.ndarray) -> float:
+    def rmse(p: np.ndarray, t: np.ndarray, heating: np.ndarray | None = None) -> float:
         return float(np.sqrt(np.mean((p - t) ** 2)))
 
     scores, moves = selection_scores(st, {"l2sp": l2sp, "frozen": frozen}, inner_targets, rmse)
@@ -135,7 +135,7 @@ def test_a_fraction_is_also_scored_on_the_fit_moves_its_members_left_out() -> No
     inner = {"a": np.repeat(inner_targets[:, None], 6, axis=1) + 0.1}  # 0.1 W off on every inner move
     judging = (st.counts == 0) & np.repeat(st.fit_subsets, 2, axis=1)  # (fit rows, members): left out, in subset
     fit = {"a": np.where(judging, fit_targets[:, None] + 0.3, 99.0)}  # 0.3 W off where a member judges the row
-    def rms(p: np.ndarray, t: np.ndarray) -> float:
+    def rms(p: np.ndarray, t: np.ndarray, heating: np.ndarray | None = None) -> float:
         return float(np.sqrt(np.mean((p - t) ** 2)))
 
     scores, moves = selection_scores(st, inner, inner_targets, rms, fit, fit_targets)
@@ -150,7 +150,8 @@ def test_a_fraction_is_also_scored_on_the_fit_moves_its_members_left_out() -> No
     assert alone[1.0]["a"] == pytest.approx(0.1)
     # with every row's direction the score gets the scored moves' own, in their order (a per-branch dD/dP): here
     # heating moves, every inner one, count double
-    def doubled(p: np.ndarray, t: np.ndarray, heating: np.ndarray) -> float:
+    def doubled(p: np.ndarray, t: np.ndarray, heating: np.ndarray | None = None) -> float:
+        assert heating is not None
         return float(np.sqrt(np.mean((np.where(heating, 2.0, 1.0) * (p - t)) ** 2)))
 
     priced, _ = selection_scores(st, inner, inner_targets, doubled, fit, fit_targets,

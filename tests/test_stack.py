@@ -78,7 +78,7 @@ def test_the_weight_is_the_one_the_selection_moves_score_best() -> None:
     rng = np.random.default_rng(5)
     y, e = rng.normal(size=200), rng.normal(size=200)
 
-    def rmse(p: np.ndarray, t: np.ndarray) -> float:
+    def rmse(p: np.ndarray, t: np.ndarray, heating: np.ndarray | None = None) -> float:
         return float(np.sqrt(np.mean((p - t) ** 2)))
 
     # errors of equal size and opposite sign: the even blend is exact

@@ -12,13 +12,15 @@ ensembles).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from pipeline.dataset import Dataset
+
+if TYPE_CHECKING:
+    from pipeline.model.training import Metric
 
 
 @dataclass(frozen=True)
@@ -100,7 +102,7 @@ def tile_members(arrays: dict[str, np.ndarray], members: int, copies: int) -> di
 
 
 def selection_scores(st: Stack, members_inner: dict[str, np.ndarray | None], inner_targets: np.ndarray,
-                     score: Callable[..., float],
+                     score: Metric,
                      members_fit: dict[str, np.ndarray] | None = None,
                      fit_targets: np.ndarray | None = None, inner_heating: np.ndarray | None = None,
                      fit_heating: np.ndarray | None = None) -> tuple[dict[float, dict[str, float]], dict[float, int]]:
@@ -142,8 +144,7 @@ def selection_scores(st: Stack, members_inner: dict[str, np.ndarray | None], inn
                               for k, rows in zip(ks, left_out)]
             values = np.concatenate(predicted) if predicted else np.zeros(0)
             heating = np.concatenate(heats) if heats is not None and len(heats) == len(truth) else None
-            extra = () if heating is None else (heating,)
-            scores[fraction][strategy] = float(score(values, np.concatenate(truth), *extra)) \
+            scores[fraction][strategy] = float(score(values, np.concatenate(truth), heating)) \
                 if moves[fraction] and len(values) == moves[fraction] else float("nan")
     return scores, moves
 

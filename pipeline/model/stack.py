@@ -35,6 +35,7 @@ from pipeline.model.numpy_ensemble import branch_power, move_state
 
 if TYPE_CHECKING:
     from pipeline.dataset import Dataset
+    from pipeline.model.training import Metric
 
 
 def fit_gp(context: pd.DataFrame, restarts: int = 2, seed: int = 0) -> Pipeline:
@@ -172,15 +173,14 @@ def branch_target(fit: Dataset, groups: np.ndarray | None) -> Target:
 
 
 def choose_weight(networks: np.ndarray, gp: np.ndarray, targets: np.ndarray, weights: Sequence[float],
-                  score: Callable[..., float], heating: np.ndarray | None = None) -> tuple[float, dict[str, float]]:
+                  score: Metric, heating: np.ndarray | None = None) -> tuple[float, dict[str, float]]:
     """The weight w on the networks (of ``weights``) whose blend w·networks + (1 − w)·gp scores lowest on the
     selection moves (``score(predicted, targets, heating)``, the training loss's metric, which clamps the blend as the
     runner would: :func:`pipeline.model.training.loss_metric`; ``heating``: which moves heat), and every weight's
     score. Ties go to the larger w (fewer changes to the networks' own answer)."""
     if not len(targets):
         return 1.0, {}
-    extra = () if heating is None else (heating,)  # a score of (predicted, targets) alone needs no directions
-    scores = {float(w): float(score(w * networks + (1.0 - w) * gp, targets, *extra)) for w in weights}
+    scores = {float(w): float(score(w * networks + (1.0 - w) * gp, targets, heating)) for w in weights}
     best = min(scores, key=lambda w: (round(scores[w], 12), -w))
     return best, {f"{w:g}": round(s, 6) for w, s in scores.items()}
 

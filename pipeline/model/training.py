@@ -166,8 +166,8 @@ class Sensitivity:
         τ the median fitted τ (its scatter is heavy-tailed: nylon's 1.6 W heating moves, 29.6 ± 29.8 s), Di − D,
         the duration and the dead time their means; D′ and τ′ by finite differences over the levels."""
         frame = moves.assign(p=np.round(np.asarray(power_w, float), 6), move=moves.di_mm - moves.df_mm).groupby("p")
-        p = np.array(sorted(frame.groups), float)
-        end = np.maximum.accumulate(frame.df_mm.mean().to_numpy(float))
+        mean_end = frame.df_mm.mean()
+        p, end = mean_end.index.to_numpy(float), np.maximum.accumulate(mean_end.to_numpy(float))
         tau = np.maximum(frame.tau_s.median().to_numpy(float), 1e-6)
         move, duration = frame.move.mean().to_numpy(float), frame.duration_s.mean().to_numpy(float)
         delay = frame.delay_s.mean().to_numpy(float)
@@ -203,6 +203,11 @@ class Sensitivity:
         """(dD/dP)² at ``power_w``, in units of its mean over ``reference_w`` (the training targets): the loss keeps
         its scale, so the L2 weights mean what they meant for the power loss."""
         return self.at(power_w, heating) ** 2 / float(np.mean(self.at(reference_w, reference_heating) ** 2))
+
+    def weights_of(self, data: Dataset, reference: Dataset) -> np.ndarray:
+        """:meth:`weights` of ``data``'s moves against ``reference``'s (the training rows), each on its branch."""
+        return self.weights(data.targets, reference.targets, heating_moves(data.context),
+                            heating_moves(reference.context))
 
     def errors_mm(self, predicted_w: np.ndarray, target_w: np.ndarray,
                   heating: np.ndarray | None = None) -> np.ndarray:
@@ -684,7 +689,6 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
 
     start = time.perf_counter()
     sens = sensitivity(cfg, train)
-    train_heating = heating_moves(train.context)
     inner_set = inner if inner is not None else train.rows(np.zeros(len(train), dtype=bool))
     curves: dict[str, np.ndarray] = {}
     given_offsets = offsets is not None
@@ -695,11 +699,10 @@ def fit(model: Any, train: Dataset, val: Dataset, counts: np.ndarray, cfg: Train
     inner_data = None
     if len(inner_set) and cfg.early_stopping:
         weights = inner_weights if inner_weights is not None else \
-            sens.weights(inner_set.targets, train.targets, heating_moves(inner_set.context), train_heating) \
-            if cfg.loss == "displacement" else None
+            sens.weights_of(inner_set, train) if cfg.loss == "displacement" else None
         inner_data = (inner_set.matrix(cfg.inputs), network_targets(inner_set, off_inner), weights)
     if cfg.loss == "displacement":  # each member's epoch is then also chosen on the inner displacement error
-        counts = counts * sens.weights(train.targets, train.targets, train_heating, train_heating)[:, None]
+        counts = counts * sens.weights_of(train, train)[:, None]
     history = train_ensemble(model, train.matrix(cfg.inputs), network_targets(train, off_train), counts,
                              val.matrix(cfg.inputs), network_targets(val, off_val), epochs, cfg.batch_size or None,
                              learning_rate, cfg.lr_decay_rate, cfg.lr_decay_epochs, min(cfg.log_every, epochs),

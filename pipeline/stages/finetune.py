@@ -226,9 +226,7 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
         fit_rows = sub.fold("fit")
         if tcfg.loss != "displacement" or not len(fit_rows):
             return np.ones(len(sub))
-        return training.sensitivity(tcfg, fit_rows).weights(sub.targets, fit_rows.targets,
-                                                            training.heating_moves(sub.context),
-                                                            training.heating_moves(fit_rows.context))
+        return training.sensitivity(tcfg, fit_rows).weights_of(sub, fit_rows)
 
     fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
     # the loss weights are already in the counts: the stack trains on them as given
