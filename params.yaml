@@ -126,13 +126,16 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   resistance 0.185 mm: its resistance (the phase fraction) adds nothing Di does not carry
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
-  sensitivity: trajectory   # where the displacement loss and every first-order score read dD/dP: pooled (one
-                            #   steady-state curve of all fit moves, before session 35), branch (each move's own
-                            #   hysteresis branch's curve) or trajectory (on its branch, the RMS of ∂d/∂P along the level's
-                            #   planned move: the end point's slope and τ's, training.Sensitivity.of_trajectories). The
-                            #   pooled curve averages both branches' end points per level, millimetres apart for nitinol:
-                            #   it goes flat at 0.16 W (1.9 mm/W, where either branch rises 31-33); at the saturated top
-                            #   (3.1-3.6 mm/W) the power still sets the move's speed (τ 0.99 → 0.53 s over 0.22-0.26 W).
+  sensitivity: forward      # where the displacement loss and every score read dD/dP: pooled (one steady-state curve
+                            #   of all fit moves, before session 35), branch (each move's own hysteresis branch's
+                            #   curve), trajectory (on its branch, the RMS of ∂d/∂P along the level's planned move: the
+                            #   end point's slope and τ's, sensitivity.LevelPlant.tangent_rms; session 35) or forward
+                            #   (trajectory's loss weights; every score after training prices a move's power error
+                            #   through its branch's plant, the displacement the wrong power makes along the planned
+                            #   move, not the tangent times the error: sensitivity.LevelPlant.errors_mm; session 37).
+                            #   Paired on the bench against trajectory, nitinol +0.0083 [+0.0025, +0.0171] mm (seeds
+                            #   11-13) and +0.0121 [+0.0065, +0.0196] (fresh 14-16), all on its cooling moves (the ones
+                            #   trajectory lost against pooled); nylon's controller bit for bit the same.
                             #   Session 35, the whole of train and finetune retrained, bench paired against pooled on the
                             #   same targets, states and noise (pooled − other, BCa 95 %), seeds 11-13 / fresh 14-16:
                             #   branch: nylon −0.0001 [−0.0009, +0.0007] / +0.0004 [−0.0004, +0.0012] mm, nitinol

@@ -26,7 +26,7 @@ from sklearn.isotonic import IsotonicRegression
 from pipeline.control.statistics import paired_difference_ci
 from pipeline.dataset import pair_key, read_dataset
 from pipeline.model.numpy_ensemble import branch_curves, branch_power, steady_curve
-from pipeline.model.training import Sensitivity
+from pipeline.model.sensitivity import Sensitivity
 
 REPO = Path(__file__).resolve().parents[1]
 Curve = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]

@@ -226,8 +226,9 @@ class TrainSection(_Section):
     inputs: list[str] = Field(default_factory=lambda: ["paper"], min_length=1)  # what the network is given
     loss: Literal["power", "displacement"] = "displacement"  # displacement: power errors weighted by (dD/dP)²
     # where dD/dP is read: pooled (one steady-state curve of all moves); branch (the move's own hysteresis branch's);
-    # trajectory (on its branch, along the level's planned move: the end point's slope and τ's, Sensitivity)
-    sensitivity: Literal["pooled", "branch", "trajectory"] = "pooled"
+    # trajectory (on its branch, along the level's planned move: the end point's slope and τ's, Sensitivity); forward
+    # (trajectory's loss weights, and every score's error through the branch's plant instead of its tangent)
+    sensitivity: Literal["pooled", "branch", "trajectory", "forward"] = "pooled"
     prior: Literal["none", "branch"] = "none"  # branch: the network predicts the correction to the branch baseline
     # gp: each member's power is shrunk toward the gp baseline's GP, w·member + (1 − w)·GP, w of stack_weights chosen
     # on the inner and out-of-bag moves (pipeline/model/stack.py); branch: toward the branch baseline's curves; none:

@@ -14,7 +14,7 @@ from conftest import ws
 
 from pipeline.dataset import read_dataset
 from pipeline.model.numpy_ensemble import INPUT_KINDS, NumpyEnsemble, input_names, move_inputs, recent_holds
-from pipeline.model.training import Sensitivity
+from pipeline.model.sensitivity import Sensitivity
 from pipeline.runner import (
     Bundle,
     EnsemblePower,
@@ -209,6 +209,50 @@ def test_the_trajectory_sensitivity_is_the_rms_of_the_planned_moves_derivative()
     assert faster.slope_mm_per_w[0] > slow.slope_mm_per_w[0]
     with pytest.raises(ValueError, match="the kinds are"):
         Sensitivity.from_dataset(steady, "end")  # type: ignore[arg-type]
+
+
+
+def test_the_forward_error_is_the_displacement_the_wrong_power_makes_along_the_planned_move() -> None:
+    """``forward`` scores a move through its branch's plant. Known answers:
+    - a straight branch, D = 2 mm/W·P with one τ: the plant is linear in the power, so its error is the tangent's
+      for any power error, 2·|ΔP|·RMS(1 − e^{−t/τ});
+    - a branch flat below 1 W (nitinol's martensite finish): a 1 W move sent 0.5 W misses by the floor alone (the
+      end point is the same), where the tangent at 1 W prices the whole 0.5 W at the steep slope above it;
+    - beyond the trained levels the plant holds the end level (saturation): 4 W for a 3 W move costs what 3 W does;
+    - τ that falls with the power: the error grows with the speed-up even where the end point is the same;
+    - the loss's weights are the trajectory's tangent either way."""
+    t = np.linspace(0.0, 10.0, 100)
+    rise = np.sqrt(np.mean((1.0 - np.exp(-t / 2.0)) ** 2))
+    straight = _moves([1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [2.0, 2.0, 2.0], di=0.0)
+    forward = Sensitivity.from_dataset(straight, "forward")  # type: ignore[arg-type]
+    tangent = Sensitivity.from_dataset(straight, "trajectory")  # type: ignore[arg-type]
+    heating = np.ones(3, bool)
+    predicted, target = np.array([1.1, 2.9, 1.0]), np.array([1.0, 2.0, 3.0])
+    np.testing.assert_allclose(forward.errors_mm(predicted, target, heating), 2.0 * np.abs(predicted - target) * rise)
+    np.testing.assert_allclose(forward.errors_mm(predicted, target, heating),
+                               tangent.errors_mm(predicted, target, heating))
+    np.testing.assert_allclose(forward.weights(target, target, heating, heating),
+                               tangent.weights(target, target, heating, heating))
+    assert forward.heating is not None and forward.heating.plant is not None
+    floor = forward.heating.floor_mm_per_w
+    assert forward.errors_mm(np.array([4.0]), np.array([3.0]), np.ones(1, bool))[0] == pytest.approx(floor)
+    # flat from 0.5 to 1 W, then 8 mm/W: the end point of 0.5 W is that of 1 W
+    bend = _moves([0.5, 1.0, 1.5], [1.0, 1.0, 5.0], [2.0, 2.0, 2.0], di=0.0)
+    fwd, tan = (Sensitivity.from_dataset(bend, kind) for kind in ("forward", "trajectory"))  # type: ignore[arg-type]
+    one = np.ones(1, bool)
+    missed = fwd.errors_mm(np.array([0.5]), np.array([1.0]), one)[0]
+    assert fwd.heating is not None
+    assert missed == pytest.approx(fwd.heating.floor_mm_per_w * 0.5)
+    assert tan.errors_mm(np.array([0.5]), np.array([1.0]), one)[0] > 3.0 * missed
+    # half way up the steep stretch the plant's error is the straight line's: 4 mm/W·0.25 W·RMS(1 − e)
+    np.testing.assert_allclose(fwd.errors_mm(np.array([1.25]), np.array([1.0]), one), 8.0 * 0.25 * rise)
+    # the same end points, τ 3 s at 1 W and 1 s at 2 W: sent 2 W instead of 1, the move gets there sooner
+    faster = _moves([1.0, 2.0], [2.0, 2.0], [3.0, 1.0], di=0.0)
+    gap = np.exp(-t / 3.0) - np.exp(-t)
+    np.testing.assert_allclose(Sensitivity.from_dataset(faster, "forward").errors_mm(  # type: ignore[arg-type]
+        np.array([2.0]), np.array([1.0]), one), 2.0 * np.sqrt(np.mean(gap ** 2)))
+    # without the moves' directions a score is the pooled first-order one
+    np.testing.assert_allclose(forward.errors_mm(predicted, target), tangent.errors_mm(predicted, target))
 
 
 # ------------------------------------------------------------------------------------- the runner reads R

@@ -20,12 +20,14 @@ be checked; with the curves as the target, w scales that correction down on the 
 from __future__ import annotations
 
 import hashlib
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
+from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.pipeline import Pipeline
@@ -46,7 +48,13 @@ def fit_gp(context: pd.DataFrame, restarts: int = 2, seed: int = 0) -> Pipeline:
     kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(np.ones(x.shape[1]), (1e-2, 1e3)) + WhiteKernel(1e-2, (1e-6, 1.0))
     model = Pipeline([("scale", StandardScaler()), ("gp", GaussianProcessRegressor(
         kernel, normalize_y=True, n_restarts_optimizer=restarts, random_state=seed))])
-    return model.fit(x, context.target_power_w.to_numpy(float))
+    with warnings.catch_warnings():
+        # an input's length scale at its upper bound (1000 standard deviations) is the anisotropic kernel saying
+        # that this input does not matter: the intended answer, not a failed fit, and a stage fits dozens of these
+        # GPs (the learning curve's, the cross-fits). At the lower bound (a GP chasing noise) the warning still shows.
+        warnings.filterwarnings("ignore", message=r".*length_scale is close to the specified upper bound",
+                                category=ConvergenceWarning)
+        return model.fit(x, context.target_power_w.to_numpy(float))
 
 
 def export(model: Pipeline, weight: float) -> dict[str, np.ndarray]:

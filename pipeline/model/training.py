@@ -21,6 +21,7 @@ from tqdm import tqdm
 from pipeline.config import TrainSection
 from pipeline.dataset import Dataset, DatasetError, pair_key, read_dataset
 from pipeline.model import artifact
+from pipeline.model.sensitivity import Sensitivity, heating_moves
 
 # train.stack_by_direction: a direction with fewer selection moves than this keeps the weight every move chose (a
 # handful of moves cannot tell the grid's weights apart: nitinol's 25 % fraction has 41 selection moves in all)
@@ -110,114 +111,9 @@ Metric = Callable[[np.ndarray, np.ndarray, "np.ndarray | None"], float]
 
 
 def sensitivity(cfg: TrainSection, train: Dataset) -> Sensitivity:
-    """The loss's dD/dP, from ``train``'s moves as ``train.sensitivity`` reads it (pooled, per branch, or per branch
-    along the planned trajectory)."""
+    """The loss's dD/dP, from ``train``'s moves as ``train.sensitivity`` reads it (pooled, per branch, per branch
+    along the planned trajectory, or that and scores through its plant: :mod:`pipeline.model.sensitivity`)."""
     return Sensitivity.from_dataset(train, cfg.sensitivity)
-
-
-@dataclass(frozen=True)
-class Sensitivity:
-    """How many millimetres a watt is worth at each power: |dD/dP| of the training data's steady-state curve (the
-    end point Df against the power that produced it, averaged per level, made monotone).
-
-    A watt moves nitinol ~25 mm on its steep transformation and nylon ~2 mm, so a squared power error weighted by
-    (dD/dP)² is, to first order, the squared displacement error the user sees. A move travels one hysteresis branch,
-    so with ``heating`` and ``cooling`` (``train.sensitivity: branch``) a move's slope is its own branch's curve's,
-    read by the runner's rule (:func:`heating_moves`: the target above the start). One curve of both branches
-    averages two end points per level that can lie millimetres apart (nitinol's hysteresis): its slope then goes
-    flat between them (1.9 mm/W at nitinol's 0.16 W, where either branch rises 31–33 mm/W).
-
-    The user feels the whole trajectory, not only its end: ``trajectory`` prices a move along it
-    (:meth:`of_trajectories`). Where the end point saturates (nitinol's austenite finish, 3.1–3.6 mm/W) the power
-    still sets how fast the move gets there (the fit moves' τ falls from 0.99 to 0.53 s between 0.22 and 0.26 W).
-    """
-
-    power_w: np.ndarray
-    slope_mm_per_w: np.ndarray
-    heating: Sensitivity | None = None
-    cooling: Sensitivity | None = None
-
-    @classmethod
-    def from_dataset(cls, train: Dataset, kind: str = "pooled") -> Sensitivity:
-        """The curve of ``train``'s moves and, for ``kind`` ``branch`` or ``trajectory``, one per direction (a
-        direction with fewer than two power levels gets the pooled curve)."""
-        pooled = cls.of_curve(train.targets, train.context.df_mm.to_numpy(float))
-        if kind == "pooled":
-            return pooled
-        if kind not in ("branch", "trajectory"):
-            raise ValueError(f"sensitivity {kind!r}: the kinds are pooled, branch and trajectory")
-        heating = heating_moves(train.context)
-        curves = {name: (cls.of_curve(train.targets[rows], train.context.df_mm.to_numpy(float)[rows])
-                         if kind == "branch" else cls.of_trajectories(train.targets[rows], train.context[rows]))
-                  if len(np.unique(np.round(train.targets[rows], 6))) >= 2 else pooled
-                  for name, rows in (("heating", heating), ("cooling", ~heating))}
-        return cls(pooled.power_w, pooled.slope_mm_per_w, curves["heating"], curves["cooling"])
-
-    @classmethod
-    def of_trajectories(cls, power_w: np.ndarray, moves: pd.DataFrame, points: int = 100) -> Sensitivity:
-        """|∂d/∂P| along each level's typical planned move, for the moves of one branch (their target powers and
-        contexts, ≥ 2 levels). The plant is the τ-fit's own: d(t) = D(P) + (Di − D(P))·exp(−(t − δ)/τ(P)) after
-        the dead time δ, so
-
-            ∂d/∂P = D′(P)·(1 − e) + (Di − D(P))·e·(t − δ)/τ²·τ′(P),  e = exp(−(t − δ)/τ),
-
-        and a level's sensitivity is its RMS over the move's ``points`` planned samples (the displacement error per
-        watt the trajectory RMSE counts). Per level: D the mean end point made non-decreasing (as :meth:`of_curve`),
-        τ the median fitted τ (its scatter is heavy-tailed: nylon's 1.6 W heating moves, 29.6 ± 29.8 s), Di − D,
-        the duration and the dead time their means; D′ and τ′ by finite differences over the levels."""
-        frame = moves.assign(p=np.round(np.asarray(power_w, float), 6), move=moves.di_mm - moves.df_mm).groupby("p")
-        mean_end = frame.df_mm.mean()
-        p, end = mean_end.index.to_numpy(float), np.maximum.accumulate(mean_end.to_numpy(float))
-        tau = np.maximum(frame.tau_s.median().to_numpy(float), 1e-6)
-        move, duration = frame.move.mean().to_numpy(float), frame.duration_s.mean().to_numpy(float)
-        delay = frame.delay_s.mean().to_numpy(float)
-        d_end, d_tau = np.gradient(end, p), np.gradient(tau, p)
-        t = np.array([np.linspace(0.0, d, points) for d in duration])
-        since = np.maximum(t - delay[:, None], 0.0)
-        decay = np.exp(-since / tau[:, None])
-        slope = d_end[:, None] * (1.0 - decay) + move[:, None] * decay * since / tau[:, None] ** 2 * d_tau[:, None]
-        rms = np.sqrt(np.mean(slope ** 2, axis=1))
-        return cls(p, np.maximum(rms, 0.1 * float(np.mean(rms))))  # as of_curve: a flat stretch still costs
-
-    @classmethod
-    def of_curve(cls, power_w: np.ndarray, df_mm: np.ndarray) -> Sensitivity:
-        """|dD/dP| of the steady-state curve of (power, Df) pairs: Df averaged per level, made non-decreasing."""
-        frame = pd.Series(np.asarray(df_mm, float)).groupby(np.round(np.asarray(power_w, float), 6)).mean()
-        p, d = frame.index.to_numpy(float), np.maximum.accumulate(frame.to_numpy(float))
-        if len(p) < 2:
-            return cls(np.array([0.0, 1.0]), np.ones(2))
-        slope = np.abs(np.gradient(d, p))
-        floor = 0.1 * float(np.mean(slope))  # a flat stretch of the curve still costs something
-        return cls(p, np.maximum(slope, floor))
-
-    def at(self, power_w: np.ndarray, heating: np.ndarray | None = None) -> np.ndarray:
-        """|dD/dP| (mm/W) at each power (held constant beyond the trained levels), on each move's branch where
-        ``heating`` (rows,) says which and the curves are per branch."""
-        power = np.asarray(power_w, float)
-        if heating is None or self.heating is None or self.cooling is None:
-            return np.interp(power, self.power_w, self.slope_mm_per_w)
-        return np.where(np.asarray(heating, bool), self.heating.at(power), self.cooling.at(power))
-
-    def weights(self, power_w: np.ndarray, reference_w: np.ndarray, heating: np.ndarray | None = None,
-                reference_heating: np.ndarray | None = None) -> np.ndarray:
-        """(dD/dP)² at ``power_w``, in units of its mean over ``reference_w`` (the training targets): the loss keeps
-        its scale, so the L2 weights mean what they meant for the power loss."""
-        return self.at(power_w, heating) ** 2 / float(np.mean(self.at(reference_w, reference_heating) ** 2))
-
-    def weights_of(self, data: Dataset, reference: Dataset) -> np.ndarray:
-        """:meth:`weights` of ``data``'s moves against ``reference``'s (the training rows), each on its branch."""
-        return self.weights(data.targets, reference.targets, heating_moves(data.context),
-                            heating_moves(reference.context))
-
-    def errors_mm(self, predicted_w: np.ndarray, target_w: np.ndarray,
-                  heating: np.ndarray | None = None) -> np.ndarray:
-        """Each move's first-order displacement error, |dD/dP at the target| × |power error| (mm)."""
-        target = np.asarray(target_w, float)
-        return np.abs(self.at(target, heating) * (np.asarray(predicted_w, float) - target))
-
-    def rmse_mm(self, predicted_w: np.ndarray, target_w: np.ndarray, heating: np.ndarray | None = None) -> float:
-        """The RMS of :meth:`errors_mm` (mm)."""
-        return float(np.sqrt(np.mean(self.errors_mm(predicted_w, target_w, heating) ** 2)))
 
 
 def calibration_rows(coverage: float) -> int:
@@ -508,12 +404,6 @@ class Stacked:
         from pipeline.model.numpy_ensemble import StackWeight
 
         return StackWeight(self.arrays).on(context.di_mm.to_numpy(float), context.df_mm.to_numpy(float))
-
-
-def heating_moves(context: pd.DataFrame) -> np.ndarray:
-    """(rows,) whether each move's target lies above its start: the direction a stack's weight and the GP's state
-    read (the runner knows a move's start and target, not which branch the recording labelled it with)."""
-    return context.df_mm.to_numpy(float) > context.di_mm.to_numpy(float)
 
 
 def selection_moves(cfg: TrainSection, members_inner: np.ndarray | None, inner_set: Dataset, members_fit: np.ndarray,
