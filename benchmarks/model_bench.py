@@ -2,10 +2,10 @@
 would (the train and evaluate stages' own functions), for the comparison table of input and loss choices.
 
 ``benchmarks/model_sweep.py`` chooses on the inner set; this script shows what each choice does where it matters:
-validation RMSE (W and first-order mm), the bench RMSE with its CI, the paired differences against every
-baseline, the paired difference against the first configuration's ensemble (the evaluation draws the same targets,
-states and noise for every configuration, so the pairs are exact), the floor ratio, the refused targets and those
-played by the fallback, and the sequence RMSE. It never chooses anything. Each ``--config`` is
+validation RMSE (W, and mm priced by ``train.sensitivity``), the bench RMSE with its CI, the paired differences
+against every baseline, the paired difference against the first configuration's ensemble (the evaluation draws the
+same targets, states and noise for every configuration, so the pairs are exact), the floor ratio, the refused targets
+and those played by the fallback, and the sequence RMSE. It never chooses anything. Each ``--config`` is
 ``inputs[/loss[/stack[/prior]]]``, e.g. ``paper``, ``paper/displacement``, ``compact,history,resistance/power``,
 ``paper/displacement/none`` (``train.stack``; the same seed trains the same networks, so ``paper//gp`` against
 ``paper//none`` isolates the stack), ``paper//branch/branch`` (``train.prior``: a residual on the branch curves,
@@ -33,7 +33,7 @@ from pipeline.paths import MaterialPaths
 
 def headline(ev: dict, tr: dict) -> dict:
     """The table's row: what training and the evaluation measured."""
-    return {"val_rmse_w": tr["val_rmse_w"], "val_rmse_mm_first_order": tr.get("val_rmse_mm_first_order"),
+    return {"val_rmse_w": tr["val_rmse_w"], "val_rmse_mm_priced": tr.get("val_rmse_mm_priced"),
             "val_within_2sigma": tr["val_within_2sigma"], "bench_rmse_mm": ev["rmse_mm"],
             "bench_rmse_ci_mm": ev["rmse_ci_mm"], "floor_ratio": ev["floor_ratio"], "gate_passed": ev["gate_passed"],
             "refused_targets": ev["refused"], "fallback_targets": ev.get("fallback"),

@@ -122,7 +122,7 @@ def main() -> int:
                      **({"selection_moves": int(len(errors[len(rows)])),
                          "selection_rmse_mm": round(float(np.sqrt(np.mean(errors[len(rows)] ** 2))), 5)}
                         if len(rows) in errors else {}),
-                     "val_rmse_mm": round(fitted.metrics["val_rmse_mm_first_order"], 5),
+                     "val_rmse_mm": round(fitted.metrics["val_rmse_mm_priced"], 5),
                      "val_rmse_w": round(fitted.metrics["val_rmse_w"], 5),
                      "val_within_2sigma": round(fitted.metrics["val_within_2sigma"], 4),
                      "seconds": round(time.perf_counter() - started, 1)})

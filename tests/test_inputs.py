@@ -442,7 +442,7 @@ def test_a_state_aware_model_records_its_inputs_and_serves_both_forms(state_awar
     assert len(env["features"]) == controller.ensemble.features == 200 + 5 + 6 + 2
     assert set(env["resistance"]) == {"rise_median", "change_median"}
     metrics = json.loads((state_aware / "metrics/nylon/train.json").read_text())
-    assert metrics["val_rmse_mm_first_order"] > 0
+    assert metrics["val_rmse_mm_priced"] > 0
     rows = pd.read_parquet(ws(state_aware).dataset / "val.parquet")
     assert controller.metadata["registered_model"] == "state-aware-nylon"
     model = mlflow.pyfunc.load_model(f"models:/state-aware-nylon/{controller.metadata['registered_version']}")

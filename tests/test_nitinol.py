@@ -188,7 +188,7 @@ def test_finetuning_starts_from_the_nylon_weights(nitinol_trained: Path) -> None
                                           for k in stacks}
     # the one kept has the lowest error on the inner and out-of-bag moves of the candidates (the first listed when
     # there are none)
-    scores = {k: v["selection_rmse_mm_first_order"] for k, v in metrics["strategies"].items()}
+    scores = {k: v["selection_rmse_mm_priced"] for k, v in metrics["strategies"].items()}
     if None in scores.values():
         assert key == "l2sp" and metrics["strategy_chosen_by"].startswith("first listed")
     else:

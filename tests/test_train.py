@@ -227,22 +227,23 @@ def _small_fit(tiny_pipeline: Path, tiny_params_dict: dict) -> tuple:
 
 
 def test_the_selection_moves_errors_are_the_score_they_add_up_to(tiny_pipeline: Path, tiny_params_dict: dict) -> None:
-    """Each selection move's first-order error travels with the fit, so that configurations are compared move by
-    move (paired) on exactly what train chooses its stack weight on and finetune its candidate."""
+    """Each selection move's error (priced by train.sensitivity) travels with the fit, so that configurations are
+    compared move by move (paired) on exactly what train chooses its stack weight on and finetune its candidate."""
     from pipeline.model import training
 
     cfg, fit, inner, _, fitted = _small_fit(tiny_pipeline, tiny_params_dict)
     errors = fitted.selection_errors_mm
     assert len(errors) == fitted.metrics["selection_moves"] >= len(inner) > 0 and (errors >= 0).all()
-    np.testing.assert_allclose(np.sqrt(np.mean(errors**2)), fitted.metrics["selection_rmse_mm_first_order"])
+    np.testing.assert_allclose(np.sqrt(np.mean(errors**2)), fitted.metrics["selection_rmse_mm_priced"])
     # the powers they come from travel too (what benchmarks/bound_snap.py rescores), the inner moves first
-    # … and which of them heat, so that each is priced on its own branch's dD/dP (train.sensitivity: branch)
+    # … and which of them heat, so that each is priced on its own branch (its plant with train.sensitivity: forward)
     sens = training.sensitivity(cfg, fit)
     truth, heating = fitted.selection_target_w, fitted.selection_heating
     np.testing.assert_allclose(truth[:len(inner)], inner.targets)
     np.testing.assert_array_equal(heating[:len(inner)], training.heating_moves(inner.context))
     sent = np.clip(fitted.selection_power_w, 0.0, max(fit.targets.max(), inner.targets.max()))  # the runner's clamp
-    np.testing.assert_allclose(np.abs(sens.at(truth, heating) * (sent - truth)), errors)
+    assert sens.forward == (cfg.sensitivity == "forward")
+    np.testing.assert_allclose(sens.errors_mm(sent, truth, heating), errors)
 
 
 def test_one_training_assessed_with_another_stack_shrinks_the_same_members(tiny_pipeline: Path,

@@ -453,7 +453,8 @@ def judged_offsets(cfg: TrainSection, train: Dataset, offsets: np.ndarray) -> np
 def loss_metric(cfg: TrainSection, sens: Sensitivity,
                 bounds_w: tuple[float, float] | None = None) -> Metric:
     """The training loss's metric on (predicted, target) powers of moves (and whether each is a heating move, for a
-    per-branch sensitivity): first-order mm for ``loss: displacement``, W for ``power``. With ``bounds_w``
+    per-branch sensitivity): mm priced by ``train.sensitivity`` for ``loss: displacement`` (first order, or through
+    each branch's plant for ``forward``: :meth:`Sensitivity.errors_mm`), W for ``power``. With ``bounds_w``
     (:func:`sent_bounds`) the predicted power is clamped to them first, as the runner clamps what it sends: a choice
     is judged on the power the actuator would get."""
     def score(predicted: np.ndarray, target: np.ndarray, heating: np.ndarray | None = None) -> float:
@@ -538,7 +539,7 @@ class Fitted:
     members_inner: np.ndarray | None  # (inner rows, members) powers, as members_val; None without an inner set
     metrics: dict
     inputs: list[str]
-    # the selection moves' first-order errors (mm; the inner moves, then the out-of-bag ones, as
+    # the selection moves' errors (mm, priced by train.sensitivity; the inner moves, then the out-of-bag ones, as
     # :func:`selection_moves` orders them), what the stack's weight and fine-tuning's candidate are chosen on
     selection_errors_mm: np.ndarray = field(default_factory=lambda: np.empty(0))
     # … and the (stacked) ensemble's power and the target power there, in the same order (W; unclamped: the errors
@@ -646,7 +647,7 @@ def assess(trained: Trained, cfg: TrainSection) -> Fitted:
     metrics["std_calibrated"] = float(cfg.calibration_coverage > 0
                                       and len(z) >= calibration_rows(cfg.calibration_coverage))
     metrics["calibration_moves"] = float(len(z))
-    metrics["val_rmse_mm_first_order"] = sens.rmse_mm(members_val.mean(axis=1), val.targets,
+    metrics["val_rmse_mm_priced"] = sens.rmse_mm(members_val.mean(axis=1), val.targets,
                                                       heating_moves(val.context))
     if members_inner is not None:
         metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner_set.targets) ** 2)))
@@ -655,11 +656,11 @@ def assess(trained: Trained, cfg: TrainSection) -> Fitted:
     if stacked is not None:
         metrics.update(stacked.metrics)
     rows, chosen, truth = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
-    # the (stacked) members' first-order error there, the fit rows shrunk toward the cross-fitted target, on the
+    # the (stacked) members' priced error there, the fit rows shrunk toward the cross-fitted target, on the
     # power the runner would send (clamped): what fine-tuning chooses its candidate on
     heating = selection_heating(rows, inner_set, train)
     selection_errors = sens.errors_mm(np.clip(chosen, *sent_bounds(train, inner_set)), truth, heating)
-    metrics["selection_rmse_mm_first_order"] = float(np.sqrt(np.mean(selection_errors**2))) if len(truth) else \
+    metrics["selection_rmse_mm_priced"] = float(np.sqrt(np.mean(selection_errors**2))) if len(truth) else \
         float("nan")
     metrics["selection_moves"] = float(len(truth))
     return Fitted(model, arrays, history, seconds, members_val, members_inner, metrics, list(cfg.inputs),

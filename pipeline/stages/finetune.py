@@ -312,18 +312,18 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
         lc.save_points(folder, {"finetune": (fine_stack, fine_choice.points),
                                 "scratch": (scratch_stack, scratch_choice.points)})
     unit = "mm" if tcfg.loss == "displacement" else "w"
+    priced = f"mm, priced by train.sensitivity: {tcfg.sensitivity}" if unit == "mm" else "W"
     goal = spec.goal_fraction if spec.goal_fraction is not None else cfg.data_fraction
     return {"points": rows, "paired": paired, "members_per_point": m, "strategy": strategy, "prior": tcfg.prior,
             "goal_fraction": goal,
             # each fraction's fine-tuned candidate: its strategy, and "+branch" where it learns the branch correction
             "strategy_by_fraction": {f"{f:g}": s for f, s in by_fraction.items()},
-            "strategy_chosen_by": f"lowest first-order RMSE ({unit}) of the fraction's points on their inner and "
-                                  "out-of-bag moves, pooled over its seeds" if len(fine.kind) > 1
-                                  else "the deployed candidate's",
+            "strategy_chosen_by": f"lowest RMSE ({priced}) of the fraction's points on their inner and out-of-bag "
+                                  "moves, pooled over its seeds" if len(fine.kind) > 1 else "the deployed candidate's",
             **fine_choice.report(unit, ""),
             "scratch_prior_by_fraction": {f"{f:g}": p for f, p in prior_by_fraction.items()},
-            "scratch_prior_chosen_by": f"lowest first-order RMSE ({unit}) of the fraction's from-scratch points on "
-                                       "their inner and out-of-bag moves, pooled over its seeds"
+            "scratch_prior_chosen_by": f"lowest RMSE ({priced}) of the fraction's from-scratch points on their "
+                                       "inner and out-of-bag moves, pooled over its seeds"
                                        if len(priors) > 1 else "the fine-tuned arm's",
             **scratch_choice.report(unit, "scratch_"),
             "fine_tune_epochs": cfg.epochs, "scratch_epochs": tcfg.epochs, "seconds": round(seconds, 1),
@@ -423,13 +423,13 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                 inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs),
                                                                      few_inner.context).mean(axis=1) \
                     if len(few_inner) else None
-                fitted.metrics["inner_rmse_mm_first_order"] = sens.rmse_mm(inner, few_inner.targets,
+                fitted.metrics["inner_rmse_mm_priced"] = sens.rmse_mm(inner, few_inner.targets,
                                                                            training.heating_moves(few_inner.context)) \
                     if inner is not None else float("nan")
                 fitted.metrics["weights_moved_from_source"] = moved_w
                 # chosen on the inner and the out-of-bag moves (training.selection_moves): a fraction's inner set
                 # is a handful of moves (3 of nitinol's 42 at 25 %), too few to tell the candidates apart
-                score = fitted.metrics["selection_rmse_mm_first_order"]
+                score = fitted.metrics["selection_rmse_mm_priced"]
                 name = key if len(stacks) == 1 else f"{key}, stack {kind}"
                 mlflow.log_metrics(fitted.metrics if len(stacks) == 1 else
                                    {f"stack_{kind}/{m}": v for m, v in fitted.metrics.items()})
@@ -460,10 +460,10 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                                                    f"@{src.alias}" + (" (forced: not promoted)" if src.forced else ""),
                                          "data_ids": few.sample_ids})
     results["finetune"] = {**fitted.metrics, "seconds": fitted.seconds, "samples": len(few)}
-    strategies = {k: {"selection_rmse_mm_first_order": round(score, 6) if np.isfinite(score) else None,
-                      **{m: round(float(f.metrics[m]), 6) for m in ("selection_moves", "inner_rmse_mm_first_order",
+    strategies = {k: {"selection_rmse_mm_priced": round(score, 6) if np.isfinite(score) else None,
+                      **{m: round(float(f.metrics[m]), 6) for m in ("selection_moves", "inner_rmse_mm_priced",
                                                                     "inner_rmse_w", "val_rmse_w",
-                                                                    "val_rmse_mm_first_order", "stack_weight",
+                                                                    "val_rmse_mm_priced", "stack_weight",
                                                                     "stack_weight_heating", "stack_weight_cooling",
                                                                     "weights_moved_from_source")
                          if m in f.metrics and np.isfinite(f.metrics[m])},
