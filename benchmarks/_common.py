@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import importlib.util
 import json
@@ -12,6 +13,10 @@ import sys
 import tempfile
 from pathlib import Path
 from types import ModuleType
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pipeline.dataset import Dataset
 
 RESULTS = Path(__file__).resolve().parent / "results"
 REPO = Path(__file__).resolve().parents[1]
@@ -31,6 +36,24 @@ def machine() -> dict:
         mem_gib = round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1)
     return {"cpu": cpu, "cores": os.cpu_count(), "memory_gib": mem_gib, "python": sys.version.split()[0],
             "platform": platform.platform()}
+
+
+def workspace_arguments(ap: argparse.ArgumentParser, material: str = "nitinol", repeats_help: str = "") -> None:
+    """The options of a benchmark that trains on a workspace's dataset: --data (the workspace), --material,
+    --params and --repeats (alternating runs: a shared host's speed drifts, so the median is reported)."""
+    ap.add_argument("--data", type=Path, required=True, help="a workspace holding data/processed/<material>/dataset")
+    ap.add_argument("--material", default=material)
+    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    ap.add_argument("--repeats", type=int, default=3, help=repeats_help or "alternating rounds (a shared host's speed "
+                                                                         "drifts: the median round is reported)")
+
+
+def workspace_datasets(args: argparse.Namespace) -> tuple[Dataset, Dataset]:
+    """(train, val) :class:`~pipeline.dataset.Dataset` of ``args.data``'s ``args.material``."""
+    from pipeline.dataset import read_dataset
+
+    folder = args.data / f"data/processed/{args.material}/dataset"
+    return read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
 
 
 def save(name: str, result: dict) -> Path:

@@ -21,21 +21,17 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks._common import machine, save
+from benchmarks._common import machine, save, workspace_arguments, workspace_datasets
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", type=Path, required=True, help="a workspace holding data/processed/<material>/dataset")
-    ap.add_argument("--material", default="nitinol")
-    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    workspace_arguments(ap, repeats_help="pairs of trainings, alternating (a shared host's speed drifts: the median "
+                                         "pair's ratio is reported)")
     ap.add_argument("--members", type=int, default=20)
     ap.add_argument("--epochs", type=int, default=None, help="default finetune.epochs")
-    ap.add_argument("--repeats", type=int, default=3, help="pairs of trainings, alternating (a shared host's speed "
-                                                           "drifts: the median pair's ratio is reported)")
     args = ap.parse_args()
     from pipeline.config import load_params
-    from pipeline.dataset import read_dataset
     from pipeline.model import training
     from pipeline.model.ensemble import (
         build_ensemble,
@@ -51,8 +47,7 @@ def main() -> int:
     params = load_params(args.params, material=args.material)
     cfg, tcfg = params.finetune, params.train
     epochs = args.epochs or cfg.epochs
-    folder = args.data / f"data/processed/{args.material}/dataset"
-    train, val = read_dataset(folder / "train.parquet"), read_dataset(folder / "val.parquet")
+    train, val = workspace_datasets(args)
     fit, inner = train.fold("fit"), train.fold("inner")
     training.setup_tensorflow(tcfg)
     x, y = fit.matrix(tcfg.inputs), fit.targets

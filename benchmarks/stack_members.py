@@ -25,37 +25,31 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks._common import machine, save
+from benchmarks._common import machine, save, workspace_arguments, workspace_datasets
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--data", type=Path, required=True, help="a workspace holding data/processed/<material>/dataset")
-    ap.add_argument("--material", default="nitinol")
-    ap.add_argument("--params", type=Path, default=Path("params.yaml"))
+    workspace_arguments(ap)
     ap.add_argument("--members", type=int, default=None,
                     help="k, one stack's members (default: the learning curve's fractions × seeds × members)")
     ap.add_argument("--epochs", type=int, default=1000)
-    ap.add_argument("--repeats", type=int, default=3, help="alternating rounds (a shared host's speed drifts: the "
-                                                           "median round's ratio is reported)")
     args = ap.parse_args()
     from pipeline.config import load_params
-    from pipeline.dataset import read_dataset
     from pipeline.model import training
-    from pipeline.model.ensemble import build_ensemble, draw_l2, train_ensemble
+    from pipeline.model.ensemble import draw_l2, train_ensemble
 
     params = load_params(args.params, material=args.material)
     tcfg, spec = params.train, params.finetune.learning_curve
     k = args.members or len(spec.fractions) * len(spec.seeds) * spec.members
-    train = read_dataset(args.data / f"data/processed/{args.material}/dataset/train.parquet")
+    train, _ = workspace_datasets(args)
     fit, inner = train.fold("fit"), train.fold("inner")
     training.setup_tensorflow(tcfg)
     x, y = fit.matrix(tcfg.inputs), fit.targets
-    x_var = np.where(x.var(axis=0) < 1e-12, 1.0, x.var(axis=0))
 
     def seconds(members: int) -> float:
-        model = build_ensemble(members, x.shape[1], tcfg.widths, draw_l2(members, tcfg.l2_mean, tcfg.l2_std, 0),
-                               x.mean(axis=0), x_var, float(y.mean()), float(y.std()), tcfg.seed)
+        cfg = tcfg.model_copy(update={"members": members, "prior": "none"})  # the network learns the power itself
+        model = training.fresh_model(cfg, fit, draw_l2(members, tcfg.l2_mean, tcfg.l2_std, 0), tcfg.seed)
         started = time.perf_counter()
         train_ensemble(model, x, y, np.ones((len(x), members)), inner.matrix(tcfg.inputs), inner.targets,
                        args.epochs, None, tcfg.learning_rate, tcfg.lr_decay_rate, tcfg.lr_decay_epochs,

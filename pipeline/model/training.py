@@ -647,8 +647,7 @@ def assess(trained: Trained, cfg: TrainSection) -> Fitted:
     metrics["std_calibrated"] = float(cfg.calibration_coverage > 0
                                       and len(z) >= calibration_rows(cfg.calibration_coverage))
     metrics["calibration_moves"] = float(len(z))
-    metrics["val_rmse_mm_priced"] = sens.rmse_mm(members_val.mean(axis=1), val.targets,
-                                                      heating_moves(val.context))
+    metrics["val_rmse_mm_priced"] = sens.rmse_mm(members_val.mean(axis=1), val.targets, heating_moves(val.context))
     if members_inner is not None:
         metrics["inner_rmse_w"] = float(np.sqrt(np.mean((members_inner.mean(axis=1) - inner_set.targets) ** 2)))
     if history.best_epoch is not None:

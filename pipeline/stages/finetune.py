@@ -424,7 +424,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                                                                      few_inner.context).mean(axis=1) \
                     if len(few_inner) else None
                 fitted.metrics["inner_rmse_mm_priced"] = sens.rmse_mm(inner, few_inner.targets,
-                                                                           training.heating_moves(few_inner.context)) \
+                                                                      training.heating_moves(few_inner.context)) \
                     if inner is not None else float("nan")
                 fitted.metrics["weights_moved_from_source"] = moved_w
                 # chosen on the inner and the out-of-bag moves (training.selection_moves): a fraction's inner set
