@@ -1,11 +1,14 @@
 """What one stacked model of 2·k members costs against two of k, trained on the same rows in the same process: the
-learning curve trains each prior's (and, fine-tuned, each strategy's) points as their own stack of
-``fractions × seeds × members`` members (24 by default), two from-scratch stacks and four fine-tuned ones per run.
+learning curve's options (each prior, and fine-tuned each strategy) are ``fractions × seeds × members`` members
+each (24 by default); the finetune stage trains every strategy's priors as one model, and the from-scratch priors as
+one (:func:`pipeline.model.numpy_ensemble.join_members`: each prior's members keep their own output scaling).
 
-A step's cost is not proportional to the members: part of it is fixed (the step's dispatch, the optimizer's update,
-the monitor's predictions), so merging stacks that train with the same schedule would save the difference. This
-measures it, before anyone builds it (merging the from-scratch priors needs a per-member output scale: the power's and
-the branch residual's differ).
+A model's cost is not proportional to its members: part of it is fixed (its compilation, a step's dispatch), so
+training the options together saves that part. Session 38 on the 2-core machine: 1.25× at 1000 epochs, 1.06× at the
+stage's 3000 (the fixed part is mostly the compilation; a step's cost grows with the members almost in proportion).
+This measures it as the stage does it: the ``none`` and ``branch`` priors' fresh ensembles, each learning its own
+quantity (the power, its correction to the branch curves), trained one after the other, then joined into one model
+and trained once.
 
 The rows are a workspace's fit rows (``--data``, nitinol's: the learning curve's), the network the train section's
 shape from a fresh draw (the weights do not change the time), full batch, the train section's schedule for
@@ -37,7 +40,8 @@ def main() -> int:
     args = ap.parse_args()
     from pipeline.config import load_params
     from pipeline.model import training
-    from pipeline.model.ensemble import draw_l2, train_ensemble
+    from pipeline.model.ensemble import draw_l2, ensemble_from_arrays, export_arrays, train_ensemble
+    from pipeline.model.numpy_ensemble import join_members, kernels
 
     params = load_params(args.params, material=args.material)
     tcfg, spec = params.train, params.finetune.learning_curve
@@ -47,29 +51,41 @@ def main() -> int:
     training.setup_tensorflow(tcfg)
     x, y = fit.matrix(tcfg.inputs), fit.targets
 
-    def seconds(members: int) -> float:
-        cfg = tcfg.model_copy(update={"members": members, "prior": "none"})  # the network learns the power itself
-        model = training.fresh_model(cfg, fit, draw_l2(members, tcfg.l2_mean, tcfg.l2_std, 0), tcfg.seed)
+    priors = ("none", "branch")
+    offsets = {prior: training.prior_offsets(training.prior_curves(prior, fit), fit) for prior in priors}
+
+    def start(prior: str, members: int) -> dict[str, np.ndarray]:
+        """A fresh ensemble of ``prior`` (its output scaled to what it learns), as arrays."""
+        cfg = tcfg.model_copy(update={"members": members, "prior": prior})
+        return export_arrays(training.fresh_model(cfg, fit, draw_l2(members, tcfg.l2_mean, tcfg.l2_std, 0),
+                                                  tcfg.seed))
+
+    def seconds(arrays: dict[str, np.ndarray], targets: np.ndarray) -> float:
+        members = kernels(arrays)[0].shape[0]
+        model = ensemble_from_arrays(arrays, draw_l2(members, tcfg.l2_mean, tcfg.l2_std, 0), tcfg.seed)
         started = time.perf_counter()
-        train_ensemble(model, x, y, np.ones((len(x), members)), inner.matrix(tcfg.inputs), inner.targets,
-                       args.epochs, None, tcfg.learning_rate, tcfg.lr_decay_rate, tcfg.lr_decay_epochs,
-                       min(tcfg.log_every, args.epochs), tcfg.seed)
+        train_ensemble(model, x, targets, np.ones((len(x), members)), inner.matrix(tcfg.inputs),
+                       np.repeat(inner.targets[:, None], members, axis=1), args.epochs, None, tcfg.learning_rate,
+                       tcfg.lr_decay_rate, tcfg.lr_decay_epochs, min(tcfg.log_every, args.epochs), tcfg.seed)
         return time.perf_counter() - started
 
-    seconds(k)  # the first training compiles and warms the caches: not timed
+    starts = {prior: start(prior, k) for prior in priors}
+    learns = {prior: np.repeat((y - offsets[prior])[:, None], k, axis=1) for prior in priors}
+    joined, joined_targets = join_members(list(starts.values())), np.hstack(list(learns.values()))
+    seconds(starts["none"], learns["none"])  # the first training compiles and warms the caches: not timed
     rounds = []
     for r in range(args.repeats):
-        two = seconds(k) + seconds(k)
-        one = seconds(2 * k)
+        two = sum(seconds(starts[prior], learns[prior]) for prior in priors)
+        one = seconds(joined, joined_targets)
         rounds.append({"two_stacks_s": round(two, 2), "one_stack_s": round(one, 2), "ratio": round(two / one, 3)})
-        print(f"round {r + 1}: two stacks of {k} {two:.1f} s, one of {2 * k} {one:.1f} s, {two / one:.2f}×",
-              flush=True)
+        print(f"round {r + 1}: the priors' two stacks of {k} {two:.1f} s, joined as one of {2 * k} {one:.1f} s, "
+              f"{two / one:.2f}×", flush=True)
     median = statistics.median(r["ratio"] for r in rounds)
     result = {"machine": machine(), "material": args.material, "fit_rows": len(x), "members_per_stack": k,
               "epochs": args.epochs, "rounds": rounds, "median_ratio": median,
               "command": " ".join(["benchmarks/stack_members.py", *sys.argv[1:]])}
-    print(f"median: two stacks of {k} take {median:.2f}× one of {2 * k} ({len(x)} fit rows, {args.epochs} epochs); "
-          f"written to {save(f'stack_members_{args.material}', result)}")
+    print(f"median: the priors' two stacks of {k} take {median:.2f}× the two joined as one of {2 * k} "
+          f"({len(x)} fit rows, {args.epochs} epochs); written to {save(f'stack_members_{args.material}', result)}")
     return 0
 
 

@@ -87,6 +87,64 @@ def test_the_stacked_curve_matches_separately_trained_ensembles() -> None:
         np.testing.assert_allclose(together[:, st.columns(k)], alone, atol=2e-5)
 
 
+def test_options_that_learn_different_quantities_train_as_one_model_as_each_would_alone() -> None:
+    """Two options on one stack, one learning the power and one its correction to a prior (each its own output
+    scaling and targets), joined into one model: each option's members match the option trained alone, and taking
+    them back out gives its arrays, its one output scaling included."""
+    from pipeline.model.ensemble import build_ensemble, ensemble_from_arrays, export_arrays, train_ensemble
+    from pipeline.model.numpy_ensemble import NumpyEnsemble, join_members, take_members
+
+    data = _dataset()
+    fit, inner = data.fold("fit"), data.fold("inner")
+    x, xi = fit.inputs.reshape(len(fit), -1), inner.inputs.reshape(len(inner), -1)
+    st = stack(data, [CurvePoint(0.5, 1), CurvePoint(1.0, 2)], 2, seed=0)
+    prior_fit, prior_inner = 0.8 * fit.targets + 0.3, 0.8 * inner.targets + 0.3  # a prior close to the power
+    targets = {"power": (fit.targets, inner.targets), "correction": (fit.targets - prior_fit,
+                                                                     inner.targets - prior_inner)}
+    l2 = np.full(4, 1e-3)
+    starts = {}
+    for seed, (name, (y, _)) in enumerate(targets.items()):
+        starts[name] = export_arrays(build_ensemble(4, x.shape[1], (8, 4), l2, x.mean(0), x.var(0) + 1e-9,
+                                                    float(y.mean()), float(y.std()), seed))
+    assert float(starts["power"]["y_scale"]) > 3 * float(starts["correction"]["y_scale"])
+
+    def trained(arrays: dict, y: np.ndarray, y_inner: np.ndarray, counts: np.ndarray, weights: np.ndarray,
+                members_l2: np.ndarray) -> dict:
+        model = ensemble_from_arrays(arrays, members_l2, seed=0)
+        train_ensemble(model, x, y, counts, x, y, 40, None, 0.01, 0.5, 1000, 10, 0, jit_compile=False,
+                       inner=(xi, y_inner, weights))
+        return export_arrays(model)
+
+    joined = join_members(list(starts.values()))
+    assert joined["y_scale"].shape == (8,)
+    together = trained(joined, np.column_stack([np.repeat(y[:, None], 4, axis=1) for y, _ in targets.values()]),
+                       np.column_stack([np.repeat(yi[:, None], 4, axis=1) for _, yi in targets.values()]),
+                       np.tile(st.counts, (1, 2)), np.tile(st.inner_weights, (1, 2)), np.tile(l2, 2))
+    for j, (name, (y, y_inner)) in enumerate(targets.items()):
+        part = take_members(together, slice(4 * j, 4 * (j + 1)))
+        assert part["y_scale"].ndim == 0 and float(part["y_scale"]) == pytest.approx(float(y.std()), rel=1e-6)
+        alone = trained(starts[name], y, y_inner, st.counts, st.inner_weights, l2)
+        np.testing.assert_allclose(NumpyEnsemble(part).predict_members(x), NumpyEnsemble(alone).predict_members(x),
+                                   atol=2e-5 * float(y.std()) + 1e-6)
+
+
+def test_only_ensembles_of_one_standardization_and_shape_are_joined() -> None:
+    from pipeline.model.ensemble import build_ensemble, export_arrays
+    from pipeline.model.numpy_ensemble import join_members, take_members
+
+    x = np.random.default_rng(0).normal(size=(10, 3))
+    one = export_arrays(build_ensemble(2, 3, (4,), np.full(2, 1e-3), x.mean(0), x.var(0), 1.0, 2.0, 0))
+    same_scale = join_members([one, one])
+    assert same_scale["y_scale"].ndim == 0 and same_scale["kernel_0"].shape == (4, 3, 4)
+    np.testing.assert_array_equal(take_members(same_scale, slice(2, 4))["kernel_1"], one["kernel_1"])
+    other = export_arrays(build_ensemble(2, 3, (4,), np.full(2, 1e-3), x.mean(0) + 1.0, x.var(0), 1.0, 2.0, 0))
+    with pytest.raises(ValueError, match="standardized differently"):
+        join_members([one, other])
+    wider = export_arrays(build_ensemble(2, 3, (5,), np.full(2, 1e-3), x.mean(0), x.var(0), 1.0, 2.0, 0))
+    with pytest.raises(ValueError, match="layer widths"):
+        join_members([one, wider])
+
+
 def test_each_fraction_keeps_the_strategy_its_own_inner_moves_score_best() -> None:
     """Two strategies trained on the same stack: 'frozen' exact at the small fraction, 'l2sp' at the full one. Each
     fraction is scored on its points' own inner moves alone, chooses its winner, and the composed arm takes every

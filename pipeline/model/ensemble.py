@@ -177,9 +177,16 @@ class MembersFirst(keras.layers.Layer):
 
 
 def build_ensemble(members: int, features: int, widths: Sequence[int], l2: Sequence[float] | np.ndarray,
-                   x_mean: np.ndarray,
-                   x_var: np.ndarray, y_mean: float, y_std: float, seed: int) -> keras.Model:
-    """The stacked ensemble: raw flattened trajectories in, every member's power (W) out."""
+                   x_mean: np.ndarray, x_var: np.ndarray, y_mean: float | np.ndarray, y_std: float | np.ndarray,
+                   seed: int) -> keras.Model:
+    """The stacked ensemble: raw flattened trajectories in, every member's power (W) out. The output scaling
+    (``y_mean``, ``y_std``) is one value for every member, or one per member: ensembles that learn different
+    quantities (the power, its correction to a prior) trained as one model."""
+    if np.ndim(y_mean) or np.ndim(y_std):
+        y_mean = np.broadcast_to(np.asarray(y_mean, "float32"), (members,)).copy()
+        y_std = np.broadcast_to(np.asarray(y_std, "float32"), (members,)).copy()
+    else:
+        y_mean, y_std = float(y_mean), float(y_std)
     inputs = keras.Input(shape=(features,), name="trajectory")
     h = keras.layers.Normalization(mean=x_mean, variance=x_var, name="standardize")(inputs)
     for i, width in enumerate(widths):
@@ -327,8 +334,9 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     an inner row gets 0 there); a member with no inner weight at all keeps its last epoch.
 
     The squared error is measured in the model's own output unit (its ``to_watts`` scale, the training targets'
-    std), so an L2 weight means the same for nylon's 0–4 W as for nitinol's 0.06–0.26 W: in watts, the penalty
-    would outweigh a small power range's errors by the square of the ratio.
+    std; each member's own where the members learn different quantities), so an L2 weight means the same for
+    nylon's 0–4 W as for nitinol's 0.06–0.26 W: in watts, the penalty would outweigh a small power range's errors by
+    the square of the ratio.
 
     A model with a frozen body (:func:`freeze_body`) trains its head alone on the body's features, computed once
     (``split_frozen``; False runs the whole model every step, as a check that both train the same).
@@ -357,7 +365,7 @@ def train_ensemble(model: keras.Model, x: np.ndarray, y: np.ndarray, counts: np.
     schedule = keras.optimizers.schedules.ExponentialDecay(learning_rate, decay_epochs * steps_per_epoch, decay_rate)
     model.compile(optimizer=keras.optimizers.Adam(schedule), loss=bootstrap_mse, jit_compile=jit_compile,
                   steps_per_execution=min(log_every * steps_per_epoch, 1000))
-    scale = float(np.asarray(model.get_layer("to_watts").scale))
+    scale = np.asarray(model.get_layer("to_watts").scale, float)  # one, or one per member
     packed = np.column_stack([per_member(y), counts / scale**2]).astype("float32")
     x32 = x.astype("float32")
     if batch == n:  # full batch: the same tensors every step
@@ -412,7 +420,7 @@ def ensemble_from_arrays(arrays: dict[str, np.ndarray], l2: Sequence[float] | np
     widths = [k.shape[2] for k in weights[:-1]]
     x_std = np.asarray(arrays["x_std"], dtype=np.float64)
     model = build_ensemble(members, features, widths, l2, np.asarray(arrays["x_mean"]), x_std ** 2,
-                           float(arrays["y_offset"]), float(arrays["y_scale"]), seed)
+                           np.asarray(arrays["y_offset"]), np.asarray(arrays["y_scale"]), seed)
     for layer, kernel, bias in zip(dense_layers(model), weights, biases(arrays)):
         layer.kernel.assign(np.asarray(kernel, dtype="float32"))
         layer.bias.assign(np.asarray(bias, dtype="float32")[:, None, :])

@@ -5,7 +5,8 @@ MLflow pyfunc wrapper can serve predictions without TensorFlow. Its arithmetic i
 standardization, per-member affine layers with ReLU, the output rescaled to watts.
 
 Bundle arrays (``ensemble.npz``): ``x_mean``, ``x_std`` (features = the flattened (time, displacement) pairs),
-``kernel_<l>`` (members, in, out), ``bias_<l>`` (members, out), ``y_scale``, ``y_offset`` and, optionally,
+``kernel_<l>`` (members, in, out), ``bias_<l>`` (members, out), ``y_scale``, ``y_offset`` (one value, or one per
+member in a stack of ensembles that learn different quantities: :func:`join_members`) and, optionally,
 ``std_scale`` (the members' spread times it is the calibrated standard deviation; 1 when absent) and the branch
 prior's curves ``prior_<heating|cooling>_<p|d>`` (the network then predicts the correction to the branch-aware
 baseline's power: residual learning, :func:`branch_curves`) and, optionally, what the members are shrunk toward,
@@ -34,6 +35,49 @@ def biases(arrays: dict[str, np.ndarray]) -> list[np.ndarray]:
     """The ``bias_<l>`` arrays in the same order as :func:`kernels`."""
     layers = sorted(int(k.split("_")[1]) for k in arrays if k.startswith("kernel_"))
     return [arrays[f"bias_{i}"] for i in layers]
+
+
+#: the arrays that hold one entry per member along their first axis (the output scaling may, too: :func:`join_members`)
+MEMBER_ARRAYS = ("kernel_", "bias_")
+OUTPUT_SCALING = ("y_scale", "y_offset")
+
+
+def join_members(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Several ensembles' arrays as one ensemble of all their members, in order: the weights side by side, the
+    output scaling one value per member where the parts' differ (ensembles that learn different quantities, e.g. the
+    power and its correction to a prior, trained together in one vectorized model). The input standardization must
+    be the same in every part; what else the parts carry (a prior, a stack, a calibration) is not joined."""
+    if not parts:
+        raise ValueError("no ensembles to join")
+    first = parts[0]
+    for part in parts[1:]:
+        for key in ("x_mean", "x_std"):
+            if not np.array_equal(np.asarray(part[key]), np.asarray(first[key])):
+                raise ValueError(f"ensembles standardized differently ({key}) cannot be trained as one")
+        if [k.shape[1:] for k in kernels(part)] != [k.shape[1:] for k in kernels(first)]:
+            raise ValueError("ensembles of different layer widths cannot be trained as one")
+    out: dict[str, np.ndarray] = {"x_mean": np.asarray(first["x_mean"]), "x_std": np.asarray(first["x_std"])}
+    for key in first:
+        if key.startswith(MEMBER_ARRAYS):
+            out[key] = np.concatenate([np.asarray(part[key]) for part in parts], axis=0)
+    sizes = [kernels(part)[0].shape[0] for part in parts]
+    for key in OUTPUT_SCALING:
+        values = [np.broadcast_to(np.asarray(part[key], float), (n,)) for part, n in zip(parts, sizes)]
+        joined = np.concatenate(values)
+        out[key] = np.asarray(joined[0]) if np.all(joined == joined[0]) else joined
+    return out
+
+
+def take_members(arrays: dict[str, np.ndarray], columns: slice) -> dict[str, np.ndarray]:
+    """The ensemble of ``columns``'s members out of ``arrays`` (the inverse of :func:`join_members`): their weights,
+    their output scaling (one value when theirs is one), and the shared arrays as they are."""
+    out = {key: np.asarray(value)[columns] if key.startswith(MEMBER_ARRAYS) else np.asarray(value)
+           for key, value in arrays.items()}
+    for key in OUTPUT_SCALING:
+        if key in out and out[key].ndim:
+            mine = out[key][columns]
+            out[key] = np.asarray(mine[0]) if np.all(mine == mine[0]) else mine
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------- prior
@@ -93,6 +137,12 @@ def precision_blend(mean_w: float, std_w: float, other_w: float, other_error_w: 
     return weight * mean_w + (1.0 - weight) * other_w, weight
 
 
+def _scaling(value: ArrayLike) -> float | np.ndarray:
+    """An output scaling as a float (one for every member) or a (members,) array."""
+    array = np.asarray(value, dtype=np.float64)
+    return float(array) if array.ndim == 0 else array.reshape(-1)
+
+
 def per_member(values: np.ndarray) -> np.ndarray:
     """Per-row values as (rows, 1), shared by every member, or (rows, members) as given (each member its own)."""
     return values[:, None] if values.ndim == 1 else values
@@ -124,8 +174,9 @@ class NumpyEnsemble:
                                                            for k, b in zip(self.kernels[1:], self.biases[1:])]
         self.x_mean = np.asarray(arrays["x_mean"], dtype=np.float64)
         self.x_std = np.asarray(arrays["x_std"], dtype=np.float64)
-        self.y_scale = float(arrays["y_scale"])
-        self.y_offset = float(arrays["y_offset"])
+        # one output scaling for every member, or one per member (:func:`join_members`)
+        self.y_scale = _scaling(arrays["y_scale"])
+        self.y_offset = _scaling(arrays["y_offset"])
         # the members' spread times this is the calibrated standard deviation (chosen on the inner set in training)
         self.std_scale = float(arrays["std_scale"]) if "std_scale" in arrays else 1.0
         self.prior = prior_of(arrays)

@@ -168,17 +168,28 @@ class CurveChoice:
 
 
 @dataclass
+class CurveOption:
+    """One option's members (a strategy with a prior) out of the model :func:`learning_curve` trained it in with the
+    others of its strategy: their arrays, their validation and inner powers, and their fit-row powers as the members
+    that left a row out judge it."""
+
+    arrays: dict[str, np.ndarray]
+    members_val: np.ndarray
+    members_inner: np.ndarray | None
+    judged_fit: np.ndarray
+
+
+@dataclass
 class CurveArm:
-    """The stacks one arm of the learning curve trained, one per option (a strategy with a prior), all on the same
+    """The options one arm of the learning curve trained (a strategy with a prior), all on the same
     :class:`~pipeline.model.learning_curve.Stack`."""
 
-    fitted: dict[str, training.Fitted] = field(default_factory=dict)
-    judged_fit: dict[str, np.ndarray] = field(default_factory=dict)
+    options: dict[str, CurveOption] = field(default_factory=dict)
     kind: dict[str, str] = field(default_factory=dict)
     prior: dict[str, str] = field(default_factory=dict)
 
-    def add(self, key: str, kind: str, prior: str, fitted: training.Fitted, judged_fit: np.ndarray) -> None:
-        self.fitted[key], self.judged_fit[key], self.kind[key], self.prior[key] = fitted, judged_fit, kind, prior
+    def add(self, key: str, kind: str, prior: str, option: CurveOption) -> None:
+        self.options[key], self.kind[key], self.prior[key] = option, kind, prior
 
     def choose(self, st: Any, metric: Any, inner: Dataset, fit: Dataset, default: str,
                curves: dict[str, list[dict[str, np.ndarray]]]) -> CurveChoice:
@@ -186,12 +197,12 @@ class CurveArm:
         none can be scored), and every point's ensemble from its fraction's option, with that prior's ``curves``."""
         from pipeline.model import learning_curve as lc
 
-        scores, moves = lc.selection_scores(st, {k: f.members_inner for k, f in self.fitted.items()}, inner.targets,
-                                            metric, self.judged_fit, fit.targets,
+        scores, moves = lc.selection_scores(st, {k: o.members_inner for k, o in self.options.items()}, inner.targets,
+                                            metric, {k: o.judged_fit for k, o in self.options.items()}, fit.targets,
                                             training.heating_moves(inner.context), training.heating_moves(fit.context))
         by_fraction = lc.choose_by_fraction(scores, default)
-        val = lc.compose_val(st, by_fraction, {k: f.members_val for k, f in self.fitted.items()})
-        points = [lc.point_arrays(self.fitted[by_fraction[p.fraction]].arrays, k, st.members,
+        val = lc.compose_val(st, by_fraction, {k: o.members_val for k, o in self.options.items()})
+        points = [lc.point_arrays(self.options[by_fraction[p.fraction]].arrays, k, st.members,
                                   curves[self.prior[by_fraction[p.fraction]]][k]) for k, p in enumerate(st.points)]
         return CurveChoice(by_fraction, scores, moves, val, points)
 
@@ -211,7 +222,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     import time
 
     from pipeline.model import learning_curve as lc
-    from pipeline.model.ensemble import ensemble_from_arrays
+    from pipeline.model.ensemble import ensemble_from_arrays, export_arrays
+    from pipeline.model.numpy_ensemble import join_members, take_members
     from pipeline.plots import save
     from pipeline.plots import training as training_plots
 
@@ -243,48 +255,76 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     sens = training.sensitivity(tcfg, fit_all)
     metric = training.loss_metric(tcfg, sens, training.sent_bounds(fit_all, inner_all))
 
-    def trained(st: Any, model: Any, prior: str, schedule: TrainSection, epochs: int, learning_rate: float,
-                label: str) -> tuple[training.Fitted, np.ndarray]:
-        """The stack trained with ``prior``'s offsets, and its members' fit-row powers as the members that left a
-        row out judge it (the prior with the row's pair left out)."""
-        off = offsets[prior]
-        fitted = training.fit(model, fit_all, val_set, st.counts, schedule.model_copy(update={"prior": prior}), epochs,
-                              learning_rate, label, show_progress, inner=inner_all, inner_weights=st.inner_weights,
-                              offsets=off)
-        judged = point_judged_offsets(prior, train_set, st, None if off is None else off[0])
-        return fitted, (fitted.members_fit if off is None or judged is None else fitted.members_fit - off[0] + judged)
+    def together(st: Any, kind: str, starts: dict[str, tuple[str, dict[str, np.ndarray]]], l2: np.ndarray,
+                 schedule: TrainSection, epochs: int, learning_rate: float, label: str) -> dict[str, CurveOption]:
+        """Every option of ``starts`` (key → its prior and its starting arrays, one stack's members each) trained
+        side by side in one vectorized model (``kind``: the transfer strategy, or ``scratch``): on the same stack,
+        each with its prior's offsets and its own output scaling. The members never interact, so each option trains
+        as it would alone (a test checks it), and one model of twice the members costs a little less than two (each
+        model's compilation and step overhead: 1.06× at 3000 epochs, benchmarks/stack_members.py)."""
+        n, k = st.counts.shape[1], len(starts)
+        model = ensemble_from_arrays(join_members([start for _, start in starts.values()]), np.tile(l2, k), tcfg.seed)
+        prepare_transfer(model, kind, cfg.head_layers)
+        zeros = tuple(np.zeros((len(rows), n)) for rows in (fit_all, val_set, inner_all))
+        offs = {key: offsets[prior] or zeros for key, (prior, _) in starts.items()}
+        joined = tuple(np.hstack([off[i] for off in offs.values()]) for i in range(3))
+        # the priors travel as the offsets: the schedule's own prior is not fitted again
+        fitted = training.fit(model, fit_all, val_set, np.tile(st.counts, (1, k)),
+                              schedule.model_copy(update={"prior": "none"}), epochs, learning_rate, label,
+                              show_progress, inner=inner_all, inner_weights=np.tile(st.inner_weights, (1, k)),
+                              offsets=(joined[0], joined[1], joined[2]))
+        out = {}
+        for j, (key, (prior, _)) in enumerate(starts.items()):
+            cols = slice(j * n, (j + 1) * n)
+            fit_powers = fitted.members_fit[:, cols]
+            own = offsets[prior]
+            judged = point_judged_offsets(prior, train_set, st, None if own is None else own[0])
+            out[key] = CurveOption(take_members(fitted.arrays, cols), fitted.members_val[:, cols],
+                                   None if fitted.members_inner is None else fitted.members_inner[:, cols],
+                                   fit_powers if judged is None else fit_powers - offs[key][0] + judged)
+        return out
 
     # fine-tuned: the strategy (and prior) that suits a fraction can depend on its size (a frozen body where data are
-    # scarce, L2-SP where they are plenty), so each fraction chooses its own, as the deployed candidate is chosen
+    # scarce, L2-SP where they are plenty), so each fraction chooses its own, as the deployed candidate is chosen.
+    # Each strategy trains every prior in one model (the same layers train; the output scaling is each prior's own)
     fine_stack = lc.stack(train_set, points, m, cfg.seed, row_weights, units)
     fine_schedule = stacked.model_copy(update={"lr_decay_epochs": cfg.lr_decay_epochs})  # fine-tuning's own
     strategies = list(dict.fromkeys(cfg.strategies)) if per_fraction else [strategy]
-    fine = CurveArm()
+    starts: dict[str, dict[str, np.ndarray]] = {}
     for prior in priors:
         start = lc.tile_members(warm, m, size)
         if prior != source_prior:  # the head learns another quantity: its scale from the rows the stack sees
             off = offsets[prior]
             start = rescaled(start, training.network_targets(fit_all, off[0] if off is not None
                                                              else np.zeros(len(fit_all))))
+        starts[prior] = start
+    trained: dict[str, CurveOption] = {}
+    for kind in strategies:
+        keys = {candidate_key(kind, prior): (prior, starts[prior]) for prior in priors}
+        trained |= together(fine_stack, kind, keys, np.tile(source_l2[:m], size), fine_schedule, cfg.epochs,
+                            cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles ({', '.join(keys)})")
+    fine = CurveArm()
+    for prior in priors:  # the options in their order of preference (a tie goes to the first)
         for kind in strategies:
-            key = candidate_key(kind, prior)
-            model = ensemble_from_arrays(start, np.tile(source_l2[:m], size), tcfg.seed)
-            prepare_transfer(model, kind, cfg.head_layers)
-            fine.add(key, kind, prior, *trained(fine_stack, model, prior, fine_schedule, cfg.epochs, cfg.learning_rate,
-                                                f"learning curve: {size} fine-tuned ensembles ({key})"))
+            fine.add(candidate_key(kind, prior), kind, prior, trained[candidate_key(kind, prior)])
     # from scratch, the baseline the transfer is judged against, gets the same choice of prior: a network that learns
     # nitinol's power from scratch on a few moves is weak, one that learns the correction to the branch curves is not
-    # (inner 0.353 against 0.141 mm, benchmarks/model_sweep.py)
+    # (inner 0.353 against 0.141 mm, benchmarks/model_sweep.py). Every prior's members start as a fresh model of that
+    # prior alone would (the same draws), and all train in one model
     scratch_stack = lc.stack(train_set, points, m, tcfg.seed, row_weights, units)
     draws = training.draw_members(stacked, fit_all, tcfg.seed)
-    scratch = CurveArm()
+    fresh = {}
     for prior in priors:
-        off = offsets[prior]
+        own = offsets[prior]
         model = training.fresh_model(stacked.model_copy(update={"prior": prior}), fit_all, draws.l2, tcfg.seed,
-                                     None if off is None else off[0])
-        label = f"learning curve: {size} from-scratch ensembles" + (f" (prior {prior})" if len(priors) > 1 else "")
-        scratch.add(prior, "scratch", prior, *trained(scratch_stack, model, prior, stacked, tcfg.epochs,
-                                                      tcfg.learning_rate, label))
+                                     None if own is None else own[0])
+        fresh[prior] = (prior, export_arrays(model))
+    label = f"learning curve: {size} from-scratch ensembles" + (f" (priors {', '.join(priors)})" if len(priors) > 1
+                                                                 else "")
+    scratch = CurveArm()
+    for prior, option in together(scratch_stack, "scratch", fresh, draws.l2, stacked, tcfg.epochs,
+                                  tcfg.learning_rate, label).items():
+        scratch.add(prior, "scratch", prior, option)
     # each fraction's choice is made on the moves its members never saw, inner and out-of-bag, as the deployed
     # candidate's is: a 2-member point has a handful of inner moves (3 at 10 % of nitinol) and dozens left out
     fine_choice = fine.choose(fine_stack, metric, inner_all, fit_all, candidate_key(strategy, tcfg.prior), curves)
