@@ -177,6 +177,11 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   +0.0192]), floor 1.455 → 1.417. The idea came from seeds 11-13's breakdown by direction;
                             #   14-16 are its check. Nitinol's chosen candidate keeps w = 0.5 both ways (unchanged)
   stack_restarts: 2         # the GP's kernel fit restarts
+  stack_refit: false        # true: once w is chosen (on the fit rows' GP), the GP the bundle carries is fitted again on
+                            #   the fit and inner rows, the gp baseline's data. Session 38, train and finetune rerun,
+                            #   bench paired against false (false − true, BCa 95 %), seeds 11-13 / fresh 14-16: nylon
+                            #   +0.0009 [−0.0027, +0.0050] / −0.0012 [−0.0043, +0.0023] mm, nitinol +0.0018 [−0.0028,
+                            #   +0.0082] / −0.0004 [−0.0057, +0.0051]: level on both draws, not taken
   bootstrap: pair           # what each member resamples: pair (whole (P_from, P_to) pairs, every dwell of a pair
                             #   together: a member that left a move out saw none of its pair, so its out-of-bag moves
                             #   are new moves to it, as the validation's and the rig's are) or row (single moves)

@@ -237,6 +237,7 @@ class TrainSection(_Section):
     stack_weights: list[float] = Field(default_factory=lambda: [0.25, 0.5, 0.75, 1.0], min_length=1)
     stack_by_direction: bool = False  # w chosen for heating and for cooling moves apart (each on its own moves)
     stack_restarts: int = Field(2, ge=0)  # the GP's kernel fit restarts (evaluate.gp_restarts for the baseline)
+    stack_refit: bool = False  # w chosen, the deployed target is refitted on the fit and inner rows (as a baseline)
     bootstrap: Literal["pair", "row"] = "pair"  # what a member resamples: whole (P_from, P_to) pairs, or rows
     calibration_coverage: float = Field(0.95, ge=0, lt=1)  # ±2σ covers this share of new moves (0: raw spread)
     early_stopping: bool = True  # each member keeps its weights from its best epoch on the inner validation set

@@ -109,6 +109,11 @@ class Dataset:
         """The samples of the named folds (``fit``, ``inner``, ``val``)."""
         return self.rows(self.context.fold.isin(names))
 
+    def plus(self, other: Dataset) -> Dataset:
+        """These samples, then ``other``'s (e.g. the fit rows and the inner ones: a model's whole training set)."""
+        return Dataset(np.concatenate([self.inputs, other.inputs]), np.concatenate([self.targets, other.targets]),
+                       pd.concat([self.context, other.context], ignore_index=True))
+
     @property
     def sample_ids(self) -> list[str]:
         return self.context.sample_id.tolist()

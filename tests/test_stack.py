@@ -358,3 +358,47 @@ def test_a_direction_with_too_few_selection_moves_keeps_the_pooled_weight(monkey
     by_direction = StackWeight(split.arrays).by_direction
     assert by_direction is not None and by_direction[small] == split.weight
     assert split.metrics[f"stack_selection_moves_{small}"] < MIN_DIRECTION_MOVES
+
+
+def test_a_refitted_target_is_fitted_on_the_fit_and_inner_rows_after_the_same_choice() -> None:
+    """stack_refit: the weight is chosen as without it (on targets that never saw the selection moves), then the
+    bundle's GP and the validation's shrinkage are the GP of the fit and inner rows together, the gp baseline's data."""
+    from pipeline.config import TrainSection
+    from pipeline.model.training import Sensitivity, stack_members
+
+    fit, inner, val = (_dataset(_moves(n, seed)) for n, seed in ((40, 0), (15, 1), (12, 2)))
+    rng = np.random.default_rng(5)
+    members_fit = fit.targets[:, None] + rng.normal(0, 0.3, (len(fit), 6))
+    members_inner = inner.targets[:, None] + rng.normal(0, 0.3, (len(inner), 6))
+    counts = np.where(rng.random((len(fit), 6)) < 0.4, 0.0, 1.0)
+    flat = Sensitivity(np.array([0.0, 4.0]), np.ones(2))
+    cfg = TrainSection(stack="gp", loss="power", bootstrap="pair", stack_restarts=0)
+    kept, refitted = (stack_members(cfg.model_copy(update={"stack_refit": refit}), fit, inner, val, members_fit,
+                                    members_inner, counts, flat) for refit in (False, True))
+    assert refitted.weight == kept.weight and refitted.metrics == kept.metrics
+    np.testing.assert_array_equal(refitted.inner_w, kept.inner_w)  # the selection's and calibration's targets …
+    np.testing.assert_array_equal(refitted.fit_w, kept.fit_w)
+    assert len(kept.arrays["stack_x"]) == len(fit) and len(refitted.arrays["stack_x"]) == len(fit) + len(inner)
+    everything = stack.fit_gp(pd.concat([fit.context, inner.context], ignore_index=True), 0, cfg.seed)
+    np.testing.assert_allclose(refitted.val_w, everything.predict(move_state(val.context, len(val))), atol=1e-9)
+    np.testing.assert_allclose(StackedGP(refitted.arrays).mean(move_state(val.context, len(val))), refitted.val_w,
+                               atol=1e-9)  # … and the bundle's GP is the one the validation was shrunk toward
+
+
+def test_refitted_branch_curves_are_the_curves_of_the_fit_and_inner_rows() -> None:
+    from pipeline.config import TrainSection
+    from pipeline.model.training import Sensitivity, stack_members
+
+    moves = _moves(60, 11)
+    moves["target_power_w"] = (moves.df_mm / 1.8).round(1)
+    fit, inner, val = _dataset(moves.iloc[:45]), _dataset(moves.iloc[45:]), _dataset(_moves(10, 3))
+    members_fit = np.repeat(fit.targets[:, None], 4, axis=1) + 0.1
+    members_inner = np.repeat(inner.targets[:, None], 4, axis=1) - 0.1
+    cfg = TrainSection(stack="branch", loss="power", bootstrap="pair", stack_refit=True)
+    refitted = stack_members(cfg, fit, inner, val, members_fit, members_inner, np.ones((45, 4)),
+                             Sensitivity(np.array([0.0, 4.0]), np.ones(2)))
+    both = pd.concat([fit.context, inner.context], ignore_index=True)
+    curves = branch_curves(both.direction, both.target_power_w, both.df_mm)
+    for key, value in curves.items():
+        np.testing.assert_allclose(refitted.arrays[key.replace("prior_", "stack_", 1)], value)
+    np.testing.assert_allclose(refitted.val_w, branch_power(curves, val.context.di_mm, val.context.df_mm))

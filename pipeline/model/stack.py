@@ -7,7 +7,9 @@ Each member's power becomes w·member + (1 − w)·GP, w chosen on moves no mode
 moves (the GP fitted on the fit rows) and, with ``train.bootstrap: pair``, every fit move from the members that left
 its pair out and a GP cross-fitted by pair (so no selection move is predicted by a model that saw it). The GP is
 the baseline's method (:func:`fit_gp`) on the fit rows; the evaluation's ``gp`` row is the same method on the fit and
-inner rows (every baseline gets the model's data), so it has a quarter more data than the GP in the stack.
+inner rows (every baseline gets the model's data), a quarter more data. With ``train.stack_refit`` the GP the bundle
+carries is fitted again on the fit and inner rows once w is chosen (the choice stays on the fit rows' GP), so the
+stack and the baseline have the same data.
 The weights never reach 0: the controller stays an ensemble of networks (w = 0 would have no spread).
 
 The branch-aware curves (``stack: branch``) are the same construction with the ``branch`` baseline in the GP's place:

@@ -477,7 +477,8 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
                   members_inner: np.ndarray | None, counts: np.ndarray, sens: Sensitivity) -> Stacked:
     """``stack: gp`` or ``branch``: fit the target (the gp baseline's GP, or the branch-aware curves) on the fit rows
     and choose the networks' weight w on the :func:`selection_moves`, each against a target that never saw its pair,
-    by the training loss's metric."""
+    by the training loss's metric. With ``train.stack_refit`` the target the bundle carries (and the validation is
+    shrunk toward) is then fitted again on the fit and inner rows together."""
     from pipeline.dataset import pair_key
     from pipeline.model import stack
 
@@ -497,7 +498,16 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
     weight, table = stack.choose_weight(net[keep], other[keep], y[keep], cfg.stack_weights, metric, heating[keep])
     metrics = {"stack_weight": weight, "stack_selection_moves": float(keep.sum()),
                **{f"stack_selection_w{w}": v for w, v in table.items()}}
-    arrays = target.export(weight)
+    deployed = target
+    if cfg.stack_refit and len(inner_set):
+        # w chosen, the target is fitted again on all of the model's data, as the gp baseline is: the networks keep
+        # the inner rows for their early stopping, a GP (or the curves) has nothing to keep them for. The choice and
+        # the calibration stay on the fit rows' target: their moves must be new to what they are judged against
+        both = train.plus(inner_set)
+        deployed = stack.gp_target(both.context, None, cfg.stack_restarts, cfg.seed) if cfg.stack == "gp" else \
+            stack.branch_target(both, None)
+        val_w = deployed.on(val.context)
+    arrays = deployed.export(weight)
     if cfg.stack_by_direction:
         for direction, chosen in (("heating", keep & heating), ("cooling", keep & ~heating)):
             # a direction with too few selection moves to choose on keeps the weight all of them chose
