@@ -128,6 +128,62 @@ def test_options_that_learn_different_quantities_train_as_one_model_as_each_woul
                                    atol=2e-5 * float(y.std()) + 1e-6)
 
 
+def _transitions(n: int, fold: np.ndarray | str, seed: int) -> Dataset:
+    """Transitions between power levels with what the stage reads of them: the direction, the start and the end
+    (for the branch prior), the pair (for the pair bootstrap) and the fold."""
+    rng = np.random.default_rng(seed)
+    p_from, p_to = rng.choice([0.0, 1.0, 2.0, 3.0], n), rng.choice([0.5, 1.5, 2.5, 3.5], n)
+    di, df = 1.8 * p_from, 1.8 * p_to + 0.05 * rng.normal(size=n)
+    t = np.tile(np.linspace(0, 10, 6), (n, 1))
+    d = df[:, None] + (di - df)[:, None] * np.exp(-t / 3.0)
+    context = pd.DataFrame({"sample_id": [f"s{seed}-{i}" for i in range(n)],
+                            "direction": np.where(df > di, "heating", "cooling"), "fold": fold, "di_mm": di,
+                            "df_mm": df, "p_from_w": p_from, "target_power_w": p_to})
+    return Dataset(np.stack([t, d], -1), p_to, context)
+
+
+def test_a_strategys_priors_trained_together_match_each_trained_alone() -> None:
+    """The stage's own path (finetune.train_together): both priors of a strategy in one model, each member with its
+    own L2, the branch prior's members learning the correction on their point's own curves, for L2-SP and for a
+    frozen body, XLA-compiled as the stage runs; every option's members, inner and judged fit-row powers and arrays
+    are those it gets trained alone."""
+    from pipeline.config import TrainSection
+    from pipeline.dataset import pair_key
+    from pipeline.model import training
+    from pipeline.model.ensemble import build_ensemble, export_arrays
+    from pipeline.stages.finetune import point_curves, point_offsets, rescaled, train_together
+
+    train_set = _transitions(48, np.where(np.arange(48) % 4 == 0, "inner", "fit"), 0)
+    val_set = _transitions(12, "val", 1)
+    points, m = [CurvePoint(0.5, 1), CurvePoint(1.0, 2)], 2
+    st = stack(train_set, points, m, seed=0, units=pair_key(train_set.context).to_numpy())
+    fit = train_set.fold("fit")
+    cfg = TrainSection(members=len(points) * m, epochs=40, log_every=10, widths=[8, 4], loss="power",
+                       sensitivity="pooled", calibration_coverage=0.0, learning_rate=0.01)
+    x = fit.matrix(cfg.inputs)
+    source = export_arrays(build_ensemble(len(points) * m, x.shape[1], (8, 4), np.full(4, 1e-3), x.mean(0),
+                                          x.var(0) + 1e-9, float(fit.targets.mean()), float(fit.targets.std()), 3))
+    offsets = {p: point_offsets(p, train_set, val_set, point_curves(p, train_set, points), m)
+               for p in ("none", "branch")}
+    branch = offsets["branch"]
+    assert branch is not None
+    starts = {"none": ("none", source),
+              "branch": ("branch", rescaled(source, training.network_targets(fit, branch[0])))}
+    assert float(starts["branch"][1]["y_scale"]) != pytest.approx(float(source["y_scale"]), rel=0.05)
+    l2 = np.array([1e-3, 3e-3, 2e-4, 1e-2])
+    for kind in ("l2sp", "frozen"):
+        together = train_together(train_set, val_set, st, kind, starts, offsets, l2, cfg, 40, 0.01, 1, kind)
+        for key, start in starts.items():
+            alone = train_together(train_set, val_set, st, kind, {key: start}, offsets, l2, cfg, 40, 0.01, 1, key)[key]
+            joint = together[key]
+            for got, want in ((joint.members_val, alone.members_val), (joint.members_inner, alone.members_inner),
+                              (joint.judged_fit, alone.judged_fit)):
+                np.testing.assert_allclose(got, want, atol=2e-5)
+            for name in ("y_scale", "y_offset", "kernel_0", "bias_2"):
+                np.testing.assert_allclose(joint.arrays[name], alone.arrays[name], atol=2e-5)
+            assert joint.arrays["y_scale"].ndim == 0
+
+
 def test_only_ensembles_of_one_standardization_and_shape_are_joined() -> None:
     from pipeline.model.ensemble import build_ensemble, export_arrays
     from pipeline.model.numpy_ensemble import join_members, take_members

@@ -257,8 +257,10 @@ def point_arrays(stacked: dict[str, np.ndarray], k: int, members: int,
     """Point ``k``'s ensemble out of a stack's arrays: its members' weights, the shared scaling and the prior's
     curves fitted on its own subset (``curves``; the stack trained with them as per-member offsets). The stack is
     not calibrated (its spread is the members' raw one)."""
-    out = {key: np.asarray(value)[k * members:(k + 1) * members] if key.startswith(("kernel_", "bias_"))
-           else np.asarray(value) for key, value in stacked.items() if key != "std_scale"}
+    from pipeline.model.numpy_ensemble import take_members
+
+    out = take_members({key: value for key, value in stacked.items() if key != "std_scale"},
+                       slice(k * members, (k + 1) * members))
     out.update(curves)
     return out
 

@@ -98,7 +98,8 @@ def export_curves(curves: dict[str, np.ndarray], weight: float) -> dict[str, np.
 
 @dataclass
 class Target:
-    """What the members are shrunk toward, fitted on the fit rows: its ``stack_*`` arrays for a weight w
+    """What the members are shrunk toward, fitted on the fit rows (with ``train.stack_refit`` the bundle's is then
+    fitted on the fit and inner rows): its ``stack_*`` arrays for a weight w
     (``export(w)``), its power on any rows, and every fit row's power from a fit without that row's pair (NaN where
     none could be made: a row bootstrap, one pair, a pair that holds every move of a direction the fit rows have)."""
 
@@ -130,7 +131,8 @@ def _gp_key(context: pd.DataFrame, groups: np.ndarray | None, restarts: int, see
 
 
 def gp_target(context: pd.DataFrame, groups: np.ndarray | None, restarts: int, seed: int) -> Target:
-    """``stack: gp``: the gp baseline's GP on ``context`` (the fit rows), cross-fitted by ``groups`` when given.
+    """``stack: gp``: the gp baseline's GP on ``context`` (the fit rows; with ``train.stack_refit`` also the fit and
+    inner rows, for the bundle), cross-fitted by ``groups`` when given.
 
     Fitted once per process for the same moves, groups, restarts and seed (:func:`_gp_key`), and reused: the fits are
     deterministic given them, so a reused target is the one a new fit would make, bit for bit."""

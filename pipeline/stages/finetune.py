@@ -2,14 +2,14 @@
 
 The source ensemble's registered weights are re-expressed in this material's units by per-material normalization
 (:mod:`pipeline.model.transfer`: every input feature by its unit, and the power range) and trained further on
-``finetune.data_fraction`` of this material's training transitions, once per ``finetune.strategies`` (L2-SP toward
-the source's weights, a frozen body with a refitted head) and ``finetune.priors``; each training is shrunk toward
-every one of ``finetune.stack``'s targets in turn, and the (strategy, prior, stack) with the lowest displacement error
-on the inner and out-of-bag moves is kept. The learning curve (``finetune.learning_curve``) then trains fine-tuned
-against from-scratch ensembles at every fraction and seed, each arm in one stacked model, each fraction's strategy
-chosen on its points' inner and out-of-bag moves; its points at the data fraction and at 100 % are the from-scratch
-comparisons (a fraction the curve lacks gets a full ensemble from scratch). Every candidate is a parent run in this
-material's MLflow experiment; the kept one is written to ``models/<material>/`` and registered as
+``finetune.data_fraction`` of this material's training transitions, once per ``finetune.strategies`` (L2-SP toward the
+source's weights, a frozen body with a refitted head) and ``finetune.priors``; each training is shrunk toward every one
+of ``finetune.stack``'s targets in turn, and the (strategy, prior, stack) with the lowest displacement error on the
+inner and out-of-bag moves is kept. The learning curve (``finetune.learning_curve``) then trains fine-tuned against
+from-scratch ensembles at every fraction and seed, vectorized (one model per strategy, its priors side by side), each
+fraction's strategy chosen on its points' inner and out-of-bag moves; its points at the data fraction and at 100 % are
+the from-scratch comparisons (a fraction the curve lacks gets a full ensemble from scratch). Every candidate is a parent
+run in this material's MLflow experiment; the kept one is written to ``models/<material>/`` and registered as
 ``controller-<material>@candidate``, so the evaluate and deploy stages take it from there. The source model and its
 registry versions are only read.
 
@@ -35,7 +35,7 @@ from pipeline.errors import StageError
 from pipeline.io import atomic_dir, write_json
 from pipeline.model import artifact, training
 from pipeline.model.artifact import ControllerArtifact
-from pipeline.model.numpy_ensemble import NumpyEnsemble, feature_units, input_names, kernels, prior_of
+from pipeline.model.numpy_ensemble import feature_units, input_names, kernels, prior_of
 from pipeline.model.tau_model import TauModel
 from pipeline.paths import MaterialPaths
 from pipeline.stages._cli import run_stage
@@ -207,23 +207,61 @@ class CurveArm:
         return CurveChoice(by_fraction, scores, moves, val, points)
 
 
+def train_together(train_set: Dataset, val_set: Dataset, st: Any, kind: str,
+                   starts: dict[str, tuple[str, dict[str, np.ndarray]]],
+                   offsets: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray] | None], l2: np.ndarray,
+                   schedule: TrainSection, epochs: int, learning_rate: float, head_layers: int, label: str,
+                   show_progress: bool = False) -> dict[str, CurveOption]:
+    """Every option of ``starts`` (key → its prior and its starting arrays, one :class:`~pipeline.model.
+    learning_curve.Stack`'s members each) trained side by side in one vectorized model on ``train_set``'s fit rows
+    (``kind``: the transfer strategy, :func:`prepare_transfer`, or ``scratch``): on the same stack ``st``, each with
+    its prior's ``offsets`` (:func:`point_offsets`, None without a prior) and its own output scaling, every member with
+    its ``l2`` (one per member of a stack). The members never interact, so each option trains as it would alone (a
+    test trains two together and alone), and one model of twice the members costs a little less than two (each
+    model's compilation and step overhead: 1.06× at 3000 epochs, benchmarks/stack_members.py)."""
+    from pipeline.model.ensemble import ensemble_from_arrays
+    from pipeline.model.numpy_ensemble import join_members, take_members
+
+    fit_all, inner_all = train_set.fold("fit"), train_set.fold("inner")
+    n, k = st.counts.shape[1], len(starts)
+    model = ensemble_from_arrays(join_members([start for _, start in starts.values()]), np.tile(l2, k),
+                                 schedule.seed)
+    prepare_transfer(model, kind, head_layers)
+    zeros = tuple(np.zeros((len(rows), n)) for rows in (fit_all, val_set, inner_all))
+    offs = {key: offsets[prior] or zeros for key, (prior, _) in starts.items()}
+    joined = tuple(np.hstack([off[i] for off in offs.values()]) for i in range(3))
+    # the priors travel as the offsets: the schedule's own prior is not fitted again
+    fitted = training.fit(model, fit_all, val_set, np.tile(st.counts, (1, k)),
+                          schedule.model_copy(update={"prior": "none"}), epochs, learning_rate, label, show_progress,
+                          inner=inner_all, inner_weights=np.tile(st.inner_weights, (1, k)),
+                          offsets=(joined[0], joined[1], joined[2]))
+    out = {}
+    for j, (key, (prior, _)) in enumerate(starts.items()):
+        cols = slice(j * n, (j + 1) * n)
+        fit_powers = fitted.members_fit[:, cols]
+        own = offsets[prior]
+        judged = point_judged_offsets(prior, train_set, st, None if own is None else own[0])
+        out[key] = CurveOption(take_members(fitted.arrays, cols), fitted.members_val[:, cols],
+                               None if fitted.members_inner is None else fitted.members_inner[:, cols],
+                               fit_powers if judged is None else fit_powers - offs[key][0] + judged)
+    return out
+
+
 def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val_set: Dataset,
                    warm: dict[str, np.ndarray], source_l2: np.ndarray, strategy: str,
                    show_progress: bool, tcfg: TrainSection, source_prior: str = "none") -> dict | None:
     """Fine-tuned (``strategy``, from the transferred source ``warm``) against from-scratch at every fraction and
-    seed of ``finetune.learning_curve``, each arm in one stacked model (:mod:`pipeline.model.learning_curve`);
-    validation RMSE per point with CIs, the paired gap per fraction, and ``plots/<m>/learning_curve/``. ``tcfg`` is
-    the train section the curve trains with: the source's inputs and the chosen prior (``source_prior`` is the
-    source's own: where they differ, the stack's output is re-normalized on the curve's fit rows, as the
-    from-scratch arm's is). With ``strategy: per_fraction`` both arms are trained with every prior of
-    ``finetune.priors`` (the fine-tuned one also with every strategy), and each fraction of each arm keeps the option
-    its points' inner and out-of-bag moves score lowest: the from-scratch baseline gets the choice the transfer
-    gets."""
+    seed of ``finetune.learning_curve``, vectorized (:mod:`pipeline.model.learning_curve`; a strategy's priors in one
+    model); validation RMSE per point with CIs, the paired gap per fraction, and ``plots/<m>/learning_curve/``. ``tcfg``
+    is the train section the curve trains with: the source's inputs and the chosen prior (``source_prior`` is the
+    source's own: where they differ, the stack's output is re-normalized on the curve's fit rows, as the from-scratch
+    arm's is). With ``strategy: per_fraction`` both arms are trained with every prior of ``finetune.priors`` (the
+    fine-tuned one also with every strategy), and each fraction of each arm keeps the option its points' inner and
+    out-of-bag moves score lowest: the from-scratch baseline gets the choice the transfer gets."""
     import time
 
     from pipeline.model import learning_curve as lc
-    from pipeline.model.ensemble import ensemble_from_arrays, export_arrays
-    from pipeline.model.numpy_ensemble import join_members, take_members
+    from pipeline.model.ensemble import export_arrays
     from pipeline.plots import save
     from pipeline.plots import training as training_plots
 
@@ -255,35 +293,6 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     sens = training.sensitivity(tcfg, fit_all)
     metric = training.loss_metric(tcfg, sens, training.sent_bounds(fit_all, inner_all))
 
-    def together(st: Any, kind: str, starts: dict[str, tuple[str, dict[str, np.ndarray]]], l2: np.ndarray,
-                 schedule: TrainSection, epochs: int, learning_rate: float, label: str) -> dict[str, CurveOption]:
-        """Every option of ``starts`` (key → its prior and its starting arrays, one stack's members each) trained
-        side by side in one vectorized model (``kind``: the transfer strategy, or ``scratch``): on the same stack,
-        each with its prior's offsets and its own output scaling. The members never interact, so each option trains
-        as it would alone (a test checks it), and one model of twice the members costs a little less than two (each
-        model's compilation and step overhead: 1.06× at 3000 epochs, benchmarks/stack_members.py)."""
-        n, k = st.counts.shape[1], len(starts)
-        model = ensemble_from_arrays(join_members([start for _, start in starts.values()]), np.tile(l2, k), tcfg.seed)
-        prepare_transfer(model, kind, cfg.head_layers)
-        zeros = tuple(np.zeros((len(rows), n)) for rows in (fit_all, val_set, inner_all))
-        offs = {key: offsets[prior] or zeros for key, (prior, _) in starts.items()}
-        joined = tuple(np.hstack([off[i] for off in offs.values()]) for i in range(3))
-        # the priors travel as the offsets: the schedule's own prior is not fitted again
-        fitted = training.fit(model, fit_all, val_set, np.tile(st.counts, (1, k)),
-                              schedule.model_copy(update={"prior": "none"}), epochs, learning_rate, label,
-                              show_progress, inner=inner_all, inner_weights=np.tile(st.inner_weights, (1, k)),
-                              offsets=(joined[0], joined[1], joined[2]))
-        out = {}
-        for j, (key, (prior, _)) in enumerate(starts.items()):
-            cols = slice(j * n, (j + 1) * n)
-            fit_powers = fitted.members_fit[:, cols]
-            own = offsets[prior]
-            judged = point_judged_offsets(prior, train_set, st, None if own is None else own[0])
-            out[key] = CurveOption(take_members(fitted.arrays, cols), fitted.members_val[:, cols],
-                                   None if fitted.members_inner is None else fitted.members_inner[:, cols],
-                                   fit_powers if judged is None else fit_powers - offs[key][0] + judged)
-        return out
-
     # fine-tuned: the strategy (and prior) that suits a fraction can depend on its size (a frozen body where data are
     # scarce, L2-SP where they are plenty), so each fraction chooses its own, as the deployed candidate is chosen.
     # Each strategy trains every prior in one model (the same layers train; the output scaling is each prior's own)
@@ -301,8 +310,9 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     trained: dict[str, CurveOption] = {}
     for kind in strategies:
         keys = {candidate_key(kind, prior): (prior, starts[prior]) for prior in priors}
-        trained |= together(fine_stack, kind, keys, np.tile(source_l2[:m], size), fine_schedule, cfg.epochs,
-                            cfg.learning_rate, f"learning curve: {size} fine-tuned ensembles ({', '.join(keys)})")
+        trained |= train_together(train_set, val_set, fine_stack, kind, keys, offsets, np.tile(source_l2[:m], size),
+                                  fine_schedule, cfg.epochs, cfg.learning_rate, cfg.head_layers,
+                                  f"learning curve: {size} fine-tuned ensembles ({', '.join(keys)})", show_progress)
     fine = CurveArm()
     for prior in priors:  # the options in their order of preference (a tie goes to the first)
         for kind in strategies:
@@ -322,8 +332,8 @@ def learning_curve(params: Params, paths: MaterialPaths, train_set: Dataset, val
     label = f"learning curve: {size} from-scratch ensembles" + (f" (priors {', '.join(priors)})" if len(priors) > 1
                                                                  else "")
     scratch = CurveArm()
-    for prior, option in together(scratch_stack, "scratch", fresh, draws.l2, stacked, tcfg.epochs,
-                                  tcfg.learning_rate, label).items():
+    for prior, option in train_together(train_set, val_set, scratch_stack, "scratch", fresh, offsets, draws.l2, stacked,
+                                        tcfg.epochs, tcfg.learning_rate, cfg.head_layers, label, show_progress).items():
         scratch.add(prior, "scratch", prior, option)
     # each fraction's choice is made on the moves its members never saw, inner and out-of-bag, as the deployed
     # candidate's is: a 2-member point has a handful of inner moves (3 at 10 % of nitinol) and dozens left out
@@ -460,9 +470,10 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
             for kind in stacks:
                 fitted = first if kind == pcfg.stack else \
                     training.assess(first.trained, pcfg.model_copy(update={"stack": kind}))
-                inner = NumpyEnsemble(fitted.arrays).predict_members(few_inner.matrix(tcfg.inputs),
-                                                                     few_inner.context).mean(axis=1) \
-                    if len(few_inner) else None
+                # the members as judged on the inner moves: shrunk toward the fit rows' target (with stack_refit the
+                # bundle's was refitted on these very moves)
+                inner = fitted.members_inner.mean(axis=1) if fitted.members_inner is not None and len(few_inner) \
+                    else None
                 fitted.metrics["inner_rmse_mm_priced"] = sens.rmse_mm(inner, few_inner.targets,
                                                                       training.heating_moves(few_inner.context)) \
                     if inner is not None else float("nan")
@@ -510,7 +521,7 @@ def finetune(params: Params, paths: MaterialPaths, show_progress: bool = True) -
                       "seconds": round(f.seconds, 1)} for k, (_, f, score) in candidates.items()}
     moved = fitted.metrics["weights_moved_from_source"]
 
-    # 2. the learning curve: every (fraction, seed) fine-tuned and from scratch, each arm one stacked model
+    # 2. the learning curve: every (fraction, seed) fine-tuned and from scratch, one model per strategy
     # its ensembles are not stacked: each point's members share one model with every other point's, and a stack
     # is fitted per ensemble
     curve = learning_curve(params, paths, train_set, val_set, warm, members.l2, chosen, show_progress,
