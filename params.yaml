@@ -123,7 +123,10 @@ train:                      # the ensemble neural controller (paper Fig. 4)
                             #   +0.053 [+0.032, +0.079] mm: compact is worse, the state inputs no better, paper stays.
                             #   Nitinol from scratch (prior branch, benchmarks/model_sweep.py --material nitinol, all its
                             #   data; 28 inner moves): paper 0.145 (SE 0.031), paper+resistance 0.143, paper+history+
-                            #   resistance 0.185 mm: its resistance (the phase fraction) adds nothing Di does not carry
+                            #   resistance 0.185 mm: its resistance (the phase fraction) adds nothing Di does not carry.
+                            #   Session 38, nylon under today's loss and stack (226 selection moves, mm): paper 0.1269,
+                            #   +history 0.1274, +resistance 0.1283, +both 0.1282; bench paired against paper −0.0016
+                            #   [−0.0066, +0.0023], −0.0002 [−0.0033, +0.0012], +0.0009 [−0.0043, +0.0061]: paper stays
   seed: 2024
   log_every: 100            # loss curves every N epochs (MLflow child runs, DVC plots)
   sensitivity: forward      # where the displacement loss and every score read dD/dP: pooled (one steady-state curve
