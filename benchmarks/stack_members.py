@@ -12,7 +12,7 @@ and trained once.
 
 The rows are a workspace's fit rows (``--data``, nitinol's: the learning curve's), the network the train section's
 shape from a fresh draw (the weights do not change the time), full batch, the train section's schedule for
-``--epochs`` (the ratio, not the stage's seconds, is the result: per-epoch cost does not change over a run).
+``--epochs``, by default fine-tuning's (the ratio depends on them: every model's compilation is a fixed cost).
 
 Run: .venv/bin/python benchmarks/stack_members.py --data /path/to/workspace [--material nitinol] [--members 24]
 """
@@ -36,7 +36,7 @@ def main() -> int:
     workspace_arguments(ap)
     ap.add_argument("--members", type=int, default=None,
                     help="k, one stack's members (default: the learning curve's fractions × seeds × members)")
-    ap.add_argument("--epochs", type=int, default=1000)
+    ap.add_argument("--epochs", type=int, default=None, help="default: finetune.epochs (the curve's fine-tuning)")
     args = ap.parse_args()
     from pipeline.config import load_params
     from pipeline.model import training
@@ -46,6 +46,7 @@ def main() -> int:
     params = load_params(args.params, material=args.material)
     tcfg, spec = params.train, params.finetune.learning_curve
     k = args.members or len(spec.fractions) * len(spec.seeds) * spec.members
+    args.epochs = args.epochs or params.finetune.epochs
     train, _ = workspace_datasets(args)
     fit, inner = train.fold("fit"), train.fold("inner")
     training.setup_tensorflow(tcfg)
@@ -72,7 +73,7 @@ def main() -> int:
     starts = {prior: start(prior, k) for prior in priors}
     learns = {prior: np.repeat((y - offsets[prior])[:, None], k, axis=1) for prior in priors}
     joined, joined_targets = join_members(list(starts.values())), np.hstack(list(learns.values()))
-    seconds(starts["none"], learns["none"])  # the first training compiles and warms the caches: not timed
+    seconds(starts["none"], learns["none"])  # the process's first training warms TensorFlow up: not timed
     rounds = []
     for r in range(args.repeats):
         two = sum(seconds(starts[prior], learns[prior]) for prior in priors)

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from pipeline.dataset import Dataset
+from pipeline.model.numpy_ensemble import MEMBER_ARRAYS, take_members
 
 if TYPE_CHECKING:
     from pipeline.model.training import Metric
@@ -96,7 +97,7 @@ def tile_members(arrays: dict[str, np.ndarray], members: int, copies: int) -> di
     curve point's fine-tuning starts from the same source members."""
     out = dict(arrays)
     for key, value in arrays.items():
-        if key.startswith(("kernel_", "bias_")):
+        if key.startswith(MEMBER_ARRAYS):
             out[key] = np.concatenate([np.asarray(value)[:members]] * copies, axis=0)
     return out
 
@@ -179,7 +180,7 @@ def compose(st: Stack, chosen: dict[float, str], members_val: dict[str, np.ndarr
     for k, point in enumerate(st.points):
         strategy, cols = chosen[point.fraction], st.columns(k)
         for key in out:
-            if key.startswith(("kernel_", "bias_")):
+            if key.startswith(MEMBER_ARRAYS):
                 out[key][cols] = np.asarray(arrays[strategy][key])[cols]
     return compose_val(st, chosen, members_val), out
 
@@ -257,8 +258,6 @@ def point_arrays(stacked: dict[str, np.ndarray], k: int, members: int,
     """Point ``k``'s ensemble out of a stack's arrays: its members' weights, the shared scaling and the prior's
     curves fitted on its own subset (``curves``; the stack trained with them as per-member offsets). The stack is
     not calibrated (its spread is the members' raw one)."""
-    from pipeline.model.numpy_ensemble import take_members
-
     out = take_members({key: value for key, value in stacked.items() if key != "std_scale"},
                        slice(k * members, (k + 1) * members))
     out.update(curves)

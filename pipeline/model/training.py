@@ -484,8 +484,12 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
 
     # the fit rows' cross-fitted target pairs with their out-of-bag members, which only a pair bootstrap has
     groups = pair_key(train.context).to_numpy() if cfg.bootstrap == "pair" else None
-    target = stack.gp_target(train.context, groups, cfg.stack_restarts, cfg.seed) if cfg.stack == "gp" else \
-        stack.branch_target(train, groups)
+
+    def fitted_target(rows: Dataset, by: np.ndarray | None) -> stack.Target:
+        return stack.gp_target(rows.context, by, cfg.stack_restarts, cfg.seed) if cfg.stack == "gp" else \
+            stack.branch_target(rows, by)
+
+    target = fitted_target(train, groups)
     inner_w, val_w = target.on(inner_set.context), target.on(val.context)
     rows, net, y = selection_moves(cfg, members_inner, inner_set, members_fit, train, counts)
     inner = rows < 0  # every inner row, first and in order
@@ -503,9 +507,7 @@ def stack_members(cfg: TrainSection, train: Dataset, inner_set: Dataset, val: Da
         # w chosen, the target is fitted again on all of the model's data, as the gp baseline is: the networks keep
         # the inner rows for their early stopping, a GP (or the curves) has nothing to keep them for. The choice and
         # the calibration stay on the fit rows' target: their moves must be new to what they are judged against
-        both = train.plus(inner_set)
-        deployed = stack.gp_target(both.context, None, cfg.stack_restarts, cfg.seed) if cfg.stack == "gp" else \
-            stack.branch_target(both, None)
+        deployed = fitted_target(train.plus(inner_set), None)
         val_w = deployed.on(val.context)
     arrays = deployed.export(weight)
     if cfg.stack_by_direction:
