@@ -34,10 +34,10 @@ CONTROLLERS = ("ensemble", "gp", "branch", "static", "model")
 DEFINITION = ["p_before_w", "p_from_w", "df_mm", "duration_s"]
 
 
-def load(root: Path) -> tuple[pd.DataFrame, set[tuple[float, float]]]:
+def load(root: Path, material: str = "nylon") -> tuple[pd.DataFrame, set[tuple[float, float]]]:
     """A workspace's evaluated targets and the power pairs its model trained on."""
-    targets = pd.read_parquet(root / "data/processed/nylon/evaluate/targets.parquet").set_index("target")
-    train = pd.read_parquet(root / "data/processed/nylon/dataset/train.parquet")
+    targets = pd.read_parquet(root / f"data/processed/{material}/evaluate/targets.parquet").set_index("target")
+    train = pd.read_parquet(root / f"data/processed/{material}/dataset/train.parquet")
     return targets, set(zip(train.p_from_w.round(3), train.target_power_w.round(3)))
 
 
