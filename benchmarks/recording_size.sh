@@ -26,7 +26,8 @@ esac
 ws="$out/$material"
 mkdir -p "$out" && rm -rf "$ws" && mkdir -p "$ws"
 (cd "$ref" && tar --exclude=./.venv -cf - .) | (cd "$ws" && tar xf -)
-ln -s "$ref/.venv" "$ws/.venv"
+# the reference's environment (else this checkout's): the stages run the copy's code (PYTHONPATH below)
+if [ -d "$ref/.venv" ]; then ln -s "$ref/.venv" "$ws/.venv"; else ln -s "$repo/.venv" "$ws/.venv"; fi
 "$py" - "$ws/params.yaml" "$material" "$dwells" <<'PY'
 import sys, yaml
 path, material, dwells = sys.argv[1], sys.argv[2], [float(d) for d in sys.argv[3].split()]
