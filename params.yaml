@@ -11,7 +11,7 @@ acquire:                    # protocol (c) of the paper: the training-data recor
   seed: 20240613
   levels_w: {min: 0.0, max: 4.0, step: 0.4}   # 11 power levels, every ordered pair visited once
   dwells_s: [20, 30, 40]    # one session per excitation/relaxation time
-                            #   (a larger recording, 20–40 s by 5, makes a worse ensemble: benchmarks/recording_size.sh)
+                            #   (extended by 25 and 35 s: +0.003 mm, level by pair; benchmarks/recording_size.sh)
   precondition_s: 60        # hold at the lowest level before the first transition
   session_transitions: 11   # > 0: each dwell's circuit recorded in sessions of at most this many transitions, each
                             #   from rest at the lowest level (on a rig: an hour's rest before each); 0: the paper's

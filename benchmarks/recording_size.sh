@@ -1,15 +1,17 @@
 #!/usr/bin/env bash
-# Benchmark: a larger training recording (more dwells) against the reference's, for one material, each model
-# evaluated on the reference's targets, states and noise. See benchmarks/recording_size.py for what is reported.
+# Benchmark: the reference's training recording against the same recording extended by more dwells, for one
+# material, each model evaluated on the reference's targets, states and noise. See benchmarks/recording_size.py for
+# what is reported.
 #
 # Run: bash benchmarks/recording_size.sh REFERENCE MATERIAL "DWELLS" [OUT=/tmp/rs]
 #   REFERENCE: a workspace where the default pipeline has run (e.g. the clone benchmarks/pipeline.sh leaves), with
 #   this checkout's code; it is only read. MATERIAL: nylon (trained) or nitinol (fine-tuned from the reference's
-#   registered nylon controller). DWELLS: the larger recording's acquire.dwells_s, e.g. "20 25 30 35 40" (nylon) or
-#   "6 7 8 9 10" (nitinol). In a copy of REFERENCE under OUT the material is recorded again with those dwells
-#   (acquire to split), given the reference's split pair by pair, trained, and evaluated with the reference's
-#   held-out moves, τ-model, envelope and params (so its specimen's age: the larger recording itself ages the
-#   specimen more). About 10 min for nylon and 9 for nitinol on the 2-core machine.
+#   registered nylon controller). DWELLS: the larger recording's acquire.dwells_s, the reference's first and in its
+#   order (a session's noise seed follows its dwell's place in the list, so those sessions are the reference's own),
+#   e.g. "20 30 40 25 35" (nylon) or "6 8 10 7 9" (nitinol). In a copy of REFERENCE under OUT the material is
+#   recorded again with those dwells (acquire to split), given the reference's split pair by pair, trained, and
+#   evaluated with the reference's held-out moves, τ-model, envelope and params (so its specimen's age). Each run took
+#   7–8 min on the 2-core machine. The copy registers its models in its own MLflow store (MLFLOW_TRACKING_URI unset).
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 ref="$(cd "$1" && pwd)"
@@ -18,12 +20,17 @@ dwells="$3"
 out="${4:-/tmp/rs}"
 py="$repo/.venv/bin/python"
 export MLFLOW_DISABLE_TELEMETRY=true DO_NOT_TRACK=true
+unset MLFLOW_TRACKING_URI  # a shared server would take the copy's registrations and give finetune its nylon
 case "$material" in
     nylon) stage=train ;;
     nitinol) stage=finetune ;;
     *) echo "recording_size.sh: MATERIAL must be nylon or nitinol, not '$material'" >&2; exit 2 ;;
 esac
+out="$(realpath -m "$out")"
 ws="$out/$material"
+refuse() { echo "recording_size.sh: $1" >&2; exit 2; }
+case "$ws/" in "$ref"/*) refuse "OUT must not be inside REFERENCE ($ref)" ;; esac
+case "$ref/" in "$ws"/*) refuse "REFERENCE must not be OUT/$material, which is replaced" ;; esac
 mkdir -p "$out" && rm -rf "$ws" && mkdir -p "$ws"
 (cd "$ref" && tar --exclude=./.venv -cf - .) | (cd "$ws" && tar xf -)
 # the reference's environment (else this checkout's): the stages run the copy's code (PYTHONPATH below)

@@ -1,5 +1,6 @@
 """benchmarks/recording_size.py gives a larger recording the reference's split, pair by pair: no move of a pair the
-reference holds out may reach the larger model's training set, or its evaluation would judge moves it learned."""
+reference holds out may reach the larger model's training set, or its evaluation would judge moves it learned; and
+it refuses a larger recording that is not the reference's own plus more."""
 
 from __future__ import annotations
 
@@ -22,30 +23,43 @@ def recording_size():
         sys.path.remove(str(BENCHMARKS))
 
 
-def write(root: Path, name: str, rows: list[tuple[str, int, float, float, str]]) -> None:
+def move(sample_id: str, p_from: float, p_to: float, fold: str, di: float = 1.0) -> dict:
+    return {"sample_id": sample_id, "p_from_w": p_from, "target_power_w": p_to, "di_mm": di, "df_mm": 2.0,
+            "tau_s": 9.0, "fold": fold}
+
+
+def write(root: Path, name: str, rows: list[dict]) -> None:
     folder = root / "data/processed/nylon/dataset"
     folder.mkdir(parents=True, exist_ok=True)
-    frame = pd.DataFrame(rows, columns=["session", "index", "p_from_w", "target_power_w", "fold"])
-    frame["payload"] = range(len(frame))
-    frame.to_parquet(folder / f"{name}.parquet", index=False)
+    pd.DataFrame(rows).to_parquet(folder / f"{name}.parquet", index=False)
 
 
-def test_the_larger_recording_takes_the_reference_roles_pair_by_pair(tmp_path: Path, recording_size) -> None:
+@pytest.fixture()
+def workspaces(tmp_path: Path) -> tuple[Path, Path]:
     ref, big = tmp_path / "ref", tmp_path / "big"
-    write(ref, "train", [("a", 0, 0.0, 0.4, "fit"), ("a", 1, 0.4, 0.8, "inner")])
-    write(ref, "val", [("a", 2, 0.8, 0.0, "val")])
-    # the larger recording's own split drew other pairs: the reference's validation pair is in its training set,
-    # and a pair the reference never saw (1.2 → 0.4) is in its validation set
-    write(big, "train", [("b", 0, 0.0, 0.4, "inner"), ("b", 1, 0.8, 0.0, "fit"), ("c", 0, 0.8, 0.0, "fit")])
-    write(big, "val", [("b", 2, 0.4, 0.8, "val"), ("c", 1, 1.2, 0.4, "val")])
+    write(ref, "train", [move("a/0", 0.0, 0.4, "fit"), move("a/1", 0.4, 0.8, "inner")])
+    write(ref, "val", [move("a/2", 0.8, 0.0, "val")])
+    # the larger recording's own split drew other pairs: the reference's validation pair is in its training set
+    # (its own move and a new dwell's), and a pair the reference never saw (1.2 → 0.4) is in its validation set
+    write(big, "train", [move("a/0", 0.0, 0.4, "inner"), move("a/2", 0.8, 0.0, "fit"), move("b/0", 0.8, 0.0, "fit")])
+    write(big, "val", [move("a/1", 0.4, 0.8, "val"), move("b/1", 1.2, 0.4, "val")])
+    return ref, big
 
+
+def test_the_larger_recording_takes_the_reference_roles_pair_by_pair(workspaces, recording_size) -> None:
+    ref, big = workspaces
     counts = recording_size.assign_roles(ref, big, "nylon")
 
     folder = big / "data/processed/nylon/dataset"
     train, val = pd.read_parquet(folder / "train.parquet"), pd.read_parquet(folder / "val.parquet")
-    roles = {(r.p_from_w, r.target_power_w): r.fold for r in train.itertuples()}
-    assert roles == {(0.0, 0.4): "fit", (0.4, 0.8): "inner", (1.2, 0.4): "fit"}
-    assert sorted(zip(val.p_from_w, val.target_power_w)) == [(0.8, 0.0), (0.8, 0.0)]  # both its moves, held out
+    assert dict(zip(train.sample_id, train.fold)) == {"a/0": "fit", "a/1": "inner", "b/1": "fit"}
+    assert val.sample_id.tolist() == ["a/2", "b/0"]  # both moves of the held-out pair, in the split's order
     assert set(val.fold) == {"val"}
     assert counts == {"train": {"fit": 2, "inner": 1}, "val": {"val": 2}}
-    assert sorted(train.payload.tolist() + val.payload.tolist()) == [0, 0, 1, 1, 2]  # every row kept, none twice
+
+
+def test_a_larger_recording_without_the_reference_moves_is_refused(workspaces, recording_size) -> None:
+    ref, big = workspaces
+    write(big, "val", [move("a/1", 0.4, 0.8, "val", di=1.5), move("b/1", 1.2, 0.4, "val")])  # another recording
+    with pytest.raises(SystemExit, match="di_mm differ"):
+        recording_size.assign_roles(ref, big, "nylon")
