@@ -39,7 +39,7 @@ import pyarrow.parquet as pq
 from _common import machine, save
 from recording_protocol import CONTROLLERS, common_targets, interval, load
 
-from pipeline.control.statistics import paired_difference_ci, ratio_ci, rms
+from pipeline.control.statistics import Interval, paired_difference_ci, ratio_ci, rms
 from pipeline.dataset import pair_key
 
 # what must be the same for two evaluations of a target to be paired: its move, start state and planned trajectory
@@ -50,8 +50,9 @@ def assign_roles(reference: Path, larger: Path, material: str) -> dict:
     """Rewrite ``larger``'s train.parquet and val.parquet with the reference's role for each power pair."""
     ref, here = (root / f"data/processed/{material}/dataset" for root in (reference, larger))
     reference_rows = pd.concat([pd.read_parquet(ref / f"{name}.parquet") for name in ("train", "val")])
-    role = dict(zip(pair_key(reference_rows), reference_rows.fold))
-    if reference_rows.groupby(pair_key(reference_rows)).fold.nunique().max() > 1:
+    reference_pairs = pair_key(reference_rows)
+    role = dict(zip(reference_pairs, reference_rows.fold))
+    if reference_rows.groupby(reference_pairs).fold.nunique().max() > 1:
         raise SystemExit("the reference's split is not by power pair (split.group: pair): its roles cannot be copied")
     schemas = {name: pq.read_schema(here / f"{name}.parquet") for name in ("train", "val")}
     rows = pd.concat([pq.read_table(here / f"{name}.parquet").to_pandas() for name in ("train", "val")])
@@ -103,8 +104,8 @@ def report(reference: Path, larger: Path, material: str) -> dict:
             "path": str(root), **{f"{c}_rmse_mm": round(float(rms(frame[f"{c}_error_mm"].to_numpy())), 4)
                                   for c in (*CONTROLLERS, "oracle")},
             "floor_ratio": interval(ratio_ci(ens, frame.oracle_error_mm.to_numpy())),
-            "gp_minus_ensemble_mm": interval(paired_difference_ci(frame.gp_error_mm.to_numpy(), ens))}
-        out["workspaces"][tag]["fallback_targets"] = int(frame.ensemble_fallback.sum())
+            "gp_minus_ensemble_mm": interval(paired_difference_ci(frame.gp_error_mm.to_numpy(), ens)),
+            "fallback_targets": int(frame.ensemble_fallback.sum())}
     for direction in ("all", "heating", "cooling"):
         keep = np.ones(len(names), bool) if direction == "all" else (ref.direction == direction).to_numpy()
         row: dict = {"targets": int(keep.sum()), "pairs": int(len(set(pairs[keep])))}
@@ -117,7 +118,7 @@ def report(reference: Path, larger: Path, material: str) -> dict:
     return out
 
 
-def by_pair(errors: np.ndarray, reference: np.ndarray, pairs: np.ndarray):
+def by_pair(errors: np.ndarray, reference: np.ndarray, pairs: np.ndarray) -> Interval:
     """rms(errors) − rms(reference) with whole power pairs resampled: each pair's targets pooled into one RMS, weighted
     by its number of targets, so the statistic is the same and only the resampling unit changes."""
     frame = pd.DataFrame({"pair": pairs, "a": np.square(errors), "b": np.square(reference)})
